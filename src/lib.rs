@@ -1,0 +1,1 @@
+//! detumble: robustness studies of space-robot controllers.
