@@ -1,0 +1,147 @@
+//! Fixed-step explicit Runge–Kutta integration, methods as data (Butcher tableaux).
+//!
+//! One mechanism serves every method: a tableau (a, b, c) and caller-owned stage
+//! buffers, allocated once per run. The system is evaluated at every stage; the first
+//! stage of each step is at (t, x) exactly, which the closed loop uses to sample its
+//! per-step signals.
+
+use serde::{Deserialize, Serialize};
+
+/// An ODE ẋ = f(t, x) evaluated in place.
+pub trait OdeSystem {
+    /// Evaluate f(t, x) into `dx`.
+    fn rhs(&mut self, t: f64, x: &[f64], dx: &mut [f64]);
+    /// Project the state back onto its manifold after a step (unit quaternions).
+    fn project(&self, _x: &mut [f64]) {}
+}
+
+/// Integration method of a scenario.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// Classical 4th-order Runge–Kutta.
+    #[default]
+    Rk4,
+    /// Explicit (forward) Euler, 1st order.
+    Euler,
+}
+
+/// An explicit Butcher tableau: stage i uses x + h Σ_j a[i][j] k_j at t + c[i] h.
+#[derive(Debug, Clone)]
+pub struct Tableau {
+    a: Vec<Vec<f64>>,
+    b: Vec<f64>,
+    c: Vec<f64>,
+}
+
+impl Tableau {
+    /// The tableau of `method`.
+    pub fn of(method: Method) -> Self {
+        match method {
+            Method::Rk4 => Tableau {
+                a: vec![vec![], vec![0.5], vec![0.0, 0.5], vec![0.0, 0.0, 1.0]],
+                b: vec![1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0],
+                c: vec![0.0, 0.5, 0.5, 1.0],
+            },
+            Method::Euler => Tableau { a: vec![vec![]], b: vec![1.0], c: vec![0.0] },
+        }
+    }
+
+    /// Number of stages (right-hand-side evaluations per step).
+    pub fn stages(&self) -> usize {
+        self.b.len()
+    }
+}
+
+/// A fixed-step integrator with preallocated stage buffers for a state of length `dim`.
+#[derive(Debug, Clone)]
+pub struct FixedStep {
+    tableau: Tableau,
+    k: Vec<Vec<f64>>,
+    stage_x: Vec<f64>,
+}
+
+impl FixedStep {
+    /// Buffers for a state of length `dim`.
+    pub fn new(method: Method, dim: usize) -> Self {
+        let tableau = Tableau::of(method);
+        let k = vec![vec![0.0; dim]; tableau.stages()];
+        FixedStep { tableau, k, stage_x: vec![0.0; dim] }
+    }
+
+    /// Advance `x` from t to t + h in place. Allocation-free.
+    pub fn step<S: OdeSystem>(&mut self, sys: &mut S, t: f64, h: f64, x: &mut [f64]) {
+        let stages = self.tableau.stages();
+        for i in 0..stages {
+            self.stage_x.copy_from_slice(x);
+            for (j, &aij) in self.tableau.a[i].iter().enumerate() {
+                if aij != 0.0 {
+                    for (xs, kj) in self.stage_x.iter_mut().zip(&self.k[j]) {
+                        *xs += h * aij * kj;
+                    }
+                }
+            }
+            sys.rhs(t + self.tableau.c[i] * h, &self.stage_x, &mut self.k[i]);
+        }
+        for (i, &bi) in self.tableau.b.iter().enumerate() {
+            for (xv, ki) in x.iter_mut().zip(&self.k[i]) {
+                *xv += h * bi * ki;
+            }
+        }
+        sys.project(x);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// ẋ = [x1, −x0] (harmonic oscillator), exact solution a rotation.
+    struct Oscillator;
+    impl OdeSystem for Oscillator {
+        fn rhs(&mut self, _t: f64, x: &[f64], dx: &mut [f64]) {
+            dx[0] = x[1];
+            dx[1] = -x[0];
+        }
+    }
+
+    fn error_at_one(method: Method, steps: usize) -> f64 {
+        let mut integ = FixedStep::new(method, 2);
+        let mut x = [1.0, 0.0];
+        let h = 1.0 / steps as f64;
+        for k in 0..steps {
+            integ.step(&mut Oscillator, k as f64 * h, h, &mut x);
+        }
+        ((x[0] - 1f64.cos()).powi(2) + (x[1] + 1f64.sin()).powi(2)).sqrt()
+    }
+
+    #[test]
+    fn rk4_converges_at_fourth_order() {
+        let order = (error_at_one(Method::Rk4, 20) / error_at_one(Method::Rk4, 40)).log2();
+        assert!((order - 4.0).abs() < 0.1, "observed order {order}");
+    }
+
+    #[test]
+    fn euler_converges_at_first_order() {
+        let order = (error_at_one(Method::Euler, 200) / error_at_one(Method::Euler, 400)).log2();
+        assert!((order - 1.0).abs() < 0.05, "observed order {order}");
+    }
+
+    /// Time-dependent right-hand side ẋ = t³ checks the stage times c.
+    struct Cubic;
+    impl OdeSystem for Cubic {
+        fn rhs(&mut self, t: f64, _x: &[f64], dx: &mut [f64]) {
+            dx[0] = t * t * t;
+        }
+    }
+
+    #[test]
+    fn rk4_integrates_a_cubic_in_time_exactly() {
+        let mut integ = FixedStep::new(Method::Rk4, 1);
+        let mut x = [0.0];
+        for k in 0..10 {
+            integ.step(&mut Cubic, k as f64 * 0.1, 0.1, &mut x);
+        }
+        assert!((x[0] - 0.25).abs() < 1e-14, "{}", x[0]);
+    }
+}

@@ -1,0 +1,10 @@
+//! Simulation: integrator, disturbances, references, the closed loop and its metrics.
+
+pub mod config_error;
+pub mod engine;
+pub mod integrator;
+pub mod metrics;
+pub mod trace;
+pub mod trajectory;
+
+pub use config_error::ConfigError;
