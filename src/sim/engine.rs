@@ -1,7 +1,25 @@
 //! The closed loop: plant + actuator + controller + disturbances as one augmented ODE.
-//! (stub: being written; the types below are the contract.)
+//!
+//! State layout: `[q (nq) | v (N) | torque filter (N, if on) | controller (m)]`. At every
+//! stage the controller sees the measured state q_m = q ⊕ Δx1, q̇_m = v + Δx2 (eq. 67),
+//! commands τ_cmd, the actuator (optional first-order low-pass, then per-coordinate
+//! saturation) turns it into the applied force, the controller's state derivative is
+//! evaluated with the applied force, and the true plant integrates
+//! H v̇ + C v = τ_applied + τ_d, q̇ = v + d_kin.
+//!
+//! The first stage of every step is at (t_k, x_k): the loop samples its signals there
+//! ([`Sample`]) for metrics and time histories, so every step is observed exactly once,
+//! at no extra cost.
+
+use std::sync::Arc;
 
 use nalgebra::SVector;
+
+use crate::control::{Controller, Measurement, RefPoint};
+use crate::model::{Plant, PlantFault};
+use crate::sim::disturbance::{Disturbances, MeasurementErrors};
+use crate::sim::integrator::{FixedStep, Method, OdeSystem};
+use crate::sim::trajectory::Reference;
 
 /// Everything sampled at the start of one integration step (t_k, x_k), k = 0..=n_steps.
 #[derive(Debug)]
@@ -40,4 +58,491 @@ pub struct Sample<'a, const N: usize> {
 pub trait StepObserver<const N: usize> {
     /// Called once per integration step and once at the end time.
     fn observe(&mut self, s: &Sample<N>);
+}
+
+/// The actuator between controller and plant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Actuator<const N: usize> {
+    /// Per-coordinate limit |τ_i| ≤ limit_i (N·m / N); `f64::INFINITY` for none.
+    pub limit: SVector<f64, N>,
+    /// Cut-off of the first-order low-pass on the commanded force (Hz), if any.
+    pub lowpass_hz: Option<f64>,
+}
+
+/// Fixed numerical settings of one run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Numerics {
+    /// Integration step (s).
+    pub dt_s: f64,
+    /// Number of steps; the run ends at n_steps · dt_s.
+    pub n_steps: usize,
+    /// Integration method.
+    pub method: Method,
+    /// Controller update every this many steps (zero-order hold); 1 = continuous.
+    pub control_every: usize,
+    /// |v_i| beyond this is divergence (rad/s or m/s).
+    pub max_velocity: f64,
+    /// |q ⊖ q_d|_i beyond this is divergence (rad or m).
+    pub max_error: f64,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Ending {
+    /// Reached the end time.
+    Completed,
+    /// Left the state bounds or lost the plant's well-posedness.
+    Diverged {
+        /// Time of detection (s).
+        t_s: f64,
+        /// What happened.
+        reason: String,
+    },
+    /// A state entry became NaN or infinite.
+    NonFinite {
+        /// Time of detection (s).
+        t_s: f64,
+        /// Which part of the state.
+        reason: String,
+    },
+}
+
+/// Signals captured at the first stage of a step.
+#[derive(Debug, Clone)]
+struct Probe<const N: usize> {
+    tau_cmd: SVector<f64, N>,
+    tau_applied: SVector<f64, N>,
+    disturbance: SVector<f64, N>,
+    phi_true: SVector<f64, N>,
+    phi_hat: Option<SVector<f64, N>>,
+    reference: RefPoint<N>,
+}
+
+/// The closed loop of one run: true plant, controller, reference, disturbances.
+pub struct ClosedLoop<const N: usize, P: Plant<N>, C: Controller<N>> {
+    plant: P,
+    controller: C,
+    reference: Arc<dyn Reference<N>>,
+    disturbances: Disturbances<N>,
+    errors: MeasurementErrors<N>,
+    actuator: Actuator<N>,
+    nq: usize,
+    filter_at: Option<usize>,
+    ctrl_at: usize,
+    len: usize,
+    // Scratch, preallocated.
+    q_m: Vec<f64>,
+    r: RefPoint<N>,
+    probe: Probe<N>,
+    // Per-step flags.
+    t_mid_s: f64,
+    capture: bool,
+    update_command: bool,
+    continuous: bool,
+    held_command: SVector<f64, N>,
+    fault: Option<PlantFault>,
+}
+
+impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
+    /// Assemble a closed loop.
+    pub fn new(
+        plant: P,
+        controller: C,
+        reference: Arc<dyn Reference<N>>,
+        disturbances: Disturbances<N>,
+        errors: MeasurementErrors<N>,
+        actuator: Actuator<N>,
+    ) -> Self {
+        let nq = plant.nq();
+        let filter_at = actuator.lowpass_hz.map(|_| nq + N);
+        let ctrl_at = nq + N + if filter_at.is_some() { N } else { 0 };
+        let len = ctrl_at + controller.state_len();
+        let r = RefPoint::at_rest(vec![0.0; nq]);
+        let probe = Probe {
+            tau_cmd: SVector::zeros(),
+            tau_applied: SVector::zeros(),
+            disturbance: SVector::zeros(),
+            phi_true: SVector::zeros(),
+            phi_hat: None,
+            reference: r.clone(),
+        };
+        ClosedLoop {
+            plant,
+            controller,
+            reference,
+            disturbances,
+            errors,
+            actuator,
+            nq,
+            filter_at,
+            ctrl_at,
+            len,
+            q_m: vec![0.0; nq],
+            r,
+            probe,
+            t_mid_s: 0.0,
+            capture: false,
+            update_command: true,
+            continuous: true,
+            held_command: SVector::zeros(),
+            fault: None,
+        }
+    }
+
+    /// Length of the augmented state.
+    pub fn state_len(&self) -> usize {
+        self.len
+    }
+
+    /// The true plant (for invariants in tests).
+    pub fn plant_mut(&mut self) -> &mut P {
+        &mut self.plant
+    }
+
+    /// Sorted pulse onsets (s).
+    pub fn pulse_onsets_s(&self) -> Vec<f64> {
+        self.disturbances.pulse_onsets_s()
+    }
+
+    /// The augmented initial state for plant state (q0, v0): filter at the first
+    /// command, controller state from its first measurement.
+    pub fn initial_state(&mut self, q0: &[f64], v0: &SVector<f64, N>) -> Vec<f64> {
+        let mut x = vec![0.0; self.len];
+        x[..self.nq].copy_from_slice(q0);
+        x[self.nq..self.nq + N].copy_from_slice(v0.as_slice());
+        let e = self.errors.at(0.0);
+        self.plant.retract(q0, &e.position, &mut self.q_m);
+        let meas = Measurement {
+            t: 0.0,
+            q: &self.q_m,
+            v: v0 + e.velocity,
+        };
+        self.reference.at(0.0, &mut self.r);
+        let (head, ctrl) = x.split_at_mut(self.ctrl_at);
+        self.controller.init_state(&meas, &self.r, ctrl);
+        if let Some(at) = self.filter_at {
+            let tau = self.controller.command(&meas, &self.r, ctrl);
+            head[at..at + N].copy_from_slice(tau.as_slice());
+        }
+        x
+    }
+
+    fn saturate(&self, tau: &SVector<f64, N>) -> SVector<f64, N> {
+        tau.zip_map(&self.actuator.limit, |t, l| t.clamp(-l, l))
+    }
+}
+
+impl<const N: usize, P: Plant<N>, C: Controller<N>> OdeSystem for ClosedLoop<N, P, C> {
+    fn rhs(&mut self, t: f64, x: &[f64], dx: &mut [f64]) {
+        let nq = self.nq;
+        let q = &x[..nq];
+        let v = SVector::<f64, N>::from_column_slice(&x[nq..nq + N]);
+        let xc = &x[self.ctrl_at..];
+
+        let e = self.errors.at(t);
+        self.plant.retract(q, &e.position, &mut self.q_m);
+        let meas = Measurement {
+            t,
+            q: &self.q_m,
+            v: v + e.velocity,
+        };
+        self.reference.at(t, &mut self.r);
+
+        if self.update_command {
+            self.held_command = self.controller.command(&meas, &self.r, xc);
+            self.update_command = self.continuous;
+        }
+        let tau_cmd = self.held_command;
+        let tau_actuator = match (self.filter_at, self.actuator.lowpass_hz) {
+            (Some(at), Some(hz)) => {
+                let y = SVector::<f64, N>::from_column_slice(&x[at..at + N]);
+                let dy = (tau_cmd - y) * (2.0 * std::f64::consts::PI * hz);
+                dx[at..at + N].copy_from_slice(dy.as_slice());
+                y
+            }
+            _ => tau_cmd,
+        };
+        let tau_applied = self.saturate(&tau_actuator);
+        self.controller
+            .state_rate(&meas, &self.r, xc, &tau_applied, &mut dx[self.ctrl_at..]);
+
+        let d = self.disturbances.at(self.t_mid_s, &mut self.plant, q);
+        match self.plant.acceleration(q, &v, &(tau_applied + d.force)) {
+            Ok(a) => dx[nq..nq + N].copy_from_slice(a.as_slice()),
+            Err(f) => {
+                self.fault.get_or_insert(f);
+                dx[nq..nq + N].fill(f64::NAN);
+            }
+        }
+        self.plant.config_rate(q, &(v + d.kinematic), &mut dx[..nq]);
+
+        if self.capture {
+            self.capture = false;
+            let p = &mut self.probe;
+            p.tau_cmd = tau_cmd;
+            p.tau_applied = tau_applied;
+            p.disturbance = d.force;
+            p.phi_true = e.position_rate - e.velocity + d.kinematic;
+            p.phi_hat = self.controller.disturbance_estimate(xc);
+            p.reference.q.copy_from_slice(&self.r.q);
+            p.reference.v = self.r.v;
+            p.reference.a = self.r.a;
+        }
+    }
+
+    fn project(&self, x: &mut [f64]) {
+        self.plant.normalize(&mut x[..self.nq]);
+    }
+}
+
+/// Integrate a closed loop from `x` for `numerics.n_steps` steps, showing every step to
+/// `observers`. Allocation-free inside the step loop.
+pub fn simulate<const N: usize, P: Plant<N>, C: Controller<N>>(
+    cl: &mut ClosedLoop<N, P, C>,
+    x: &mut [f64],
+    numerics: &Numerics,
+    observers: &mut [&mut dyn StepObserver<N>],
+) -> Ending {
+    let n_out = cl.plant.output_names().len();
+    let mut outputs = vec![0.0; n_out];
+    let mut reference_outputs = vec![0.0; n_out];
+    let mut x_start = x.to_vec();
+    let mut scratch = vec![0.0; x.len()];
+    let mut integ = FixedStep::new(numerics.method, x.len());
+    let dt = numerics.dt_s;
+    let nq = cl.nq;
+    cl.continuous = numerics.control_every == 1;
+    for k in 0..=numerics.n_steps {
+        let t = k as f64 * dt;
+        cl.t_mid_s = t + 0.5 * dt;
+        cl.capture = true;
+        cl.update_command = k % numerics.control_every == 0;
+        x_start.copy_from_slice(x);
+        if k < numerics.n_steps {
+            integ.step(cl, t, dt, x);
+        } else {
+            cl.rhs(t, x, &mut scratch);
+        }
+
+        let q = &x_start[..nq];
+        let v = SVector::<f64, N>::from_column_slice(&x_start[nq..nq + N]);
+        let p = &cl.probe;
+        cl.plant.outputs(q, &v, &mut outputs);
+        cl.plant
+            .outputs(&p.reference.q, &p.reference.v, &mut reference_outputs);
+        let limit = cl.actuator.limit;
+        let sample = Sample {
+            t,
+            q,
+            v,
+            error: cl.plant.config_error(q, &p.reference.q),
+            error_rate: v - p.reference.v,
+            tau_cmd: p.tau_cmd,
+            tau_applied: p.tau_applied,
+            disturbance: p.disturbance,
+            saturated: std::array::from_fn(|i| {
+                limit[i].is_finite() && p.tau_applied[i].abs() >= limit[i]
+            }),
+            phi_true: p.phi_true,
+            phi_hat: p.phi_hat,
+            outputs: &outputs,
+            reference_outputs: &reference_outputs,
+            momentum: cl.plant.momentum(q, &v),
+        };
+        for o in observers.iter_mut() {
+            o.observe(&sample);
+        }
+        if k == numerics.n_steps {
+            break;
+        }
+        let t_next = t + dt;
+        if let Some(f) = cl.fault.take() {
+            return Ending::Diverged {
+                t_s: t_next,
+                reason: f.to_string(),
+            };
+        }
+        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+            return Ending::NonFinite {
+                t_s: t_next,
+                reason: format!("state entry {i} is {}", x[i]),
+            };
+        }
+        let v_next = SVector::<f64, N>::from_column_slice(&x[nq..nq + N]);
+        if v_next.amax() > numerics.max_velocity {
+            return Ending::Diverged {
+                t_s: t_next,
+                reason: format!(
+                    "|v| = {:.3e} above the bound {:.3e}",
+                    v_next.amax(),
+                    numerics.max_velocity
+                ),
+            };
+        }
+        let err = cl
+            .plant
+            .config_error(&x[..nq], &cl.probe.reference.q)
+            .amax();
+        if err > numerics.max_error {
+            return Ending::Diverged {
+                t_s: t_next,
+                reason: format!(
+                    "|q − q_d| = {err:.3e} above the bound {:.3e}",
+                    numerics.max_error
+                ),
+            };
+        }
+    }
+    Ending::Completed
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::trajectory::Rest;
+    use nalgebra::{SMatrix, Vector1};
+
+    /// A unit mass on a line: H = 1, C = 0.
+    struct UnitMass;
+    impl Plant<1> for UnitMass {
+        fn nq(&self) -> usize {
+            1
+        }
+        fn coordinate_names(&self) -> Vec<String> {
+            vec!["x".into()]
+        }
+        fn neutral_config(&self, q: &mut [f64]) {
+            q[0] = 0.0;
+        }
+        fn mass_matrix(&mut self, _q: &[f64]) -> SMatrix<f64, 1, 1> {
+            SMatrix::identity()
+        }
+        fn coriolis_matrix(&mut self, _q: &[f64], _v: &Vector1<f64>) -> SMatrix<f64, 1, 1> {
+            SMatrix::zeros()
+        }
+        fn acceleration(
+            &mut self,
+            _q: &[f64],
+            _v: &Vector1<f64>,
+            tau: &Vector1<f64>,
+        ) -> Result<Vector1<f64>, PlantFault> {
+            Ok(*tau)
+        }
+        fn config_rate(&self, _q: &[f64], v: &Vector1<f64>, dq: &mut [f64]) {
+            dq[0] = v[0];
+        }
+        fn config_error(&self, q: &[f64], q_ref: &[f64]) -> Vector1<f64> {
+            Vector1::new(q[0] - q_ref[0])
+        }
+        fn retract(&self, q: &[f64], delta: &Vector1<f64>, out: &mut [f64]) {
+            out[0] = q[0] + delta[0];
+        }
+    }
+
+    /// τ = −kp q − kd v with an integral state ∫q (to exercise the controller slice).
+    struct Pd {
+        kp: f64,
+        kd: f64,
+    }
+    impl Controller<1> for Pd {
+        fn state_len(&self) -> usize {
+            1
+        }
+        fn init_state(&mut self, _m: &Measurement<1>, _r: &RefPoint<1>, x: &mut [f64]) {
+            x[0] = 0.0;
+        }
+        fn command(&mut self, m: &Measurement<1>, _r: &RefPoint<1>, _x: &[f64]) -> Vector1<f64> {
+            Vector1::new(-self.kp * m.q[0] - self.kd * m.v[0])
+        }
+        fn state_rate(
+            &mut self,
+            m: &Measurement<1>,
+            _r: &RefPoint<1>,
+            _x: &[f64],
+            _tau: &Vector1<f64>,
+            dx: &mut [f64],
+        ) {
+            dx[0] = m.q[0];
+        }
+    }
+
+    struct Last(f64, usize);
+    impl StepObserver<1> for Last {
+        fn observe(&mut self, s: &Sample<1>) {
+            self.0 = s.t;
+            self.1 += 1;
+        }
+    }
+
+    fn closed_loop(limit: f64) -> ClosedLoop<1, UnitMass, Pd> {
+        ClosedLoop::new(
+            UnitMass,
+            Pd { kp: 1.0, kd: 2.0 },
+            Arc::new(Rest { q: vec![0.0] }),
+            Disturbances::build([], Default::default(), 1.0, 0),
+            MeasurementErrors::build(None),
+            Actuator {
+                limit: Vector1::new(limit),
+                lowpass_hz: None,
+            },
+        )
+    }
+
+    fn numerics(n_steps: usize) -> Numerics {
+        Numerics {
+            dt_s: 1e-3,
+            n_steps,
+            method: Method::Rk4,
+            control_every: 1,
+            max_velocity: 1e3,
+            max_error: 1e3,
+        }
+    }
+
+    #[test]
+    fn critically_damped_loop_matches_the_analytic_solution() {
+        let mut cl = closed_loop(f64::INFINITY);
+        let mut x = cl.initial_state(&[1.0], &Vector1::new(0.0));
+        let mut last = Last(0.0, 0);
+        let end = simulate(&mut cl, &mut x, &numerics(2000), &mut [&mut last]);
+        assert_eq!(end, Ending::Completed);
+        // q(t) = (1 + t) e^{−t}, ∫q = 2 − (t + 2) e^{−t}
+        let t: f64 = 2.0;
+        assert!((x[0] - (1.0 + t) * (-t).exp()).abs() < 1e-12, "{}", x[0]);
+        assert!(
+            (x[2] - (2.0 - (t + 2.0) * (-t).exp())).abs() < 1e-12,
+            "{}",
+            x[2]
+        );
+        assert_eq!((last.0, last.1), (2.0, 2001));
+    }
+
+    #[test]
+    fn saturation_limits_the_applied_force() {
+        struct Peak(f64, f64);
+        impl StepObserver<1> for Peak {
+            fn observe(&mut self, s: &Sample<1>) {
+                self.0 = self.0.max(s.tau_applied[0].abs());
+                self.1 = self.1.max(s.tau_cmd[0].abs());
+            }
+        }
+        let mut cl = closed_loop(0.5);
+        let mut x = cl.initial_state(&[1.0], &Vector1::new(0.0));
+        let mut peak = Peak(0.0, 0.0);
+        simulate(&mut cl, &mut x, &numerics(100), &mut [&mut peak]);
+        assert_eq!(peak.0, 0.5);
+        assert!(peak.1 > 0.99);
+    }
+
+    #[test]
+    fn a_runaway_is_reported_as_divergence() {
+        let mut cl = closed_loop(f64::INFINITY);
+        cl.controller.kp = -100.0; // unstable
+        let mut x = cl.initial_state(&[1.0], &Vector1::new(0.0));
+        let end = simulate(&mut cl, &mut x, &numerics(100_000), &mut []);
+        assert!(
+            matches!(end, Ending::Diverged { t_s, .. } if t_s > 0.1 && t_s < 10.0),
+            "{end:?}"
+        );
+    }
 }

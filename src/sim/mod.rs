@@ -1,6 +1,7 @@
 //! Simulation: integrator, disturbances, references, the closed loop and its metrics.
 
 pub mod config_error;
+pub mod disturbance;
 pub mod engine;
 pub mod integrator;
 pub mod metrics;

@@ -1,0 +1,549 @@
+//! Disturbances (paper §3.1, §3.2) and measurement errors (eq. 67), declarative.
+//!
+//! One mechanism covers every pulse: a set of onset times (listed and/or periodic), a
+//! width and a target — joint torques (N·m) on chosen coordinates, or a world-frame
+//! force (N) on the end effector, entering as J_eeᵀ F. Random torque noise is drawn
+//! from the scenario's RNG when the disturbance is built; afterwards every disturbance
+//! is a pure function of time. Pulses and noise are piecewise constant over each
+//! integration step (evaluated at the step's midpoint, with edges on the step grid), so
+//! a realisation does not depend on the integration method.
+
+use nalgebra::{SVector, Vector3};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::model::Plant;
+use crate::sim::config_error::{ConfigError, check};
+
+/// Where joint-torque pulses and noise enter (two-link spec, option `disturbance_channel`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Channel {
+    /// Generalised forces added to the applied torque (the physical reading).
+    #[default]
+    Torque,
+    /// Added to φ1 in q̇ = x2 + φ1, in rad/s (the reading matching the paper's Fig. 18).
+    Kinematic,
+}
+
+/// What a pulse acts on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Target {
+    /// Torques on the listed coordinates (`amplitude_nm`).
+    #[default]
+    Joints,
+    /// A force on the end effector (`force_n` along `direction`).
+    EndEffector,
+}
+
+/// One disturbance source of a scenario (`[scenario.disturbances.<name>]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum DisturbanceConfig {
+    /// Rectangular pulses, one-shot and/or periodic.
+    Pulse(PulseConfig),
+    /// Uniform random torque noise, sample and hold.
+    UniformNoise(NoiseConfig),
+}
+
+/// Rectangular pulses active on [t_k, t_k + width) for each onset t_k.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PulseConfig {
+    /// `joints` (torques) or `end_effector` (a force). Default `joints`.
+    #[serde(default)]
+    pub target: Target,
+    /// Torque on each listed coordinate (N·m or N), for `target = "joints"`.
+    pub amplitude_nm: Option<f64>,
+    /// Force magnitude (N), for `target = "end_effector"`.
+    pub force_n: Option<f64>,
+    /// Force direction in world axes (normalised), for `end_effector`. Default (0, 1, 2)/√5.
+    pub direction: Option<[f64; 3]>,
+    /// Pulse width (s).
+    pub width_s: f64,
+    /// One-shot onset times (s).
+    #[serde(default)]
+    pub times_s: Vec<f64>,
+    /// Period of a pulse train (s); pulses at start_s + k·period_s up to the run's end.
+    pub period_s: Option<f64>,
+    /// First onset of the train (s). Default 0.
+    #[serde(default)]
+    pub start_s: f64,
+    /// 1-based coordinates the torque acts on. Default: all.
+    pub joints: Option<Vec<usize>>,
+}
+
+/// Uniform torque noise in [−a, a], held for `hold_s`, drawn from the scenario RNG.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseConfig {
+    /// Half-width a of the uniform distribution (N·m).
+    pub amplitude_nm: f64,
+    /// Hold time of each sample (s); sample k holds on [k·hold, (k+1)·hold).
+    pub hold_s: f64,
+    /// 1-based coordinates. Default: all.
+    pub joints: Option<Vec<usize>>,
+}
+
+/// Sinusoidal measurement errors (eq. 67): Δx1_j = a_j sin(φ_j + ω_j t), Δx2_j = b_j sin(φ_j + ω_j t).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeasurementErrorConfig {
+    /// Position error amplitudes a_j per coordinate (rad or m).
+    pub position_amplitude: Vec<f64>,
+    /// Velocity error amplitudes b_j per coordinate (rad/s or m/s).
+    pub velocity_amplitude: Vec<f64>,
+    /// Phases φ_j (rad).
+    pub phase_rad: Vec<f64>,
+    /// Angular frequencies ω_j (rad/s).
+    pub frequency_rad_s: Vec<f64>,
+}
+
+/// `x` is an integer multiple of `dt` (to round-off).
+fn on_grid(x: f64, dt: f64) -> bool {
+    let k = x / dt;
+    (k - k.round()).abs() <= 1e-9 * k.abs().max(1.0)
+}
+
+fn check_on_grid(key: &str, x: f64, dt: f64) -> Result<(), ConfigError> {
+    if on_grid(x, dt) {
+        Ok(())
+    } else {
+        Err(ConfigError::new(
+            key,
+            format!(
+                "{x} s is not a multiple of the step dt = {dt} s (edges must lie on the step grid)"
+            ),
+        ))
+    }
+}
+
+fn check_joints(key: &str, joints: &Option<Vec<usize>>, n: usize) -> Result<(), ConfigError> {
+    if let Some(js) = joints {
+        if js.is_empty() {
+            return Err(ConfigError::new(key, "empty list"));
+        }
+        if let Some(j) = js.iter().find(|&&j| j == 0 || j > n) {
+            return Err(ConfigError::new(
+                key,
+                format!("coordinate {j} out of 1..={n}"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+impl DisturbanceConfig {
+    /// Check against the plant size `n` and the step `dt_s`; `prefix` is the dotted key.
+    pub fn validate(&self, prefix: &str, n: usize, dt_s: f64) -> Result<(), ConfigError> {
+        match self {
+            DisturbanceConfig::Pulse(p) => {
+                match p.target {
+                    Target::Joints => {
+                        let a = p.amplitude_nm.ok_or_else(|| {
+                            ConfigError::new(
+                                format!("{prefix}.amplitude_nm"),
+                                "required for target = \"joints\"",
+                            )
+                        })?;
+                        check::non_negative(&format!("{prefix}.amplitude_nm"), a.abs())?;
+                        if p.force_n.is_some() || p.direction.is_some() {
+                            return Err(ConfigError::new(
+                                format!("{prefix}.force_n"),
+                                "only for target = \"end_effector\"",
+                            ));
+                        }
+                    }
+                    Target::EndEffector => {
+                        let f = p.force_n.ok_or_else(|| {
+                            ConfigError::new(
+                                format!("{prefix}.force_n"),
+                                "required for target = \"end_effector\"",
+                            )
+                        })?;
+                        check::non_negative(&format!("{prefix}.force_n"), f.abs())?;
+                        if p.amplitude_nm.is_some() || p.joints.is_some() {
+                            return Err(ConfigError::new(
+                                format!("{prefix}.amplitude_nm"),
+                                "only for target = \"joints\"",
+                            ));
+                        }
+                        if let Some(d) = p.direction
+                            && !(Vector3::from(d).norm() > 0.0)
+                        {
+                            return Err(ConfigError::new(
+                                format!("{prefix}.direction"),
+                                "must be a non-zero vector",
+                            ));
+                        }
+                    }
+                }
+                check::positive(&format!("{prefix}.width_s"), p.width_s)?;
+                check_on_grid(&format!("{prefix}.width_s"), p.width_s, dt_s)?;
+                for (i, &t) in p.times_s.iter().enumerate() {
+                    check::non_negative(&format!("{prefix}.times_s[{i}]"), t)?;
+                    check_on_grid(&format!("{prefix}.times_s[{i}]"), t, dt_s)?;
+                }
+                if let Some(period) = p.period_s {
+                    check::positive(&format!("{prefix}.period_s"), period)?;
+                    check_on_grid(&format!("{prefix}.period_s"), period, dt_s)?;
+                    if period < p.width_s {
+                        return Err(ConfigError::new(
+                            format!("{prefix}.period_s"),
+                            "shorter than width_s",
+                        ));
+                    }
+                }
+                check::non_negative(&format!("{prefix}.start_s"), p.start_s)?;
+                check_on_grid(&format!("{prefix}.start_s"), p.start_s, dt_s)?;
+                if p.times_s.is_empty() && p.period_s.is_none() {
+                    return Err(ConfigError::new(
+                        format!("{prefix}.times_s"),
+                        "a pulse needs times_s or period_s",
+                    ));
+                }
+                check_joints(&format!("{prefix}.joints"), &p.joints, n)
+            }
+            DisturbanceConfig::UniformNoise(nc) => {
+                check::non_negative(&format!("{prefix}.amplitude_nm"), nc.amplitude_nm)?;
+                check::positive(&format!("{prefix}.hold_s"), nc.hold_s)?;
+                check_on_grid(&format!("{prefix}.hold_s"), nc.hold_s, dt_s)?;
+                check_joints(&format!("{prefix}.joints"), &nc.joints, n)
+            }
+        }
+    }
+}
+
+impl MeasurementErrorConfig {
+    /// Check the four lists have one entry per coordinate.
+    pub fn validate(&self, prefix: &str, n: usize) -> Result<(), ConfigError> {
+        check::length(
+            &format!("{prefix}.position_amplitude"),
+            self.position_amplitude.len(),
+            n,
+        )?;
+        check::length(
+            &format!("{prefix}.velocity_amplitude"),
+            self.velocity_amplitude.len(),
+            n,
+        )?;
+        check::length(&format!("{prefix}.phase_rad"), self.phase_rad.len(), n)?;
+        check::length(
+            &format!("{prefix}.frequency_rad_s"),
+            self.frequency_rad_s.len(),
+            n,
+        )
+    }
+}
+
+/// Selection mask from 1-based coordinates (all when `None`).
+fn mask<const N: usize>(joints: &Option<Vec<usize>>) -> SVector<f64, N> {
+    match joints {
+        None => SVector::repeat(1.0),
+        Some(js) => {
+            let mut m = SVector::zeros();
+            for &j in js {
+                m[j - 1] = 1.0;
+            }
+            m
+        }
+    }
+}
+
+/// A built pulse set: sorted onsets, width, and its force.
+#[derive(Debug, Clone)]
+struct Pulses<const N: usize> {
+    onsets_s: Vec<f64>,
+    width_s: f64,
+    force: PulseForce<N>,
+}
+
+#[derive(Debug, Clone)]
+enum PulseForce<const N: usize> {
+    Joints(SVector<f64, N>),
+    EndEffector(Vector3<f64>),
+}
+
+impl<const N: usize> Pulses<N> {
+    fn build(c: &PulseConfig, duration_s: f64) -> Self {
+        let mut onsets_s = c.times_s.clone();
+        if let Some(period) = c.period_s {
+            let count = ((duration_s - c.start_s) / period).floor().max(-1.0) as i64;
+            onsets_s.extend((0..=count).map(|k| c.start_s + k as f64 * period));
+        }
+        onsets_s.retain(|&t| t < duration_s);
+        onsets_s.sort_by(f64::total_cmp);
+        onsets_s.dedup();
+        let force = match c.target {
+            Target::Joints => {
+                PulseForce::Joints(mask::<N>(&c.joints) * c.amplitude_nm.unwrap_or(0.0))
+            }
+            Target::EndEffector => {
+                let d = Vector3::from(c.direction.unwrap_or([0.0, 1.0, 2.0])).normalize();
+                PulseForce::EndEffector(d * c.force_n.unwrap_or(0.0))
+            }
+        };
+        Pulses {
+            onsets_s,
+            width_s: c.width_s,
+            force,
+        }
+    }
+
+    /// Whether a pulse is active at `t_s` (a step midpoint).
+    fn active(&self, t_s: f64) -> bool {
+        // Last onset ≤ t: onsets are sorted.
+        let i = self.onsets_s.partition_point(|&o| o <= t_s);
+        i > 0 && t_s < self.onsets_s[i - 1] + self.width_s
+    }
+}
+
+/// Sample-and-hold noise realisation.
+#[derive(Debug, Clone)]
+struct Noise<const N: usize> {
+    hold_s: f64,
+    samples: Vec<SVector<f64, N>>,
+}
+
+impl<const N: usize> Noise<N> {
+    fn build(c: &NoiseConfig, duration_s: f64, rng: &mut ChaCha8Rng) -> Self {
+        let m = mask::<N>(&c.joints);
+        let count = (duration_s / c.hold_s).ceil() as usize + 1;
+        let samples = (0..count)
+            .map(|_| {
+                let mut s = SVector::zeros();
+                for j in 0..N {
+                    if m[j] != 0.0 {
+                        s[j] = rng.random_range(-c.amplitude_nm..=c.amplitude_nm);
+                    }
+                }
+                s
+            })
+            .collect();
+        Noise {
+            hold_s: c.hold_s,
+            samples,
+        }
+    }
+
+    fn at(&self, t_s: f64) -> SVector<f64, N> {
+        let k = ((t_s / self.hold_s).floor() as usize).min(self.samples.len() - 1);
+        self.samples[k]
+    }
+}
+
+/// The disturbance at one evaluation: generalised force and kinematic-channel rate.
+#[derive(Debug, Clone, Copy)]
+pub struct DisturbanceValue<const N: usize> {
+    /// Generalised force added to the applied one (N·m / N).
+    pub force: SVector<f64, N>,
+    /// Added to the configuration rate (rad/s), the `kinematic` channel.
+    pub kinematic: SVector<f64, N>,
+}
+
+/// All disturbances of one scenario, built once per run.
+#[derive(Debug, Clone)]
+pub struct Disturbances<const N: usize> {
+    channel: Channel,
+    pulses: Vec<Pulses<N>>,
+    noise: Vec<Noise<N>>,
+}
+
+impl<const N: usize> Disturbances<N> {
+    /// Build from validated configs, in name order; noise source i draws from stream i of
+    /// `ChaCha8Rng::seed_from_u64(scenario_seed)`.
+    pub fn build<'a>(
+        configs: impl IntoIterator<Item = &'a DisturbanceConfig>,
+        channel: Channel,
+        duration_s: f64,
+        scenario_seed: u64,
+    ) -> Self {
+        let mut pulses = Vec::new();
+        let mut noise = Vec::new();
+        for c in configs {
+            match c {
+                DisturbanceConfig::Pulse(p) => pulses.push(Pulses::build(p, duration_s)),
+                DisturbanceConfig::UniformNoise(nc) => {
+                    let mut rng = ChaCha8Rng::seed_from_u64(scenario_seed);
+                    rng.set_stream(noise.len() as u64);
+                    noise.push(Noise::build(nc, duration_s, &mut rng));
+                }
+            }
+        }
+        Disturbances {
+            channel,
+            pulses,
+            noise,
+        }
+    }
+
+    /// Sorted, de-duplicated onsets of every pulse (s), for recovery metrics.
+    pub fn pulse_onsets_s(&self) -> Vec<f64> {
+        let mut all: Vec<f64> = self
+            .pulses
+            .iter()
+            .flat_map(|p| p.onsets_s.iter().copied())
+            .collect();
+        all.sort_by(f64::total_cmp);
+        all.dedup();
+        all
+    }
+
+    /// The disturbance over the step whose midpoint is `t_mid_s`, at configuration `q`.
+    pub fn at<P: Plant<N>>(&self, t_mid_s: f64, plant: &mut P, q: &[f64]) -> DisturbanceValue<N> {
+        let mut joint = SVector::<f64, N>::zeros();
+        let mut force = SVector::<f64, N>::zeros();
+        for p in self.pulses.iter().filter(|p| p.active(t_mid_s)) {
+            match &p.force {
+                PulseForce::Joints(tau) => joint += tau,
+                PulseForce::EndEffector(f) => {
+                    if let Some(g) = plant.end_effector_force(q, f) {
+                        force += g;
+                    }
+                }
+            }
+        }
+        for n in &self.noise {
+            joint += n.at(t_mid_s);
+        }
+        match self.channel {
+            Channel::Torque => DisturbanceValue {
+                force: force + joint,
+                kinematic: SVector::zeros(),
+            },
+            Channel::Kinematic => DisturbanceValue {
+                force,
+                kinematic: joint,
+            },
+        }
+    }
+}
+
+/// Built measurement errors: Δx1, Δx2 and dΔx1/dt at time t.
+#[derive(Debug, Clone)]
+pub struct MeasurementErrors<const N: usize> {
+    a: SVector<f64, N>,
+    b: SVector<f64, N>,
+    phase: SVector<f64, N>,
+    omega: SVector<f64, N>,
+}
+
+/// Measurement errors at one time.
+#[derive(Debug, Clone, Copy)]
+pub struct MeasurementErrorValue<const N: usize> {
+    /// Position error Δx1 (rad or m).
+    pub position: SVector<f64, N>,
+    /// Velocity error Δx2.
+    pub velocity: SVector<f64, N>,
+    /// d(Δx1)/dt.
+    pub position_rate: SVector<f64, N>,
+}
+
+impl<const N: usize> MeasurementErrors<N> {
+    /// From a validated config, or zero errors when `None`.
+    pub fn build(c: Option<&MeasurementErrorConfig>) -> Self {
+        let v = |x: &[f64]| SVector::<f64, N>::from_column_slice(x);
+        match c {
+            Some(c) => MeasurementErrors {
+                a: v(&c.position_amplitude),
+                b: v(&c.velocity_amplitude),
+                phase: v(&c.phase_rad),
+                omega: v(&c.frequency_rad_s),
+            },
+            None => MeasurementErrors {
+                a: SVector::zeros(),
+                b: SVector::zeros(),
+                phase: SVector::zeros(),
+                omega: SVector::zeros(),
+            },
+        }
+    }
+
+    /// Errors at `t_s` (eq. 67).
+    pub fn at(&self, t_s: f64) -> MeasurementErrorValue<N> {
+        let arg = self.phase + self.omega * t_s;
+        let s = arg.map(f64::sin);
+        let c = arg.map(f64::cos);
+        MeasurementErrorValue {
+            position: self.a.component_mul(&s),
+            velocity: self.b.component_mul(&s),
+            position_rate: self.a.component_mul(&self.omega).component_mul(&c),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pulse(times: Vec<f64>, period: Option<f64>) -> PulseConfig {
+        PulseConfig {
+            target: Target::Joints,
+            amplitude_nm: Some(15.0),
+            force_n: None,
+            direction: None,
+            width_s: 0.02,
+            times_s: times,
+            period_s: period,
+            start_s: 0.0,
+            joints: Some(vec![2]),
+        }
+    }
+
+    #[test]
+    fn pulse_train_is_active_on_half_open_windows() {
+        let p = Pulses::<2>::build(&pulse(vec![], Some(10.0)), 50.0);
+        assert_eq!(p.onsets_s, vec![0.0, 10.0, 20.0, 30.0, 40.0]);
+        assert!(p.active(0.00005) && p.active(10.01995));
+        assert!(!p.active(0.02005) && !p.active(9.99995));
+    }
+
+    #[test]
+    fn off_grid_pulse_edges_are_rejected() {
+        let c = DisturbanceConfig::Pulse(PulseConfig {
+            width_s: 0.00015,
+            ..pulse(vec![1.0], None)
+        });
+        let e = c.validate("scenario.disturbances.p", 2, 1e-4).unwrap_err();
+        assert_eq!(e.key, "scenario.disturbances.p.width_s");
+        let c = DisturbanceConfig::Pulse(pulse(vec![1.0], None));
+        assert!(c.validate("s", 2, 1e-4).is_ok());
+        assert_eq!(c.validate("s", 1, 1e-4).unwrap_err().key, "s.joints");
+    }
+
+    #[test]
+    fn noise_realisation_depends_only_on_seed_and_hold_index() {
+        let c = NoiseConfig {
+            amplitude_nm: 4e-6,
+            hold_s: 1e-3,
+            joints: None,
+        };
+        let cfg = [DisturbanceConfig::UniformNoise(c)];
+        let a = Disturbances::<2>::build(&cfg, Channel::Torque, 1.0, 7);
+        let b = Disturbances::<2>::build(&cfg, Channel::Torque, 1.0, 7);
+        let other = Disturbances::<2>::build(&cfg, Channel::Torque, 1.0, 8);
+        let n = &a.noise[0];
+        // Constant within a hold, bounded, reproducible, seed-dependent.
+        assert_eq!(n.at(0.0101), n.at(0.0109));
+        assert_ne!(n.at(0.0101), n.at(0.0111));
+        assert!(n.samples.iter().all(|s| s.amax() <= 4e-6));
+        assert_eq!(n.samples, b.noise[0].samples);
+        assert_ne!(n.samples, other.noise[0].samples);
+    }
+
+    #[test]
+    fn measurement_error_rate_is_the_derivative_of_the_position_error() {
+        let c = MeasurementErrorConfig {
+            position_amplitude: vec![1e-4, 8e-5],
+            velocity_amplitude: vec![3e-5, 2e-5],
+            phase_rad: vec![5.0, 3.0],
+            frequency_rad_s: vec![0.5, 0.7],
+        };
+        let m = MeasurementErrors::<2>::build(Some(&c));
+        let (t, h) = (3.3, 1e-5);
+        let fd = (m.at(t + h).position - m.at(t - h).position) / (2.0 * h);
+        assert!((fd - m.at(t).position_rate).amax() < 1e-12);
+    }
+}
