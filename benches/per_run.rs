@@ -1,1 +1,49 @@
-fn main() {}
+//! Cost of one closed-loop run: the 2-link S2 scenario (50 s, dt 1e−4, RK4), and, when
+//! the space-robot study is present, the §3.1 run (15 s).
+//!
+//! `cargo bench --bench per_run` prints CPU seconds per run (the thread's time on CPU from
+//! /proc/thread-self/schedstat) and nanoseconds per right-hand-side evaluation
+//! (4 per RK4 step), best of several repetitions.
+
+use std::hint::black_box;
+
+use detumble::sim::config::RunConfig;
+use detumble::sim::run::run;
+
+/// CPU time of the calling thread (s), from /proc/thread-self/schedstat (ns on CPU).
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/thread-self/schedstat").expect("/proc/thread-self/schedstat");
+    stat.split_whitespace().next().and_then(|f| f.parse::<f64>().ok()).expect("schedstat field") * 1e-9
+}
+
+fn bench(name: &str, path: &str, reps: usize) {
+    let text = std::fs::read_to_string(path).expect(path);
+    let cfg = RunConfig::from_toml_str(&text).expect("valid study");
+    let stages = match cfg.scenario.method {
+        detumble::sim::integrator::Method::Rk4 => 4,
+        detumble::sim::integrator::Method::Euler => 1,
+    };
+    let evals = (cfg.scenario.n_steps() * stages) as f64;
+    for controller in cfg.controllers.keys() {
+        let mut best = f64::INFINITY;
+        for _ in 0..reps {
+            let c0 = cpu_seconds();
+            let out = run(black_box(&cfg), controller, 0, false).expect("run");
+            black_box(&out);
+            best = best.min(cpu_seconds() - c0);
+        }
+        println!(
+            "{name} [{controller}]: {best:.3} s CPU per run (dt {} s, {} steps), {:.1} ns per right-hand-side evaluation",
+            cfg.scenario.dt_s,
+            cfg.scenario.n_steps(),
+            best / evals * 1e9
+        );
+    }
+}
+
+fn main() {
+    bench("2-link S2 (50 s)", "studies/paper_2link_s2.toml", 3);
+    if std::path::Path::new("studies/paper_space_robot_hinf.toml").exists() {
+        bench("space robot §3.1 (15 s)", "studies/paper_space_robot_hinf.toml", 1);
+    }
+}

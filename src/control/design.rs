@@ -1,0 +1,59 @@
+//! The designs of a study as one enum, for static dispatch in the hot loop.
+
+use nalgebra::SVector;
+
+use crate::control::backstepping::Backstepping;
+use crate::control::hinf::Hinf;
+use crate::control::{Controller, Measurement, RefPoint};
+use crate::model::Plant;
+use crate::sim::config::ControllerConfig;
+use crate::sim::config_error::ConfigError;
+
+/// A configured controller of either design, owning its nominal plant.
+pub enum Design<const N: usize, P: Plant<N>> {
+    /// Backstepping + FTISMDO.
+    Backstepping(Backstepping<N, P>),
+    /// H∞ sliding mode.
+    Hinf(Hinf<N, P>),
+}
+
+impl<const N: usize, P: Plant<N>> Design<N, P> {
+    /// Build from its configuration; `key` (`controllers.<name>`) names errors.
+    pub fn new(cfg: &ControllerConfig, nominal: P, key: &str) -> Result<Self, ConfigError> {
+        Ok(match cfg {
+            ControllerConfig::Backstepping(p) => Design::Backstepping(Backstepping::new(p, nominal).map_err(|e| prefixed(e, key))?),
+            ControllerConfig::Hinf(p) => Design::Hinf(Hinf::new(p, nominal).map_err(|e| prefixed(e, key))?),
+        })
+    }
+}
+
+fn prefixed(e: ConfigError, key: &str) -> ConfigError {
+    if e.key.starts_with(key) { e } else { ConfigError::new(format!("{key}.{}", e.key), e.reason) }
+}
+
+macro_rules! each {
+    ($self:ident, $c:ident => $e:expr) => {
+        match $self {
+            Design::Backstepping($c) => $e,
+            Design::Hinf($c) => $e,
+        }
+    };
+}
+
+impl<const N: usize, P: Plant<N>> Controller<N> for Design<N, P> {
+    fn state_len(&self) -> usize {
+        each!(self, c => c.state_len())
+    }
+    fn init_state(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &mut [f64]) {
+        each!(self, c => c.init_state(meas, r, x))
+    }
+    fn command(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64]) -> SVector<f64, N> {
+        each!(self, c => c.command(meas, r, x))
+    }
+    fn state_rate(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64], tau: &SVector<f64, N>, dx: &mut [f64]) {
+        each!(self, c => c.state_rate(meas, r, x, tau, dx))
+    }
+    fn disturbance_estimate(&self, x: &[f64]) -> Option<SVector<f64, N>> {
+        each!(self, c => c.disturbance_estimate(x))
+    }
+}

@@ -1,0 +1,253 @@
+//! The run configuration: what a study file says about plant, scenario, controllers and
+//! metrics (everything but its `[study]` table), typed, with every check done once.
+//!
+//! Parsing goes through `serde_path_to_error`, so a wrong type or an unknown key is
+//! reported with its dotted path (`scenario.dt_s: invalid type: string "x", expected f64`);
+//! range checks name their key the same way.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::control::backstepping::BacksteppingParams;
+use crate::control::hinf::HinfParams;
+use crate::model::space_robot::SpaceRobotParams;
+use crate::model::two_link::TwoLinkParams;
+use crate::sim::config_error::{ConfigError, check};
+use crate::sim::disturbance::{Channel, DisturbanceConfig, MeasurementErrorConfig};
+use crate::sim::integrator::Method;
+use crate::sim::metrics::MetricsConfig;
+use crate::sim::trajectory::PathParams;
+
+/// One closed-loop setting: a plant, a scenario, named controllers and metric thresholds.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// The plant (`kind = "two-link"` or `"space-robot"`).
+    pub plant: PlantConfig,
+    /// Duration, step, disturbances, reference, initial state.
+    pub scenario: ScenarioConfig,
+    /// Controllers by name; each runs on the same scenario (sorted by name).
+    pub controllers: BTreeMap<String, ControllerConfig>,
+    /// Metric thresholds (bands).
+    #[serde(default)]
+    pub metrics: MetricsConfig,
+}
+
+/// Which plant, and its parameters.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum PlantConfig {
+    /// The 2-link arm of §3.2 (eq. 62–66).
+    TwoLink(TwoLinkParams),
+    /// The 13-DOF space robot of §3.1 (Table 1).
+    SpaceRobot(SpaceRobotParams),
+}
+
+impl PlantConfig {
+    /// Number of generalised coordinates.
+    pub fn dof(&self) -> usize {
+        match self {
+            PlantConfig::TwoLink(_) => 2,
+            PlantConfig::SpaceRobot(_) => 13,
+        }
+    }
+}
+
+/// Which design, and its gains.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(tag = "design", rename_all = "kebab-case")]
+pub enum ControllerConfig {
+    /// Backstepping with the FTISMDO (§2.2, eq. 34–50).
+    Backstepping(BacksteppingParams),
+    /// H∞ robust optimal sliding mode (§2.1, eq. 12–25).
+    Hinf(HinfParams),
+}
+
+/// The reference the controllers track.
+#[derive(Debug, Clone, Serialize, Deserialize, Default)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum ReferenceConfig {
+    /// Hold a configuration (regulation); default the plant's neutral configuration.
+    #[default]
+    Rest,
+    /// Hold the listed configuration (length nq).
+    Hold {
+        /// The configuration to hold.
+        q: Vec<f64>,
+    },
+    /// The end-effector path A → B of §3.1 with closed-loop inverse kinematics.
+    EePath(PathParams),
+}
+
+fn default_dt() -> f64 {
+    1e-4
+}
+fn default_record() -> f64 {
+    1e-3
+}
+fn default_bound() -> f64 {
+    1e3
+}
+
+/// Everything about one scenario but the plant.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioConfig {
+    /// Simulated time (s).
+    pub duration_s: f64,
+    /// Integration step (s). Default 1e−4.
+    #[serde(default = "default_dt")]
+    pub dt_s: f64,
+    /// `rk4` (default) or `euler`.
+    #[serde(default)]
+    pub method: Method,
+    /// Digital controller period (s), a multiple of dt, with zero-order hold. Default: continuous.
+    pub control_period_s: Option<f64>,
+    /// Time-history decimation (s), a multiple of dt. Default 1e−3.
+    #[serde(default = "default_record")]
+    pub record_every_s: f64,
+    /// Per-coordinate actuator limit |τ_i| (N·m / N). Default: none.
+    pub torque_limit_nm: Option<f64>,
+    /// First-order low-pass cut-off on the commanded force (Hz). Default: none.
+    pub torque_filter_hz: Option<f64>,
+    /// Where joint pulses and noise enter: `torque` (default) or `kinematic`.
+    #[serde(default)]
+    pub disturbance_channel: Channel,
+    /// Disturbance sources by name.
+    #[serde(default)]
+    pub disturbances: BTreeMap<String, DisturbanceConfig>,
+    /// Sinusoidal measurement errors (eq. 67). Default: none.
+    pub measurement_errors: Option<MeasurementErrorConfig>,
+    /// Initial configuration (length nq). Default: on the reference at t = 0.
+    pub initial_q: Option<Vec<f64>>,
+    /// Initial generalised velocity (length N). Default: the reference's.
+    pub initial_v: Option<Vec<f64>>,
+    /// The reference. Default: rest at the plant's neutral configuration.
+    #[serde(default)]
+    pub reference: ReferenceConfig,
+    /// Divergence bound on |v_i| (rad/s or m/s). Default 1e3.
+    #[serde(default = "default_bound")]
+    pub max_velocity: f64,
+    /// Divergence bound on |q ⊖ q_d|_i (rad or m). Default 1e3.
+    #[serde(default = "default_bound")]
+    pub max_error: f64,
+}
+
+/// `x` is a positive integer multiple of `dt`; returns the multiple.
+fn steps_of(key: &str, x: f64, dt: f64) -> Result<usize, ConfigError> {
+    check::positive(key, x)?;
+    let k = (x / dt).round();
+    if k < 1.0 || ((x / dt) - k).abs() > 1e-9 * k {
+        return Err(ConfigError::new(key, format!("{x} s is not a positive multiple of dt = {dt} s")));
+    }
+    Ok(k as usize)
+}
+
+impl ScenarioConfig {
+    /// Number of integration steps.
+    pub fn n_steps(&self) -> usize {
+        (self.duration_s / self.dt_s).round() as usize
+    }
+    /// Steps per controller update.
+    pub fn control_every(&self) -> usize {
+        self.control_period_s.map_or(1, |p| (p / self.dt_s).round() as usize)
+    }
+    /// Steps per recorded sample.
+    pub fn record_every(&self) -> usize {
+        (self.record_every_s / self.dt_s).round().max(1.0) as usize
+    }
+
+    /// All scenario checks for a plant with `n` coordinates and `nq` configuration entries.
+    pub fn validate(&self, n: usize, nq: usize) -> Result<(), ConfigError> {
+        check::positive("scenario.dt_s", self.dt_s)?;
+        steps_of("scenario.duration_s", self.duration_s, self.dt_s)?;
+        steps_of("scenario.record_every_s", self.record_every_s, self.dt_s)?;
+        if let Some(p) = self.control_period_s {
+            steps_of("scenario.control_period_s", p, self.dt_s)?;
+        }
+        if let Some(l) = self.torque_limit_nm {
+            check::positive("scenario.torque_limit_nm", l)?;
+        }
+        if let Some(f) = self.torque_filter_hz {
+            check::positive("scenario.torque_filter_hz", f)?;
+            if 2.0 * std::f64::consts::PI * f * self.dt_s > 1.0 {
+                return Err(ConfigError::new(
+                    "scenario.torque_filter_hz",
+                    format!("{f} Hz is too fast for dt = {} s (need 2π f dt ≤ 1)", self.dt_s),
+                ));
+            }
+        }
+        check::positive("scenario.max_velocity", self.max_velocity)?;
+        check::positive("scenario.max_error", self.max_error)?;
+        for (name, d) in &self.disturbances {
+            d.validate(&format!("scenario.disturbances.{name}"), n, self.dt_s)?;
+        }
+        if let Some(m) = &self.measurement_errors {
+            m.validate("scenario.measurement_errors", n)?;
+        }
+        if let Some(q) = &self.initial_q {
+            check::length("scenario.initial_q", q.len(), nq)?;
+        }
+        if let Some(v) = &self.initial_v {
+            check::length("scenario.initial_v", v.len(), n)?;
+        }
+        if let ReferenceConfig::Hold { q } = &self.reference {
+            check::length("scenario.reference.q", q.len(), nq)?;
+        }
+        Ok(())
+    }
+}
+
+impl RunConfig {
+    /// Parse and check a run document (a study file without its `[study]` table).
+    pub fn from_table(doc: &toml::Table) -> Result<Self, ConfigError> {
+        let cfg: RunConfig = serde_path_to_error::deserialize(toml::Value::Table(doc.clone())).map_err(|e| {
+            let path = e.path().to_string();
+            ConfigError::new(if path == "." { "(document)".to_string() } else { path }, e.into_inner().to_string())
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Parse and check TOML text (a `[study]` table, if present, is ignored here).
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        let mut doc: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            ConfigError::new("(file)", format!("not valid TOML: {}", e.message()))
+        })?;
+        doc.remove("study");
+        Self::from_table(&doc)
+    }
+
+    /// Every check that needs more than one section.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let n = self.plant.dof();
+        let nq = match &self.plant {
+            PlantConfig::TwoLink(p) => {
+                p.validate("plant")?;
+                2
+            }
+            PlantConfig::SpaceRobot(p) => {
+                p.validate("plant")?;
+                14
+            }
+        };
+        self.scenario.validate(n, nq)?;
+        if matches!(self.scenario.reference, ReferenceConfig::EePath(_))
+            && !matches!(self.plant, PlantConfig::SpaceRobot(_))
+        {
+            return Err(ConfigError::new("scenario.reference.kind", "ee_path needs plant.kind = \"space-robot\""));
+        }
+        if self.controllers.is_empty() {
+            return Err(ConfigError::new("controllers", "at least one controller is needed"));
+        }
+        for (name, c) in &self.controllers {
+            let prefix = format!("controllers.{name}");
+            match c {
+                ControllerConfig::Backstepping(b) => b.validate(&prefix)?,
+                ControllerConfig::Hinf(h) => h.validate(&prefix, n)?,
+            }
+        }
+        self.metrics.validate("metrics")
+    }
+}

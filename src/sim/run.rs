@@ -1,0 +1,144 @@
+//! One closed-loop run from a checked [`RunConfig`]: build the plant pair (true and
+//! nominal), the reference, the controller, the disturbances; integrate; collect the
+//! metrics and, on request, the time history.
+//!
+//! Plants have their size in their type (`Plant<2>`, `Plant<13>`): this is the one place
+//! that dispatches from the configuration to a monomorphised loop.
+
+use std::sync::Arc;
+
+use nalgebra::SVector;
+
+use crate::control::design::Design;
+use crate::model::Plant;
+use crate::model::space_robot::SpaceRobot;
+use crate::model::two_link::TwoLink;
+use crate::sim::config::{ControllerConfig, PlantConfig, ReferenceConfig, RunConfig};
+use crate::sim::config_error::ConfigError;
+use crate::sim::disturbance::{Disturbances, MeasurementErrors};
+use crate::sim::engine::{Actuator, ClosedLoop, Ending, Numerics, StepObserver, simulate};
+use crate::sim::metrics::MetricsAccumulator;
+use crate::sim::trace::{Trace, TraceRecorder};
+use crate::sim::trajectory::{Reference, Rest};
+
+/// What one run produced.
+#[derive(Debug)]
+pub struct RunOutput {
+    /// How it ended.
+    pub ending: Ending,
+    /// Metrics by name, in a fixed order for the plant.
+    pub metrics: Vec<(String, f64)>,
+    /// The decimated time history, if asked for.
+    pub trace: Option<Trace>,
+}
+
+/// Run `controller` of `cfg` on the scenario drawn from `scenario_seed`.
+pub fn run(cfg: &RunConfig, controller: &str, scenario_seed: u64, with_trace: bool) -> Result<RunOutput, ConfigError> {
+    let ctrl = cfg
+        .controllers
+        .get(controller)
+        .ok_or_else(|| ConfigError::new("controllers", format!("no controller named {controller:?}")))?;
+    let key = format!("controllers.{controller}");
+    match &cfg.plant {
+        PlantConfig::TwoLink(p) => {
+            let reference = rest_reference::<2, _>(&cfg.scenario.reference, &TwoLink::nominal(p));
+            run_plant(TwoLink::true_plant(p), TwoLink::nominal(p), reference, cfg, ctrl, &key, scenario_seed, with_trace)
+        }
+        PlantConfig::SpaceRobot(p) => {
+            let nominal = SpaceRobot::nominal(p);
+            let reference: Arc<dyn Reference<13>> = match &cfg.scenario.reference {
+                ReferenceConfig::EePath(path) => Arc::new(
+                    nominal.plan(path, cfg.scenario.dt_s, cfg.scenario.duration_s).map_err(|e| ConfigError::new("scenario.reference", e.to_string()))?,
+                ),
+                other => rest_reference::<13, _>(other, &nominal),
+            };
+            run_plant(SpaceRobot::true_plant(p), nominal, reference, cfg, ctrl, &key, scenario_seed, with_trace)
+        }
+    }
+}
+
+/// Metric names of a plant (the same for every controller of a study).
+pub fn metric_names(cfg: &RunConfig) -> Vec<String> {
+    match &cfg.plant {
+        PlantConfig::TwoLink(p) => names_for::<2, _>(&TwoLink::nominal(p), cfg),
+        PlantConfig::SpaceRobot(p) => names_for::<13, _>(&SpaceRobot::nominal(p), cfg),
+    }
+}
+
+fn names_for<const N: usize, P: Plant<N>>(plant: &P, cfg: &RunConfig) -> Vec<String> {
+    MetricsAccumulator::<N>::new(
+        &cfg.metrics,
+        &plant.coordinate_names(),
+        &plant.output_names(),
+        &[],
+        cfg.scenario.dt_s,
+        cfg.scenario.duration_s,
+    )
+    .names()
+}
+
+fn rest_reference<const N: usize, P: Plant<N>>(r: &ReferenceConfig, plant: &P) -> Arc<dyn Reference<N>> {
+    let q = match r {
+        ReferenceConfig::Hold { q } => q.clone(),
+        _ => {
+            let mut q = vec![0.0; plant.nq()];
+            plant.neutral_config(&mut q);
+            q
+        }
+    };
+    Arc::new(Rest { q })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_plant<const N: usize, P: Plant<N>>(
+    true_plant: P,
+    nominal: P,
+    reference: Arc<dyn Reference<N>>,
+    cfg: &RunConfig,
+    ctrl: &ControllerConfig,
+    key: &str,
+    scenario_seed: u64,
+    with_trace: bool,
+) -> Result<RunOutput, ConfigError> {
+    let sc = &cfg.scenario;
+    let coordinate_names = true_plant.coordinate_names();
+    let output_names = true_plant.output_names();
+    let controller = Design::new(ctrl, nominal, key)?;
+    let disturbances = Disturbances::<N>::build(sc.disturbances.values(), sc.disturbance_channel, sc.duration_s, scenario_seed);
+    let actuator = Actuator {
+        limit: SVector::repeat(sc.torque_limit_nm.unwrap_or(f64::INFINITY)),
+        lowpass_hz: sc.torque_filter_hz,
+    };
+    let mut r0 = crate::control::RefPoint::<N>::at_rest(vec![0.0; true_plant.nq()]);
+    reference.at(0.0, &mut r0);
+    let q0 = sc.initial_q.clone().unwrap_or_else(|| r0.q.clone());
+    let v0 = sc.initial_v.as_deref().map_or(r0.v, SVector::from_column_slice);
+    let mut cl = ClosedLoop::new(
+        true_plant,
+        controller,
+        reference,
+        disturbances,
+        MeasurementErrors::build(sc.measurement_errors.as_ref()),
+        actuator,
+    );
+    let onsets = cl.pulse_onsets_s();
+    let mut metrics = MetricsAccumulator::<N>::new(&cfg.metrics, &coordinate_names, &output_names, &onsets, sc.dt_s, sc.duration_s);
+    let mut recorder = with_trace.then(|| TraceRecorder::<N>::new(&coordinate_names, &output_names, sc.record_every(), sc.n_steps()));
+    let numerics = Numerics {
+        dt_s: sc.dt_s,
+        n_steps: sc.n_steps(),
+        method: sc.method,
+        control_every: sc.control_every(),
+        max_velocity: sc.max_velocity,
+        max_error: sc.max_error,
+    };
+    let mut x = cl.initial_state(&q0, &v0);
+    let ending = {
+        let mut observers: Vec<&mut dyn StepObserver<N>> = vec![&mut metrics];
+        if let Some(r) = recorder.as_mut() {
+            observers.push(r);
+        }
+        simulate(&mut cl, &mut x, &numerics, &mut observers)
+    };
+    Ok(RunOutput { ending, metrics: metrics.finish(), trace: recorder.map(TraceRecorder::finish) })
+}
