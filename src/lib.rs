@@ -1,1 +1,2 @@
-//! detumble: robustness studies of space-robot controllers.
+pub mod cli;
+pub mod model;

@@ -1,0 +1,674 @@
+//! Recursive rigid-body algorithms on a [`MultibodyModel`], allocation-free,
+//! writing into a preallocated [`MultibodyData`].
+//!
+//! Internally body velocities are spatial vectors in body coordinates
+//! (Featherstone 2008, ch. 5–7; Carpentier et al. 2019, Pinocchio). The
+//! floating root's own coordinates are converted at the boundary: with
+//! `T = blockdiag(Rᵀ, Rᵀ, I)` the body-frame base twist is `v_b = T v`, so
+//! `M = Tᵀ M_b T`, `τ = Tᵀ τ_b`, and the base's body-frame spatial
+//! acceleration is `T v̇ + Ṫ v = (Rᵀ p̈ − ω_b × Rᵀ ṗ, Rᵀ ω̇)`.
+//!
+//! * `crba`: composite-rigid-body algorithm, `M(q)`.
+//! * `rnea`: recursive Newton–Euler, `τ = M(q) v̇ + h(q, v)`; `bias_forces` = `h = C v`.
+//! * `aba`: articulated-body algorithm, `v̇ = M⁻¹ (τ − h)`.
+//! * `coriolis_matrix`: `C(q, v) = Σ_k J_kᵀ (I_k J̇_k + B_k J_k)` with world-frame
+//!   body Jacobians `J_k` and `B_k = ½ (v_k ×* I_k − I_k v_k × + (I_k v_k) ×̄*)`,
+//!   where `(f ×̄*) m = m ×* f` (Echeandia & Wensing 2021, eq. 18–22; the
+//!   construction of Pinocchio's `computeCoriolisMatrix`). Then `C v = h`
+//!   and `Ṁ − 2C` is skew-symmetric because `B_k + B_kᵀ = İ_k`.
+//! * frame Jacobian (world-aligned, `[linear; angular]`, linear = velocity of the
+//!   frame origin), centre of mass, momentum, kinetic energy.
+
+use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Matrix6, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6};
+
+use super::spatial::{Force, Inertia, Motion, Se3, SymInertia6, skew};
+use super::tree::{FrameId, JointKind, MultibodyModel};
+
+/// Preallocated workspace for the algorithms of one model.
+#[derive(Clone, Debug)]
+pub struct MultibodyData {
+    /// Body pose in its parent body frame.
+    pub li_m: Vec<Se3>,
+    /// Body pose in the world.
+    pub o_m: Vec<Se3>,
+    /// Body twist, body coordinates.
+    pub v: Vec<Motion>,
+    /// Body spatial acceleration, body coordinates.
+    pub a: Vec<Motion>,
+    /// Body force (RNEA), body coordinates.
+    pub f: Vec<Force>,
+    /// Composite inertias (CRBA), body coordinates.
+    pub ycrb: Vec<Inertia>,
+    /// Joint-space inertia matrix M (nv × nv).
+    pub mass_matrix: DMatrix<f64>,
+    /// Output of `rnea` / `bias_forces` (nv).
+    pub tau: DVector<f64>,
+    /// Output of `aba` (nv).
+    pub ddq: DVector<f64>,
+    /// Output of `coriolis_matrix` (nv × nv).
+    pub coriolis: DMatrix<f64>,
+    // ABA
+    ia: Vec<SymInertia6>,
+    pa: Vec<Force>,
+    c: Vec<Motion>,
+    u_force: Vec<Force>,
+    d_inv: Vec<f64>,
+    u: Vec<f64>,
+    // Coriolis
+    ov: Vec<Motion>,
+    oi: Vec<Matrix6<f64>>,
+    ob: Vec<Matrix6<f64>>,
+    /// World-frame motion subspace columns (6 × nv), spatial at the world origin.
+    pub(crate) s_world: DMatrix<f64>,
+    pub(crate) ds_world: DMatrix<f64>,
+    /// Frame Jacobian workspace (6 × nv).
+    pub(crate) jac: DMatrix<f64>,
+    /// H_bb⁻¹ H_bm workspace (6 × n_joints).
+    pub(crate) hbb_inv_hbm: DMatrix<f64>,
+    /// Generalized inertia H* (n_joints × n_joints).
+    pub generalized_inertia: DMatrix<f64>,
+    /// Generalized Jacobian J* (6 × n_joints).
+    pub generalized_jacobian: DMatrix<f64>,
+}
+
+impl MultibodyData {
+    /// Workspace sized for `model`.
+    pub fn new(model: &MultibodyModel) -> Self {
+        let nb = model.bodies.len();
+        let nv = model.nv;
+        let nj = model.n_joints();
+        MultibodyData {
+            li_m: vec![Se3::IDENTITY; nb],
+            o_m: vec![Se3::IDENTITY; nb],
+            v: vec![Motion::ZERO; nb],
+            a: vec![Motion::ZERO; nb],
+            f: vec![Force::ZERO; nb],
+            ycrb: vec![Inertia::ZERO; nb],
+            mass_matrix: DMatrix::zeros(nv, nv),
+            tau: DVector::zeros(nv),
+            ddq: DVector::zeros(nv),
+            coriolis: DMatrix::zeros(nv, nv),
+            ia: vec![SymInertia6::default(); nb],
+            pa: vec![Force::ZERO; nb],
+            c: vec![Motion::ZERO; nb],
+            u_force: vec![Force::ZERO; nb],
+            d_inv: vec![0.0; nb],
+            u: vec![0.0; nb],
+            ov: vec![Motion::ZERO; nb],
+            oi: vec![Matrix6::zeros(); nb],
+            ob: vec![Matrix6::zeros(); nb],
+            s_world: DMatrix::zeros(6, nv),
+            ds_world: DMatrix::zeros(6, nv),
+            jac: DMatrix::zeros(6, nv),
+            hbb_inv_hbm: DMatrix::zeros(6, nj),
+            generalized_inertia: DMatrix::zeros(nj, nj),
+            generalized_jacobian: DMatrix::zeros(6, nj),
+        }
+    }
+}
+
+/// Pose of body `i` in its parent for configuration `q`.
+#[inline(always)]
+fn joint_transform(model: &MultibodyModel, i: usize, q: &[f64]) -> Se3 {
+    let b = &model.bodies[i];
+    match b.joint {
+        JointKind::Revolute { axis } => {
+            let r = super::spatial::axis_angle(&axis, q[b.iq]);
+            Se3 { rot: b.placement.rot * r, trans: b.placement.trans }
+        }
+        JointKind::Prismatic { axis } => {
+            Se3 { rot: b.placement.rot, trans: b.placement.trans + b.placement.rot * (axis * q[b.iq]) }
+        }
+        JointKind::Free => Se3 {
+            rot: MultibodyModel::base_rotation(&q[b.iq..b.iq + 7]),
+            trans: Vector3::new(q[b.iq], q[b.iq + 1], q[b.iq + 2]),
+        },
+    }
+}
+
+#[inline(always)]
+fn check_sizes(model: &MultibodyModel, q: &[f64], vs: &[&[f64]]) {
+    assert_eq!(q.len(), model.nq, "q has length {} but the model has nq = {}", q.len(), model.nq);
+    for v in vs {
+        assert_eq!(v.len(), model.nv, "velocity-sized input has length {} but nv = {}", v.len(), model.nv);
+    }
+}
+
+/// Body poses `data.li_m` (in parent) and `data.o_m` (in world) for `q`.
+pub fn forward_kinematics(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64]) {
+    check_sizes(model, q, &[]);
+    for i in 0..model.bodies.len() {
+        let x = joint_transform(model, i, q);
+        data.li_m[i] = x;
+        data.o_m[i] = match model.bodies[i].parent {
+            Some(p) => data.o_m[p].compose(&x),
+            None => x,
+        };
+    }
+}
+
+/// World pose of a frame (after [`forward_kinematics`] or any algorithm that
+/// computes `o_m`: `frame_jacobian`, `coriolis_matrix`, `center_of_mass`, `momentum`).
+pub fn frame_pose(model: &MultibodyModel, data: &MultibodyData, frame: FrameId) -> Isometry3<f64> {
+    let x = frame_se3(model, data, frame);
+    let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(x.rot));
+    Isometry3::from_parts(Translation3::from(x.trans), rot)
+}
+
+/// World pose of a frame as an [`Se3`].
+pub fn frame_se3(model: &MultibodyModel, data: &MultibodyData, frame: FrameId) -> Se3 {
+    let f = &model.frames[frame.0];
+    match f.body {
+        Some(b) => data.o_m[b].compose(&f.placement),
+        None => f.placement,
+    }
+}
+
+/// Frame Jacobian (6 × nv) into `out`: world-aligned axes, rows
+/// `[linear; angular]`, linear = velocity of the frame origin.
+pub fn frame_jacobian(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], frame: FrameId, out: &mut DMatrix<f64>) {
+    forward_kinematics(model, data, q);
+    assert_eq!(out.shape(), (6, model.nv), "Jacobian output must be 6 × nv");
+    out.fill(0.0);
+    let pf = frame_se3(model, data, frame).trans;
+    let mut body = model.frames[frame.0].body;
+    while let Some(i) = body {
+        let b = &model.bodies[i];
+        let om = &data.o_m[i];
+        match b.joint {
+            JointKind::Revolute { axis } => {
+                let aw = om.rot * axis;
+                let lin = aw.cross(&(pf - om.trans));
+                for k in 0..3 {
+                    out[(k, b.iv)] = lin[k];
+                    out[(k + 3, b.iv)] = aw[k];
+                }
+            }
+            JointKind::Prismatic { axis } => {
+                let aw = om.rot * axis;
+                for k in 0..3 {
+                    out[(k, b.iv)] = aw[k];
+                }
+            }
+            JointKind::Free => {
+                let r = pf - om.trans;
+                // v_f = ṗ + ω × r = ṗ − [r]× ω
+                let sr = skew(&r);
+                for k in 0..3 {
+                    out[(k, b.iv + k)] = 1.0;
+                    out[(k + 3, b.iv + 3 + k)] = 1.0;
+                    for l in 0..3 {
+                        out[(k, b.iv + 3 + l)] = -sr[(k, l)];
+                    }
+                }
+            }
+        }
+        body = b.parent;
+    }
+}
+
+/// Body twist of the free root in body coordinates from our `v`, and the
+/// velocity-product part of its body acceleration, `Ṫ v = (−ω_b × v_b, 0)`.
+#[inline(always)]
+fn free_root_velocity(rot: &Matrix3<f64>, v: &[f64]) -> (Motion, Motion) {
+    let lin = rot.tr_mul(&Vector3::new(v[0], v[1], v[2]));
+    let ang = rot.tr_mul(&Vector3::new(v[3], v[4], v[5]));
+    (Motion { lin, ang }, Motion { lin: -ang.cross(&lin), ang: Vector3::zeros() })
+}
+
+/// Inverse dynamics (RNEA): `τ = M(q) a + h(q, v)` into `data.tau` (no gravity).
+pub fn rnea<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], v: &[f64], a: &[f64]) -> &'a DVector<f64> {
+    check_sizes(model, q, &[v, a]);
+    rnea_impl(model, data, q, v, Some(a));
+    &data.tau
+}
+
+/// Bias forces `h(q, v) = C(q, v) v` (RNEA with zero acceleration) into `data.tau`.
+pub fn bias_forces<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], v: &[f64]) -> &'a DVector<f64> {
+    check_sizes(model, q, &[v]);
+    rnea_impl(model, data, q, v, None);
+    &data.tau
+}
+
+#[inline(always)]
+fn rnea_impl(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v: &[f64], a: Option<&[f64]>) {
+    let nb = model.bodies.len();
+    for i in 0..nb {
+        let b = &model.bodies[i];
+        let x = joint_transform(model, i, q);
+        data.li_m[i] = x;
+        let (vi, ai) = match b.joint {
+            JointKind::Free => {
+                let (vb, mut ab) = free_root_velocity(&x.rot, &v[b.iv..b.iv + 6]);
+                if let Some(a) = a {
+                    ab.lin += x.rot.tr_mul(&Vector3::new(a[b.iv], a[b.iv + 1], a[b.iv + 2]));
+                    ab.ang += x.rot.tr_mul(&Vector3::new(a[b.iv + 3], a[b.iv + 4], a[b.iv + 5]));
+                }
+                (vb, ab)
+            }
+            JointKind::Revolute { axis } | JointKind::Prismatic { axis } => {
+                let revolute = matches!(b.joint, JointKind::Revolute { .. });
+                let (vp, ap) = match b.parent {
+                    Some(p) => (x.act_inv_motion(&data.v[p]), x.act_inv_motion(&data.a[p])),
+                    None => (Motion::ZERO, Motion::ZERO),
+                };
+                let w = axis * v[b.iv];
+                let acc = a.map_or(0.0, |a| a[b.iv]);
+                let mut vi = vp;
+                let mut ai = ap;
+                if revolute {
+                    vi.ang += w;
+                    ai.ang += axis * acc;
+                    // v × (0, w)
+                    ai.lin += vi.lin.cross(&w);
+                    ai.ang += vi.ang.cross(&w);
+                } else {
+                    vi.lin += w;
+                    ai.lin += axis * acc;
+                    // v × (w, 0)
+                    ai.lin += vi.ang.cross(&w);
+                }
+                (vi, ai)
+            }
+        };
+        data.v[i] = vi;
+        data.a[i] = ai;
+        let iner = &b.inertia;
+        data.f[i] = iner.act(&ai) + vi.cross_force(&iner.act(&vi));
+    }
+    for i in (0..nb).rev() {
+        let b = &model.bodies[i];
+        let f = data.f[i];
+        match b.joint {
+            JointKind::Revolute { axis } => data.tau[b.iv] = axis.dot(&f.ang),
+            JointKind::Prismatic { axis } => data.tau[b.iv] = axis.dot(&f.lin),
+            JointKind::Free => {
+                let r = &data.li_m[i].rot;
+                let fl = r * f.lin;
+                let fa = r * f.ang;
+                for k in 0..3 {
+                    data.tau[b.iv + k] = fl[k];
+                    data.tau[b.iv + 3 + k] = fa[k];
+                }
+            }
+        }
+        if let Some(p) = b.parent {
+            let fp = data.li_m[i].act_force(&f);
+            data.f[p] += fp;
+        }
+    }
+}
+
+/// Joint-space inertia matrix `M(q)` (CRBA) into `data.mass_matrix`.
+pub fn crba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64]) -> &'a DMatrix<f64> {
+    check_sizes(model, q, &[]);
+    let nb = model.bodies.len();
+    for i in 0..nb {
+        data.li_m[i] = joint_transform(model, i, q);
+        data.ycrb[i] = model.bodies[i].inertia;
+    }
+    let m = &mut data.mass_matrix;
+    if !model.chain {
+        // branches: entries of unrelated joints are zero
+        m.fill(0.0);
+    }
+    for i in (0..nb).rev() {
+        let b = &model.bodies[i];
+        let y = data.ycrb[i];
+        match b.joint {
+            JointKind::Revolute { axis } | JointKind::Prismatic { axis } => {
+                let revolute = matches!(b.joint, JointKind::Revolute { .. });
+                let s = if revolute { Motion { lin: Vector3::zeros(), ang: axis } } else { Motion { lin: axis, ang: Vector3::zeros() } };
+                let mut f = y.act(&s);
+                m[(b.iv, b.iv)] = s.dot(&f);
+                let mut j = i;
+                while let Some(p) = model.bodies[j].parent {
+                    f = data.li_m[j].act_force(&f);
+                    let bp = &model.bodies[p];
+                    match bp.joint {
+                        JointKind::Revolute { axis } => {
+                            let val = axis.dot(&f.ang);
+                            m[(bp.iv, b.iv)] = val;
+                            m[(b.iv, bp.iv)] = val;
+                        }
+                        JointKind::Prismatic { axis } => {
+                            let val = axis.dot(&f.lin);
+                            m[(bp.iv, b.iv)] = val;
+                            m[(b.iv, bp.iv)] = val;
+                        }
+                        JointKind::Free => {
+                            let r = &data.li_m[p].rot;
+                            let fl = r * f.lin;
+                            let fa = r * f.ang;
+                            for k in 0..3 {
+                                m[(bp.iv + k, b.iv)] = fl[k];
+                                m[(bp.iv + 3 + k, b.iv)] = fa[k];
+                                m[(b.iv, bp.iv + k)] = fl[k];
+                                m[(b.iv, bp.iv + 3 + k)] = fa[k];
+                            }
+                        }
+                    }
+                    j = p;
+                }
+            }
+            JointKind::Free => {
+                // composite inertia of the whole system in world-aligned axes at the base origin
+                let r = data.li_m[i].rot;
+                let yw = Inertia { mass: y.mass, com: r * y.com, inertia_com: r * y.inertia_com * r.transpose() };
+                let mat = yw.to_matrix();
+                for c in 0..6 {
+                    for rr in 0..6 {
+                        m[(b.iv + rr, b.iv + c)] = mat[(rr, c)];
+                    }
+                }
+            }
+        }
+        if let Some(p) = b.parent {
+            let add = y.transformed(&data.li_m[i]);
+            data.ycrb[p] = data.ycrb[p].add(&add);
+        }
+    }
+    &data.mass_matrix
+}
+
+/// Forward dynamics (ABA): `v̇ = M⁻¹ (τ − h)` into `data.ddq`.
+pub fn aba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], v: &[f64], tau: &[f64]) -> &'a DVector<f64> {
+    check_sizes(model, q, &[v, tau]);
+    let nb = model.bodies.len();
+    let mut root_bias = Motion::ZERO;
+    for i in 0..nb {
+        let b = &model.bodies[i];
+        let x = joint_transform(model, i, q);
+        data.li_m[i] = x;
+        let (vi, ci) = match b.joint {
+            JointKind::Free => {
+                let (vb, cb) = free_root_velocity(&x.rot, &v[b.iv..b.iv + 6]);
+                root_bias = cb;
+                (vb, Motion::ZERO)
+            }
+            JointKind::Revolute { axis } | JointKind::Prismatic { axis } => {
+                let vp = match b.parent {
+                    Some(p) => x.act_inv_motion(&data.v[p]),
+                    None => Motion::ZERO,
+                };
+                let w = axis * v[b.iv];
+                let mut vi = vp;
+                let ci = if matches!(b.joint, JointKind::Revolute { .. }) {
+                    vi.ang += w;
+                    Motion { lin: vi.lin.cross(&w), ang: vi.ang.cross(&w) }
+                } else {
+                    vi.lin += w;
+                    Motion { lin: vi.ang.cross(&w), ang: Vector3::zeros() }
+                };
+                (vi, ci)
+            }
+        };
+        data.v[i] = vi;
+        data.c[i] = ci;
+        data.ia[i] = SymInertia6::from_inertia(&b.inertia);
+        data.pa[i] = vi.cross_force(&b.inertia.act(&vi));
+    }
+    for i in (0..nb).rev() {
+        let b = &model.bodies[i];
+        match b.joint {
+            JointKind::Revolute { axis } | JointKind::Prismatic { axis } => {
+                let revolute = matches!(b.joint, JointKind::Revolute { .. });
+                let s = if revolute { Motion { lin: Vector3::zeros(), ang: axis } } else { Motion { lin: axis, ang: Vector3::zeros() } };
+                let ia = data.ia[i];
+                let uf = ia.act(&s);
+                let d_inv = 1.0 / s.dot(&uf);
+                let u = tau[b.iv] - s.dot(&data.pa[i]);
+                data.u_force[i] = uf;
+                data.d_inv[i] = d_inv;
+                data.u[i] = u;
+                if let Some(p) = b.parent {
+                    let mut iaa = ia;
+                    iaa.a -= uf.lin * uf.lin.transpose() * d_inv;
+                    iaa.b -= uf.lin * uf.ang.transpose() * d_inv;
+                    iaa.c -= uf.ang * uf.ang.transpose() * d_inv;
+                    let pa = data.pa[i] + iaa.act(&data.c[i]) + uf * (u * d_inv);
+                    let x = &data.li_m[i];
+                    let t = iaa.transformed(x);
+                    data.ia[p].add_assign(&t);
+                    let fp = x.act_force(&pa);
+                    data.pa[p] += fp;
+                }
+            }
+            JointKind::Free => {}
+        }
+    }
+    for i in 0..nb {
+        let b = &model.bodies[i];
+        match b.joint {
+            JointKind::Free => {
+                let r = data.li_m[i].rot;
+                let tl = r.tr_mul(&Vector3::new(tau[b.iv], tau[b.iv + 1], tau[b.iv + 2]));
+                let ta = r.tr_mul(&Vector3::new(tau[b.iv + 3], tau[b.iv + 4], tau[b.iv + 5]));
+                let rhs = Vector6::new(tl.x, tl.y, tl.z, ta.x, ta.y, ta.z) - data.pa[i].to_vector();
+                let ia = data.ia[i].to_matrix();
+                let ab = match ia.cholesky() {
+                    Some(ch) => ch.solve(&rhs),
+                    None => Vector6::repeat(f64::NAN),
+                };
+                let ab = Motion::from_vector(&ab);
+                data.a[i] = ab;
+                // back to our coordinates: v̇ = Tᵀ (a_b − Ṫ v)
+                let pdd = r * (ab.lin - root_bias.lin);
+                let wd = r * ab.ang;
+                for k in 0..3 {
+                    data.ddq[b.iv + k] = pdd[k];
+                    data.ddq[b.iv + 3 + k] = wd[k];
+                }
+            }
+            JointKind::Revolute { axis } | JointKind::Prismatic { axis } => {
+                let revolute = matches!(b.joint, JointKind::Revolute { .. });
+                let mut ai = match b.parent {
+                    Some(p) => data.li_m[i].act_inv_motion(&data.a[p]),
+                    None => Motion::ZERO,
+                };
+                ai += data.c[i];
+                let qdd = (data.u[i] - ai.dot(&data.u_force[i])) * data.d_inv[i];
+                data.ddq[b.iv] = qdd;
+                if revolute {
+                    ai.ang += axis * qdd;
+                } else {
+                    ai.lin += axis * qdd;
+                }
+                data.a[i] = ai;
+            }
+        }
+    }
+    &data.ddq
+}
+
+/// 6×6 matrix of `m ×` (motion cross product), `[linear; angular]` ordering.
+fn motion_cross_matrix(m: &Motion) -> Matrix6<f64> {
+    let mut out = Matrix6::zeros();
+    let w = skew(&m.ang);
+    let v = skew(&m.lin);
+    out.fixed_view_mut::<3, 3>(0, 0).copy_from(&w);
+    out.fixed_view_mut::<3, 3>(0, 3).copy_from(&v);
+    out.fixed_view_mut::<3, 3>(3, 3).copy_from(&w);
+    out
+}
+
+/// 6×6 matrix of `m ↦ m ×* f` for fixed force `f`.
+fn force_cross_bar_matrix(f: &Force) -> Matrix6<f64> {
+    let mut out = Matrix6::zeros();
+    let sf = skew(&f.lin);
+    let sn = skew(&f.ang);
+    out.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-sf));
+    out.fixed_view_mut::<3, 3>(3, 0).copy_from(&(-sf));
+    out.fixed_view_mut::<3, 3>(3, 3).copy_from(&(-sn));
+    out
+}
+
+/// Coriolis matrix `C(q, v)` with `C v = h` and `Ṁ − 2C` skew-symmetric, in
+/// our coordinates, into `data.coriolis`. Also computes `o_m`.
+pub fn coriolis_matrix<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], v: &[f64]) -> &'a DMatrix<f64> {
+    check_sizes(model, q, &[v]);
+    let nb = model.bodies.len();
+    data.s_world.fill(0.0);
+    data.ds_world.fill(0.0);
+    for i in 0..nb {
+        let b = &model.bodies[i];
+        let x = joint_transform(model, i, q);
+        data.li_m[i] = x;
+        let om = match b.parent {
+            Some(p) => data.o_m[p].compose(&x),
+            None => x,
+        };
+        data.o_m[i] = om;
+        let vp = match b.parent {
+            Some(p) => data.ov[p],
+            None => Motion::ZERO,
+        };
+        let ov = match b.joint {
+            JointKind::Free => {
+                let pd = Vector3::new(v[b.iv], v[b.iv + 1], v[b.iv + 2]);
+                let w = Vector3::new(v[b.iv + 3], v[b.iv + 4], v[b.iv + 5]);
+                let p = om.trans;
+                for k in 0..3 {
+                    data.s_world[(k, b.iv + k)] = 1.0;
+                    data.s_world[(3 + k, b.iv + 3 + k)] = 1.0;
+                    let e = Vector3::ith(k, 1.0);
+                    let pe = p.cross(&e);
+                    let pde = pd.cross(&e);
+                    for r in 0..3 {
+                        data.s_world[(r, b.iv + 3 + k)] = pe[r];
+                        data.ds_world[(r, b.iv + 3 + k)] = pde[r];
+                    }
+                }
+                Motion { lin: pd + p.cross(&w), ang: w }
+            }
+            JointKind::Revolute { axis } | JointKind::Prismatic { axis } => {
+                let aw = om.rot * axis;
+                let s = if matches!(b.joint, JointKind::Revolute { .. }) {
+                    Motion { lin: om.trans.cross(&aw), ang: aw }
+                } else {
+                    Motion { lin: aw, ang: Vector3::zeros() }
+                };
+                let ov = vp + s * v[b.iv];
+                let ds = ov.cross(&s);
+                let (sv, dsv) = (s.to_vector(), ds.to_vector());
+                for r in 0..6 {
+                    data.s_world[(r, b.iv)] = sv[r];
+                    data.ds_world[(r, b.iv)] = dsv[r];
+                }
+                ov
+            }
+        };
+        data.ov[i] = ov;
+        let iw = b.inertia.transformed(&om);
+        let imat = iw.to_matrix();
+        let hv = iw.act(&ov);
+        // B = ½ (v×* I − I v× + (I v)×̄*),  v×* = −(v×)ᵀ
+        let vx = motion_cross_matrix(&ov);
+        let vxi = -(vx.transpose() * imat);
+        data.ob[i] = (vxi - imat * vx + force_cross_bar_matrix(&hv)) * 0.5;
+        data.oi[i] = imat;
+    }
+    for i in (0..nb).rev() {
+        if let Some(p) = model.bodies[i].parent {
+            let (oi, ob) = (data.oi[i], data.ob[i]);
+            data.oi[p] += oi;
+            data.ob[p] += ob;
+        }
+    }
+    let c = &mut data.coriolis;
+    if !model.chain {
+        c.fill(0.0);
+    }
+    for i in 0..nb {
+        let b = &model.bodies[i];
+        let ni = if matches!(b.joint, JointKind::Free) { 6 } else { 1 };
+        for ci in 0..ni {
+            let col = b.iv + ci;
+            let s: Vector6<f64> = data.s_world.fixed_view::<6, 1>(0, col).into_owned();
+            let ds: Vector6<f64> = data.ds_world.fixed_view::<6, 1>(0, col).into_owned();
+            let fvec = data.oi[i] * ds + data.ob[i] * s;
+            let gvec = data.oi[i] * s;
+            let hvec = data.ob[i].tr_mul(&s);
+            // ancestors-or-self j: C[j, i] = s_j · F; strict ancestors: C[i, j] = ds_j · G + s_j · H
+            let mut j = Some(i);
+            while let Some(jb) = j {
+                let bj = &model.bodies[jb];
+                let nj = if matches!(bj.joint, JointKind::Free) { 6 } else { 1 };
+                for cj in 0..nj {
+                    let colj = bj.iv + cj;
+                    let sj = data.s_world.fixed_view::<6, 1>(0, colj);
+                    c[(colj, col)] = sj.dot(&fvec);
+                    if jb != i {
+                        let dsj = data.ds_world.fixed_view::<6, 1>(0, colj);
+                        c[(col, colj)] = dsj.dot(&gvec) + sj.dot(&hvec);
+                    }
+                }
+                j = bj.parent;
+            }
+        }
+    }
+    &data.coriolis
+}
+
+/// Centre of mass of the moving bodies in the world, m. Computes `o_m`.
+pub fn center_of_mass(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64]) -> Vector3<f64> {
+    forward_kinematics(model, data, q);
+    let mut s = Vector3::zeros();
+    let mut m = 0.0;
+    for (i, b) in model.bodies.iter().enumerate() {
+        s += data.o_m[i].transform_point(&b.inertia.com) * b.inertia.mass;
+        m += b.inertia.mass;
+    }
+    s / m
+}
+
+/// Total linear momentum (kg·m/s) and angular momentum about the centre of
+/// mass (kg·m²/s), world axes. Computes `o_m` and body twists.
+pub fn momentum(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v: &[f64]) -> (Vector3<f64>, Vector3<f64>) {
+    let com = center_of_mass(model, data, q);
+    let total = world_momentum(model, data, q, v);
+    (total.lin, total.ang - com.cross(&total.lin))
+}
+
+/// Body twists (body coordinates) into `data.v` after `data.li_m` is set.
+fn body_velocities(model: &MultibodyModel, data: &mut MultibodyData, v: &[f64]) {
+    for i in 0..model.bodies.len() {
+        let b = &model.bodies[i];
+        data.v[i] = match b.joint {
+            JointKind::Free => free_root_velocity(&data.li_m[i].rot, &v[b.iv..b.iv + 6]).0,
+            JointKind::Revolute { axis } | JointKind::Prismatic { axis } => {
+                let mut vi = match b.parent {
+                    Some(p) => data.li_m[i].act_inv_motion(&data.v[p]),
+                    None => Motion::ZERO,
+                };
+                if matches!(b.joint, JointKind::Revolute { .. }) {
+                    vi.ang += axis * v[b.iv];
+                } else {
+                    vi.lin += axis * v[b.iv];
+                }
+                vi
+            }
+        };
+    }
+}
+
+/// Total spatial momentum about the world origin, world axes.
+fn world_momentum(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v: &[f64]) -> Force {
+    forward_kinematics(model, data, q);
+    body_velocities(model, data, v);
+    let mut h = Force::ZERO;
+    for (i, b) in model.bodies.iter().enumerate() {
+        h += data.o_m[i].act_force(&b.inertia.act(&data.v[i]));
+    }
+    h
+}
+
+/// Kinetic energy ½ vᵀ M v, J.
+pub fn kinetic_energy(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v: &[f64]) -> f64 {
+    check_sizes(model, q, &[v]);
+    for i in 0..model.bodies.len() {
+        data.li_m[i] = joint_transform(model, i, q);
+    }
+    body_velocities(model, data, v);
+    model.bodies.iter().enumerate().map(|(i, b)| b.inertia.kinetic_energy(&data.v[i])).sum()
+}
