@@ -21,7 +21,7 @@
 
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Matrix6, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6};
 
-use super::spatial::{Force, Inertia, Motion, Se3, SymInertia6, skew};
+use super::spatial::{Force, Inertia, InertiaOrigin, Motion, Se3, SymInertia6, skew};
 use super::tree::{FrameId, JointKind, MultibodyModel};
 
 /// Preallocated workspace for the algorithms of one model.
@@ -37,8 +37,10 @@ pub struct MultibodyData {
     pub a: Vec<Motion>,
     /// Body force (RNEA), body coordinates.
     pub f: Vec<Force>,
-    /// Composite inertias (CRBA), body coordinates.
-    pub ycrb: Vec<Inertia>,
+    /// Composite inertias (CRBA), world frame at the world origin.
+    pub ycrb: Vec<InertiaOrigin>,
+    /// Joint motion subspace (1-DOF joints), world frame at the world origin.
+    s_w: Vec<Motion>,
     /// Joint-space inertia matrix M (nv × nv).
     pub mass_matrix: DMatrix<f64>,
     /// Output of `rnea` / `bias_forces` (nv).
@@ -83,7 +85,8 @@ impl MultibodyData {
             v: vec![Motion::ZERO; nb],
             a: vec![Motion::ZERO; nb],
             f: vec![Force::ZERO; nb],
-            ycrb: vec![Inertia::ZERO; nb],
+            ycrb: vec![InertiaOrigin::from_inertia(&Inertia::ZERO); nb],
+            s_w: vec![Motion::ZERO; nb],
             mass_matrix: DMatrix::zeros(nv, nv),
             tau: DVector::zeros(nv),
             ddq: DVector::zeros(nv),
@@ -113,8 +116,20 @@ fn joint_transform(model: &MultibodyModel, i: usize, q: &[f64]) -> Se3 {
     let b = &model.bodies[i];
     match b.joint {
         JointKind::Revolute { axis } => {
-            let r = super::spatial::axis_angle(&axis, q[b.iq]);
-            Se3 { rot: b.placement.rot * r, trans: b.placement.trans }
+            if axis.x == 0.0 && axis.y == 0.0 && axis.z == 1.0 {
+                // R · Rz(θ): only the first two columns mix
+                let (s, c) = q[b.iq].sin_cos();
+                let r = &b.placement.rot;
+                let c0 = r.column(0);
+                let c1 = r.column(1);
+                let n0 = c0 * c + c1 * s;
+                let n1 = c1 * c - c0 * s;
+                let rot = Matrix3::from_columns(&[n0, n1, r.column(2).into_owned()]);
+                Se3 { rot, trans: b.placement.trans }
+            } else {
+                let r = super::spatial::axis_angle(&axis, q[b.iq]);
+                Se3 { rot: b.placement.rot * r, trans: b.placement.trans }
+            }
         }
         JointKind::Prismatic { axis } => {
             Se3 { rot: b.placement.rot, trans: b.placement.trans + b.placement.rot * (axis * q[b.iq]) }
@@ -300,12 +315,30 @@ fn rnea_impl(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v: &[f
 }
 
 /// Joint-space inertia matrix `M(q)` (CRBA) into `data.mass_matrix`.
+///
+/// Composite inertias and motion subspaces in the world frame (as Pinocchio):
+/// `M[j, i] = s_jᵀ I^c_i s_i` for `j` an ancestor of `i`.
 pub fn crba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64]) -> &'a DMatrix<f64> {
     check_sizes(model, q, &[]);
     let nb = model.bodies.len();
     for i in 0..nb {
-        data.li_m[i] = joint_transform(model, i, q);
-        data.ycrb[i] = model.bodies[i].inertia;
+        let b = &model.bodies[i];
+        let x = joint_transform(model, i, q);
+        data.li_m[i] = x;
+        let om = match b.parent {
+            Some(p) => data.o_m[p].compose(&x),
+            None => x,
+        };
+        data.o_m[i] = om;
+        data.ycrb[i] = InertiaOrigin::from_inertia(&b.inertia).transformed(&om);
+        data.s_w[i] = match b.joint {
+            JointKind::Revolute { axis } => {
+                let aw = om.rot * axis;
+                Motion { lin: om.trans.cross(&aw), ang: aw }
+            }
+            JointKind::Prismatic { axis } => Motion { lin: om.rot * axis, ang: Vector3::zeros() },
+            JointKind::Free => Motion::ZERO,
+        };
     }
     let m = &mut data.mass_matrix;
     if !model.chain {
@@ -316,46 +349,39 @@ pub fn crba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64]) 
         let b = &model.bodies[i];
         let y = data.ycrb[i];
         match b.joint {
-            JointKind::Revolute { axis } | JointKind::Prismatic { axis } => {
-                let revolute = matches!(b.joint, JointKind::Revolute { .. });
-                let s = if revolute { Motion { lin: Vector3::zeros(), ang: axis } } else { Motion { lin: axis, ang: Vector3::zeros() } };
-                let mut f = y.act(&s);
+            JointKind::Revolute { .. } | JointKind::Prismatic { .. } => {
+                let s = data.s_w[i];
+                let f = y.act(&s);
                 m[(b.iv, b.iv)] = s.dot(&f);
-                let mut j = i;
-                while let Some(p) = model.bodies[j].parent {
-                    f = data.li_m[j].act_force(&f);
+                let mut j = b.parent;
+                while let Some(p) = j {
                     let bp = &model.bodies[p];
                     match bp.joint {
-                        JointKind::Revolute { axis } => {
-                            let val = axis.dot(&f.ang);
-                            m[(bp.iv, b.iv)] = val;
-                            m[(b.iv, bp.iv)] = val;
-                        }
-                        JointKind::Prismatic { axis } => {
-                            let val = axis.dot(&f.lin);
+                        JointKind::Revolute { .. } | JointKind::Prismatic { .. } => {
+                            let val = data.s_w[p].dot(&f);
                             m[(bp.iv, b.iv)] = val;
                             m[(b.iv, bp.iv)] = val;
                         }
                         JointKind::Free => {
-                            let r = &data.li_m[p].rot;
-                            let fl = r * f.lin;
-                            let fa = r * f.ang;
+                            // base columns S_b = [[I, [p]×], [0, I]]: (f, n − p × f)
+                            let pb = data.o_m[p].trans;
+                            let n = f.ang - pb.cross(&f.lin);
                             for k in 0..3 {
-                                m[(bp.iv + k, b.iv)] = fl[k];
-                                m[(bp.iv + 3 + k, b.iv)] = fa[k];
-                                m[(b.iv, bp.iv + k)] = fl[k];
-                                m[(b.iv, bp.iv + 3 + k)] = fa[k];
+                                m[(bp.iv + k, b.iv)] = f.lin[k];
+                                m[(bp.iv + 3 + k, b.iv)] = n[k];
+                                m[(b.iv, bp.iv + k)] = f.lin[k];
+                                m[(b.iv, bp.iv + 3 + k)] = n[k];
                             }
                         }
                     }
-                    j = p;
+                    j = bp.parent;
                 }
             }
             JointKind::Free => {
-                // composite inertia of the whole system in world-aligned axes at the base origin
-                let r = data.li_m[i].rot;
-                let yw = Inertia { mass: y.mass, com: r * y.com, inertia_com: r * y.inertia_com * r.transpose() };
-                let mat = yw.to_matrix();
+                // composite inertia of the whole system, world axes, at the base origin
+                let pb = data.o_m[i].trans;
+                let yb = y.transformed(&Se3 { rot: Matrix3::identity(), trans: -pb });
+                let mat = yb.to_matrix();
                 for c in 0..6 {
                     for rr in 0..6 {
                         m[(b.iv + rr, b.iv + c)] = mat[(rr, c)];
@@ -364,8 +390,7 @@ pub fn crba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64]) 
             }
         }
         if let Some(p) = b.parent {
-            let add = y.transformed(&data.li_m[i]);
-            data.ycrb[p] = data.ycrb[p].add(&add);
+            data.ycrb[p].add_assign(&y);
         }
     }
     &data.mass_matrix

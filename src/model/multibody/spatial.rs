@@ -304,6 +304,62 @@ impl Inertia {
     }
 }
 
+/// Rigid-body inertia about the frame origin: mass, first moment `h = m c`
+/// and rotational inertia `Ī = I_c − m [c]×²` about the origin. Sums are plain
+/// additions, so composite inertias accumulate cheaply in one frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct InertiaOrigin {
+    pub mass: f64,
+    pub h: Vector3<f64>,
+    pub ibar: Matrix3<f64>,
+}
+
+impl InertiaOrigin {
+    #[inline(always)]
+    pub fn from_inertia(i: &Inertia) -> Self {
+        let sc = skew(&i.com);
+        InertiaOrigin { mass: i.mass, h: i.com * i.mass, ibar: i.inertia_com - sc * sc * i.mass }
+    }
+    /// `I · m`: `(m v − h × ω, Ī ω + h × v)`.
+    #[inline(always)]
+    pub fn act(&self, m: &Motion) -> Force {
+        Force { lin: m.lin * self.mass - self.h.cross(&m.ang), ang: self.ibar * m.ang + self.h.cross(&m.lin) }
+    }
+    /// Expressed in A given `aMb` (self in B).
+    #[inline(always)]
+    pub fn transformed(&self, amb: &Se3) -> InertiaOrigin {
+        let r = &amb.rot;
+        let p = &amb.trans;
+        let rh = r * self.h;
+        // Ī' = R Ī Rᵀ − ([Rh]×[p]× + [p]×[Rh]×) − m [p]×²,  [a]×[b]× = b aᵀ − (a·b) I
+        let mut ibar = r * self.ibar * r.transpose();
+        let prh = p * rh.transpose();
+        ibar -= prh + prh.transpose();
+        ibar -= p * p.transpose() * self.mass;
+        let d = 2.0 * rh.dot(p) + self.mass * p.norm_squared();
+        ibar[(0, 0)] += d;
+        ibar[(1, 1)] += d;
+        ibar[(2, 2)] += d;
+        InertiaOrigin { mass: self.mass, h: rh + p * self.mass, ibar }
+    }
+    #[inline(always)]
+    pub fn add_assign(&mut self, o: &InertiaOrigin) {
+        self.mass += o.mass;
+        self.h += o.h;
+        self.ibar += o.ibar;
+    }
+    /// 6×6 matrix in `[linear; angular]` ordering.
+    pub fn to_matrix(&self) -> Matrix6<f64> {
+        let mut out = Matrix6::zeros();
+        let sh = skew(&self.h);
+        out.fixed_view_mut::<3, 3>(0, 0).copy_from(&(Matrix3::identity() * self.mass));
+        out.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-sh));
+        out.fixed_view_mut::<3, 3>(3, 0).copy_from(&sh);
+        out.fixed_view_mut::<3, 3>(3, 3).copy_from(&self.ibar);
+        out
+    }
+}
+
 /// Symmetric 6×6 (articulated-body) inertia in blocks `[[a, b], [bᵀ, c]]`
 /// with `a` (linear–linear) and `c` (angular–angular) symmetric.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
@@ -385,6 +441,11 @@ mod tests {
         let lhs = i.transformed(&x).act(&x.act_motion(&m));
         let rhs = x.act_force(&i.act(&m));
         assert!((lhs.to_vector() - rhs.to_vector()).norm() < 1e-12);
+        let io = InertiaOrigin::from_inertia(&i);
+        assert!((io.act(&m).to_vector() - i.act(&m).to_vector()).norm() < 1e-12);
+        let lhso = io.transformed(&x).act(&x.act_motion(&m));
+        assert!((lhso.to_vector() - rhs.to_vector()).norm() < 1e-12);
+        assert!((io.to_matrix() - i.to_matrix()).norm() < 1e-12);
         let s6 = SymInertia6::from_inertia(&i);
         let lhs6 = s6.transformed(&x).act(&x.act_motion(&m));
         assert!((lhs6.to_vector() - rhs.to_vector()).norm() < 1e-12);
