@@ -1,1 +1,658 @@
-//! (being written)
+//! Backstepping control with a finite-time disturbance observer (paper §2.2, eq. 34,
+//! 35, 50, boundary layer eq. 69), generalised to n-DOF tracking.
+//!
+//! With the measured configuration q_m, velocity q̇_m and a reference (q_d, v_d, a_d):
+//!
+//! ```text
+//! z1 = q_m ⊖ q_d,   e_v = q̇_m − v_d
+//! r  = −(k1 z1 + φ̂)                       (eq. 35)
+//! z2 = e_v − r                             (eq. 34)
+//! ρ  = β1 ‖M0⁻¹(q_m)‖₂ (k1 ‖z1‖ + ‖φ̂‖ + ‖ẋ2‖)
+//! ν  = z2 / (‖z2‖ + ε1)                    (eq. 69, replaces sgn(z2))
+//! u  = a_d − z1 − k2 z2 − k1 e_v − k1 φ̂ − dφ̂/dt − ρ ν          ("sign-consistent")
+//! u  = a_d − z1 − k2 z2 + k1 e_v − (1 − k1) φ̂ + dφ̂/dt − ρ ν    ("printed", eq. 50)
+//! τ  = M0(q_m) u + C0(q_m, q̇_m) q̇_m       (dynamic compensation, eq. 7)
+//! ```
+//!
+//! With q_d = 0, v_d = a_d = 0 this is exactly the paper's law. u is an acceleration;
+//! the commanded torque τ goes through the closed loop's saturation.
+//!
+//! Why "sign-consistent": eq. 47 writes −ṙ with the wrong sign and eq. 50 inherits it,
+//! so the printed law has the linear part q̈ = −q + k1 q̇ (negative damping). The
+//! sign-consistent law makes V = ½‖z1‖² + ½‖z2‖² decrease: V̇ = −k1‖z1‖² − k2‖z2‖² −
+//! z1ᵀφ̃ − ρ z2ᵀν + z2ᵀd. The paper has no z2 damping (k2 = 0).
+//!
+//! ‖ẋ2‖ = ‖q̈‖ is not measured: it is a first-order lag (time constant T) of the
+//! nominal acceleration of the applied force, a = M0⁻¹(τ_applied − C0 q̇_m), or 0
+//! (`xdot2 = "none"`). φ̂, dφ̂/dt come from the FTISMDO ([`super::observer`]) in the
+//! kinematic channel (y = z1, w = e_v). In the matched channel the observer runs on
+//! y = e_v, w = a − a_d, its estimate is subtracted from u, and φ̂ = 0 in the law.
+//!
+//! β1 ≥ sup_q ‖ΔM(q)‖₂ is a parameter, since the controller never sees the true plant;
+//! for the 2-link arm it is [`crate::model::two_link::TwoLinkParams::delta_m_norm_bound`]
+//! (0.02438 kg·m² at ε = 0.5), in general the largest eigenvalue magnitude of
+//! M_true(q) − M0(q) over the workspace.
+//!
+//! Controller state layout: `[observer (if any) | lag of q̈ (N, if xdot2 = "lag")]`.
+
+use nalgebra::{SMatrix, SVector};
+use serde::{Deserialize, Serialize};
+
+use super::observer::{Ftismdo, ObserverChannel, ObserverOutputs, ObserverParams};
+use super::{Controller, Measurement, RefPoint};
+use crate::model::Plant;
+use crate::sim::config_error::{check, ConfigError};
+
+/// Which set of defaults the unset fields take.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// The paper's design: k1 = 0.5, k2 = 0, ‖ẋ2‖ lag on.
+    #[default]
+    Paper,
+    /// A well-damped comparison: k1 = 2, k2 = 8, no ‖ẋ2‖ term.
+    Sound,
+}
+
+/// Sign convention of the control law.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Law {
+    /// Derived consistently from eq. 49 (stable linear part).
+    #[default]
+    SignConsistent,
+    /// Eq. 50 as printed (negative damping k1 q̇).
+    Printed,
+}
+
+/// How ‖ẋ2‖ in ρ is obtained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Xdot2 {
+    /// First-order lag of the nominal acceleration of the applied force.
+    #[default]
+    Lag,
+    /// Term left out (‖ẋ2‖ = 0).
+    None,
+}
+
+/// Backstepping settings as written in a scenario (`[controllers.<name>]`); unset
+/// fields take the `preset`'s value.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct BacksteppingParams {
+    /// Defaults for the unset fields: "paper" (default) or "sound".
+    #[serde(default)]
+    pub preset: Preset,
+    /// Virtual-control gain k1 (1/s, eq. 35, 68); paper 0.5, sound 2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub k1: Option<f64>,
+    /// z2 damping k2 (1/s), not in the paper; paper 0, sound 8.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub k2: Option<f64>,
+    /// "sign-consistent" (default in both presets) or "printed" (eq. 50).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub law: Option<Law>,
+    /// ‖ẋ2‖ source: "lag" (paper) or "none" (sound).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub xdot2: Option<Xdot2>,
+    /// Time constant of the ‖ẋ2‖ lag (s); default 0.01.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lag_time_constant_s: Option<f64>,
+    /// Boundary-layer width ε1 of ν(z2) (rad/s, eq. 69); default 0.01.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub boundary_layer: Option<f64>,
+    /// β1 ≥ sup_q ‖ΔM(q)‖₂ (kg·m², Theorem 1); default 0.02438 (2-link arm, ε = 0.5).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub beta1: Option<f64>,
+    /// The FTISMDO (`[controllers.<name>.observer]`); paper gains by default.
+    #[serde(default)]
+    pub observer: ObserverParams,
+}
+
+/// Backstepping settings with the preset resolved: every value concrete.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BacksteppingGains {
+    /// k1 (1/s).
+    pub k1: f64,
+    /// k2 (1/s).
+    pub k2: f64,
+    /// Sign convention.
+    pub law: Law,
+    /// ‖ẋ2‖ source.
+    pub xdot2: Xdot2,
+    /// Lag time constant (s).
+    pub lag_time_constant_s: f64,
+    /// ε1 (rad/s).
+    pub boundary_layer: f64,
+    /// β1 (kg·m²).
+    pub beta1: f64,
+}
+
+impl BacksteppingParams {
+    /// The paper's design with every default.
+    pub fn paper() -> Self {
+        BacksteppingParams::default()
+    }
+
+    /// The `sound` preset with every default.
+    pub fn sound() -> Self {
+        BacksteppingParams { preset: Preset::Sound, ..BacksteppingParams::default() }
+    }
+
+    /// Fill the unset fields from the preset.
+    pub fn resolve(&self) -> BacksteppingGains {
+        let (k1, k2, xdot2) = match self.preset {
+            Preset::Paper => (0.5, 0.0, Xdot2::Lag),
+            Preset::Sound => (2.0, 8.0, Xdot2::None),
+        };
+        BacksteppingGains {
+            k1: self.k1.unwrap_or(k1),
+            k2: self.k2.unwrap_or(k2),
+            law: self.law.unwrap_or(Law::SignConsistent),
+            xdot2: self.xdot2.unwrap_or(xdot2),
+            lag_time_constant_s: self.lag_time_constant_s.unwrap_or(0.01),
+            boundary_layer: self.boundary_layer.unwrap_or(0.01),
+            beta1: self.beta1.unwrap_or(0.02438),
+        }
+    }
+
+    /// Check every field; keys are `{prefix}.field` (e.g. `controllers.bs.k1`).
+    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        let key = |f: &str| format!("{prefix}.{f}");
+        let g = self.resolve();
+        check::positive(&key("k1"), g.k1)?;
+        check::non_negative(&key("k2"), g.k2)?;
+        check::positive(&key("lag_time_constant_s"), g.lag_time_constant_s)?;
+        check::positive(&key("boundary_layer"), g.boundary_layer)?;
+        check::non_negative(&key("beta1"), g.beta1)?;
+        self.observer.validate(&key("observer"))
+    }
+}
+
+/// Inverse and spectral norm of the inverse of a symmetric matrix; closed form for 2×2.
+/// A singular matrix gives (0, 0) (measure-zero event, keeps the law finite).
+#[inline]
+fn inverse_and_inv_norm<const N: usize>(m: &SMatrix<f64, N, N>) -> (SMatrix<f64, N, N>, f64) {
+    if N == 2 {
+        let (a, b, c) = (m[(0, 0)], m[(0, 1)], m[(1, 1)]);
+        let det = a * c - b * b;
+        if det == 0.0 || !det.is_finite() {
+            return (SMatrix::zeros(), 0.0);
+        }
+        let id = 1.0 / det;
+        let mut inv = SMatrix::<f64, N, N>::zeros();
+        inv[(0, 0)] = c * id;
+        inv[(0, 1)] = -b * id;
+        inv[(1, 0)] = -b * id;
+        inv[(1, 1)] = a * id;
+        // eigenvalues hs ± rad, smallest magnitude ||hs| − rad|
+        let hs = 0.5 * (a + c);
+        let hd = 0.5 * (a - c);
+        let rad = (hd * hd + b * b).sqrt();
+        let min_abs = (hs.abs() - rad).abs();
+        (inv, if min_abs > 0.0 { 1.0 / min_abs } else { 0.0 })
+    } else {
+        match m.try_inverse() {
+            Some(inv) => {
+                let min_abs = jacobi_min_abs_eigenvalue(m);
+                (inv, if min_abs > 0.0 { 1.0 / min_abs } else { 0.0 })
+            }
+            None => (SMatrix::zeros(), 0.0),
+        }
+    }
+}
+
+/// Smallest eigenvalue magnitude of a symmetric matrix by cyclic Jacobi rotations
+/// (generic N, no allocation; nalgebra's eigen solvers need a typenum dimension).
+fn jacobi_min_abs_eigenvalue<const N: usize>(m: &SMatrix<f64, N, N>) -> f64 {
+    let mut a = *m;
+    for _sweep in 0..50 {
+        let mut off = 0.0;
+        for p in 0..N {
+            for q in p + 1..N {
+                off += a[(p, q)] * a[(p, q)];
+            }
+        }
+        let diag: f64 = (0..N).map(|i| a[(i, i)] * a[(i, i)]).sum();
+        if off <= 1e-30 * diag {
+            break;
+        }
+        for p in 0..N {
+            for q in p + 1..N {
+                let apq = a[(p, q)];
+                if apq == 0.0 {
+                    continue;
+                }
+                let theta = (a[(q, q)] - a[(p, p)]) / (2.0 * apq);
+                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let t = if theta == 0.0 { 1.0 } else { t };
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                for k in 0..N {
+                    let (akp, akq) = (a[(k, p)], a[(k, q)]);
+                    a[(k, p)] = c * akp - s * akq;
+                    a[(k, q)] = s * akp + c * akq;
+                }
+                for k in 0..N {
+                    let (apk, aqk) = (a[(p, k)], a[(q, k)]);
+                    a[(p, k)] = c * apk - s * aqk;
+                    a[(q, k)] = s * apk + c * aqk;
+                }
+            }
+        }
+    }
+    (0..N).map(|i| a[(i, i)].abs()).fold(f64::INFINITY, f64::min)
+}
+
+/// What `command` computed, reused by `state_rate` when called with identical inputs.
+#[derive(Debug, Clone)]
+struct Cache<const N: usize> {
+    valid: bool,
+    t: f64,
+    q: Vec<f64>,
+    v: SVector<f64, N>,
+    rq: Vec<f64>,
+    rv: SVector<f64, N>,
+    ra: SVector<f64, N>,
+    x: Vec<f64>,
+    /// M0(q_m)⁻¹.
+    m0_inv: SMatrix<f64, N, N>,
+    /// C0(q_m, q̇_m) q̇_m.
+    h: SVector<f64, N>,
+    /// Observer outputs for its signal (zeros without observer).
+    obs: ObserverOutputs<N>,
+}
+
+/// The backstepping + FTISMDO controller; owns its nominal plant `P`.
+#[derive(Debug, Clone)]
+pub struct Backstepping<const N: usize, P: Plant<N>> {
+    gains: BacksteppingGains,
+    channel: ObserverChannel,
+    observer: Option<Ftismdo<N>>,
+    nominal: P,
+    /// Start of the lag state (= observer state length).
+    lag_offset: usize,
+    state_len: usize,
+    cache: Cache<N>,
+}
+
+impl<const N: usize, P: Plant<N>> Backstepping<N, P> {
+    /// A controller from validated parameters and the nominal plant it believes in.
+    pub fn new(params: &BacksteppingParams, nominal: P) -> Result<Self, ConfigError> {
+        params.validate("controller")?;
+        let gains = params.resolve();
+        let channel = params.observer.channel;
+        let observer = match channel {
+            ObserverChannel::Off => None,
+            _ => Some(Ftismdo::<N>::new(&params.observer)?),
+        };
+        let lag_offset = observer.as_ref().map_or(0, |o| o.state_len());
+        let state_len = lag_offset + if gains.xdot2 == Xdot2::Lag { N } else { 0 };
+        let nq = nominal.nq();
+        let cache = Cache {
+            valid: false,
+            t: 0.0,
+            q: vec![0.0; nq],
+            v: SVector::zeros(),
+            rq: vec![0.0; nq],
+            rv: SVector::zeros(),
+            ra: SVector::zeros(),
+            x: vec![0.0; state_len],
+            m0_inv: SMatrix::zeros(),
+            h: SVector::zeros(),
+            obs: ObserverOutputs { s0: SVector::zeros(), g: SVector::zeros(), phi_rate: SVector::zeros() },
+        };
+        Ok(Backstepping { gains, channel, observer, nominal, lag_offset, state_len, cache })
+    }
+
+    /// The resolved gains.
+    pub fn gains(&self) -> &BacksteppingGains {
+        &self.gains
+    }
+
+    /// The nominal plant.
+    pub fn nominal(&self) -> &P {
+        &self.nominal
+    }
+
+    fn cache_hits(&self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64]) -> bool {
+        let c = &self.cache;
+        c.valid
+            && c.t == meas.t
+            && c.v == meas.v
+            && c.rv == r.v
+            && c.ra == r.a
+            && c.q[..] == *meas.q
+            && c.rq[..] == r.q[..]
+            && c.x[..] == x[..self.state_len]
+    }
+
+    /// The observer's signal y: z1 (kinematic) or e_v (matched).
+    #[inline]
+    fn observer_signal(&self, z1: &SVector<f64, N>, e_v: &SVector<f64, N>) -> SVector<f64, N> {
+        if self.channel == ObserverChannel::Matched { *e_v } else { *z1 }
+    }
+}
+
+impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
+    fn state_len(&self) -> usize {
+        self.state_len
+    }
+
+    fn init_state(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &mut [f64]) {
+        x[..self.state_len].fill(0.0);
+        let z1 = self.nominal.config_error(meas.q, &r.q);
+        let e_v = meas.v - r.v;
+        let y = self.observer_signal(&z1, &e_v);
+        if let Some(obs) = &self.observer {
+            obs.init(&y, x);
+        }
+        self.cache.valid = false;
+    }
+
+    fn command(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64]) -> SVector<f64, N> {
+        let g = self.gains;
+        let z1 = self.nominal.config_error(meas.q, &r.q);
+        let e_v = meas.v - r.v;
+        let m0 = self.nominal.mass_matrix(meas.q);
+        let h = self.nominal.coriolis_matrix(meas.q, &meas.v) * meas.v;
+        let (m0_inv, inv_norm) = inverse_and_inv_norm(&m0);
+
+        // observer outputs: (φ̂, dφ̂/dt) in the law, and the matched compensation
+        let zero = SVector::<f64, N>::zeros();
+        let y = self.observer_signal(&z1, &e_v);
+        let obs_out = match &self.observer {
+            Some(obs) => obs.outputs(&y, x),
+            None => ObserverOutputs { s0: zero, g: zero, phi_rate: zero },
+        };
+        let (phi, phi_rate, matched) = match (&self.observer, self.channel) {
+            (Some(obs), ObserverChannel::Kinematic) => (obs.estimate(x), obs_out.phi_rate, zero),
+            (Some(obs), ObserverChannel::Matched) => (zero, zero, obs.estimate(x)),
+            _ => (zero, zero, zero),
+        };
+
+        let r_virtual = -(z1 * g.k1 + phi);
+        let z2 = e_v - r_virtual;
+        let xdot2_norm = match g.xdot2 {
+            Xdot2::Lag => x[self.lag_offset..self.lag_offset + N].iter().map(|a| a * a).sum::<f64>().sqrt(),
+            Xdot2::None => 0.0,
+        };
+        let rho = g.beta1 * inv_norm * (g.k1 * z1.norm() + phi.norm() + xdot2_norm);
+        let nu = z2 / (z2.norm() + g.boundary_layer);
+        let u = match g.law {
+            Law::SignConsistent => {
+                r.a - z1 - z2 * g.k2 - e_v * g.k1 - phi * g.k1 - phi_rate - nu * rho
+            }
+            Law::Printed => r.a - z1 - z2 * g.k2 + e_v * g.k1 - phi * (1.0 - g.k1) + phi_rate - nu * rho,
+        } - matched;
+
+        let c = &mut self.cache;
+        c.valid = true;
+        c.t = meas.t;
+        c.q.copy_from_slice(meas.q);
+        c.v = meas.v;
+        c.rq.copy_from_slice(&r.q);
+        c.rv = r.v;
+        c.ra = r.a;
+        c.x.copy_from_slice(&x[..self.state_len]);
+        c.m0_inv = m0_inv;
+        c.h = h;
+        c.obs = obs_out;
+
+        m0 * u + h
+    }
+
+    fn state_rate(
+        &mut self,
+        meas: &Measurement<N>,
+        r: &RefPoint<N>,
+        x: &[f64],
+        tau_applied: &SVector<f64, N>,
+        dx: &mut [f64],
+    ) {
+        let z1 = self.nominal.config_error(meas.q, &r.q);
+        let e_v = meas.v - r.v;
+        let hit = self.cache_hits(meas, r, x);
+        let (m0_inv, h) = if hit {
+            (self.cache.m0_inv, self.cache.h)
+        } else {
+            let m0 = self.nominal.mass_matrix(meas.q);
+            let h = self.nominal.coriolis_matrix(meas.q, &meas.v) * meas.v;
+            (inverse_and_inv_norm(&m0).0, h)
+        };
+        // nominal acceleration of the applied force
+        let a = m0_inv * (tau_applied - h);
+        if let Some(obs) = &self.observer {
+            let out = if hit { self.cache.obs } else { obs.outputs(&self.observer_signal(&z1, &e_v), x) };
+            let w = if self.channel == ObserverChannel::Matched { a - r.a } else { e_v };
+            obs.rate_from(&out, &w, x, dx);
+        }
+        if self.gains.xdot2 == Xdot2::Lag {
+            let tc = self.gains.lag_time_constant_s;
+            for j in 0..N {
+                let i = self.lag_offset + j;
+                dx[i] = (a[j] - x[i]) / tc;
+            }
+        }
+    }
+
+    fn disturbance_estimate(&self, x: &[f64]) -> Option<SVector<f64, N>> {
+        match (&self.observer, self.channel) {
+            (Some(obs), ObserverChannel::Kinematic) => Some(obs.estimate(x)),
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::two_link::{TwoLink, TwoLinkParams};
+    use crate::sim::integrator::{FixedStep, Method, OdeSystem};
+    use nalgebra::Vector2;
+    use std::f64::consts::{FRAC_PI_3, FRAC_PI_6};
+
+    fn controller(p: &BacksteppingParams) -> Backstepping<2, TwoLink> {
+        Backstepping::new(p, TwoLink::nominal(&TwoLinkParams::default())).unwrap()
+    }
+
+    /// A minimal closed loop (the engine's job, reduced to the paper's S1): true plant,
+    /// measurement errors of eq. 67, 2 N·m clip, controller evaluated at every stage.
+    struct Loop {
+        plant: TwoLink,
+        ctrl: Backstepping<2, TwoLink>,
+        reference: RefPoint<2>,
+        measurement_errors: bool,
+        peak_cmd: f64,
+    }
+
+    fn measure(t: f64, x: &[f64], with_errors: bool) -> ([f64; 2], Vector2<f64>) {
+        let (dq, dv) = if with_errors {
+            (
+                [1e-5 * 10.0 * (5.0 + 0.5 * t).sin(), 1e-5 * 8.0 * (3.0 + 0.7 * t).sin()],
+                [1e-5 * 3.0 * (5.0 + 0.5 * t).sin(), 1e-5 * 2.0 * (3.0 + 0.7 * t).sin()],
+            )
+        } else {
+            ([0.0; 2], [0.0; 2])
+        };
+        ([x[0] + dq[0], x[1] + dq[1]], Vector2::new(x[2] + dv[0], x[3] + dv[1]))
+    }
+
+    impl OdeSystem for Loop {
+        fn rhs(&mut self, t: f64, x: &[f64], dx: &mut [f64]) {
+            let (qm, vm) = measure(t, x, self.measurement_errors);
+            let meas = Measurement { t, q: &qm, v: vm };
+            let cmd = self.ctrl.command(&meas, &self.reference, &x[4..]);
+            self.peak_cmd = self.peak_cmd.max(cmd.abs().max());
+            let applied = cmd.map(|c| c.clamp(-2.0, 2.0));
+            self.ctrl.state_rate(&meas, &self.reference, &x[4..], &applied, &mut dx[4..]);
+            let v = Vector2::new(x[2], x[3]);
+            let a = self.plant.acceleration(&x[..2], &v, &applied).unwrap();
+            dx[0] = x[2];
+            dx[1] = x[3];
+            dx[2] = a[0];
+            dx[3] = a[1];
+        }
+    }
+
+    struct Figures {
+        q_end: [f64; 2],
+        settle: [f64; 2],
+        rms: [f64; 2],
+        peak_cmd: f64,
+        seconds: f64,
+    }
+
+    fn run_s1(params: &BacksteppingParams, duration: f64, measurement_errors: bool) -> Figures {
+        let plant = TwoLink::true_plant(&TwoLinkParams::default());
+        let ctrl = controller(params);
+        let n = 4 + ctrl.state_len();
+        let mut sys =
+            Loop { plant, ctrl, reference: RefPoint::at_rest(vec![0.0, 0.0]), measurement_errors, peak_cmd: 0.0 };
+        let mut x = vec![0.0; n];
+        x[0] = FRAC_PI_3;
+        x[1] = -FRAC_PI_6;
+        let (qm, vm) = measure(0.0, &x, measurement_errors);
+        sys.ctrl.init_state(&Measurement { t: 0.0, q: &qm, v: vm }, &RefPoint::at_rest(vec![0.0, 0.0]), &mut x[4..]);
+        let dt = 1e-4;
+        let steps = (duration / dt).round() as usize;
+        let mut integ = FixedStep::new(Method::Rk4, n);
+        let (mut settle, mut sq) = ([0.0; 2], [0.0; 2]);
+        let start = std::time::Instant::now();
+        for k in 0..steps {
+            let t = k as f64 * dt;
+            for j in 0..2 {
+                sq[j] += x[j] * x[j];
+                if x[j].abs() >= 1e-2 {
+                    settle[j] = t + dt;
+                }
+            }
+            integ.step(&mut sys, t, dt, &mut x);
+        }
+        let seconds = start.elapsed().as_secs_f64();
+        Figures {
+            q_end: [x[0], x[1]],
+            settle,
+            rms: [(sq[0] / steps as f64).sqrt(), (sq[1] / steps as f64).sqrt()],
+            peak_cmd: sys.peak_cmd,
+            seconds,
+        }
+    }
+
+    #[test]
+    fn jacobi_matches_the_closed_form_and_a_known_spectrum() {
+        let m = SMatrix::<f64, 2, 2>::new(0.3, 0.04, 0.04, 0.02);
+        let (_, n2) = inverse_and_inv_norm(&m);
+        assert!((1.0 / jacobi_min_abs_eigenvalue(&m) - n2).abs() < 1e-9 * n2);
+        // Q diag(5, 0.25, 2, 1) Qᵀ with a rotation Q
+        let d = SMatrix::<f64, 4, 4>::from_diagonal(&nalgebra::Vector4::new(5.0, 0.25, 2.0, 1.0));
+        let q = nalgebra::Rotation3::from_euler_angles(0.3, -0.7, 1.1).matrix().fixed_resize::<4, 4>(0.0);
+        let mut q = q;
+        q[(3, 3)] = 1.0;
+        let g = nalgebra::Rotation2::new(0.4);
+        let mut q2 = SMatrix::<f64, 4, 4>::identity();
+        q2[(2, 2)] = g[(0, 0)];
+        q2[(2, 3)] = g[(0, 1)];
+        q2[(3, 2)] = g[(1, 0)];
+        q2[(3, 3)] = g[(1, 1)];
+        let rot = q * q2;
+        let a = rot * d * rot.transpose();
+        assert!((jacobi_min_abs_eigenvalue(&a) - 0.25).abs() < 1e-12);
+        let (inv, norm) = inverse_and_inv_norm(&a);
+        assert!((norm - 4.0).abs() < 1e-10 && (inv * a - SMatrix::<f64, 4, 4>::identity()).abs().max() < 1e-12);
+    }
+
+    #[test]
+    fn zero_reference_reduces_to_the_papers_law() {
+        // hand-computed eq. 34, 35, 69 and the sign-consistent law at one state
+        let p = BacksteppingParams::paper();
+        let mut c = controller(&p);
+        let mut x = vec![0.0; c.state_len()];
+        let q = [0.3, -0.2];
+        let v = Vector2::new(0.1, 0.4);
+        let reference = RefPoint::at_rest(vec![0.0, 0.0]);
+        let meas = Measurement { t: 0.0, q: &q, v };
+        c.init_state(&meas, &reference, &mut x);
+        x[2 * 2] = 0.01; // φ̂1
+        x[2 * 2 + 1] = -0.02; // φ̂2
+        let lag = c.lag_offset;
+        x[lag] = 0.5;
+        x[lag + 1] = -1.0;
+        let tau = c.command(&meas, &reference, &x);
+
+        let obs = Ftismdo::<2>::new(&p.observer).unwrap();
+        let z1 = Vector2::new(q[0], q[1]);
+        let phi = Vector2::new(0.01, -0.02);
+        let phi_rate = obs.outputs(&z1, &x).phi_rate;
+        let z2 = v + (z1 * 0.5 + phi);
+        let mut nom = TwoLink::nominal(&TwoLinkParams::default());
+        let m0 = nom.mass_matrix(&q);
+        let inv_norm = 1.0 / m0.symmetric_eigenvalues().min();
+        let rho = 0.02438 * inv_norm * (0.5 * z1.norm() + phi.norm() + 1.25f64.sqrt());
+        let u = -z1 - v * 0.5 - phi * 0.5 - phi_rate - z2 / (z2.norm() + 0.01) * rho;
+        let expected = m0 * u + nom.coriolis_matrix(&q, &v) * v;
+        assert!((tau - expected).abs().max() < 1e-12, "{tau} vs {expected}");
+    }
+
+    #[test]
+    fn tracking_error_coordinates_are_relative_to_the_reference() {
+        // M0 depends on q2 − q1 only: shifting q_m and q_d by (δ, δ), and v_m, v_d alike,
+        // keeps z1, e_v and M0, so τ changes only by the change of C0(q_m, q̇_m) q̇_m.
+        // Dyadic values keep z1 bit-identical: sig^0.04(s0) is ≈ 0.2 sgn(s0) even at
+        // |s0| = 1e−17, so a rounding difference in z1 shows in dφ̂/dt (that is the law).
+        let p = BacksteppingParams::paper();
+        let mut a = controller(&p);
+        let mut b = controller(&p);
+        let mut x = vec![0.0; a.state_len()];
+        let (q, v) = ([0.25, -0.125], Vector2::new(0.125, 0.375));
+        let ra = RefPoint::at_rest(vec![0.0, 0.0]);
+        let mut rb = RefPoint::at_rest(vec![0.5, 0.5]);
+        rb.v = Vector2::new(0.25, -0.5);
+        let qb = [q[0] + 0.5, q[1] + 0.5];
+        let ma = Measurement { t: 0.0, q: &q, v };
+        let mb = Measurement { t: 0.0, q: &qb, v: v + rb.v };
+        a.init_state(&ma, &ra, &mut x);
+        x[4] = 0.01; // a nonzero φ̂ to exercise the observer terms
+        let ta = a.command(&ma, &ra, &x);
+        let tb = b.command(&mb, &rb, &x);
+        assert!((ta - tb).abs().max() > 1e-4, "the velocity shift must change C0 q̇");
+        // C0 q̇ differs (it depends on the absolute velocity), the rest is identical
+        let mut nom = TwoLink::nominal(&TwoLinkParams::default());
+        let dh = nom.coriolis_matrix(&qb, &mb.v) * mb.v - nom.coriolis_matrix(&q, &v) * v;
+        assert!((tb - ta - dh).abs().max() < 1e-12, "{ta} {tb} {dh}");
+    }
+
+    #[test]
+    fn paper_preset_converges_on_s1() {
+        let f = run_s1(&BacksteppingParams::paper(), 50.0, true);
+        eprintln!(
+            "S1 paper preset: q(50) = {:?}, settle = {:?} s, RMS = {:?} rad, peak demand {} N·m, {:.3} s wall",
+            f.q_end, f.settle, f.rms, f.peak_cmd, f.seconds
+        );
+        assert!(f.q_end[0].abs() < 3e-4 && f.q_end[1].abs() < 3e-4);
+        assert!((f.settle[0] - 6.0).abs() < 0.5 && (f.settle[1] - 5.5).abs() < 0.5);
+        assert!((f.rms[0] / 0.137 - 1.0).abs() < 0.05 && (f.rms[1] / 0.068 - 1.0).abs() < 0.05);
+    }
+
+    #[test]
+    fn sound_preset_converges_faster() {
+        let f = run_s1(&BacksteppingParams::sound(), 10.0, true);
+        eprintln!("S1 sound preset: q(10) = {:?}, settle = {:?} s, RMS = {:?}", f.q_end, f.settle, f.rms);
+        assert!(f.q_end[0].abs() < 1e-3 && f.q_end[1].abs() < 1e-3);
+    }
+
+    #[test]
+    fn params_parse_presets_and_nested_observer() {
+        let p: BacksteppingParams =
+            toml::from_str("preset = \"sound\"\nk2 = 3.0\n[observer]\nl1 = 0.1\n[observer.differentiator]\norder = 2\n")
+                .unwrap();
+        let g = p.resolve();
+        assert_eq!((g.k1, g.k2, g.xdot2), (2.0, 3.0, Xdot2::None));
+        assert_eq!(p.observer.l1, 0.1);
+        assert_eq!(p.observer.differentiator.order, 2);
+        assert!(toml::from_str::<BacksteppingParams>("k3 = 1.0").is_err());
+        let bad = BacksteppingParams { k1: Some(-1.0), ..BacksteppingParams::paper() };
+        assert_eq!(bad.validate("controllers.bs").unwrap_err().key, "controllers.bs.k1");
+    }
+}

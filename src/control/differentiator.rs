@@ -1,1 +1,218 @@
-//! (being written)
+//! Levant's robust exact differentiator (the paper's HOSMD, eq. 43–44), one channel.
+//!
+//! Recursive form of order k (Levant 2003, "Higher-order sliding modes,
+//! differentiation and output-feedback control", Int. J. Control 76(9–10)):
+//!
+//! ```text
+//! ẏ0     = h0     = −λk L^{1/(k+1)} |y0 − f|^{k/(k+1)} sgn(y0 − f) + y1
+//! ẏi     = hi     = −λ(k−i) L^{1/(k−i+1)} |yi − h(i−1)|^{(k−i)/(k−i+1)} sgn(yi − h(i−1)) + y(i+1)
+//! ẏk              = −λ0 L sgn(yk − h(k−1))
+//! ```
+//!
+//! If |f^(k+1)| ≤ L, then after a finite transient yi = f^(i) exactly (continuous
+//! time); with a sampling/integration step τ, |yi − f^(i)| ≤ μi L τ^{k+1−i} for
+//! constants μi depending on λ only (Levant 2003, Theorem 6). λ = (λ0, …, λ5) = (1.1, 1.5, 2, 3, 5, 8)
+//! is Levant's set valid for k ≤ 5.
+//!
+//! The paper's eq. 43 is garbled: its second line reads |y0 − h0|, sgn(y0 − h0) for
+//! |y1 − h0|, sgn(y1 − h0), and its last line lost the sgn; this is Levant's form.
+//!
+//! The differentiator is an ODE whose state (k + 1 values) lives in a caller slice, so
+//! that the closed loop integrates it with the plant.
+
+use serde::{Deserialize, Serialize};
+
+use crate::sim::config_error::{check, ConfigError};
+
+/// Largest supported order.
+pub const MAX_ORDER: usize = 5;
+
+/// Levant's gains λ0 … λ5 (valid for order ≤ 5).
+pub const LEVANT_LAMBDA: [f64; MAX_ORDER + 1] = [1.1, 1.5, 2.0, 3.0, 5.0, 8.0];
+
+/// Settings of a differentiator channel.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DifferentiatorParams {
+    /// Order k, 1..=5 (number of derivatives estimated); default 1 (super-twisting).
+    pub order: usize,
+    /// Lipschitz constant L, a bound on |f^(k+1)| (input unit / s^(k+1)); default 1.
+    pub lipschitz: f64,
+    /// Gains λ0, λ1, … (at least order + 1 values, > 0); default (1.1, 1.5, 2, 3, 5, 8).
+    pub lambda: Vec<f64>,
+}
+
+impl Default for DifferentiatorParams {
+    fn default() -> Self {
+        DifferentiatorParams { order: 1, lipschitz: 1.0, lambda: LEVANT_LAMBDA.to_vec() }
+    }
+}
+
+impl DifferentiatorParams {
+    /// Check every field; keys are `{prefix}.field`.
+    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        if !(1..=MAX_ORDER).contains(&self.order) {
+            return Err(ConfigError::new(
+                format!("{prefix}.order"),
+                format!("must be in 1..={MAX_ORDER} (got {})", self.order),
+            ));
+        }
+        check::positive(&format!("{prefix}.lipschitz"), self.lipschitz)?;
+        if self.lambda.len() < self.order + 1 {
+            return Err(ConfigError::new(
+                format!("{prefix}.lambda"),
+                format!("needs at least order + 1 = {} values (got {})", self.order + 1, self.lambda.len()),
+            ));
+        }
+        for (i, &l) in self.lambda.iter().enumerate() {
+            check::positive(&format!("{prefix}.lambda[{i}]"), l)?;
+        }
+        Ok(())
+    }
+}
+
+/// One channel of a Levant differentiator with its gains premultiplied.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Differentiator {
+    order: usize,
+    /// gain[i] = λ(k−i) L^{1/(k−i+1)} for the equations i = 0..k−1.
+    gain: [f64; MAX_ORDER],
+    /// exponent[i] = (k−i)/(k−i+1).
+    exponent: [f64; MAX_ORDER],
+    /// λ0 L, the gain of the last (relay) equation.
+    last_gain: f64,
+}
+
+#[inline]
+fn sgn(x: f64) -> f64 {
+    if x > 0.0 {
+        1.0
+    } else if x < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
+impl Differentiator {
+    /// A channel from validated parameters.
+    pub fn new(p: &DifferentiatorParams) -> Result<Self, ConfigError> {
+        p.validate("differentiator")?;
+        let k = p.order;
+        let mut gain = [0.0; MAX_ORDER];
+        let mut exponent = [0.0; MAX_ORDER];
+        for i in 0..k {
+            let m = (k - i) as f64; // λ index k − i
+            gain[i] = p.lambda[k - i] * p.lipschitz.powf(1.0 / (m + 1.0));
+            exponent[i] = m / (m + 1.0);
+        }
+        Ok(Differentiator { order: k, gain, exponent, last_gain: p.lambda[0] * p.lipschitz })
+    }
+
+    /// Order k.
+    pub fn order(&self) -> usize {
+        self.order
+    }
+
+    /// Length of the state slice (k + 1).
+    pub fn state_len(&self) -> usize {
+        self.order + 1
+    }
+
+    /// ẏ for input f(t) = `input` at state `y` (both slices of length k + 1).
+    #[inline]
+    pub fn rate(&self, input: f64, y: &[f64], dy: &mut [f64]) {
+        let k = self.order;
+        let mut h_prev = input;
+        for i in 0..k {
+            let e = y[i] - h_prev;
+            let a = e.abs();
+            let mag = if self.exponent[i] == 0.5 { a.sqrt() } else { a.powf(self.exponent[i]) };
+            let h = -self.gain[i] * mag * sgn(e) + y[i + 1];
+            dy[i] = h;
+            h_prev = h;
+        }
+        dy[k] = -self.last_gain * sgn(y[k] - h_prev);
+    }
+
+    /// Estimate of f (y0).
+    #[inline]
+    pub fn value(&self, y: &[f64]) -> f64 {
+        y[0]
+    }
+
+    /// Estimate of the first derivative ḟ (y1), the paper's estimate of ṡ0.
+    #[inline]
+    pub fn derivative(&self, y: &[f64]) -> f64 {
+        y[1]
+    }
+
+    /// Estimate of the i-th derivative f^(i) (yi), i ≤ k.
+    #[inline]
+    pub fn nth_derivative(&self, y: &[f64], i: usize) -> f64 {
+        y[i]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::integrator::{FixedStep, Method, OdeSystem};
+
+    /// The differentiator fed f(t) = sin t.
+    struct OnSine(Differentiator);
+    impl OdeSystem for OnSine {
+        fn rhs(&mut self, t: f64, y: &[f64], dy: &mut [f64]) {
+            self.0.rate(t.sin(), y, dy);
+        }
+    }
+
+    /// Max error of y1 (and y2) against cos t, −sin t over t ∈ [from, to] s, RK4, dt.
+    fn errors_on_sine(order: usize, dt: f64, from: f64, to: f64) -> (f64, f64) {
+        let p = DifferentiatorParams { order, ..DifferentiatorParams::default() };
+        let mut sys = OnSine(Differentiator::new(&p).unwrap());
+        let mut y = vec![0.0; order + 1]; // y0 = f(0) = 0, derivatives start wrong (0 vs 1)
+        let mut integ = FixedStep::new(Method::Rk4, order + 1);
+        let n = (to / dt).round() as usize;
+        let (mut e1, mut e2): (f64, f64) = (0.0, 0.0);
+        for k in 0..n {
+            let t = k as f64 * dt;
+            integ.step(&mut sys, t, dt, &mut y);
+            let t1 = t + dt;
+            if t1 >= from {
+                e1 = e1.max((y[1] - t1.cos()).abs());
+                if order >= 2 {
+                    e2 = e2.max((y[2] + t1.sin()).abs());
+                }
+            }
+        }
+        (e1, e2)
+    }
+
+    #[test]
+    fn order_1_recovers_the_derivative_of_a_sine() {
+        // L = 1 bounds |f''| = |sin t|; y1(0) = 0 vs ḟ(0) = 1. Transient < 5 s; then
+        // the error is ≈ 1.3 L τ (Levant's O(τ) for k = 1): 1.3e−4 at τ = 1e−4, 1.3e−3 at 1e−3.
+        let (e1, _) = errors_on_sine(1, 1e-4, 5.0, 20.0);
+        assert!(e1 < 2e-4, "order 1, τ = 1e−4: max |y1 − cos t| on [5, 20] s = {e1:e}");
+        let (e1, _) = errors_on_sine(1, 1e-3, 5.0, 20.0);
+        assert!(e1 < 2e-3 && e1 > 5e-4, "order 1, τ = 1e−3: max |y1 − cos t| on [5, 20] s = {e1:e}");
+    }
+
+    #[test]
+    fn order_2_recovers_two_derivatives_of_a_sine() {
+        // L = 1 bounds |f'''| = |cos t|. Transient ≈ 10 s (e1 still 2e−2 on [5, 10] s);
+        // on [10, 20] s at τ = 1e−4: e1 ≈ 2.0e−6, e2 ≈ 1.7e−3.
+        let (e1, e2) = errors_on_sine(2, 1e-4, 10.0, 20.0);
+        assert!(e1 < 1e-5, "order 2: max |y1 − cos t| on [10, 20] s = {e1:e}");
+        assert!(e2 < 5e-3, "order 2: max |y2 + sin t| on [10, 20] s = {e2:e}");
+    }
+
+    #[test]
+    fn validate_rejects_bad_order_and_short_lambda() {
+        let p = DifferentiatorParams { order: 6, ..DifferentiatorParams::default() };
+        assert_eq!(p.validate("obs").unwrap_err().key, "obs.order");
+        let p = DifferentiatorParams { order: 2, lambda: vec![1.1, 1.5], ..DifferentiatorParams::default() };
+        assert_eq!(p.validate("obs").unwrap_err().key, "obs.lambda");
+    }
+}
