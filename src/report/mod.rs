@@ -1,1 +1,2 @@
 //! Tables and figures.
+pub mod figures;
