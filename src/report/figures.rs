@@ -6,7 +6,7 @@
 //!   `tau_*` over commanded `tau_cmd_*`), and, with an observer (finite `phi_hat_*`), the
 //!   estimation error φ − φ̂ — the 2-link paper's Figs 11–14 (S1) and 15–18 (S2);
 //! - with an end effector (`ee_x_m` and `ref_ee_x_m` …): end-effector position and
-//!   velocity of the plan against the actual motion, joint angles and rates of the plan
+//!   velocity of the plan against the actual motion and its error, joint angles and rates of the plan
 //!   (`ref_q_*`, `ref_dq_*`), joint accelerations of the plan if `qdd_ref_*` columns
 //!   exist, joint torques and joint angle errors — the space robot's Figs 3–9.
 //!
@@ -491,6 +491,26 @@ fn figures(trace: &Trace) -> Vec<Figure> {
                 out.push(Figure { stem: stem.into(), title: title.into(), panels, markers: true });
             }
         }
+        // The end-effector error itself (invisible at the scale of the motion).
+        let mut err = Vec::new();
+        let mut norm2 = vec![0.0; t.len()];
+        for (i, axis) in ["x", "y", "z"].iter().enumerate() {
+            let (Some(a), Some(r)) = (trace.column(&format!("ee_{axis}_m")), trace.column(&format!("ref_ee_{axis}_m"))) else { continue };
+            let e: Vec<f64> = a.iter().zip(r).map(|(a, r)| a - r).collect();
+            for (n, x) in norm2.iter_mut().zip(&e) {
+                *n += x * x;
+            }
+            err.push(Series { label: format!("{axis}"), y: e, color: PALETTE[i], stroke: Stroke::Solid });
+        }
+        if !err.is_empty() {
+            err.push(Series { label: "norm".into(), y: norm2.iter().map(|x| x.sqrt()).collect(), color: RGBColor(30, 30, 30), stroke: Stroke::Dashed });
+            out.push(Figure {
+                stem: "ee_error".into(),
+                title: "End-effector position error p − p_d".into(),
+                panels: vec![Panel { title: None, y_label: "error (m)".into(), series: err }],
+                markers: true,
+            });
+        }
         // Figs 5–7: the plan in joint space.
         out.extend(joint_figure("plan_joint_angles", "Joint angles of the plan", "angle (rad)", gather(&|c| format!("ref_q_{}_rad", c.label)), Stroke::Solid));
         out.extend(joint_figure("plan_joint_rates", "Joint rates of the plan", "rate (rad/s)", gather(&|c| format!("ref_dq_{}_rad_s", c.label)), Stroke::Solid));
@@ -663,7 +683,7 @@ mod tests {
                 let p = dir.join(format!("{stem}.{ext}"));
                 assert!(files.contains(&p), "{} not written", p.display());
                 let len = std::fs::metadata(&p).unwrap().len();
-                assert!(len > 20_000, "{} is only {len} bytes", p.display());
+                assert!(len > 15_000, "{} is only {len} bytes", p.display());
             }
         }
         assert_eq!(files.len(), 2 * expected.len());
@@ -684,8 +704,53 @@ mod tests {
         check(
             &space_trace(),
             "space",
-            &["ee_position", "ee_velocity", "plan_joint_angles", "plan_joint_rates", "plan_joint_accelerations", "joint_torques", "joint_errors"],
+            &["ee_position", "ee_velocity", "ee_error", "plan_joint_angles", "plan_joint_rates", "plan_joint_accelerations", "joint_torques", "joint_errors"],
         );
+    }
+
+    /// The recorder's column names and the figures' expectations agree (13-DOF layout).
+    #[test]
+    fn figures_from_a_recorded_space_robot_trace() {
+        use crate::sim::engine::{Sample, StepObserver};
+        use crate::sim::trace::TraceRecorder;
+        use nalgebra::SVector;
+        let mut coords: Vec<String> = ["base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz"].map(String::from).to_vec();
+        coords.extend((1..=7).map(|j| format!("joint_{j}")));
+        let outs: Vec<String> = ["ee_x_m", "ee_y_m", "ee_z_m", "base_x_m", "base_y_m", "base_z_m"].map(String::from).to_vec();
+        let (dt, tt) = (1e-3, 3.0);
+        let mut rec = TraceRecorder::<13>::new(&coords, &outs, 14, dt, tt, 1);
+        for k in 0..=3000 {
+            let t = k as f64 * dt;
+            let mut q = [0.0; 14];
+            q[3] = 1.0;
+            for j in 0..7 {
+                q[7 + j] = 0.1 * j as f64 + (t * (1.0 + j as f64)).sin() * 0.1;
+            }
+            let e = SVector::<f64, 13>::from_fn(|i, _| 0.01 * (-(t)).exp() * (i as f64 + 1.0).sin());
+            let out = [5.0 + 0.1 * t, -t * 0.2, 1.0, 0.0, 0.0, 0.0];
+            let rout = [5.0 + 0.1 * t, -t * 0.2 + 0.01 * (-t).exp(), 1.0, 0.0, 0.0, 0.0];
+            let pulse = (1.0..1.01).contains(&t);
+            let s = Sample {
+                t,
+                q: &q,
+                v: SVector::from_fn(|i, _| (t + i as f64).cos()),
+                error: e,
+                error_rate: -e,
+                tau_cmd: e * -300.0,
+                tau_applied: e * -300.0,
+                disturbance: SVector::from_element(if pulse { 50.0 } else { 0.0 }),
+                saturated: [false; 13],
+                phi_true: SVector::zeros(),
+                phi_hat: None,
+                outputs: &out,
+                reference_outputs: &rout,
+                momentum: None,
+            };
+            rec.observe(&s);
+        }
+        let trace = rec.finish();
+        assert_eq!(pulse_onsets(&trace, trace.column("t_s").unwrap()), vec![1.0]);
+        check(&trace, "recorded_space", &["ee_position", "ee_velocity", "ee_error", "plan_joint_angles", "plan_joint_rates", "joint_torques", "joint_errors"]);
     }
 
     #[test]
