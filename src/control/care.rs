@@ -337,6 +337,7 @@ mod tests {
             let s = hinf_quadratic_weight(&b, &r, gamma).unwrap();
             let sol = solve_care(&a, &s, &q).unwrap();
             let rel = relative_residual(&a, &s, &q, &sol.p);
+            eprintln!("n = 26, γ = {gamma}: residual {:.2e}, relative {rel:.2e}, {} sign its, {} Newton", sol.residual, sol.sign_iterations, sol.newton_steps);
             assert!(sol.residual < 1e-9 && rel < 1e-13, "γ {gamma}: {} {rel:e}", sol.residual);
             assert!(sol.max_closed_loop_real < 0.0);
             assert!((&sol.p - sol.p.transpose()).norm() == 0.0);
