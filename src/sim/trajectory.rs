@@ -1,1 +1,579 @@
-//! (being written)
+//! Reference trajectories: a constant configuration ([`Rest`]) and the paper's
+//! end-effector path (§3.1, Figs 3–7) turned into joint references.
+//!
+//! Path: the end-effector position goes from r_A to r_B on a straight line with the
+//! quintic time law σ(τ) = 10τ³ − 15τ⁴ + 6τ⁵, τ = t/T (zero velocity and acceleration at
+//! both ends), then holds; the orientation is the identity throughout and the base is
+//! held at its desired pose.
+//!
+//! Joint references by closed-loop inverse kinematics (CLIK):
+//! q̇_d = J⁺ (ẋ_d + K_e e) + (I − J⁺J) k0 (q0 − q_d), e = [x_d − x; log(R_d Rᵀ)]
+//! (world frame, matching the world-aligned Jacobian), J⁺ = Jᵀ(JJᵀ)⁻¹. The initial q0 is
+//! refined by Newton's method on the 6-D pose error. The CLIK ODE is integrated by RK4
+//! at half the scenario step (the closed loop's RK4 evaluates the reference at t + h/2,
+//! so every evaluation hits a table node exactly); q̈_d is the time derivative of the
+//! CLIK law along the solution, d/dt f(t, q_d) = ∂f/∂t + ∂f/∂q q̇_d, by a central
+//! difference of f in the direction (1, q̇_d).
+
+use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, Vector3, Vector6};
+use serde::{Deserialize, Serialize};
+
+use crate::control::RefPoint;
+use crate::sim::config_error::{ConfigError, check};
+
+/// A reference signal: q_d, q̇_d, q̈_d at time t (written into a caller-owned point).
+pub trait Reference<const N: usize>: Send + Sync {
+    /// The reference at `t` (s). `out.q` is resized to the configuration length.
+    fn at(&self, t: f64, out: &mut RefPoint<N>);
+}
+
+/// A constant configuration (regulation), zero velocity and acceleration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rest<const N: usize> {
+    /// The configuration held.
+    pub q: Vec<f64>,
+}
+
+impl<const N: usize> Reference<N> for Rest<N> {
+    fn at(&self, _t: f64, out: &mut RefPoint<N>) {
+        out.q.clear();
+        out.q.extend_from_slice(&self.q);
+        out.v = SVector::zeros();
+        out.a = SVector::zeros();
+    }
+}
+
+/// A reference sampled on a uniform grid t_k = k·dt; between nodes q is cubic-Hermite
+/// (from q, q̇) where nq = N, else linear, q̇ cubic-Hermite (from q̇, q̈), q̈ linear; held
+/// after the last node and before the first.
+#[derive(Debug, Clone)]
+pub struct TabulatedReference<const N: usize> {
+    dt: f64,
+    nq: usize,
+    q: Vec<f64>,
+    v: Vec<SVector<f64, N>>,
+    a: Vec<SVector<f64, N>>,
+}
+
+impl<const N: usize> TabulatedReference<N> {
+    /// From node values: `q` is `nq` values per node, flattened.
+    pub fn new(dt: f64, nq: usize, q: Vec<f64>, v: Vec<SVector<f64, N>>, a: Vec<SVector<f64, N>>) -> Self {
+        assert!(dt > 0.0 && !v.is_empty() && v.len() == a.len() && q.len() == nq * v.len(), "inconsistent table");
+        TabulatedReference { dt, nq, q, v, a }
+    }
+
+    /// Embed an M-joint plan into N coordinates: configuration `prefix_q` ++ q_joints,
+    /// velocity and acceleration zero on the first N − M coordinates (e.g. a held base).
+    pub fn from_joint_plan<const M: usize>(plan: &JointPlan<M>, prefix_q: &[f64]) -> Self {
+        assert!(M <= N, "plan has more joints than coordinates");
+        let nq = prefix_q.len() + M;
+        let mut q = Vec::with_capacity(nq * plan.len());
+        let mut v = Vec::with_capacity(plan.len());
+        let mut a = Vec::with_capacity(plan.len());
+        for k in 0..plan.len() {
+            q.extend_from_slice(prefix_q);
+            q.extend_from_slice(plan.q[k].as_slice());
+            let mut vk = SVector::<f64, N>::zeros();
+            let mut ak = SVector::<f64, N>::zeros();
+            vk.fixed_rows_mut::<M>(N - M).copy_from(&plan.v[k]);
+            ak.fixed_rows_mut::<M>(N - M).copy_from(&plan.a[k]);
+            v.push(vk);
+            a.push(ak);
+        }
+        Self::new(plan.dt, nq, q, v, a)
+    }
+
+    /// Node spacing (s).
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    /// Number of nodes.
+    pub fn len(&self) -> usize {
+        self.v.len()
+    }
+
+    /// True when the table has no nodes (never, by construction).
+    pub fn is_empty(&self) -> bool {
+        self.v.is_empty()
+    }
+
+    /// Time of the last node (s).
+    pub fn end_time(&self) -> f64 {
+        (self.len() - 1) as f64 * self.dt
+    }
+}
+
+impl<const N: usize> Reference<N> for TabulatedReference<N> {
+    fn at(&self, t: f64, out: &mut RefPoint<N>) {
+        let nq = self.nq;
+        out.q.resize(nq, 0.0);
+        let x = (t / self.dt).max(0.0);
+        let last = self.len() - 1;
+        let k = x.round();
+        // On a node (to round-off) or beyond the ends: the node value exactly.
+        if (x - k).abs() < 1e-7 || x >= last as f64 {
+            let k = (k as usize).min(last);
+            out.q.copy_from_slice(&self.q[k * nq..(k + 1) * nq]);
+            out.v = self.v[k];
+            out.a = self.a[k];
+            return;
+        }
+        let k = x.floor() as usize;
+        let s = x - k as f64;
+        let h = self.dt;
+        // Cubic Hermite basis.
+        let h00 = 2.0 * s.powi(3) - 3.0 * s * s + 1.0;
+        let h10 = s.powi(3) - 2.0 * s * s + s;
+        let h01 = -2.0 * s.powi(3) + 3.0 * s * s;
+        let h11 = s.powi(3) - s * s;
+        let (q0, q1) = (&self.q[k * nq..(k + 1) * nq], &self.q[(k + 1) * nq..(k + 2) * nq]);
+        if nq == N {
+            for i in 0..nq {
+                out.q[i] = h00 * q0[i] + h10 * h * self.v[k][i] + h01 * q1[i] + h11 * h * self.v[k + 1][i];
+            }
+        } else {
+            for i in 0..nq {
+                out.q[i] = (1.0 - s) * q0[i] + s * q1[i];
+            }
+        }
+        out.v = self.v[k] * h00 + self.a[k] * (h10 * h) + self.v[k + 1] * h01 + self.a[k + 1] * (h11 * h);
+        out.a = self.a[k] * (1.0 - s) + self.a[k + 1] * s;
+    }
+}
+
+/// Forward kinematics of an M-joint arm whose base is held at its desired pose.
+pub trait ArmKinematics<const M: usize> {
+    /// End-effector position (m, world) and orientation (world ← end effector).
+    fn ee_pose(&mut self, q: &SVector<f64, M>) -> (Vector3<f64>, Matrix3<f64>);
+    /// World-aligned 6×M Jacobian [linear; angular] of the end effector.
+    fn ee_jacobian(&mut self, q: &SVector<f64, M>) -> SMatrix<f64, 6, M>;
+}
+
+/// The paper's end-effector path and its CLIK gains (§3.1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PathParams {
+    /// Start point r_A of the end effector (m, world). Default (5.83, 0, 0).
+    pub start_m: [f64; 3],
+    /// End point r_B (m, world). Default (5, −2, 1).
+    pub end_m: [f64; 3],
+    /// Duration of the quintic move (s). Default 10.
+    pub move_s: f64,
+    /// Hold at r_B after the move (s). Default 5.
+    pub hold_s: f64,
+    /// CLIK pose-error gain K_e (1/s). Default 50.
+    pub k_e: f64,
+    /// Null-space gain k0 towards q0 (1/s). Default 1.
+    pub k0: f64,
+    /// Initial joint configuration q0 at r_A with identity orientation (rad); refined by
+    /// Newton to 1e−12. Default [1.9739, −1.3833, 2.0170, −1.1265, 2.2512, 1.3833, 1.1677].
+    pub q0_rad: Vec<f64>,
+}
+
+impl Default for PathParams {
+    fn default() -> Self {
+        PathParams {
+            start_m: [5.83, 0.0, 0.0],
+            end_m: [5.0, -2.0, 1.0],
+            move_s: 10.0,
+            hold_s: 5.0,
+            k_e: 50.0,
+            k0: 1.0,
+            q0_rad: vec![1.9739, -1.3833, 2.0170, -1.1265, 2.2512, 1.3833, 1.1677],
+        }
+    }
+}
+
+impl PathParams {
+    /// Check values; `prefix` the dotted key of this table, `n_joints` the arm's joints.
+    pub fn validate(&self, prefix: &str, n_joints: usize) -> Result<(), ConfigError> {
+        let key = |f: &str| format!("{prefix}.{f}");
+        for (name, p) in [("start_m", &self.start_m), ("end_m", &self.end_m)] {
+            if p.iter().any(|x| !x.is_finite()) {
+                return Err(ConfigError::new(key(name), "must be finite"));
+            }
+        }
+        check::positive(&key("move_s"), self.move_s)?;
+        check::non_negative(&key("hold_s"), self.hold_s)?;
+        check::positive(&key("k_e"), self.k_e)?;
+        check::non_negative(&key("k0"), self.k0)?;
+        check::length(&key("q0_rad"), self.q0_rad.len(), n_joints)?;
+        Ok(())
+    }
+
+    /// Total duration move + hold (s).
+    pub fn duration_s(&self) -> f64 {
+        self.move_s + self.hold_s
+    }
+
+    /// Desired end-effector position, velocity and acceleration at t (quintic law).
+    pub fn ee_point(&self, t: f64) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
+        let ra = Vector3::from(self.start_m);
+        let d = Vector3::from(self.end_m) - ra;
+        let tau = (t / self.move_s).clamp(0.0, 1.0);
+        let inside = t > 0.0 && t < self.move_s;
+        let s = tau.powi(3) * (10.0 - 15.0 * tau + 6.0 * tau * tau);
+        let ds = if inside { 30.0 * tau * tau * (1.0 - tau).powi(2) / self.move_s } else { 0.0 };
+        let dds = if inside { 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (self.move_s * self.move_s) } else { 0.0 };
+        (ra + d * s, d * ds, d * dds)
+    }
+}
+
+/// Why a plan failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    /// Newton on the initial pose did not reach 1e−12.
+    #[error("initial configuration does not reach the start pose (pose error {error:e} after {iterations} Newton steps)")]
+    InitialPose {
+        /// Remaining 6-D pose error norm.
+        error: f64,
+        /// Newton steps taken.
+        iterations: usize,
+    },
+    /// J Jᵀ became singular on the way.
+    #[error("kinematic singularity at t = {t_s} s")]
+    Singular {
+        /// Time (s).
+        t_s: f64,
+    },
+}
+
+/// A joint-space plan on a uniform grid.
+#[derive(Debug, Clone)]
+pub struct JointPlan<const M: usize> {
+    /// Node spacing (s).
+    pub dt: f64,
+    /// Joint angles at t_k = k·dt (rad).
+    pub q: Vec<SVector<f64, M>>,
+    /// Joint rates (rad/s).
+    pub v: Vec<SVector<f64, M>>,
+    /// Joint accelerations (rad/s²).
+    pub a: Vec<SVector<f64, M>>,
+    /// Largest position error ‖x_d − x(q_k)‖ over the nodes (m).
+    pub max_position_error_m: f64,
+    /// Largest orientation error ‖log(R_d R(q_k)ᵀ)‖ (rad).
+    pub max_orientation_error_rad: f64,
+    /// Smallest manipulability √det(J Jᵀ) over the nodes.
+    pub min_manipulability: f64,
+}
+
+impl<const M: usize> JointPlan<M> {
+    /// Number of nodes.
+    pub fn len(&self) -> usize {
+        self.q.len()
+    }
+    /// True when empty (never, by construction).
+    pub fn is_empty(&self) -> bool {
+        self.q.is_empty()
+    }
+}
+
+/// Rotation vector log(R) ∈ ℝ³ (rad), accurate for small angles (atan2, not acos) and
+/// near π.
+pub fn rotation_log(r: &Matrix3<f64>) -> Vector3<f64> {
+    let w = 0.5 * Vector3::new(r[(2, 1)] - r[(1, 2)], r[(0, 2)] - r[(2, 0)], r[(1, 0)] - r[(0, 1)]);
+    let sin = w.norm();
+    let cos = 0.5 * (r.trace() - 1.0);
+    let theta = sin.atan2(cos);
+    if theta < 1e-4 {
+        // θ/sin θ = 1 + θ²/6 + …
+        return w * (1.0 + theta * theta / 6.0);
+    }
+    if cos > -0.99 {
+        return w * (theta / sin);
+    }
+    // Near π: the axis from the symmetric part, n nᵀ = (R + Rᵀ − 2 cos I) / (2 (1 − cos)).
+    let m = (r + r.transpose() - Matrix3::identity() * (2.0 * cos)) / (2.0 * (1.0 - cos));
+    let i = (0..3).max_by(|&a, &b| m[(a, a)].total_cmp(&m[(b, b)])).unwrap_or(0);
+    let mut n = m.column(i).into_owned() / m[(i, i)].max(f64::MIN_POSITIVE).sqrt();
+    if n.dot(&w) < 0.0 {
+        n = -n;
+    }
+    n.normalize() * theta
+}
+
+/// Rotation matrix exp(ω×) of a rotation vector (rad).
+pub fn rotation_exp(w: &Vector3<f64>) -> Matrix3<f64> {
+    Rotation3::new(*w).into_inner()
+}
+
+/// 6-D pose error [x_d − x; log(R_d Rᵀ)] with R_d = I.
+fn pose_error(x_d: &Vector3<f64>, x: &Vector3<f64>, r: &Matrix3<f64>) -> Vector6<f64> {
+    let w = rotation_log(&r.transpose());
+    Vector6::new(x_d.x - x.x, x_d.y - x.y, x_d.z - x.z, w.x, w.y, w.z)
+}
+
+/// J⁺ = Jᵀ (J Jᵀ)⁻¹ and √det(J Jᵀ), or `None` at a singularity.
+fn pseudo_inverse<const M: usize>(j: &SMatrix<f64, 6, M>) -> Option<(SMatrix<f64, M, 6>, f64)> {
+    let jjt = j * j.transpose();
+    let chol = jjt.cholesky()?;
+    let det = chol.l().diagonal().product();
+    Some((j.transpose() * chol.inverse(), det))
+}
+
+/// Newton on the 6-D pose error at r_A with identity orientation, to 1e−12.
+pub fn refine_initial<const M: usize, K: ArmKinematics<M>>(params: &PathParams, kin: &mut K) -> Result<SVector<f64, M>, PlanError> {
+    let mut q = SVector::<f64, M>::from_fn(|i, _| params.q0_rad[i]);
+    let x_d = Vector3::from(params.start_m);
+    let mut err = f64::INFINITY;
+    for it in 0..50 {
+        let (x, r) = kin.ee_pose(&q);
+        let e = pose_error(&x_d, &x, &r);
+        err = e.norm();
+        if err < 1e-12 {
+            return Ok(q);
+        }
+        let (jp, _) = pseudo_inverse(&kin.ee_jacobian(&q)).ok_or(PlanError::Singular { t_s: 0.0 })?;
+        q += jp * e;
+        if it > 40 {
+            break;
+        }
+    }
+    Err(PlanError::InitialPose { error: err, iterations: 50 })
+}
+
+/// The CLIK right-hand side f(t, q) and the pose error at (t, q).
+fn clik_rate<const M: usize, K: ArmKinematics<M>>(
+    params: &PathParams,
+    kin: &mut K,
+    q0: &SVector<f64, M>,
+    t: f64,
+    q: &SVector<f64, M>,
+) -> Result<(SVector<f64, M>, Vector6<f64>, f64), PlanError> {
+    let (x_d, xd_dot, _) = params.ee_point(t);
+    let (x, r) = kin.ee_pose(q);
+    let e = pose_error(&x_d, &x, &r);
+    let j = kin.ee_jacobian(q);
+    let (jp, manip) = pseudo_inverse(&j).ok_or(PlanError::Singular { t_s: t })?;
+    let ff = Vector6::new(xd_dot.x, xd_dot.y, xd_dot.z, 0.0, 0.0, 0.0);
+    let null = SMatrix::<f64, M, M>::identity() - jp * j;
+    Ok((jp * (ff + e * params.k_e) + null * ((q0 - q) * params.k0), e, manip))
+}
+
+/// Plan the joint path by CLIK, tabulated at `step_s / 2` over move + hold.
+pub fn plan_joint_path<const M: usize, K: ArmKinematics<M>>(
+    params: &PathParams,
+    kin: &mut K,
+    step_s: f64,
+) -> Result<JointPlan<M>, PlanError> {
+    let q0 = refine_initial(params, kin)?;
+    let dt = 0.5 * step_s;
+    let n = (params.duration_s() / dt).round() as usize;
+    let mut plan = JointPlan {
+        dt,
+        q: Vec::with_capacity(n + 1),
+        v: Vec::with_capacity(n + 1),
+        a: Vec::with_capacity(n + 1),
+        max_position_error_m: 0.0,
+        max_orientation_error_rad: 0.0,
+        min_manipulability: f64::INFINITY,
+    };
+    let mut q = q0;
+    // Central-difference step of the directional derivative of f.
+    let delta = 1e-5;
+    for k in 0..=n {
+        let t = k as f64 * dt;
+        let (v, e, manip) = clik_rate(params, kin, &q0, t, &q)?;
+        let (fp, _, _) = clik_rate(params, kin, &q0, t + delta, &(q + v * delta))?;
+        let (fm, _, _) = clik_rate(params, kin, &q0, t - delta, &(q - v * delta))?;
+        plan.max_position_error_m = plan.max_position_error_m.max(e.fixed_rows::<3>(0).norm());
+        plan.max_orientation_error_rad = plan.max_orientation_error_rad.max(e.fixed_rows::<3>(3).norm());
+        plan.min_manipulability = plan.min_manipulability.min(manip);
+        plan.q.push(q);
+        plan.v.push(v);
+        plan.a.push((fp - fm) / (2.0 * delta));
+        if k == n {
+            break;
+        }
+        // RK4 step of the CLIK ODE.
+        let k1 = v;
+        let k2 = clik_rate(params, kin, &q0, t + 0.5 * dt, &(q + k1 * (0.5 * dt)))?.0;
+        let k3 = clik_rate(params, kin, &q0, t + 0.5 * dt, &(q + k2 * (0.5 * dt)))?.0;
+        let k4 = clik_rate(params, kin, &q0, t + dt, &(q + k3 * dt))?.0;
+        q += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
+    }
+    Ok(plan)
+}
+
+/// Standard (distal) DH forward kinematics of a revolute chain mounted at a fixed pose
+/// in the world: T = T_mount Π Rz(θ_i) Tz(d_i) Tx(a_i) Rx(α_i), end effector = frame M.
+/// An independent check of the multibody model's kinematics and a planner on its own.
+#[derive(Debug, Clone)]
+pub struct DhChain<const M: usize> {
+    /// Link lengths a_i (m).
+    pub a: [f64; M],
+    /// Twists α_i (rad).
+    pub alpha: [f64; M],
+    /// Offsets d_i (m).
+    pub d: [f64; M],
+    /// Mount position of joint 1 in the world (m); axes parallel to the world's.
+    pub mount_m: Vector3<f64>,
+}
+
+impl DhChain<7> {
+    /// The paper's 7-DOF arm (Table 1) on the boom at (4.0, −0.5, 0.25) m, base at the origin.
+    pub fn paper_arm() -> Self {
+        let deg = std::f64::consts::PI / 180.0;
+        DhChain {
+            a: [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0],
+            alpha: [90.0 * deg, 90.0 * deg, 0.0, 0.0, 90.0 * deg, 90.0 * deg, 0.0],
+            d: [0.0, 0.1, 0.0, 0.0, 0.3, 0.1, 0.0],
+            mount_m: Vector3::new(4.0, -0.5, 0.25),
+        }
+    }
+}
+
+impl<const M: usize> DhChain<M> {
+    /// Joint axes z_{i−1}, joint origins o_{i−1}, end-effector position and rotation.
+    fn chain(&self, q: &SVector<f64, M>) -> ([Vector3<f64>; M], [Vector3<f64>; M], Vector3<f64>, Matrix3<f64>) {
+        let mut r = Matrix3::identity();
+        let mut p = self.mount_m;
+        let mut z = [Vector3::zeros(); M];
+        let mut o = [Vector3::zeros(); M];
+        for i in 0..M {
+            z[i] = r.column(2).into_owned();
+            o[i] = p;
+            let (s, c) = q[i].sin_cos();
+            let (sa, ca) = self.alpha[i].sin_cos();
+            let ri = Matrix3::new(c, -s * ca, s * sa, s, c * ca, -c * sa, 0.0, sa, ca);
+            p += r * Vector3::new(self.a[i] * c, self.a[i] * s, self.d[i]);
+            r *= ri;
+        }
+        (z, o, p, r)
+    }
+}
+
+impl<const M: usize> ArmKinematics<M> for DhChain<M> {
+    fn ee_pose(&mut self, q: &SVector<f64, M>) -> (Vector3<f64>, Matrix3<f64>) {
+        let (_, _, p, r) = self.chain(q);
+        (p, r)
+    }
+    fn ee_jacobian(&mut self, q: &SVector<f64, M>) -> SMatrix<f64, 6, M> {
+        let (z, o, p, _) = self.chain(q);
+        let mut j = SMatrix::<f64, 6, M>::zeros();
+        for i in 0..M {
+            j.fixed_view_mut::<3, 1>(0, i).copy_from(&z[i].cross(&(p - o[i])));
+            j.fixed_view_mut::<3, 1>(3, i).copy_from(&z[i]);
+        }
+        j
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rotation_log_inverts_exp() {
+        for w in [Vector3::new(1e-9, -2e-9, 3e-10), Vector3::new(0.3, -0.2, 0.9), Vector3::new(0.0, 3.1, 0.02), Vector3::new(-1.0, 1.0, 1.0).normalize() * 3.14159]
+        {
+            let back = rotation_log(&rotation_exp(&w));
+            assert!((back - w).norm() < 1e-12 * w.norm().max(1.0) + 1e-7 * (w.norm() > 3.0) as u8 as f64, "{w:?} → {back:?}");
+        }
+    }
+
+    #[test]
+    fn rest_reference_is_constant() {
+        let r = Rest::<2> { q: vec![0.1, 0.2] };
+        let mut out = RefPoint::<2>::at_rest(vec![]);
+        r.at(3.0, &mut out);
+        assert_eq!(out.q, vec![0.1, 0.2]);
+        assert_eq!(out.v, SVector::<f64, 2>::zeros());
+    }
+
+    #[test]
+    fn quintic_law_derivatives() {
+        let p = PathParams::default();
+        let h = 1e-5;
+        for &t in &[0.5, 3.0, 7.7, 9.9] {
+            let (x0, v0, a0) = p.ee_point(t);
+            let (xp, vp, _) = p.ee_point(t + h);
+            let (xm, vm, _) = p.ee_point(t - h);
+            assert!(((xp - xm) / (2.0 * h) - v0).norm() < 1e-8);
+            assert!(((vp - vm) / (2.0 * h) - a0).norm() < 1e-8);
+            let _ = x0;
+        }
+        assert_eq!(p.ee_point(12.0).0, Vector3::new(5.0, -2.0, 1.0));
+        assert_eq!(p.ee_point(0.0).1, Vector3::zeros());
+    }
+
+    #[test]
+    fn jacobian_matches_finite_differences() {
+        let mut arm = DhChain::paper_arm();
+        let q = SVector::<f64, 7>::from_column_slice(&PathParams::default().q0_rad);
+        let j = arm.ee_jacobian(&q);
+        let (p0, r0) = arm.ee_pose(&q);
+        let h = 1e-6;
+        for i in 0..7 {
+            let mut qp = q;
+            qp[i] += h;
+            let (p, r) = arm.ee_pose(&qp);
+            let dp = (p - p0) / h;
+            let w = rotation_log(&(r * r0.transpose())) / h;
+            assert!((dp - j.fixed_view::<3, 1>(0, i)).norm() < 1e-5);
+            assert!((w - j.fixed_view::<3, 1>(3, i)).norm() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn clik_tracks_the_planned_pose() {
+        let p = PathParams::default();
+        let mut arm = DhChain::paper_arm();
+        let plan = plan_joint_path::<7, _>(&p, &mut arm, 1e-3).unwrap();
+        eprintln!(
+            "CLIK plan: {} nodes, max position error {:.2e} m, max orientation error {:.2e} rad, min manipulability {:.3}",
+            plan.len(),
+            plan.max_position_error_m,
+            plan.max_orientation_error_rad,
+            plan.min_manipulability
+        );
+        assert!(plan.max_position_error_m < 1e-6 && plan.max_orientation_error_rad < 1e-6);
+        assert!(plan.min_manipulability > 1.0);
+        // The final pose: r_B.
+        let (x, _) = arm.ee_pose(plan.q.last().unwrap());
+        assert!((x - Vector3::new(5.0, -2.0, 1.0)).norm() < 1e-6);
+        // Velocities and accelerations against finite differences of the positions.
+        let dt = plan.dt;
+        let (mut ev, mut ea, mut vmax, mut amax) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for k in 1..plan.len() - 1 {
+            let fd_v = (plan.q[k + 1] - plan.q[k - 1]) / (2.0 * dt);
+            let fd_a = (plan.v[k + 1] - plan.v[k - 1]) / (2.0 * dt);
+            ev = ev.max((fd_v - plan.v[k]).amax());
+            ea = ea.max((fd_a - plan.a[k]).amax());
+            vmax = vmax.max(plan.v[k].amax());
+            amax = amax.max(plan.a[k].amax());
+        }
+        eprintln!("max |q̇| {vmax:.3} rad/s, |FD − q̇| {ev:.2e}; max |q̈| {amax:.3} rad/s², |FD − q̈| {ea:.2e}");
+        assert!(ev < 1e-6 * vmax.max(1.0) && ea < 1e-4 * amax.max(1.0));
+        // The hold: the end effector is at rest; the joints still drift in the null space
+        // (k0 pulls towards q0 with a 1 s time constant).
+        let q_end = plan.q.last().unwrap();
+        let ee_rate = arm.ee_jacobian(q_end) * plan.v.last().unwrap();
+        eprintln!("at t = 15 s: |J q̇| {:.2e}, max |q̇| {:.2e} rad/s (null-space drift)", ee_rate.norm(), plan.v.last().unwrap().amax());
+        assert!(ee_rate.norm() < 1e-9);
+    }
+
+    #[test]
+    fn tabulated_reference_hits_nodes_and_interpolates() {
+        let p = PathParams { move_s: 2.0, hold_s: 0.5, ..Default::default() };
+        let mut arm = DhChain::paper_arm();
+        let plan = plan_joint_path::<7, _>(&p, &mut arm, 1e-3).unwrap();
+        let base = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+        let table = TabulatedReference::<13>::from_joint_plan(&plan, &base);
+        let mut out = RefPoint::<13>::at_rest(vec![]);
+        // Half-step node at t = 0.3005 s (k = 601).
+        table.at(601.0 * 5e-4, &mut out);
+        assert_eq!(out.q.len(), 14);
+        assert_eq!(&out.q[7..], plan.q[601].as_slice());
+        assert_eq!(out.v.fixed_rows::<7>(6).into_owned(), plan.v[601]);
+        assert_eq!(out.v.fixed_rows::<6>(0).into_owned(), SVector::<f64, 6>::zeros());
+        // Between nodes: close to the neighbours' average.
+        table.at(601.25 * 5e-4, &mut out);
+        let mid = (plan.q[601] * 0.75 + plan.q[602] * 0.25) - SVector::<f64, 7>::from_column_slice(&out.q[7..]);
+        assert!(mid.amax() < 1e-6);
+        // Beyond the end: held.
+        table.at(100.0, &mut out);
+        assert_eq!(&out.q[7..], plan.q.last().unwrap().as_slice());
+    }
+}
