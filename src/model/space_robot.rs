@@ -1,1 +1,457 @@
-//! (being written)
+//! The 13-DOF space robot (paper Table 1, §3.1) as a [`Plant<13>`] over the multibody
+//! engine ([`crate::model::multibody`]).
+//!
+//! Configuration q = [p (3, m, world) | base quaternion (i, j, k, w) | 7 joints (rad)],
+//! velocity v = [base linear velocity (world) | base angular velocity (world) | joint
+//! rates]; generalized forces are their power duals. Tangent error
+//! q ⊖ q_ref = [p − p_ref; log(R_refᵀ R); joint differences], [`Plant::retract`] its
+//! inverse. Modes: `free-flying` (the paper: all 13 coordinates actuated, base wrench
+//! from thrusters and wheels) and `free-floating` (base unactuated, the controller acts
+//! on the joints only; total momentum conserved, reported by [`Plant::momentum`]).
+//! The true plant is the nominal one with masses and inertias scaled by the
+//! uncertainty factors.
+
+use std::path::PathBuf;
+
+use nalgebra::{DMatrix, Matrix3, Quaternion, SMatrix, SVector, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::model::multibody::{self as mb, FrameId, MultibodyData, MultibodyModel, RootJoint};
+use crate::model::{Plant, PlantFault};
+use crate::sim::config_error::{ConfigError, check};
+use crate::sim::trajectory::{ArmKinematics, PathParams};
+
+/// Number of generalized coordinates (6 base + 7 joints).
+pub const NV: usize = 13;
+/// Length of the configuration vector.
+pub const NQ: usize = 14;
+
+/// Which base coordinates are actuated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum SpaceRobotMode {
+    /// All 13 coordinates actuated (the paper).
+    #[default]
+    FreeFlying,
+    /// Base unactuated, zero initial momentum; control through H* and J*.
+    FreeFloating,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// Parameters of the space-robot plant (the outer enum tag consumes `kind`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpaceRobotParams {
+    /// `"free-flying"` | `"free-floating"`. Default `"free-flying"`.
+    #[serde(default)]
+    pub mode: SpaceRobotMode,
+    /// Factor on every arm-link mass (true = nominal × factor). Default 1.
+    #[serde(default = "one")]
+    pub mass_factor: f64,
+    /// Factor on every arm-link rotational inertia about its centre of mass. Default 1.
+    #[serde(default = "one")]
+    pub inertia_factor: f64,
+    /// Factor on the base mass. Default 1.
+    #[serde(default = "one")]
+    pub base_mass_factor: f64,
+    /// Factor on the base rotational inertia. Default 1.
+    #[serde(default = "one")]
+    pub base_inertia_factor: f64,
+    /// URDF file of the robot (floating root, end-effector frame `ee`); default: the
+    /// Table 1 robot built from its DH table.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub urdf: Option<PathBuf>,
+}
+
+impl Default for SpaceRobotParams {
+    fn default() -> Self {
+        SpaceRobotParams {
+            mode: SpaceRobotMode::FreeFlying,
+            mass_factor: 1.0,
+            inertia_factor: 1.0,
+            base_mass_factor: 1.0,
+            base_inertia_factor: 1.0,
+            urdf: None,
+        }
+    }
+}
+
+impl SpaceRobotParams {
+    /// Check the factors and the URDF; `prefix` is the dotted key of this table.
+    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        let key = |f: &str| format!("{prefix}.{f}");
+        check::positive(&key("mass_factor"), self.mass_factor)?;
+        check::positive(&key("inertia_factor"), self.inertia_factor)?;
+        check::positive(&key("base_mass_factor"), self.base_mass_factor)?;
+        check::positive(&key("base_inertia_factor"), self.base_inertia_factor)?;
+        self.nominal_model(prefix).map(|_| ())
+    }
+
+    /// The nominal multibody model (floating root).
+    pub fn nominal_model(&self, prefix: &str) -> Result<MultibodyModel, ConfigError> {
+        let model = match &self.urdf {
+            None => MultibodyModel::space_robot(RootJoint::Floating),
+            Some(path) => MultibodyModel::from_urdf_file(path, RootJoint::Floating)
+                .map_err(|e| ConfigError::new(format!("{prefix}.urdf"), e.to_string()))?,
+        };
+        if model.nv() != NV || model.nq() != NQ {
+            return Err(ConfigError::new(
+                format!("{prefix}.urdf"),
+                format!("needs a floating base and 7 joints (nv = 13), got nv = {}", model.nv()),
+            ));
+        }
+        if model.frame_id("ee").is_none() {
+            return Err(ConfigError::new(format!("{prefix}.urdf"), "has no end-effector frame `ee`"));
+        }
+        Ok(model)
+    }
+
+    /// The nominal plant (what a controller believes).
+    pub fn nominal(&self, prefix: &str) -> Result<SpaceRobot, ConfigError> {
+        Ok(SpaceRobot::new(self.nominal_model(prefix)?, self.mode))
+    }
+
+    /// The true plant: nominal with the uncertainty factors applied.
+    pub fn true_plant(&self, prefix: &str) -> Result<SpaceRobot, ConfigError> {
+        self.validate(prefix)?;
+        let m = self.nominal_model(prefix)?.scaled(self.mass_factor, self.inertia_factor, self.base_mass_factor, self.base_inertia_factor);
+        Ok(SpaceRobot::new(m, self.mode))
+    }
+}
+
+/// Quaternion (i, j, k, w) slice → unit quaternion.
+fn quat(q: &[f64]) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_quaternion(Quaternion::new(q[6], q[3], q[4], q[5]))
+}
+
+/// Rotation vector of a unit quaternion, accurate at small angles (atan2, not acos).
+fn quat_log(u: &UnitQuaternion<f64>) -> Vector3<f64> {
+    let q = u.quaternion();
+    let (w, v) = if q.w < 0.0 { (-q.w, -q.imag()) } else { (q.w, q.imag()) };
+    let s = v.norm();
+    if s < 1e-12 {
+        return v * 2.0;
+    }
+    v * (2.0 * s.atan2(w) / s)
+}
+
+/// The 13-DOF space robot with its preallocated multibody workspace.
+#[derive(Debug, Clone)]
+pub struct SpaceRobot {
+    model: MultibodyModel,
+    data: MultibodyData,
+    ee: FrameId,
+    mode: SpaceRobotMode,
+    jac: DMatrix<f64>,
+    /// Configuration scratch for the fixed-base kinematics view.
+    q_scratch: [f64; NQ],
+    /// Desired base configuration [p | quaternion] used by [`ArmKinematics`].
+    base_ref: [f64; 7],
+}
+
+impl SpaceRobot {
+    /// A plant over `model` (floating root, 7 joints, frame `ee`).
+    pub fn new(model: MultibodyModel, mode: SpaceRobotMode) -> Self {
+        assert!(model.nv() == NV && model.nq() == NQ, "space robot needs nv = 13");
+        let ee = model.frame_id("ee").expect("frame `ee`");
+        let data = MultibodyData::new(&model);
+        SpaceRobot {
+            model,
+            data,
+            ee,
+            mode,
+            jac: DMatrix::zeros(6, NV),
+            q_scratch: [0.0; NQ],
+            base_ref: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+        }
+    }
+
+    /// The Table 1 robot, nominal parameters.
+    pub fn paper(mode: SpaceRobotMode) -> Self {
+        Self::new(MultibodyModel::space_robot(RootJoint::Floating), mode)
+    }
+
+    /// Actuation mode.
+    pub fn mode(&self) -> SpaceRobotMode {
+        self.mode
+    }
+
+    /// The multibody model.
+    pub fn model(&self) -> &MultibodyModel {
+        &self.model
+    }
+
+    /// The desired base configuration [p | quaternion (i, j, k, w)] (identity at the origin).
+    pub fn base_ref(&self) -> [f64; 7] {
+        self.base_ref
+    }
+
+    /// End-effector position (m) and rotation, world.
+    pub fn ee_pose(&mut self, q: &[f64]) -> (Vector3<f64>, Matrix3<f64>) {
+        mb::forward_kinematics(&self.model, &mut self.data, q);
+        let x = mb::frame_se3(&self.model, &self.data, self.ee);
+        (x.trans, x.rot)
+    }
+
+    /// End-effector Jacobian (6 × 13, world-aligned [linear; angular]).
+    pub fn ee_jacobian(&mut self, q: &[f64]) -> SMatrix<f64, 6, NV> {
+        mb::frame_jacobian(&self.model, &mut self.data, q, self.ee, &mut self.jac);
+        SMatrix::<f64, 6, NV>::from_fn(|i, j| self.jac[(i, j)])
+    }
+
+    /// Generalized inertia H* (7 × 7) of the free-floating arm.
+    pub fn generalized_inertia(&mut self, q: &[f64]) -> SMatrix<f64, 7, 7> {
+        let h = mb::generalized_inertia(&self.model, &mut self.data, q);
+        SMatrix::<f64, 7, 7>::from_fn(|i, j| h[(i, j)])
+    }
+
+    /// Generalized Jacobian J* (6 × 7) of the end effector.
+    pub fn generalized_jacobian(&mut self, q: &[f64]) -> SMatrix<f64, 6, 7> {
+        let j = mb::generalized_jacobian(&self.model, &mut self.data, q, self.ee);
+        SMatrix::<f64, 6, 7>::from_fn(|r, c| j[(r, c)])
+    }
+
+    /// The full configuration [base_ref | joints].
+    pub fn config_with_joints(&self, joints: &[f64]) -> [f64; NQ] {
+        let mut q = [0.0; NQ];
+        q[..7].copy_from_slice(&self.base_ref);
+        q[7..].copy_from_slice(joints);
+        q
+    }
+}
+
+impl Plant<NV> for SpaceRobot {
+    fn nq(&self) -> usize {
+        NQ
+    }
+
+    fn coordinate_names(&self) -> Vec<String> {
+        let mut n: Vec<String> = ["base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz"].iter().map(|s| s.to_string()).collect();
+        n.extend((1..=7).map(|i| format!("q_{i}")));
+        n
+    }
+
+    /// Base at the origin with identity attitude, joints at the paper's q0 (at r_A).
+    fn neutral_config(&self, q: &mut [f64]) {
+        q[..7].copy_from_slice(&self.base_ref);
+        q[7..].copy_from_slice(&PathParams::default().q0_rad);
+    }
+
+    fn mass_matrix(&mut self, q: &[f64]) -> SMatrix<f64, NV, NV> {
+        let m = mb::crba(&self.model, &mut self.data, q);
+        SMatrix::<f64, NV, NV>::from_fn(|i, j| m[(i, j)])
+    }
+
+    fn coriolis_matrix(&mut self, q: &[f64], v: &SVector<f64, NV>) -> SMatrix<f64, NV, NV> {
+        let c = mb::coriolis_matrix(&self.model, &mut self.data, q, v.as_slice());
+        SMatrix::<f64, NV, NV>::from_fn(|i, j| c[(i, j)])
+    }
+
+    fn acceleration(&mut self, q: &[f64], v: &SVector<f64, NV>, tau: &SVector<f64, NV>) -> Result<SVector<f64, NV>, PlantFault> {
+        let a = mb::aba(&self.model, &mut self.data, q, v.as_slice(), tau.as_slice());
+        let out = SVector::<f64, NV>::from_fn(|i, _| a[i]);
+        if out.iter().all(|x| x.is_finite()) { Ok(out) } else { Err(PlantFault::MassMatrixIndefinite) }
+    }
+
+    fn config_rate(&self, q: &[f64], v: &SVector<f64, NV>, dq: &mut [f64]) {
+        mb::config_rate(&self.model, q, v.as_slice(), dq);
+    }
+
+    fn normalize(&self, q: &mut [f64]) {
+        mb::normalize_config(&self.model, q);
+    }
+
+    fn config_error(&self, q: &[f64], q_ref: &[f64]) -> SVector<f64, NV> {
+        let mut e = SVector::<f64, NV>::zeros();
+        for k in 0..3 {
+            e[k] = q[k] - q_ref[k];
+        }
+        let w = quat_log(&(quat(q_ref).inverse() * quat(q)));
+        e.fixed_rows_mut::<3>(3).copy_from(&w);
+        for k in 6..NV {
+            e[k] = q[k + 1] - q_ref[k + 1];
+        }
+        e
+    }
+
+    fn retract(&self, q: &[f64], delta: &SVector<f64, NV>, out: &mut [f64]) {
+        for k in 0..3 {
+            out[k] = q[k] + delta[k];
+        }
+        let r = quat(q) * UnitQuaternion::from_scaled_axis(Vector3::new(delta[3], delta[4], delta[5]));
+        let r = r.into_inner();
+        out[3] = r.i;
+        out[4] = r.j;
+        out[5] = r.k;
+        out[6] = r.w;
+        for k in 6..NV {
+            out[k + 1] = q[k + 1] + delta[k];
+        }
+    }
+
+    fn end_effector_force(&mut self, q: &[f64], force_n: &Vector3<f64>) -> Option<SVector<f64, NV>> {
+        let j = self.ee_jacobian(q);
+        Some(j.fixed_rows::<3>(0).transpose() * force_n)
+    }
+
+    fn output_names(&self) -> Vec<String> {
+        ["ee_x_m", "ee_y_m", "ee_z_m", "ee_vx_m_s", "ee_vy_m_s", "ee_vz_m_s", "base_x_m", "base_y_m", "base_z_m", "base_rx_rad", "base_ry_rad", "base_rz_rad"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    }
+
+    fn outputs(&mut self, q: &[f64], v: &SVector<f64, NV>, out: &mut [f64]) {
+        let j = self.ee_jacobian(q);
+        let x = mb::frame_se3(&self.model, &self.data, self.ee).trans;
+        let xd = j.fixed_rows::<3>(0) * v;
+        out[..3].copy_from_slice(x.as_slice());
+        out[3..6].copy_from_slice(xd.as_slice());
+        out[6..9].copy_from_slice(&q[..3]);
+        let w = quat_log(&quat(q));
+        out[9..12].copy_from_slice(w.as_slice());
+    }
+
+    fn momentum(&mut self, q: &[f64], v: &SVector<f64, NV>) -> Option<[f64; 6]> {
+        if self.mode != SpaceRobotMode::FreeFloating {
+            return None;
+        }
+        let (l, h) = mb::momentum(&self.model, &mut self.data, q, v.as_slice());
+        Some([l.x, l.y, l.z, h.x, h.y, h.z])
+    }
+
+    fn kinetic_energy(&mut self, q: &[f64], v: &SVector<f64, NV>) -> f64 {
+        mb::kinetic_energy(&self.model, &mut self.data, q, v.as_slice())
+    }
+}
+
+/// The arm's kinematics with the base held at its desired pose (for the planner).
+impl ArmKinematics<7> for SpaceRobot {
+    fn ee_pose(&mut self, q: &SVector<f64, 7>) -> (Vector3<f64>, Matrix3<f64>) {
+        self.q_scratch[..7].copy_from_slice(&self.base_ref);
+        self.q_scratch[7..].copy_from_slice(q.as_slice());
+        let qs = self.q_scratch;
+        SpaceRobot::ee_pose(self, &qs)
+    }
+
+    fn ee_jacobian(&mut self, q: &SVector<f64, 7>) -> SMatrix<f64, 6, 7> {
+        self.q_scratch[..7].copy_from_slice(&self.base_ref);
+        self.q_scratch[7..].copy_from_slice(q.as_slice());
+        let qs = self.q_scratch;
+        SpaceRobot::ee_jacobian(self, &qs).fixed_columns::<7>(6).into_owned()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::trajectory::{DhChain, plan_joint_path};
+
+    fn sample_state() -> ([f64; NQ], SVector<f64, NV>) {
+        let axis = Vector3::new(0.3, -0.5, 0.8).normalize();
+        let r = UnitQuaternion::from_scaled_axis(axis * 0.4).into_inner();
+        let mut q = [0.1, -0.2, 0.05, r.i, r.j, r.k, r.w, 1.9, -1.3, 2.0, -1.1, 2.2, 1.4, 1.1];
+        q[0] += 0.0;
+        let v = SVector::<f64, NV>::from_fn(|i, _| 0.05 * ((i as f64) * 1.3).sin() + 0.02);
+        (q, v)
+    }
+
+    #[test]
+    fn params_parse_and_validate() {
+        let p: SpaceRobotParams = toml::from_str("mode = \"free-floating\"\nmass_factor = 1.2").unwrap();
+        assert_eq!(p.mode, SpaceRobotMode::FreeFloating);
+        assert_eq!(p.base_mass_factor, 1.0);
+        p.validate("plant").unwrap();
+        assert!(toml::from_str::<SpaceRobotParams>("kind = \"space-robot\"").is_err());
+        let bad = SpaceRobotParams { inertia_factor: 0.0, ..Default::default() };
+        assert_eq!(bad.validate("plant").unwrap_err().key, "plant.inertia_factor");
+        let missing = SpaceRobotParams { urdf: Some("/nonexistent.urdf".into()), ..Default::default() };
+        assert_eq!(missing.validate("plant").unwrap_err().key, "plant.urdf");
+    }
+
+    #[test]
+    fn kinematics_match_the_dh_chain() {
+        let mut robot = SpaceRobot::paper(SpaceRobotMode::FreeFlying);
+        let mut dh = DhChain::paper_arm();
+        let q = SVector::<f64, 7>::from_column_slice(&PathParams::default().q0_rad);
+        let (p1, r1) = ArmKinematics::ee_pose(&mut robot, &q);
+        let (p2, r2) = dh.ee_pose(&q);
+        assert!((p1 - p2).norm() < 1e-12 && (r1 - r2).norm() < 1e-12, "{p1:?} vs {p2:?}");
+        let j1 = ArmKinematics::ee_jacobian(&mut robot, &q);
+        let j2 = dh.ee_jacobian(&q);
+        assert!((j1 - j2).norm() < 1e-12);
+    }
+
+    #[test]
+    fn config_error_and_retract_are_inverse() {
+        let robot = SpaceRobot::paper(SpaceRobotMode::FreeFlying);
+        let (q, _) = sample_state();
+        let delta = SVector::<f64, NV>::from_fn(|i, _| 1e-3 * (i as f64 + 1.0) * if i % 2 == 0 { 1.0 } else { -1.0 });
+        let mut out = [0.0; NQ];
+        robot.retract(&q, &delta, &mut out);
+        let back = robot.config_error(&out, &q);
+        assert!((back - delta).norm() < 1e-14, "{:e}", (back - delta).norm());
+        // Tiny attitude errors are resolved (no acos floor).
+        let tiny = SVector::<f64, NV>::from_fn(|i, _| if i == 4 { 1e-10 } else { 0.0 });
+        robot.retract(&q, &tiny, &mut out);
+        assert!((robot.config_error(&out, &q) - tiny).norm() < 1e-16);
+    }
+
+    #[test]
+    fn mass_matrix_spd_and_coriolis_properties() {
+        let mut robot = SpaceRobot::paper(SpaceRobotMode::FreeFlying);
+        let (q, v) = sample_state();
+        let h = robot.mass_matrix(&q);
+        assert!((h - h.transpose()).norm() < 1e-9 * h.norm());
+        assert!(h.cholesky().is_some());
+        let c = robot.coriolis_matrix(&q, &v);
+        // C v = h: forward dynamics with τ = C v gives zero acceleration.
+        let a = robot.acceleration(&q, &v, &(c * v)).unwrap();
+        assert!(a.norm() < 1e-10, "{:e}", a.norm());
+        // Ḣ − 2C skew: Ḣ by central differences along q̇ = config_rate(v).
+        let dt = 1e-6;
+        let mut dq = [0.0; NQ];
+        robot.config_rate(&q, &v, &mut dq);
+        let mut qp = q;
+        let mut qm = q;
+        for k in 0..NQ {
+            qp[k] += dt * dq[k];
+            qm[k] -= dt * dq[k];
+        }
+        robot.normalize(&mut qp);
+        robot.normalize(&mut qm);
+        let hdot = (robot.mass_matrix(&qp) - robot.mass_matrix(&qm)) / (2.0 * dt);
+        let n = hdot - c * 2.0;
+        assert!((n + n.transpose()).norm() < 1e-6 * hdot.norm().max(1.0), "{:e}", (n + n.transpose()).norm());
+    }
+
+    #[test]
+    fn end_effector_force_and_outputs() {
+        let mut robot = SpaceRobot::paper(SpaceRobotMode::FreeFloating);
+        let (q, v) = sample_state();
+        let f = Vector3::new(0.0, 200.0, 400.0) / 5f64.sqrt();
+        let g = robot.end_effector_force(&q, &f).unwrap();
+        // Base rows: the force itself and its moment about the base origin.
+        let (p, _) = robot.ee_pose(&q);
+        assert!((g.fixed_rows::<3>(0) - f).norm() < 1e-10);
+        let moment = (p - Vector3::new(q[0], q[1], q[2])).cross(&f);
+        assert!((g.fixed_rows::<3>(3) - moment).norm() < 1e-9);
+        let mut out = [0.0; 12];
+        robot.outputs(&q, &v, &mut out);
+        assert_eq!(robot.output_names().len(), 12);
+        assert!((out[0] - p.x).abs() < 1e-12 && out[6] == q[0]);
+        assert!(robot.momentum(&q, &v).is_some());
+        assert!(SpaceRobot::paper(SpaceRobotMode::FreeFlying).momentum(&q, &v).is_none());
+    }
+
+    #[test]
+    fn planner_on_the_multibody_model() {
+        let mut robot = SpaceRobot::paper(SpaceRobotMode::FreeFlying);
+        let plan = plan_joint_path::<7, _>(&PathParams::default(), &mut robot, 1e-3).unwrap();
+        assert!(plan.max_position_error_m < 1e-6 && plan.max_orientation_error_rad < 1e-6);
+        assert!(plan.min_manipulability > 2.0, "{}", plan.min_manipulability);
+    }
+}
