@@ -326,9 +326,10 @@ pub struct Hinf<const N: usize, P: Plant<N>> {
 }
 
 impl<const N: usize, P: Plant<N>> Hinf<N, P> {
-    /// Validate `params` for N coordinates and precompute every gain.
+    /// Validate `params` for N coordinates and precompute every gain. Error keys are
+    /// relative to the controller's table (`gamma`, `q1`, …).
     pub fn new(params: &HinfParams, nominal: P) -> Result<Self, ConfigError> {
-        Self::with_prefix(params, nominal, "controllers.hinf")
+        Self::with_prefix(params, nominal, "")
     }
 
     /// As [`Hinf::new`], errors keyed under `prefix`.
@@ -336,14 +337,15 @@ impl<const N: usize, P: Plant<N>> Hinf<N, P> {
         let design = params.design(prefix, N)?;
         let t11 = to_static::<N>(&design.t11);
         let t12 = to_static::<N>(&design.t12);
-        let t11_inv = t11.try_inverse().ok_or_else(|| ConfigError::new(prefix, "T11 singular"))?;
+        let whole = if prefix.is_empty() { "form" } else { prefix };
+        let t11_inv = t11.try_inverse().ok_or_else(|| ConfigError::new(whole, "T11 singular"))?;
         let lambda = t11_inv * t12;
-        let r_inv = to_static::<N>(&design.r).try_inverse().ok_or_else(|| ConfigError::new(prefix, "R singular"))?;
+        let r_inv = to_static::<N>(&design.r).try_inverse().ok_or_else(|| ConfigError::new(whole, "R singular"))?;
         let (kv, kp) = match design.form {
             HinfForm::Johansson => (r_inv * t11, r_inv * t12),
             HinfForm::PaperLiteral => (r_inv * t11, r_inv * t12),
             HinfForm::ComputedTorque => {
-                let p = design.computed_torque_riccati().map_err(|e| ConfigError::new(prefix, e.to_string()))?;
+                let p = design.computed_torque_riccati().map_err(|e| ConfigError::new(whole, e.to_string()))?;
                 let p11 = to_static::<N>(&p.view((0, 0), (N, N)).into_owned());
                 let p12 = to_static::<N>(&p.view((0, N), (N, N)).into_owned());
                 (r_inv * p11, r_inv * p12)

@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::model::multibody::{self as mb, FrameId, MultibodyData, MultibodyModel, RootJoint};
 use crate::model::{Plant, PlantFault};
 use crate::sim::config_error::{ConfigError, check};
-use crate::sim::trajectory::{ArmKinematics, PathParams};
+use crate::sim::trajectory::{ArmKinematics, PathParams, PlanError, TabulatedReference, plan_joint_path};
 
 /// Number of generalized coordinates (6 base + 7 joints).
 pub const NV: usize = 13;
@@ -110,12 +110,12 @@ impl SpaceRobotParams {
     }
 
     /// The nominal plant (what a controller believes).
-    pub fn nominal(&self, prefix: &str) -> Result<SpaceRobot, ConfigError> {
+    pub fn build_nominal(&self, prefix: &str) -> Result<SpaceRobot, ConfigError> {
         Ok(SpaceRobot::new(self.nominal_model(prefix)?, self.mode))
     }
 
     /// The true plant: nominal with the uncertainty factors applied.
-    pub fn true_plant(&self, prefix: &str) -> Result<SpaceRobot, ConfigError> {
+    pub fn build_true(&self, prefix: &str) -> Result<SpaceRobot, ConfigError> {
         self.validate(prefix)?;
         let m = self.nominal_model(prefix)?.scaled(self.mass_factor, self.inertia_factor, self.base_mass_factor, self.base_inertia_factor);
         Ok(SpaceRobot::new(m, self.mode))
@@ -167,6 +167,30 @@ impl SpaceRobot {
             q_scratch: [0.0; NQ],
             base_ref: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
         }
+    }
+
+    /// The nominal plant of validated parameters.
+    ///
+    /// # Panics
+    /// If `p` does not pass [`SpaceRobotParams::validate`] (a URDF that cannot be read).
+    pub fn nominal(p: &SpaceRobotParams) -> Self {
+        p.build_nominal("plant").expect("validated SpaceRobotParams")
+    }
+
+    /// The true plant (uncertainty factors applied) of validated parameters.
+    ///
+    /// # Panics
+    /// If `p` does not pass [`SpaceRobotParams::validate`].
+    pub fn true_plant(p: &SpaceRobotParams) -> Self {
+        p.build_true("plant").expect("validated SpaceRobotParams")
+    }
+
+    /// The joint reference of the end-effector path by CLIK on this (nominal) model with
+    /// the base at its desired pose, tabulated at half the step `dt_s` over `duration_s`.
+    pub fn plan(&self, path: &PathParams, dt_s: f64, duration_s: f64) -> Result<TabulatedReference<NV>, PlanError> {
+        let mut kin = self.clone();
+        let plan = plan_joint_path::<7, _>(path, &mut kin, dt_s, duration_s)?;
+        Ok(TabulatedReference::from_joint_plan(&plan, &self.base_ref))
     }
 
     /// The Table 1 robot, nominal parameters.
@@ -348,7 +372,7 @@ impl ArmKinematics<7> for SpaceRobot {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::trajectory::{DhChain, plan_joint_path};
+    use crate::sim::trajectory::DhChain;
 
     fn sample_state() -> ([f64; NQ], SVector<f64, NV>) {
         let axis = Vector3::new(0.3, -0.5, 0.8).normalize();
@@ -450,7 +474,7 @@ mod tests {
     #[test]
     fn planner_on_the_multibody_model() {
         let mut robot = SpaceRobot::paper(SpaceRobotMode::FreeFlying);
-        let plan = plan_joint_path::<7, _>(&PathParams::default(), &mut robot, 1e-3).unwrap();
+        let plan = plan_joint_path::<7, _>(&PathParams::default(), &mut robot, 1e-3, 15.0).unwrap();
         assert!(plan.max_position_error_m < 1e-6 && plan.max_orientation_error_rad < 1e-6);
         assert!(plan.min_manipulability > 2.0, "{}", plan.min_manipulability);
     }

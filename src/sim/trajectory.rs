@@ -29,12 +29,12 @@ pub trait Reference<const N: usize>: Send + Sync {
 
 /// A constant configuration (regulation), zero velocity and acceleration.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Rest<const N: usize> {
-    /// The configuration held.
+pub struct Rest {
+    /// The configuration held (length nq).
     pub q: Vec<f64>,
 }
 
-impl<const N: usize> Reference<N> for Rest<N> {
+impl<const N: usize> Reference<N> for Rest {
     fn at(&self, _t: f64, out: &mut RefPoint<N>) {
         out.q.clear();
         out.q.extend_from_slice(&self.q);
@@ -351,15 +351,17 @@ fn clik_rate<const M: usize, K: ArmKinematics<M>>(
     Ok((jp * (ff + e * params.k_e) + null * ((q0 - q) * params.k0), e, manip))
 }
 
-/// Plan the joint path by CLIK, tabulated at `step_s / 2` over move + hold.
+/// Plan the joint path by CLIK, tabulated at `step_s / 2` over `duration_s` (at least
+/// move + hold; the end effector holds r_B after the move).
 pub fn plan_joint_path<const M: usize, K: ArmKinematics<M>>(
     params: &PathParams,
     kin: &mut K,
     step_s: f64,
+    duration_s: f64,
 ) -> Result<JointPlan<M>, PlanError> {
     let q0 = refine_initial(params, kin)?;
     let dt = 0.5 * step_s;
-    let n = (params.duration_s() / dt).round() as usize;
+    let n = (duration_s.max(params.duration_s()) / dt).round() as usize;
     let mut plan = JointPlan {
         dt,
         q: Vec::with_capacity(n + 1),
@@ -475,9 +477,9 @@ mod tests {
 
     #[test]
     fn rest_reference_is_constant() {
-        let r = Rest::<2> { q: vec![0.1, 0.2] };
+        let r = Rest { q: vec![0.1, 0.2] };
         let mut out = RefPoint::<2>::at_rest(vec![]);
-        r.at(3.0, &mut out);
+        Reference::<2>::at(&r, 3.0, &mut out);
         assert_eq!(out.q, vec![0.1, 0.2]);
         assert_eq!(out.v, SVector::<f64, 2>::zeros());
     }
@@ -520,7 +522,7 @@ mod tests {
     fn clik_tracks_the_planned_pose() {
         let p = PathParams::default();
         let mut arm = DhChain::paper_arm();
-        let plan = plan_joint_path::<7, _>(&p, &mut arm, 1e-3).unwrap();
+        let plan = plan_joint_path::<7, _>(&p, &mut arm, 1e-3, 0.0).unwrap();
         eprintln!(
             "CLIK plan: {} nodes, max position error {:.2e} m, max orientation error {:.2e} rad, min manipulability {:.3}",
             plan.len(),
@@ -558,7 +560,7 @@ mod tests {
     fn tabulated_reference_hits_nodes_and_interpolates() {
         let p = PathParams { move_s: 2.0, hold_s: 0.5, ..Default::default() };
         let mut arm = DhChain::paper_arm();
-        let plan = plan_joint_path::<7, _>(&p, &mut arm, 1e-3).unwrap();
+        let plan = plan_joint_path::<7, _>(&p, &mut arm, 1e-3, 0.0).unwrap();
         let base = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
         let table = TabulatedReference::<13>::from_joint_plan(&plan, &base);
         let mut out = RefPoint::<13>::at_rest(vec![]);
