@@ -1,0 +1,138 @@
+//! Closed-loop tracking of the §3.1 end-effector path by the H∞ designs on the 13-DOF
+//! space robot (free-flying, nominal model, no disturbance, no torque filter, starting
+//! on the plan): the end effector must follow the planned path to < 1e−6 m.
+//!
+//! Also, informationally (printed with `--nocapture`), the 200 N, 10 ms end-effector
+//! impulse at t = 1 s of Figs 8–9 for the three forms.
+
+use std::sync::Arc;
+
+use nalgebra::{SVector, Vector3};
+
+use detumble::control::hinf::{Hinf, HinfForm, HinfParams};
+use detumble::model::Plant;
+use detumble::model::space_robot::{SpaceRobot, SpaceRobotMode};
+use detumble::sim::disturbance::{DisturbanceConfig, Disturbances, MeasurementErrors, PulseConfig, Target};
+use detumble::sim::engine::{Actuator, ClosedLoop, Ending, Numerics, Sample, StepObserver, simulate};
+use detumble::sim::integrator::Method;
+use detumble::sim::trajectory::{PathParams, Reference};
+
+/// Largest end-effector deviation from the planned Cartesian path and from the
+/// end effector at q_d; largest joint and base errors; peak settling after `t_mark`.
+#[derive(Default)]
+struct Tracking {
+    path: PathParams,
+    max_ee_vs_path_m: f64,
+    max_ee_vs_ref_m: f64,
+    max_error: f64,
+    max_tau: f64,
+    /// Last time the EE error exceeded 1 mm (s).
+    last_above_1mm_s: f64,
+    peak_ee_error_m: f64,
+}
+
+impl StepObserver<13> for Tracking {
+    fn observe(&mut self, s: &Sample<13>) {
+        let ee = Vector3::new(s.outputs[0], s.outputs[1], s.outputs[2]);
+        let ee_ref = Vector3::new(s.reference_outputs[0], s.reference_outputs[1], s.reference_outputs[2]);
+        let (x_d, _, _) = self.path.ee_point(s.t);
+        let e_path = (ee - x_d).norm();
+        self.max_ee_vs_path_m = self.max_ee_vs_path_m.max(e_path);
+        self.max_ee_vs_ref_m = self.max_ee_vs_ref_m.max((ee - ee_ref).norm());
+        self.max_error = self.max_error.max(s.error.amax());
+        self.max_tau = self.max_tau.max(s.tau_applied.amax());
+        self.peak_ee_error_m = self.peak_ee_error_m.max(e_path);
+        if e_path > 1e-3 {
+            self.last_above_1mm_s = s.t;
+        }
+    }
+}
+
+fn run(form: HinfForm, impulse: bool, dt_s: f64) -> (Ending, Tracking) {
+    let duration_s = 15.0;
+    let nominal = SpaceRobot::paper(SpaceRobotMode::FreeFlying);
+    let path = PathParams::default();
+    let reference = nominal.plan(&path, dt_s, duration_s).expect("plan");
+    let params = HinfParams { form: Some(form), ..Default::default() };
+    let controller = Hinf::<13, _>::new(&params, nominal.clone()).expect("design");
+    let mut q0 = vec![0.0; 14];
+    let mut r0 = detumble::control::RefPoint::<13>::at_rest(vec![0.0; 14]);
+    reference.at(0.0, &mut r0);
+    q0.copy_from_slice(&r0.q);
+    let disturbances: Vec<DisturbanceConfig> = if impulse {
+        vec![DisturbanceConfig::Pulse(PulseConfig {
+            target: Target::EndEffector,
+            amplitude_nm: None,
+            force_n: Some(200.0),
+            direction: None,
+            width_s: 0.01,
+            times_s: vec![1.0],
+            period_s: None,
+            start_s: 0.0,
+            joints: None,
+        })]
+    } else {
+        vec![]
+    };
+    let mut cl = ClosedLoop::new(
+        nominal.clone(),
+        controller,
+        Arc::new(reference),
+        Disturbances::build(disturbances.iter(), Default::default(), duration_s, 0),
+        MeasurementErrors::build(None),
+        Actuator { limit: SVector::repeat(f64::INFINITY), lowpass_hz: None },
+    );
+    let mut x = cl.initial_state(&q0, &r0.v);
+    let numerics = Numerics {
+        dt_s,
+        n_steps: (duration_s / dt_s).round() as usize,
+        method: Method::Rk4,
+        control_every: 1,
+        max_velocity: 1e3,
+        max_error: 1e3,
+    };
+    let mut obs = Tracking { path, ..Default::default() };
+    let end = simulate(&mut cl, &mut x, &numerics, &mut [&mut obs]);
+    // The plant's own invariants along the way are the multibody tests' business; here
+    // only that the base quaternion stayed unit.
+    let q = &x[..14];
+    let n = (q[3] * q[3] + q[4] * q[4] + q[5] * q[5] + q[6] * q[6]).sqrt();
+    assert!((n - 1.0).abs() < 1e-12);
+    let _ = cl.plant_mut().nq();
+    (end, obs)
+}
+
+#[test]
+fn johansson_tracks_the_path_on_the_nominal_model() {
+    let (end, t) = run(HinfForm::Johansson, false, 1e-3);
+    eprintln!(
+        "johansson: {end:?}, max |EE − path| {:.2e} m, max |EE − EE(q_d)| {:.2e} m, max |q ⊖ q_d| {:.2e}, max |τ| {:.1}",
+        t.max_ee_vs_path_m, t.max_ee_vs_ref_m, t.max_error, t.max_tau
+    );
+    assert_eq!(end, Ending::Completed);
+    assert!(t.max_ee_vs_path_m < 1e-6, "{:e}", t.max_ee_vs_path_m);
+}
+
+#[test]
+fn computed_torque_tracks_the_path_on_the_nominal_model() {
+    let (end, t) = run(HinfForm::ComputedTorque, false, 1e-3);
+    eprintln!(
+        "computed-torque: {end:?}, max |EE − path| {:.2e} m, max |EE − EE(q_d)| {:.2e} m, max |q ⊖ q_d| {:.2e}, max |τ| {:.1}",
+        t.max_ee_vs_path_m, t.max_ee_vs_ref_m, t.max_error, t.max_tau
+    );
+    assert_eq!(end, Ending::Completed);
+    assert!(t.max_ee_vs_path_m < 1e-6, "{:e}", t.max_ee_vs_path_m);
+}
+
+/// Figs 8–9 scenario, reported not asserted (slow: run with `--ignored --nocapture`).
+#[test]
+#[ignore]
+fn impulse_response_of_the_three_forms() {
+    for form in [HinfForm::Johansson, HinfForm::ComputedTorque, HinfForm::PaperLiteral] {
+        let (end, t) = run(form, true, 1e-3);
+        eprintln!(
+            "{form:?} with 200 N × 10 ms at 1 s: {end:?}, peak |EE − path| {:.3e} m, last above 1 mm at {:.3} s, max |τ| {:.1}",
+            t.peak_ee_error_m, t.last_above_1mm_s, t.max_tau
+        );
+    }
+}
