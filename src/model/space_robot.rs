@@ -19,7 +19,10 @@ use serde::{Deserialize, Serialize};
 use crate::model::multibody::{self as mb, FrameId, MultibodyData, MultibodyModel, RootJoint};
 use crate::model::{Plant, PlantFault};
 use crate::sim::config_error::{ConfigError, check};
-use crate::sim::trajectory::{ArmKinematics, PathParams, PlanError, TabulatedReference, plan_joint_path};
+use crate::control::{Controller, Measurement, RefPoint};
+use crate::sim::trajectory::{
+    ArmKinematics, PathParams, PlanError, TabulatedReference, plan_joint_path, pose_error, pseudo_inverse, refine_initial,
+};
 
 /// Number of generalized coordinates (6 base + 7 joints).
 pub const NV: usize = 13;
@@ -369,6 +372,216 @@ impl ArmKinematics<7> for SpaceRobot {
     }
 }
 
+/// W_b = −H_bb⁻¹ H_bm (6 × 7): base velocity per joint rate at zero momentum, and H.
+fn base_map(h: &SMatrix<f64, NV, NV>) -> SMatrix<f64, 6, 7> {
+    let hbb: SMatrix<f64, 6, 6> = h.fixed_view::<6, 6>(0, 0).into_owned();
+    let hbm: SMatrix<f64, 6, 7> = h.fixed_view::<6, 7>(0, 6).into_owned();
+    match hbb.cholesky() {
+        Some(c) => -c.solve(&hbm),
+        None => SMatrix::repeat(f64::NAN),
+    }
+}
+
+/// W = [W_b; I] (13 × 7).
+fn full_map(wb: &SMatrix<f64, 6, 7>) -> SMatrix<f64, NV, 7> {
+    let mut w = SMatrix::<f64, NV, 7>::zeros();
+    w.fixed_view_mut::<6, 7>(0, 0).copy_from(wb);
+    w.fixed_view_mut::<7, 7>(6, 0).copy_from(&SMatrix::<f64, 7, 7>::identity());
+    w
+}
+
+/// The free-floating arm reduced to its 7 joints under zero total momentum (Umetani &
+/// Yoshida 1989): with v = W q̇_m, W = [−H_bb⁻¹ H_bm; I], the joints obey
+/// H* q̈_m + C* q̇_m = τ_m with H* = Wᵀ H W (the generalized inertia) and C* = Wᵀ C W
+/// (Wᵀ H Ẇ = 0, so Ḣ* − 2C* = Wᵀ (Ḣ − 2C) W stays skew-symmetric). Configuration is the
+/// full 14-vector (H* depends on the base attitude); velocity the 7 joint rates. Meant
+/// as the nominal model of a joint-space controller ([`JointSpace`]); `config_rate`
+/// allocates a workspace (it takes `&self`).
+#[derive(Debug, Clone)]
+pub struct GeneralizedArm {
+    robot: SpaceRobot,
+}
+
+impl GeneralizedArm {
+    /// The reduced model of `robot` (its mode is irrelevant here).
+    pub fn new(robot: SpaceRobot) -> Self {
+        GeneralizedArm { robot }
+    }
+
+    /// Base velocity [ṗ; ω] (world) implied by joint rates `v` at zero momentum.
+    pub fn base_velocity(&mut self, q: &[f64], v: &SVector<f64, 7>) -> SVector<f64, 6> {
+        let h = self.robot.mass_matrix(q);
+        base_map(&h) * v
+    }
+}
+
+impl Plant<7> for GeneralizedArm {
+    fn nq(&self) -> usize {
+        NQ
+    }
+    fn coordinate_names(&self) -> Vec<String> {
+        (1..=7).map(|i| format!("q_{i}")).collect()
+    }
+    fn neutral_config(&self, q: &mut [f64]) {
+        self.robot.neutral_config(q)
+    }
+    fn mass_matrix(&mut self, q: &[f64]) -> SMatrix<f64, 7, 7> {
+        let h = self.robot.mass_matrix(q);
+        let w = full_map(&base_map(&h));
+        w.transpose() * h * w
+    }
+    fn coriolis_matrix(&mut self, q: &[f64], v: &SVector<f64, 7>) -> SMatrix<f64, 7, 7> {
+        let h = self.robot.mass_matrix(q);
+        let w = full_map(&base_map(&h));
+        let c = self.robot.coriolis_matrix(q, &(w * v));
+        w.transpose() * c * w
+    }
+    fn acceleration(&mut self, q: &[f64], v: &SVector<f64, 7>, tau: &SVector<f64, 7>) -> Result<SVector<f64, 7>, PlantFault> {
+        let hs = self.mass_matrix(q);
+        let cs = self.coriolis_matrix(q, v);
+        hs.cholesky().map(|c| c.solve(&(tau - cs * v))).ok_or(PlantFault::MassMatrixIndefinite)
+    }
+    fn config_rate(&self, q: &[f64], v: &SVector<f64, 7>, dq: &mut [f64]) {
+        let mut data = MultibodyData::new(&self.robot.model);
+        let m = mb::crba(&self.robot.model, &mut data, q);
+        let h = SMatrix::<f64, NV, NV>::from_fn(|i, j| m[(i, j)]);
+        let full = full_map(&base_map(&h)) * v;
+        mb::config_rate(&self.robot.model, q, full.as_slice(), dq);
+    }
+    fn normalize(&self, q: &mut [f64]) {
+        self.robot.normalize(q)
+    }
+    fn config_error(&self, q: &[f64], q_ref: &[f64]) -> SVector<f64, 7> {
+        SVector::<f64, 7>::from_fn(|i, _| q[7 + i] - q_ref[7 + i])
+    }
+    fn retract(&self, q: &[f64], delta: &SVector<f64, 7>, out: &mut [f64]) {
+        out[..7].copy_from_slice(&q[..7]);
+        for i in 0..7 {
+            out[7 + i] = q[7 + i] + delta[i];
+        }
+    }
+    fn end_effector_force(&mut self, q: &[f64], force_n: &Vector3<f64>) -> Option<SVector<f64, 7>> {
+        let j = self.robot.generalized_jacobian(q);
+        Some(j.fixed_rows::<3>(0).transpose() * force_n)
+    }
+}
+
+/// A joint-space controller on the 13-coordinate robot: the inner design sees the 7
+/// joints (measurement v_m = joint rates, reference rows 7..13) and commands joint
+/// torques; the base force is zero (free-floating: the base is unactuated).
+#[derive(Debug, Clone)]
+pub struct JointSpace<C: Controller<7>> {
+    inner: C,
+    r7: RefPoint<7>,
+}
+
+impl<C: Controller<7>> JointSpace<C> {
+    /// Wrap a 7-joint controller (e.g. `Hinf<7, GeneralizedArm>`).
+    pub fn new(inner: C) -> Self {
+        JointSpace { inner, r7: RefPoint::at_rest(Vec::with_capacity(NQ)) }
+    }
+
+    /// The wrapped controller.
+    pub fn inner(&self) -> &C {
+        &self.inner
+    }
+
+    fn split(&mut self, r: &RefPoint<NV>) {
+        self.r7.q.clear();
+        self.r7.q.extend_from_slice(&r.q);
+        self.r7.v = r.v.fixed_rows::<7>(6).into_owned();
+        self.r7.a = r.a.fixed_rows::<7>(6).into_owned();
+    }
+}
+
+fn joints_of<'a>(m: &Measurement<'a, NV>) -> Measurement<'a, 7> {
+    Measurement { t: m.t, q: m.q, v: m.v.fixed_rows::<7>(6).into_owned() }
+}
+
+fn embed(tau: &SVector<f64, 7>) -> SVector<f64, NV> {
+    let mut out = SVector::<f64, NV>::zeros();
+    out.fixed_rows_mut::<7>(6).copy_from(tau);
+    out
+}
+
+impl<C: Controller<7>> Controller<NV> for JointSpace<C> {
+    fn state_len(&self) -> usize {
+        self.inner.state_len()
+    }
+    fn init_state(&mut self, meas: &Measurement<NV>, r: &RefPoint<NV>, x: &mut [f64]) {
+        self.split(r);
+        self.inner.init_state(&joints_of(meas), &self.r7, x)
+    }
+    fn command(&mut self, meas: &Measurement<NV>, r: &RefPoint<NV>, x: &[f64]) -> SVector<f64, NV> {
+        self.split(r);
+        embed(&self.inner.command(&joints_of(meas), &self.r7, x))
+    }
+    fn state_rate(&mut self, meas: &Measurement<NV>, r: &RefPoint<NV>, x: &[f64], tau: &SVector<f64, NV>, dx: &mut [f64]) {
+        self.split(r);
+        let t7 = tau.fixed_rows::<7>(6).into_owned();
+        self.inner.state_rate(&joints_of(meas), &self.r7, x, &t7, dx)
+    }
+    fn disturbance_estimate(&self, x: &[f64]) -> Option<SVector<f64, NV>> {
+        self.inner.disturbance_estimate(x).map(|d| embed(&d))
+    }
+}
+
+impl SpaceRobot {
+    /// Free-floating plan: CLIK through the generalized Jacobian J* with the base drifting
+    /// at zero momentum, q̇_m = J*⁺ (ẋ_d + K_e e) + (I − J*⁺J*) k0 (q0 − q_m), base rates
+    /// W_b q̇_m; the whole configuration is integrated (RK4 at `dt_s / 2`) and tabulated,
+    /// so the reference's base part is the base motion the arm's plan induces.
+    pub fn plan_free_floating(&self, path: &PathParams, dt_s: f64, duration_s: f64) -> Result<TabulatedReference<NV>, PlanError> {
+        let mut robot = self.clone();
+        let q0_m = refine_initial::<7, _>(path, &mut robot)?;
+        let mut q = robot.config_with_joints(q0_m.as_slice());
+        let h = 0.5 * dt_s;
+        let n = (duration_s.max(path.duration_s()) / h).round() as usize;
+        let rate = |robot: &mut SpaceRobot, t: f64, q: &[f64; NQ]| -> Result<(SVector<f64, NV>, [f64; NQ]), PlanError> {
+            let (x_d, xd_dot, _) = path.ee_point(t);
+            let (x, r) = robot.ee_pose(q);
+            let e = pose_error(&x_d, &x, &r);
+            let js = robot.generalized_jacobian(q);
+            let (jp, _) = pseudo_inverse(&js).ok_or(PlanError::Singular { t_s: t })?;
+            let ff = nalgebra::Vector6::new(xd_dot.x, xd_dot.y, xd_dot.z, 0.0, 0.0, 0.0);
+            let qm = SVector::<f64, 7>::from_fn(|i, _| q[7 + i]);
+            let null = SMatrix::<f64, 7, 7>::identity() - jp * js;
+            let vm = jp * (ff + e * path.k_e) + null * ((q0_m - qm) * path.k0);
+            let hm = robot.mass_matrix(q);
+            let v = full_map(&base_map(&hm)) * vm;
+            let mut dq = [0.0; NQ];
+            robot.config_rate(q, &v, &mut dq);
+            Ok((v, dq))
+        };
+        let add = |q: &[f64; NQ], dq: &[f64; NQ], s: f64| -> [f64; NQ] { std::array::from_fn(|i| q[i] + s * dq[i]) };
+        let (mut qs, mut vs, mut acc) = (Vec::with_capacity(NQ * (n + 1)), Vec::with_capacity(n + 1), Vec::with_capacity(n + 1));
+        let delta = 1e-5;
+        for k in 0..=n {
+            let t = k as f64 * h;
+            let (v, dq) = rate(&mut robot, t, &q)?;
+            let mut qp = add(&q, &dq, delta);
+            let mut qm = add(&q, &dq, -delta);
+            robot.normalize(&mut qp);
+            robot.normalize(&mut qm);
+            let (vp, _) = rate(&mut robot, t + delta, &qp)?;
+            let (vm, _) = rate(&mut robot, t - delta, &qm)?;
+            qs.extend_from_slice(&q);
+            vs.push(v);
+            acc.push((vp - vm) / (2.0 * delta));
+            if k == n {
+                break;
+            }
+            let k1 = dq;
+            let k2 = rate(&mut robot, t + 0.5 * h, &add(&q, &k1, 0.5 * h))?.1;
+            let k3 = rate(&mut robot, t + 0.5 * h, &add(&q, &k2, 0.5 * h))?.1;
+            let k4 = rate(&mut robot, t + h, &add(&q, &k3, h))?.1;
+            q = std::array::from_fn(|i| q[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
+            robot.normalize(&mut q);
+        }
+        Ok(TabulatedReference::new(h, NQ, qs, vs, acc))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -477,5 +690,38 @@ mod tests {
         let plan = plan_joint_path::<7, _>(&PathParams::default(), &mut robot, 1e-3, 15.0).unwrap();
         assert!(plan.max_position_error_m < 1e-6 && plan.max_orientation_error_rad < 1e-6);
         assert!(plan.min_manipulability > 2.0, "{}", plan.min_manipulability);
+    }
+
+    #[test]
+    fn generalized_arm_matches_the_engine_and_keeps_skew_symmetry() {
+        let robot = SpaceRobot::paper(SpaceRobotMode::FreeFloating);
+        let mut arm = GeneralizedArm::new(robot.clone());
+        let mut robot = robot;
+        let (q, _) = sample_state();
+        let hs = arm.mass_matrix(&q);
+        let h_engine = robot.generalized_inertia(&q);
+        assert!((hs - h_engine).norm() < 1e-10 * hs.norm(), "{:e}", (hs - h_engine).norm());
+        // Reduced dynamics agree with the full ABA at zero momentum and zero base force.
+        let vm = SVector::<f64, 7>::from_fn(|i, _| 0.1 * (i as f64 - 3.0));
+        let v = full_map(&base_map(&robot.mass_matrix(&q))) * vm;
+        let tau_m = SVector::<f64, 7>::from_fn(|i, _| (i as f64).cos());
+        let a_full = robot.acceleration(&q, &v, &embed(&tau_m)).unwrap();
+        let a_red = arm.acceleration(&q, &vm, &tau_m).unwrap();
+        assert!((a_full.fixed_rows::<7>(6) - a_red).norm() < 1e-9, "{:e}", (a_full.fixed_rows::<7>(6) - a_red).norm());
+        let l = robot.momentum(&q, &v).unwrap();
+        assert!(l.iter().map(|x| x.abs()).fold(0.0, f64::max) < 1e-10);
+        // Ḣ* − 2C* skew along the zero-momentum motion.
+        let cs = arm.coriolis_matrix(&q, &vm);
+        let dt = 1e-6;
+        let mut dq = [0.0; NQ];
+        arm.config_rate(&q, &vm, &mut dq);
+        let (mut qp, mut qm) = (q, q);
+        for k in 0..NQ {
+            qp[k] += dt * dq[k];
+            qm[k] -= dt * dq[k];
+        }
+        let hdot = (arm.mass_matrix(&qp) - arm.mass_matrix(&qm)) / (2.0 * dt);
+        let n = hdot - cs * 2.0;
+        assert!((n + n.transpose()).norm() < 1e-6 * hdot.norm().max(1.0), "{:e}", (n + n.transpose()).norm());
     }
 }

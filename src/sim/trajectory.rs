@@ -299,13 +299,13 @@ pub fn rotation_exp(w: &Vector3<f64>) -> Matrix3<f64> {
 }
 
 /// 6-D pose error [x_d − x; log(R_d Rᵀ)] with R_d = I.
-fn pose_error(x_d: &Vector3<f64>, x: &Vector3<f64>, r: &Matrix3<f64>) -> Vector6<f64> {
+pub fn pose_error(x_d: &Vector3<f64>, x: &Vector3<f64>, r: &Matrix3<f64>) -> Vector6<f64> {
     let w = rotation_log(&r.transpose());
     Vector6::new(x_d.x - x.x, x_d.y - x.y, x_d.z - x.z, w.x, w.y, w.z)
 }
 
 /// J⁺ = Jᵀ (J Jᵀ)⁻¹ and √det(J Jᵀ), or `None` at a singularity.
-fn pseudo_inverse<const M: usize>(j: &SMatrix<f64, 6, M>) -> Option<(SMatrix<f64, M, 6>, f64)> {
+pub fn pseudo_inverse<const M: usize>(j: &SMatrix<f64, 6, M>) -> Option<(SMatrix<f64, M, 6>, f64)> {
     let jjt = j * j.transpose();
     let chol = jjt.cholesky()?;
     let det = chol.l().diagonal().product();
