@@ -7,6 +7,7 @@
 
 pub mod backstepping;
 pub mod care;
+pub mod design;
 pub mod differentiator;
 pub mod hinf;
 pub mod observer;

@@ -1,10 +1,12 @@
 //! Simulation: integrator, disturbances, references, the closed loop and its metrics.
 
+pub mod config;
 pub mod config_error;
 pub mod disturbance;
 pub mod engine;
 pub mod integrator;
 pub mod metrics;
+pub mod run;
 pub mod trace;
 pub mod trajectory;
 

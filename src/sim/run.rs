@@ -33,26 +33,50 @@ pub struct RunOutput {
 }
 
 /// Run `controller` of `cfg` on the scenario drawn from `scenario_seed`.
-pub fn run(cfg: &RunConfig, controller: &str, scenario_seed: u64, with_trace: bool) -> Result<RunOutput, ConfigError> {
-    let ctrl = cfg
-        .controllers
-        .get(controller)
-        .ok_or_else(|| ConfigError::new("controllers", format!("no controller named {controller:?}")))?;
+pub fn run(
+    cfg: &RunConfig,
+    controller: &str,
+    scenario_seed: u64,
+    with_trace: bool,
+) -> Result<RunOutput, ConfigError> {
+    let ctrl = cfg.controllers.get(controller).ok_or_else(|| {
+        ConfigError::new("controllers", format!("no controller named {controller:?}"))
+    })?;
     let key = format!("controllers.{controller}");
     match &cfg.plant {
         PlantConfig::TwoLink(p) => {
             let reference = rest_reference::<2, _>(&cfg.scenario.reference, &TwoLink::nominal(p));
-            run_plant(TwoLink::true_plant(p), TwoLink::nominal(p), reference, cfg, ctrl, &key, scenario_seed, with_trace)
+            run_plant(
+                TwoLink::true_plant(p),
+                TwoLink::nominal(p),
+                reference,
+                cfg,
+                ctrl,
+                &key,
+                scenario_seed,
+                with_trace,
+            )
         }
         PlantConfig::SpaceRobot(p) => {
             let nominal = SpaceRobot::nominal(p);
             let reference: Arc<dyn Reference<13>> = match &cfg.scenario.reference {
                 ReferenceConfig::EePath(path) => Arc::new(
-                    nominal.plan(path, cfg.scenario.dt_s, cfg.scenario.duration_s).map_err(|e| ConfigError::new("scenario.reference", e.to_string()))?,
+                    nominal
+                        .plan(path, cfg.scenario.dt_s, cfg.scenario.duration_s)
+                        .map_err(|e| ConfigError::new("scenario.reference", e.to_string()))?,
                 ),
                 other => rest_reference::<13, _>(other, &nominal),
             };
-            run_plant(SpaceRobot::true_plant(p), nominal, reference, cfg, ctrl, &key, scenario_seed, with_trace)
+            run_plant(
+                SpaceRobot::true_plant(p),
+                nominal,
+                reference,
+                cfg,
+                ctrl,
+                &key,
+                scenario_seed,
+                with_trace,
+            )
         }
     }
 }
@@ -67,7 +91,7 @@ pub fn metric_names(cfg: &RunConfig) -> Vec<String> {
 
 fn names_for<const N: usize, P: Plant<N>>(plant: &P, cfg: &RunConfig) -> Vec<String> {
     MetricsAccumulator::<N>::new(
-        &cfg.metrics,
+        cfg.metrics.clone(),
         &plant.coordinate_names(),
         &plant.output_names(),
         &[],
@@ -77,7 +101,10 @@ fn names_for<const N: usize, P: Plant<N>>(plant: &P, cfg: &RunConfig) -> Vec<Str
     .names()
 }
 
-fn rest_reference<const N: usize, P: Plant<N>>(r: &ReferenceConfig, plant: &P) -> Arc<dyn Reference<N>> {
+fn rest_reference<const N: usize, P: Plant<N>>(
+    r: &ReferenceConfig,
+    plant: &P,
+) -> Arc<dyn Reference<N>> {
     let q = match r {
         ReferenceConfig::Hold { q } => q.clone(),
         _ => {
@@ -103,8 +130,14 @@ fn run_plant<const N: usize, P: Plant<N>>(
     let sc = &cfg.scenario;
     let coordinate_names = true_plant.coordinate_names();
     let output_names = true_plant.output_names();
+    let nq = true_plant.nq();
     let controller = Design::new(ctrl, nominal, key)?;
-    let disturbances = Disturbances::<N>::build(sc.disturbances.values(), sc.disturbance_channel, sc.duration_s, scenario_seed);
+    let disturbances = Disturbances::<N>::build(
+        sc.disturbances.values(),
+        sc.disturbance_channel,
+        sc.duration_s,
+        scenario_seed,
+    );
     let actuator = Actuator {
         limit: SVector::repeat(sc.torque_limit_nm.unwrap_or(f64::INFINITY)),
         lowpass_hz: sc.torque_filter_hz,
@@ -112,7 +145,10 @@ fn run_plant<const N: usize, P: Plant<N>>(
     let mut r0 = crate::control::RefPoint::<N>::at_rest(vec![0.0; true_plant.nq()]);
     reference.at(0.0, &mut r0);
     let q0 = sc.initial_q.clone().unwrap_or_else(|| r0.q.clone());
-    let v0 = sc.initial_v.as_deref().map_or(r0.v, SVector::from_column_slice);
+    let v0 = sc
+        .initial_v
+        .as_deref()
+        .map_or(r0.v, SVector::from_column_slice);
     let mut cl = ClosedLoop::new(
         true_plant,
         controller,
@@ -122,8 +158,24 @@ fn run_plant<const N: usize, P: Plant<N>>(
         actuator,
     );
     let onsets = cl.pulse_onsets_s();
-    let mut metrics = MetricsAccumulator::<N>::new(&cfg.metrics, &coordinate_names, &output_names, &onsets, sc.dt_s, sc.duration_s);
-    let mut recorder = with_trace.then(|| TraceRecorder::<N>::new(&coordinate_names, &output_names, sc.record_every(), sc.n_steps()));
+    let mut metrics = MetricsAccumulator::<N>::new(
+        cfg.metrics.clone(),
+        &coordinate_names,
+        &output_names,
+        &onsets,
+        sc.dt_s,
+        sc.duration_s,
+    );
+    let mut recorder = with_trace.then(|| {
+        TraceRecorder::<N>::new(
+            &coordinate_names,
+            &output_names,
+            nq,
+            sc.dt_s,
+            sc.duration_s,
+            sc.record_every(),
+        )
+    });
     let numerics = Numerics {
         dt_s: sc.dt_s,
         n_steps: sc.n_steps(),
@@ -140,5 +192,9 @@ fn run_plant<const N: usize, P: Plant<N>>(
         }
         simulate(&mut cl, &mut x, &numerics, &mut observers)
     };
-    Ok(RunOutput { ending, metrics: metrics.finish(), trace: recorder.map(TraceRecorder::finish) })
+    Ok(RunOutput {
+        ending,
+        metrics: metrics.finish(),
+        trace: recorder.map(TraceRecorder::finish),
+    })
 }
