@@ -12,13 +12,8 @@ use detumble::sim::run::run;
 
 /// CPU time of the calling thread (s), from /proc/thread-self/schedstat (ns on CPU).
 fn cpu_seconds() -> f64 {
-    let stat = std::fs::read_to_string("/proc/thread-self/schedstat")
-        .expect("/proc/thread-self/schedstat");
-    stat.split_whitespace()
-        .next()
-        .and_then(|f| f.parse::<f64>().ok())
-        .expect("schedstat field")
-        * 1e-9
+    let stat = std::fs::read_to_string("/proc/thread-self/schedstat").expect("/proc/thread-self/schedstat");
+    stat.split_whitespace().next().and_then(|f| f.parse::<f64>().ok()).expect("schedstat field") * 1e-9
 }
 
 fn bench(name: &str, path: &str, reps: usize) {
@@ -49,10 +44,6 @@ fn bench(name: &str, path: &str, reps: usize) {
 fn main() {
     bench("2-link S2 (50 s)", "studies/paper_2link_s2.toml", 3);
     if std::path::Path::new("studies/paper_space_robot_hinf.toml").exists() {
-        bench(
-            "space robot §3.1 (15 s)",
-            "studies/paper_space_robot_hinf.toml",
-            1,
-        );
+        bench("space robot §3.1 (15 s)", "studies/paper_space_robot_hinf.toml", 1);
     }
 }

@@ -12,12 +12,8 @@ use nalgebra::{SVector, Vector3};
 use detumble::control::hinf::{Hinf, HinfForm, HinfParams};
 use detumble::model::Plant;
 use detumble::model::space_robot::{SpaceRobot, SpaceRobotMode};
-use detumble::sim::disturbance::{
-    DisturbanceConfig, Disturbances, MeasurementErrors, PulseConfig, Target,
-};
-use detumble::sim::engine::{
-    Actuator, ClosedLoop, Ending, Numerics, Sample, StepObserver, simulate,
-};
+use detumble::sim::disturbance::{DisturbanceConfig, Disturbances, MeasurementErrors, PulseConfig, Target};
+use detumble::sim::engine::{Actuator, ClosedLoop, Ending, Numerics, Sample, StepObserver, simulate};
 use detumble::sim::integrator::Method;
 use detumble::sim::trajectory::{PathParams, Reference};
 
@@ -38,11 +34,7 @@ struct Tracking {
 impl StepObserver<13> for Tracking {
     fn observe(&mut self, s: &Sample<13>) {
         let ee = Vector3::new(s.outputs[0], s.outputs[1], s.outputs[2]);
-        let ee_ref = Vector3::new(
-            s.reference_outputs[0],
-            s.reference_outputs[1],
-            s.reference_outputs[2],
-        );
+        let ee_ref = Vector3::new(s.reference_outputs[0], s.reference_outputs[1], s.reference_outputs[2]);
         let (x_d, _, _) = self.path.ee_point(s.t);
         let e_path = (ee - x_d).norm();
         self.max_ee_vs_path_m = self.max_ee_vs_path_m.max(e_path);
@@ -61,10 +53,7 @@ fn run(form: HinfForm, impulse: bool, dt_s: f64) -> (Ending, Tracking) {
     let nominal = SpaceRobot::paper(SpaceRobotMode::FreeFlying);
     let path = PathParams::default();
     let reference = nominal.plan(&path, dt_s, duration_s).expect("plan");
-    let params = HinfParams {
-        form: Some(form),
-        ..Default::default()
-    };
+    let params = HinfParams { form: Some(form), ..Default::default() };
     let controller = Hinf::<13, _>::new(&params, nominal.clone()).expect("design");
     let mut q0 = vec![0.0; 14];
     let mut r0 = detumble::control::RefPoint::<13>::at_rest(vec![0.0; 14]);
@@ -91,10 +80,7 @@ fn run(form: HinfForm, impulse: bool, dt_s: f64) -> (Ending, Tracking) {
         Arc::new(reference),
         Disturbances::build(disturbances.iter(), Default::default(), duration_s, 0),
         MeasurementErrors::build(None),
-        Actuator {
-            limit: SVector::repeat(f64::INFINITY),
-            lowpass_hz: None,
-        },
+        Actuator { limit: SVector::repeat(f64::INFINITY), lowpass_hz: None },
     );
     let mut x = cl.initial_state(&q0, &r0.v);
     let numerics = Numerics {
@@ -105,10 +91,7 @@ fn run(form: HinfForm, impulse: bool, dt_s: f64) -> (Ending, Tracking) {
         max_velocity: 1e3,
         max_error: 1e3,
     };
-    let mut obs = Tracking {
-        path,
-        ..Default::default()
-    };
+    let mut obs = Tracking { path, ..Default::default() };
     let end = simulate(&mut cl, &mut x, &numerics, &mut [&mut obs]);
     // The plant's own invariants along the way are the multibody tests' business; here
     // only that the base quaternion stayed unit.
@@ -145,11 +128,7 @@ fn computed_torque_tracks_the_path_on_the_nominal_model() {
 #[test]
 #[ignore]
 fn impulse_response_of_the_three_forms() {
-    for form in [
-        HinfForm::Johansson,
-        HinfForm::ComputedTorque,
-        HinfForm::PaperLiteral,
-    ] {
+    for form in [HinfForm::Johansson, HinfForm::ComputedTorque, HinfForm::PaperLiteral] {
         let (end, t) = run(form, true, 1e-3);
         eprintln!(
             "{form:?} with 200 N × 10 ms at 1 s: {end:?}, peak |EE − path| {:.3e} m, last above 1 mm at {:.3} s, max |τ| {:.1}",

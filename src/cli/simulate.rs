@@ -33,8 +33,7 @@ pub struct SimulateArgs {
 /// Run the command.
 pub fn run(args: &SimulateArgs) -> anyhow::Result<ExitCode> {
     let text = study_text(&args.study)?;
-    let cfg =
-        RunConfig::from_toml_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", args.study))?;
+    let cfg = RunConfig::from_toml_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", args.study))?;
     let names: Vec<String> = match &args.controller {
         Some(c) if cfg.controllers.contains_key(c) => vec![c.clone()],
         Some(c) => anyhow::bail!(
@@ -46,22 +45,14 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<ExitCode> {
     let mut outputs = Vec::new();
     for name in &names {
         let started = std::time::Instant::now();
-        let out = crate::sim::run::run(&cfg, name, args.seed, true)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", args.study))?;
-        eprintln!(
-            "{name}: {} in {:.2} s",
-            describe(&out.ending),
-            started.elapsed().as_secs_f64()
-        );
+        let out =
+            crate::sim::run::run(&cfg, name, args.seed, true).map_err(|e| anyhow::anyhow!("{}: {e}", args.study))?;
+        eprintln!("{name}: {} in {:.2} s", describe(&out.ending), started.elapsed().as_secs_f64());
         outputs.push((name, out));
     }
     let single = outputs.len() == 1;
     for (name, out) in &outputs {
-        let dir = if single {
-            args.out.clone()
-        } else {
-            args.out.join(name)
-        };
+        let dir = if single { args.out.clone() } else { args.out.join(name) };
         write_outputs(&dir, name, out, &text, args.no_figures)?;
         eprintln!("wrote {}", dir.display());
     }
@@ -85,13 +76,7 @@ pub fn status_fields(e: &Ending) -> (&'static str, Option<f64>, Option<String>) 
     }
 }
 
-fn write_outputs(
-    dir: &Path,
-    name: &str,
-    out: &RunOutput,
-    study: &str,
-    no_figures: bool,
-) -> anyhow::Result<()> {
+fn write_outputs(dir: &Path, name: &str, out: &RunOutput, study: &str, no_figures: bool) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let (status, fail_time_s, fail_reason) = status_fields(&out.ending);
     let mut m = serde_json::Map::new();
@@ -100,31 +85,16 @@ fn write_outputs(
     m.insert("fail_time_s".into(), fail_time_s.into());
     m.insert("fail_reason".into(), fail_reason.into());
     for (k, v) in &out.metrics {
-        m.insert(
-            k.clone(),
-            if v.is_finite() {
-                (*v).into()
-            } else {
-                serde_json::Value::Null
-            },
-        );
+        m.insert(k.clone(), if v.is_finite() { (*v).into() } else { serde_json::Value::Null });
     }
-    write_atomic(
-        &dir.join("metrics.json"),
-        serde_json::to_string_pretty(&m)?.as_bytes(),
-    )?;
+    write_atomic(&dir.join("metrics.json"), serde_json::to_string_pretty(&m)?.as_bytes())?;
     if let Some(trace) = &out.trace {
         let meta = vec![
             ("detumble.study".to_string(), study.to_string()),
             ("detumble.controller".to_string(), name.to_string()),
-            (
-                "detumble.version".to_string(),
-                env!("CARGO_PKG_VERSION").to_string(),
-            ),
+            ("detumble.version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
         ];
-        trace
-            .write_parquet(&dir.join("trajectory.parquet"), &meta)
-            .context("writing trajectory.parquet")?;
+        trace.write_parquet(&dir.join("trajectory.parquet"), &meta).context("writing trajectory.parquet")?;
         if !no_figures {
             write_figures(trace, dir).context("writing figures")?;
         }

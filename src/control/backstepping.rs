@@ -137,10 +137,7 @@ impl BacksteppingParams {
 
     /// The `sound` preset with every default.
     pub fn sound() -> Self {
-        BacksteppingParams {
-            preset: Preset::Sound,
-            ..BacksteppingParams::default()
-        }
+        BacksteppingParams { preset: Preset::Sound, ..BacksteppingParams::default() }
     }
 
     /// Fill the unset fields from the preset.
@@ -245,9 +242,7 @@ fn jacobi_min_abs_eigenvalue<const N: usize>(m: &SMatrix<f64, N, N>) -> f64 {
             }
         }
     }
-    (0..N)
-        .map(|i| a[(i, i)].abs())
-        .fold(f64::INFINITY, f64::min)
+    (0..N).map(|i| a[(i, i)].abs()).fold(f64::INFINITY, f64::min)
 }
 
 /// What `command` computed, reused by `state_rate` when called with identical inputs.
@@ -306,21 +301,9 @@ impl<const N: usize, P: Plant<N>> Backstepping<N, P> {
             x: vec![0.0; state_len],
             m0_inv: SMatrix::zeros(),
             h: SVector::zeros(),
-            obs: ObserverOutputs {
-                s0: SVector::zeros(),
-                g: SVector::zeros(),
-                phi_rate: SVector::zeros(),
-            },
+            obs: ObserverOutputs { s0: SVector::zeros(), g: SVector::zeros(), phi_rate: SVector::zeros() },
         };
-        Ok(Backstepping {
-            gains,
-            channel,
-            observer,
-            nominal,
-            lag_offset,
-            state_len,
-            cache,
-        })
+        Ok(Backstepping { gains, channel, observer, nominal, lag_offset, state_len, cache })
     }
 
     /// The resolved gains.
@@ -348,11 +331,7 @@ impl<const N: usize, P: Plant<N>> Backstepping<N, P> {
     /// The observer's signal y: z1 (kinematic) or e_v (matched).
     #[inline]
     fn observer_signal(&self, z1: &SVector<f64, N>, e_v: &SVector<f64, N>) -> SVector<f64, N> {
-        if self.channel == ObserverChannel::Matched {
-            *e_v
-        } else {
-            *z1
-        }
+        if self.channel == ObserverChannel::Matched { *e_v } else { *z1 }
     }
 }
 
@@ -385,11 +364,7 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
         let y = self.observer_signal(&z1, &e_v);
         let obs_out = match &self.observer {
             Some(obs) => obs.outputs(&y, x),
-            None => ObserverOutputs {
-                s0: zero,
-                g: zero,
-                phi_rate: zero,
-            },
+            None => ObserverOutputs { s0: zero, g: zero, phi_rate: zero },
         };
         let (phi, phi_rate, matched) = match (&self.observer, self.channel) {
             (Some(obs), ObserverChannel::Kinematic) => (obs.estimate(x), obs_out.phi_rate, zero),
@@ -400,22 +375,14 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
         let r_virtual = -(z1 * g.k1 + phi);
         let z2 = e_v - r_virtual;
         let xdot2_norm = match g.xdot2 {
-            Xdot2::Lag => x[self.lag_offset..self.lag_offset + N]
-                .iter()
-                .map(|a| a * a)
-                .sum::<f64>()
-                .sqrt(),
+            Xdot2::Lag => x[self.lag_offset..self.lag_offset + N].iter().map(|a| a * a).sum::<f64>().sqrt(),
             Xdot2::None => 0.0,
         };
         let rho = g.beta1 * inv_norm * (g.k1 * z1.norm() + phi.norm() + xdot2_norm);
         let nu = z2 / (z2.norm() + g.boundary_layer);
         let u = match g.law {
-            Law::SignConsistent => {
-                r.a - z1 - z2 * g.k2 - e_v * g.k1 - phi * g.k1 - phi_rate - nu * rho
-            }
-            Law::Printed => {
-                r.a - z1 - z2 * g.k2 + e_v * g.k1 - phi * (1.0 - g.k1) + phi_rate - nu * rho
-            }
+            Law::SignConsistent => r.a - z1 - z2 * g.k2 - e_v * g.k1 - phi * g.k1 - phi_rate - nu * rho,
+            Law::Printed => r.a - z1 - z2 * g.k2 + e_v * g.k1 - phi * (1.0 - g.k1) + phi_rate - nu * rho,
         } - matched;
 
         let c = &mut self.cache;
@@ -455,16 +422,8 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
         // nominal acceleration of the applied force
         let a = m0_inv * (tau_applied - h);
         if let Some(obs) = &self.observer {
-            let out = if hit {
-                self.cache.obs
-            } else {
-                obs.outputs(&self.observer_signal(&z1, &e_v), x)
-            };
-            let w = if self.channel == ObserverChannel::Matched {
-                a - r.a
-            } else {
-                e_v
-            };
+            let out = if hit { self.cache.obs } else { obs.outputs(&self.observer_signal(&z1, &e_v), x) };
+            let w = if self.channel == ObserverChannel::Matched { a - r.a } else { e_v };
             obs.rate_from(&out, &w, x, dx);
         }
         if self.gains.xdot2 == Xdot2::Lag {
@@ -509,22 +468,13 @@ mod tests {
     fn measure(t: f64, x: &[f64], with_errors: bool) -> ([f64; 2], Vector2<f64>) {
         let (dq, dv) = if with_errors {
             (
-                [
-                    1e-5 * 10.0 * (5.0 + 0.5 * t).sin(),
-                    1e-5 * 8.0 * (3.0 + 0.7 * t).sin(),
-                ],
-                [
-                    1e-5 * 3.0 * (5.0 + 0.5 * t).sin(),
-                    1e-5 * 2.0 * (3.0 + 0.7 * t).sin(),
-                ],
+                [1e-5 * 10.0 * (5.0 + 0.5 * t).sin(), 1e-5 * 8.0 * (3.0 + 0.7 * t).sin()],
+                [1e-5 * 3.0 * (5.0 + 0.5 * t).sin(), 1e-5 * 2.0 * (3.0 + 0.7 * t).sin()],
             )
         } else {
             ([0.0; 2], [0.0; 2])
         };
-        (
-            [x[0] + dq[0], x[1] + dq[1]],
-            Vector2::new(x[2] + dv[0], x[3] + dv[1]),
-        )
+        ([x[0] + dq[0], x[1] + dq[1]], Vector2::new(x[2] + dv[0], x[3] + dv[1]))
     }
 
     impl OdeSystem for Loop {
@@ -534,8 +484,7 @@ mod tests {
             let cmd = self.ctrl.command(&meas, &self.reference, &x[4..]);
             self.peak_cmd = self.peak_cmd.max(cmd.abs().max());
             let applied = cmd.map(|c| c.clamp(-2.0, 2.0));
-            self.ctrl
-                .state_rate(&meas, &self.reference, &x[4..], &applied, &mut dx[4..]);
+            self.ctrl.state_rate(&meas, &self.reference, &x[4..], &applied, &mut dx[4..]);
             let v = Vector2::new(x[2], x[3]);
             let a = self.plant.acceleration(&x[..2], &v, &applied).unwrap();
             dx[0] = x[2];
@@ -557,26 +506,13 @@ mod tests {
         let plant = TwoLink::true_plant(&TwoLinkParams::default());
         let ctrl = controller(params);
         let n = 4 + ctrl.state_len();
-        let mut sys = Loop {
-            plant,
-            ctrl,
-            reference: RefPoint::at_rest(vec![0.0, 0.0]),
-            measurement_errors,
-            peak_cmd: 0.0,
-        };
+        let mut sys =
+            Loop { plant, ctrl, reference: RefPoint::at_rest(vec![0.0, 0.0]), measurement_errors, peak_cmd: 0.0 };
         let mut x = vec![0.0; n];
         x[0] = FRAC_PI_3;
         x[1] = -FRAC_PI_6;
         let (qm, vm) = measure(0.0, &x, measurement_errors);
-        sys.ctrl.init_state(
-            &Measurement {
-                t: 0.0,
-                q: &qm,
-                v: vm,
-            },
-            &RefPoint::at_rest(vec![0.0, 0.0]),
-            &mut x[4..],
-        );
+        sys.ctrl.init_state(&Measurement { t: 0.0, q: &qm, v: vm }, &RefPoint::at_rest(vec![0.0, 0.0]), &mut x[4..]);
         let dt = 1e-4;
         let steps = (duration / dt).round() as usize;
         let mut integ = FixedStep::new(Method::Rk4, n);
@@ -609,9 +545,7 @@ mod tests {
         assert!((1.0 / jacobi_min_abs_eigenvalue(&m) - n2).abs() < 1e-9 * n2);
         // Q diag(5, 0.25, 2, 1) Qᵀ with a rotation Q
         let d = SMatrix::<f64, 4, 4>::from_diagonal(&nalgebra::Vector4::new(5.0, 0.25, 2.0, 1.0));
-        let q = nalgebra::Rotation3::from_euler_angles(0.3, -0.7, 1.1)
-            .matrix()
-            .fixed_resize::<4, 4>(0.0);
+        let q = nalgebra::Rotation3::from_euler_angles(0.3, -0.7, 1.1).matrix().fixed_resize::<4, 4>(0.0);
         let mut q = q;
         q[(3, 3)] = 1.0;
         let g = nalgebra::Rotation2::new(0.4);
@@ -624,10 +558,7 @@ mod tests {
         let a = rot * d * rot.transpose();
         assert!((jacobi_min_abs_eigenvalue(&a) - 0.25).abs() < 1e-12);
         let (inv, norm) = inverse_and_inv_norm(&a);
-        assert!(
-            (norm - 4.0).abs() < 1e-10
-                && (inv * a - SMatrix::<f64, 4, 4>::identity()).abs().max() < 1e-12
-        );
+        assert!((norm - 4.0).abs() < 1e-10 && (inv * a - SMatrix::<f64, 4, 4>::identity()).abs().max() < 1e-12);
     }
 
     #[test]
@@ -678,19 +609,12 @@ mod tests {
         rb.v = Vector2::new(0.25, -0.5);
         let qb = [q[0] + 0.5, q[1] + 0.5];
         let ma = Measurement { t: 0.0, q: &q, v };
-        let mb = Measurement {
-            t: 0.0,
-            q: &qb,
-            v: v + rb.v,
-        };
+        let mb = Measurement { t: 0.0, q: &qb, v: v + rb.v };
         a.init_state(&ma, &ra, &mut x);
         x[4] = 0.01; // a nonzero φ̂ to exercise the observer terms
         let ta = a.command(&ma, &ra, &x);
         let tb = b.command(&mb, &rb, &x);
-        assert!(
-            (ta - tb).abs().max() > 1e-4,
-            "the velocity shift must change C0 q̇"
-        );
+        assert!((ta - tb).abs().max() > 1e-4, "the velocity shift must change C0 q̇");
         // C0 q̇ differs (it depends on the absolute velocity), the rest is identical
         let mut nom = TwoLink::nominal(&TwoLinkParams::default());
         let dh = nom.coriolis_matrix(&qb, &mb.v) * mb.v - nom.coriolis_matrix(&q, &v) * v;
@@ -712,30 +636,22 @@ mod tests {
     #[test]
     fn sound_preset_converges_faster() {
         let f = run_s1(&BacksteppingParams::sound(), 10.0, true);
-        eprintln!(
-            "S1 sound preset: q(10) = {:?}, settle = {:?} s, RMS = {:?}",
-            f.q_end, f.settle, f.rms
-        );
+        eprintln!("S1 sound preset: q(10) = {:?}, settle = {:?} s, RMS = {:?}", f.q_end, f.settle, f.rms);
         assert!(f.q_end[0].abs() < 1e-3 && f.q_end[1].abs() < 1e-3);
     }
 
     #[test]
     fn params_parse_presets_and_nested_observer() {
-        let p: BacksteppingParams =
-            toml::from_str("preset = \"sound\"\nk2 = 3.0\n[observer]\nl1 = 0.1\n[observer.differentiator]\norder = 2\n")
-                .unwrap();
+        let p: BacksteppingParams = toml::from_str(
+            "preset = \"sound\"\nk2 = 3.0\n[observer]\nl1 = 0.1\n[observer.differentiator]\norder = 2\n",
+        )
+        .unwrap();
         let g = p.resolve();
         assert_eq!((g.k1, g.k2, g.xdot2), (2.0, 3.0, Xdot2::None));
         assert_eq!(p.observer.l1, 0.1);
         assert_eq!(p.observer.differentiator.order, 2);
         assert!(toml::from_str::<BacksteppingParams>("k3 = 1.0").is_err());
-        let bad = BacksteppingParams {
-            k1: Some(-1.0),
-            ..BacksteppingParams::paper()
-        };
-        assert_eq!(
-            bad.validate("controllers.bs").unwrap_err().key,
-            "controllers.bs.k1"
-        );
+        let bad = BacksteppingParams { k1: Some(-1.0), ..BacksteppingParams::paper() };
+        assert_eq!(bad.validate("controllers.bs").unwrap_err().key, "controllers.bs.k1");
     }
 }

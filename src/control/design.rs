@@ -24,19 +24,13 @@ impl<const N: usize, P: Plant<N>> Design<N, P> {
             ControllerConfig::Backstepping(p) => {
                 Design::Backstepping(Backstepping::new(p, nominal).map_err(|e| prefixed(e, key))?)
             }
-            ControllerConfig::Hinf(p) => {
-                Design::Hinf(Hinf::new(p, nominal).map_err(|e| prefixed(e, key))?)
-            }
+            ControllerConfig::Hinf(p) => Design::Hinf(Hinf::new(p, nominal).map_err(|e| prefixed(e, key))?),
         })
     }
 }
 
 fn prefixed(e: ConfigError, key: &str) -> ConfigError {
-    if e.key.starts_with(key) {
-        e
-    } else {
-        ConfigError::new(format!("{key}.{}", e.key), e.reason)
-    }
+    if e.key.starts_with(key) { e } else { ConfigError::new(format!("{key}.{}", e.key), e.reason) }
 }
 
 macro_rules! each {
@@ -58,14 +52,7 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Design<N, P> {
     fn command(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64]) -> SVector<f64, N> {
         each!(self, c => c.command(meas, r, x))
     }
-    fn state_rate(
-        &mut self,
-        meas: &Measurement<N>,
-        r: &RefPoint<N>,
-        x: &[f64],
-        tau: &SVector<f64, N>,
-        dx: &mut [f64],
-    ) {
+    fn state_rate(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64], tau: &SVector<f64, N>, dx: &mut [f64]) {
         each!(self, c => c.state_rate(meas, r, x, tau, dx))
     }
     fn disturbance_estimate(&self, x: &[f64]) -> Option<SVector<f64, N>> {

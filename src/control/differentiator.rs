@@ -44,11 +44,7 @@ pub struct DifferentiatorParams {
 
 impl Default for DifferentiatorParams {
     fn default() -> Self {
-        DifferentiatorParams {
-            order: 1,
-            lipschitz: 1.0,
-            lambda: LEVANT_LAMBDA.to_vec(),
-        }
+        DifferentiatorParams { order: 1, lipschitz: 1.0, lambda: LEVANT_LAMBDA.to_vec() }
     }
 }
 
@@ -65,11 +61,7 @@ impl DifferentiatorParams {
         if self.lambda.len() < self.order + 1 {
             return Err(ConfigError::new(
                 format!("{prefix}.lambda"),
-                format!(
-                    "needs at least order + 1 = {} values (got {})",
-                    self.order + 1,
-                    self.lambda.len()
-                ),
+                format!("needs at least order + 1 = {} values (got {})", self.order + 1, self.lambda.len()),
             ));
         }
         for (i, &l) in self.lambda.iter().enumerate() {
@@ -114,12 +106,7 @@ impl Differentiator {
             gain[i] = p.lambda[k - i] * p.lipschitz.powf(1.0 / (m + 1.0));
             exponent[i] = m / (m + 1.0);
         }
-        Ok(Differentiator {
-            order: k,
-            gain,
-            exponent,
-            last_gain: p.lambda[0] * p.lipschitz,
-        })
+        Ok(Differentiator { order: k, gain, exponent, last_gain: p.lambda[0] * p.lipschitz })
     }
 
     /// Order k.
@@ -140,11 +127,7 @@ impl Differentiator {
         for i in 0..k {
             let e = y[i] - h_prev;
             let a = e.abs();
-            let mag = if self.exponent[i] == 0.5 {
-                a.sqrt()
-            } else {
-                a.powf(self.exponent[i])
-            };
+            let mag = if self.exponent[i] == 0.5 { a.sqrt() } else { a.powf(self.exponent[i]) };
             let h = -self.gain[i] * mag * sgn(e) + y[i + 1];
             dy[i] = h;
             h_prev = h;
@@ -186,10 +169,7 @@ mod tests {
 
     /// Max error of y1 (and y2) against cos t, −sin t over t ∈ [from, to] s, RK4, dt.
     fn errors_on_sine(order: usize, dt: f64, from: f64, to: f64) -> (f64, f64) {
-        let p = DifferentiatorParams {
-            order,
-            ..DifferentiatorParams::default()
-        };
+        let p = DifferentiatorParams { order, ..DifferentiatorParams::default() };
         let mut sys = OnSine(Differentiator::new(&p).unwrap());
         let mut y = vec![0.0; order + 1]; // y0 = f(0) = 0, derivatives start wrong (0 vs 1)
         let mut integ = FixedStep::new(Method::Rk4, order + 1);
@@ -214,15 +194,9 @@ mod tests {
         // L = 1 bounds |f''| = |sin t|; y1(0) = 0 vs ḟ(0) = 1. Transient < 5 s; then
         // the error is ≈ 1.3 L τ (Levant's O(τ) for k = 1): 1.3e−4 at τ = 1e−4, 1.3e−3 at 1e−3.
         let (e1, _) = errors_on_sine(1, 1e-4, 5.0, 20.0);
-        assert!(
-            e1 < 2e-4,
-            "order 1, τ = 1e−4: max |y1 − cos t| on [5, 20] s = {e1:e}"
-        );
+        assert!(e1 < 2e-4, "order 1, τ = 1e−4: max |y1 − cos t| on [5, 20] s = {e1:e}");
         let (e1, _) = errors_on_sine(1, 1e-3, 5.0, 20.0);
-        assert!(
-            e1 < 2e-3 && e1 > 5e-4,
-            "order 1, τ = 1e−3: max |y1 − cos t| on [5, 20] s = {e1:e}"
-        );
+        assert!(e1 < 2e-3 && e1 > 5e-4, "order 1, τ = 1e−3: max |y1 − cos t| on [5, 20] s = {e1:e}");
     }
 
     #[test]
@@ -230,28 +204,15 @@ mod tests {
         // L = 1 bounds |f'''| = |cos t|. Transient ≈ 10 s (e1 still 2e−2 on [5, 10] s);
         // on [10, 20] s at τ = 1e−4: e1 ≈ 2.0e−6, e2 ≈ 1.7e−3.
         let (e1, e2) = errors_on_sine(2, 1e-4, 10.0, 20.0);
-        assert!(
-            e1 < 1e-5,
-            "order 2: max |y1 − cos t| on [10, 20] s = {e1:e}"
-        );
-        assert!(
-            e2 < 5e-3,
-            "order 2: max |y2 + sin t| on [10, 20] s = {e2:e}"
-        );
+        assert!(e1 < 1e-5, "order 2: max |y1 − cos t| on [10, 20] s = {e1:e}");
+        assert!(e2 < 5e-3, "order 2: max |y2 + sin t| on [10, 20] s = {e2:e}");
     }
 
     #[test]
     fn validate_rejects_bad_order_and_short_lambda() {
-        let p = DifferentiatorParams {
-            order: 6,
-            ..DifferentiatorParams::default()
-        };
+        let p = DifferentiatorParams { order: 6, ..DifferentiatorParams::default() };
         assert_eq!(p.validate("obs").unwrap_err().key, "obs.order");
-        let p = DifferentiatorParams {
-            order: 2,
-            lambda: vec![1.1, 1.5],
-            ..DifferentiatorParams::default()
-        };
+        let p = DifferentiatorParams { order: 2, lambda: vec![1.1, 1.5], ..DifferentiatorParams::default() };
         assert_eq!(p.validate("obs").unwrap_err().key, "obs.lambda");
     }
 }

@@ -39,11 +39,7 @@ pub struct RefPoint<const N: usize> {
 impl<const N: usize> RefPoint<N> {
     /// A resting reference at configuration `q`.
     pub fn at_rest(q: Vec<f64>) -> Self {
-        RefPoint {
-            q,
-            v: SVector::zeros(),
-            a: SVector::zeros(),
-        }
+        RefPoint { q, v: SVector::zeros(), a: SVector::zeros() }
     }
 }
 

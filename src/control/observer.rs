@@ -91,13 +91,7 @@ impl ObserverParams {
     /// Check every field; keys are `{prefix}.field` (e.g. `controllers.bs.observer.a1`).
     pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
         let key = |f: &str| format!("{prefix}.{f}");
-        for (name, g) in [
-            ("l1", self.l1),
-            ("l2", self.l2),
-            ("b1", self.b1),
-            ("b2", self.b2),
-            ("big_l1", self.big_l1),
-        ] {
+        for (name, g) in [("l1", self.l1), ("l2", self.l2), ("b1", self.b1), ("b2", self.b2), ("big_l1", self.big_l1)] {
             check::non_negative(&key(name), g)?;
         }
         for (name, a) in [("a1", self.a1), ("a2", self.a2), ("c1", self.c1)] {
@@ -200,11 +194,7 @@ impl<const N: usize> Ftismdo<N> {
     /// The algebraic outputs (s0, integrand, dφ̂/dt) at state `x` for signal value `y`.
     #[inline]
     pub fn outputs(&self, y: &SVector<f64, N>, x: &[f64]) -> ObserverOutputs<N> {
-        let mut out = ObserverOutputs {
-            s0: SVector::zeros(),
-            g: SVector::zeros(),
-            phi_rate: SVector::zeros(),
-        };
+        let mut out = ObserverOutputs { s0: SVector::zeros(), g: SVector::zeros(), phi_rate: SVector::zeros() };
         for j in 0..N {
             let s0 = y[j] - x[j];
             let ds0 = self.diff.derivative(self.diff_state(x, j));
@@ -219,21 +209,14 @@ impl<const N: usize> Ftismdo<N> {
 
     /// The state derivative from already computed `outputs` and the known rate part `w`.
     #[inline]
-    pub fn rate_from(
-        &self,
-        out: &ObserverOutputs<N>,
-        w: &SVector<f64, N>,
-        x: &[f64],
-        dx: &mut [f64],
-    ) {
+    pub fn rate_from(&self, out: &ObserverOutputs<N>, w: &SVector<f64, N>, x: &[f64], dx: &mut [f64]) {
         let d = self.diff.state_len();
         for j in 0..N {
             dx[j] = w[j] + x[2 * N + j];
             dx[N + j] = out.g[j];
             dx[2 * N + j] = out.phi_rate[j];
             let off = 3 * N + j * d;
-            self.diff
-                .rate(out.s0[j], &x[off..off + d], &mut dx[off..off + d]);
+            self.diff.rate(out.s0[j], &x[off..off + d], &mut dx[off..off + d]);
         }
     }
 
@@ -305,32 +288,17 @@ mod tests {
         // φ(0) = (0.005, −0.02) vs φ̂(0) = 0; |φ̇| ≤ 0.006 < L1 = 0.08.
         let (t_conv, max_after) = run(1e-4, 3.0);
         assert!(t_conv < 3.0, "|φ̂ − φ| last above 1e−4 at t = {t_conv} s");
-        assert!(
-            max_after < 1e-4,
-            "max |φ̂ − φ| over [3, 20] s = {max_after:e}"
-        );
+        assert!(max_after < 1e-4, "max |φ̂ − φ| over [3, 20] s = {max_after:e}");
     }
 
     #[test]
     fn validate_rejects_exponents_outside_the_unit_interval() {
-        let p = ObserverParams {
-            a2: 1.0,
-            ..ObserverParams::default()
-        };
+        let p = ObserverParams { a2: 1.0, ..ObserverParams::default() };
         assert_eq!(p.validate("c.observer").unwrap_err().key, "c.observer.a2");
-        let p = ObserverParams {
-            big_l1: -1.0,
-            ..ObserverParams::default()
-        };
-        assert_eq!(
-            p.validate("c.observer").unwrap_err().key,
-            "c.observer.big_l1"
-        );
+        let p = ObserverParams { big_l1: -1.0, ..ObserverParams::default() };
+        assert_eq!(p.validate("c.observer").unwrap_err().key, "c.observer.big_l1");
         let mut p = ObserverParams::default();
         p.differentiator.order = 0;
-        assert_eq!(
-            p.validate("c.observer").unwrap_err().key,
-            "c.observer.differentiator.order"
-        );
+        assert_eq!(p.validate("c.observer").unwrap_err().key, "c.observer.differentiator.order");
     }
 }

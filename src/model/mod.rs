@@ -52,11 +52,7 @@ pub trait Plant<const N: usize>: Send {
     fn retract(&self, q: &[f64], delta: &SVector<f64, N>, out: &mut [f64]);
     /// Generalised force J_eeᵀ [F; 0] of a world-frame force F (N) on the end effector,
     /// or `None` when the plant has no end effector.
-    fn end_effector_force(
-        &mut self,
-        _q: &[f64],
-        _force_n: &Vector3<f64>,
-    ) -> Option<SVector<f64, N>> {
+    fn end_effector_force(&mut self, _q: &[f64], _force_n: &Vector3<f64>) -> Option<SVector<f64, N>> {
         None
     }
     /// Names of extra time-history outputs (end-effector position, base pose …).

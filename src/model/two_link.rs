@@ -97,11 +97,7 @@ impl TwoLinkParams {
     /// ΔM1, ΔM3 and the coefficient of cos(q2 − q1) in ΔM2 (eq. 66), all kg·m².
     fn delta_m(&self) -> (f64, f64, f64) {
         let e = self.eps;
-        (
-            0.01 + 0.004 * e + 0.014 * e * e,
-            0.008 + 0.007 * e + 0.015 * e * e,
-            0.018 * e,
-        )
+        (0.01 + 0.004 * e + 0.014 * e * e, 0.008 + 0.007 * e + 0.015 * e * e, 0.018 * e)
     }
 
     /// β1 = sup_q ‖ΔM(q)‖₂ (kg·m²), the bound of Theorem 1; 0.02438 at ε = 0.5.
@@ -145,34 +141,18 @@ impl TwoLink {
     }
 
     fn build(p: &TwoLinkParams, with_uncertainty: bool) -> Self {
-        let (d1, d3, d2) = if with_uncertainty {
-            p.delta_m()
-        } else {
-            (0.0, 0.0, 0.0)
-        };
+        let (d1, d3, d2) = if with_uncertainty { p.delta_m() } else { (0.0, 0.0, 0.0) };
         let m11 = p.j1 + p.m1 * p.r1 * p.r1 + p.m2 * p.l1 * p.l1 + d1;
         let m22 = p.j2 + p.m2 * p.r2 * p.r2 + d3;
         let k = p.m2 * p.r2 * p.l1;
         match p.coupling {
             Coupling::Corrected => {
                 let kk = k + d2;
-                TwoLink {
-                    m11,
-                    m22,
-                    m12_coeff: kk,
-                    c12_coeff: -kk,
-                    c21_coeff: kk,
-                }
+                TwoLink { m11, m22, m12_coeff: kk, c12_coeff: -kk, c21_coeff: kk }
             }
             Coupling::Printed => {
                 let dc = if with_uncertainty { 0.015 * p.eps } else { 0.0 };
-                TwoLink {
-                    m11,
-                    m22,
-                    m12_coeff: p.m1 * p.r1 * p.l1 + d2,
-                    c12_coeff: -(k + dc),
-                    c21_coeff: -(k + dc),
-                }
+                TwoLink { m11, m22, m12_coeff: p.m1 * p.r1 * p.l1 + d2, c12_coeff: -(k + dc), c21_coeff: -(k + dc) }
             }
         }
     }
@@ -185,12 +165,7 @@ impl TwoLink {
 
     #[inline]
     fn coriolis(&self, s: f64, v: &Vector2<f64>) -> Matrix2<f64> {
-        Matrix2::new(
-            0.0,
-            self.c12_coeff * s * v[1],
-            self.c21_coeff * s * v[0],
-            0.0,
-        )
+        Matrix2::new(0.0, self.c12_coeff * s * v[1], self.c21_coeff * s * v[0], 0.0)
     }
 }
 
@@ -248,10 +223,7 @@ impl Plant<2> for TwoLink {
         let f0 = tau[0] - self.c12_coeff * s * v[1] * v[1];
         let f1 = tau[1] - self.c21_coeff * s * v[0] * v[0];
         let inv_det = 1.0 / det;
-        Ok(Vector2::new(
-            (self.m22 * f0 - m12 * f1) * inv_det,
-            (self.m11 * f1 - m12 * f0) * inv_det,
-        ))
+        Ok(Vector2::new((self.m22 * f0 - m12 * f1) * inv_det, (self.m11 * f1 - m12 * f0) * inv_det))
     }
 
     fn config_rate(&self, _q: &[f64], v: &SVector<f64, 2>, dq: &mut [f64]) {
@@ -285,10 +257,7 @@ mod tests {
     impl OdeSystem for FreeMotion {
         fn rhs(&mut self, _t: f64, x: &[f64], dx: &mut [f64]) {
             let v = Vector2::new(x[2], x[3]);
-            let a = self
-                .0
-                .acceleration(&x[..2], &v, &Vector2::zeros())
-                .expect("SPD");
+            let a = self.0.acceleration(&x[..2], &v, &Vector2::zeros()).expect("SPD");
             dx[0] = x[2];
             dx[1] = x[3];
             dx[2] = a[0];
@@ -297,23 +266,14 @@ mod tests {
     }
 
     fn params(eps: f64, coupling: Coupling) -> TwoLinkParams {
-        TwoLinkParams {
-            eps,
-            coupling,
-            ..TwoLinkParams::default()
-        }
+        TwoLinkParams { eps, coupling, ..TwoLinkParams::default() }
     }
 
     #[test]
     fn energy_is_conserved_in_free_motion() {
         for eps in [0.0, 0.5, 1.0] {
             let mut sys = FreeMotion(TwoLink::true_plant(&params(eps, Coupling::Corrected)));
-            let mut x = [
-                std::f64::consts::FRAC_PI_3,
-                -std::f64::consts::FRAC_PI_6,
-                1.5,
-                -4.0,
-            ];
+            let mut x = [std::f64::consts::FRAC_PI_3, -std::f64::consts::FRAC_PI_6, 1.5, -4.0];
             let e0 = sys.0.kinetic_energy(&x[..2], &Vector2::new(x[2], x[3]));
             let mut integ = FixedStep::new(Method::Rk4, 4);
             let h = 1e-3;
@@ -334,10 +294,7 @@ mod tests {
             let mut plant = TwoLink::true_plant(&params(eps, Coupling::Corrected));
             let mut nominal = TwoLink::nominal(&params(eps, Coupling::Corrected));
             for iq in 0..=72 {
-                let q = [
-                    0.3,
-                    0.3 + (iq as f64 / 72.0 - 0.5) * 2.0 * std::f64::consts::PI,
-                ];
+                let q = [0.3, 0.3 + (iq as f64 / 72.0 - 0.5) * 2.0 * std::f64::consts::PI];
                 for m in [plant.mass_matrix(&q), nominal.mass_matrix(&q)] {
                     assert_eq!(m, m.transpose());
                     let min_eig = m.symmetric_eigenvalues().min();
@@ -354,11 +311,7 @@ mod tests {
             // at the paper's start (q2 − q1 = −π/2) it is still SPD …
             let q0 = [std::f64::consts::FRAC_PI_3, -std::f64::consts::FRAC_PI_6];
             assert!(plant.mass_matrix(&q0).symmetric_eigenvalues().min() > 0.0);
-            assert!(
-                plant
-                    .acceleration(&q0, &Vector2::zeros(), &Vector2::zeros())
-                    .is_ok()
-            );
+            assert!(plant.acceleration(&q0, &Vector2::zeros(), &Vector2::zeros()).is_ok());
             // … at the target q = 0 it is not
             let m = plant.mass_matrix(&[0.0, 0.0]);
             assert!(m.symmetric_eigenvalues().min() < 0.0, "ε = {eps}");
@@ -377,11 +330,7 @@ mod tests {
                 TwoLink::true_plant(&params(eps, Coupling::Corrected)),
                 TwoLink::nominal(&params(eps, Coupling::Corrected)),
             ] {
-                for (q, v) in [
-                    ([0.4, -1.1], [0.7, -2.3]),
-                    ([2.0, 0.5], [-1.2, 0.4]),
-                    ([0.0, 0.9], [3.0, 3.0]),
-                ] {
+                for (q, v) in [([0.4, -1.1], [0.7, -2.3]), ([2.0, 0.5], [-1.2, 0.4]), ([0.0, 0.9], [3.0, 3.0])] {
                     let v = Vector2::new(v[0], v[1]);
                     let h = 1e-6;
                     let qp = [q[0] + h * v[0], q[1] + h * v[1]];
@@ -422,15 +371,9 @@ mod tests {
 
     #[test]
     fn validate_names_the_key() {
-        let p = TwoLinkParams {
-            eps: 1.5,
-            ..TwoLinkParams::default()
-        };
+        let p = TwoLinkParams { eps: 1.5, ..TwoLinkParams::default() };
         assert_eq!(p.validate("plant").unwrap_err().key, "plant.eps");
-        let p = TwoLinkParams {
-            m2: 0.0,
-            ..TwoLinkParams::default()
-        };
+        let p = TwoLinkParams { m2: 0.0, ..TwoLinkParams::default() };
         assert_eq!(p.validate("plant").unwrap_err().key, "plant.m2");
         assert!(TwoLinkParams::default().validate("plant").is_ok());
     }

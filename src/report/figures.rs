@@ -118,11 +118,7 @@ struct Figure {
 impl Figure {
     /// Pixel height: a taller panel when several series share it.
     fn height(&self) -> u32 {
-        let per = if self.panels.len() == 1 && self.panels[0].series.len() > 3 {
-            OVERLAY_HEIGHT
-        } else {
-            PANEL_HEIGHT
-        };
+        let per = if self.panels.len() == 1 && self.panels[0].series.len() > 3 { OVERLAY_HEIGHT } else { PANEL_HEIGHT };
         TITLE_HEIGHT + per * self.panels.len() as u32
     }
 }
@@ -158,33 +154,20 @@ fn coordinates(trace: &Trace) -> Vec<Coord> {
         .filter_map(|n| n.strip_prefix("tau_cmd_"))
         .filter_map(|rest| {
             let (label, unit) = rest.rsplit_once('_')?;
-            Some(Coord {
-                label: label.to_string(),
-                force_suffix: unit.to_string(),
-            })
+            Some(Coord { label: label.to_string(), force_suffix: unit.to_string() })
         })
         .collect()
 }
 
 /// Rising edges of the largest |disturbance|, separated from background noise.
 fn pulse_onsets(trace: &Trace, t: &[f64]) -> Vec<f64> {
-    let cols: Vec<&[f64]> = trace
-        .names()
-        .iter()
-        .filter(|n| n.starts_with("dist_"))
-        .filter_map(|n| trace.column(n))
-        .collect();
+    let cols: Vec<&[f64]> =
+        trace.names().iter().filter(|n| n.starts_with("dist_")).filter_map(|n| trace.column(n)).collect();
     if cols.is_empty() {
         return Vec::new();
     }
-    let d: Vec<f64> = (0..t.len())
-        .map(|k| {
-            cols.iter()
-                .map(|c| c[k].abs())
-                .filter(|x| x.is_finite())
-                .fold(0.0, f64::max)
-        })
-        .collect();
+    let d: Vec<f64> =
+        (0..t.len()).map(|k| cols.iter().map(|c| c[k].abs()).filter(|x| x.is_finite()).fold(0.0, f64::max)).collect();
     let max = d.iter().copied().fold(0.0, f64::max);
     if max <= 0.0 {
         return Vec::new();
@@ -229,11 +212,7 @@ fn reduce_indices(y: &[f64], buckets: usize) -> Vec<usize> {
                 imax = i;
             }
         }
-        let (a, b) = if imin <= imax {
-            (imin, imax)
-        } else {
-            (imax, imin)
-        };
+        let (a, b) = if imin <= imax { (imin, imax) } else { (imax, imin) };
         idx.push(a);
         if b != a {
             idx.push(b);
@@ -288,11 +267,7 @@ fn tick_decimals(range: f64) -> usize {
 
 /// A tick label with `dec` decimals, never "-0.0".
 fn tick_label(x: f64, dec: usize) -> String {
-    let x = if x.abs() < 0.5 * 10f64.powi(-(dec as i32)) {
-        0.0
-    } else {
-        x
-    };
+    let x = if x.abs() < 0.5 * 10f64.powi(-(dec as i32)) { 0.0 } else { x };
     format!("{:.*}", dec, x)
 }
 
@@ -312,11 +287,7 @@ fn y_range(panel: &Panel) -> (f64, f64, i32) {
         return (-1.0, 1.0, 0);
     }
     let amax = lo.abs().max(hi.abs());
-    let exp = if amax > 0.0 && (amax < 1e-2 || amax >= 1e4) {
-        amax.log10().floor() as i32
-    } else {
-        0
-    };
+    let exp = if amax > 0.0 && (amax < 1e-2 || amax >= 1e4) { amax.log10().floor() as i32 } else { 0 };
     let scale = 10f64.powi(-exp);
     let (mut lo, mut hi) = (lo * scale, hi * scale);
     if hi - lo < 1e-12 * (1.0 + amax * scale) {
@@ -350,12 +321,7 @@ fn draw<DB: DrawingBackend>(
 ) -> Result<(), String> {
     root.fill(&WHITE).map_err(draw_err)?;
     let (title_area, body) = root.split_vertically(TITLE_HEIGHT);
-    title_area
-        .titled(
-            &fig.title,
-            FontDesc::new(FontFamily::SansSerif, 24.0, FontStyle::Bold),
-        )
-        .map_err(draw_err)?;
+    title_area.titled(&fig.title, FontDesc::new(FontFamily::SansSerif, 24.0, FontStyle::Bold)).map_err(draw_err)?;
     let n = fig.panels.len().max(1);
     let areas = body.split_evenly((n, 1));
     let (t0, t1) = (t[0], *t.last().unwrap());
@@ -372,34 +338,18 @@ fn draw<DB: DrawingBackend>(
             panel.y_label.clone()
         } else {
             match panel.y_label.rfind('(') {
-                Some(i) => format!(
-                    "{}(×10{} {}",
-                    &panel.y_label[..i],
-                    superscript(exp),
-                    &panel.y_label[i + 1..]
-                ),
+                Some(i) => format!("{}(×10{} {}", &panel.y_label[..i], superscript(exp), &panel.y_label[i + 1..]),
                 None => format!("{} (×10{})", panel.y_label, superscript(exp)),
             }
         };
         let last = p + 1 == n;
         let mut builder = ChartBuilder::on(&plot_area);
-        builder
-            .margin_left(12)
-            .margin_right(18)
-            .margin_top(6)
-            .margin_bottom(4);
-        builder
-            .x_label_area_size(if last { 48 } else { 28 })
-            .y_label_area_size(86);
+        builder.margin_left(12).margin_right(18).margin_top(6).margin_bottom(4);
+        builder.x_label_area_size(if last { 48 } else { 28 }).y_label_area_size(86);
         if let Some(title) = &panel.title {
-            builder.caption(
-                title,
-                FontDesc::new(FontFamily::SansSerif, 17.0, FontStyle::Normal),
-            );
+            builder.caption(title, FontDesc::new(FontFamily::SansSerif, 17.0, FontStyle::Normal));
         }
-        let mut chart = builder
-            .build_cartesian_2d(t0..t1, lo..hi)
-            .map_err(draw_err)?;
+        let mut chart = builder.build_cartesian_2d(t0..t1, lo..hi).map_err(draw_err)?;
         let mut mesh = chart.configure_mesh();
         mesh.light_line_style(RGBColor(242, 242, 242))
             .max_light_lines(2)
@@ -420,9 +370,7 @@ fn draw<DB: DrawingBackend>(
         // Pulse markers behind the data.
         let marker = RGBColor(200, 60, 60).mix(0.45).stroke_width(1);
         for &tp in pulses.iter().filter(|_| fig.markers) {
-            chart
-                .draw_series(LineSeries::new([(tp, lo), (tp, hi)], marker))
-                .map_err(draw_err)?;
+            chart.draw_series(LineSeries::new([(tp, lo), (tp, hi)], marker)).map_err(draw_err)?;
         }
         let order = |s: &Series| match s.stroke {
             Stroke::Faint => 0,
@@ -433,26 +381,17 @@ fn draw<DB: DrawingBackend>(
         series.sort_by_key(|s| order(s));
         for s in series {
             let idx = reduce_indices(&s.y, 1500);
-            let pts: Vec<(f64, f64)> = idx
-                .iter()
-                .filter(|&&i| s.y[i].is_finite())
-                .map(|&i| (t[i], s.y[i] * scale))
-                .collect();
+            let pts: Vec<(f64, f64)> =
+                idx.iter().filter(|&&i| s.y[i].is_finite()).map(|&i| (t[i], s.y[i] * scale)).collect();
             match s.stroke {
                 Stroke::Solid => {
-                    chart
-                        .draw_series(LineSeries::new(pts, s.color.stroke_width(2)))
-                        .map_err(draw_err)?;
+                    chart.draw_series(LineSeries::new(pts, s.color.stroke_width(2))).map_err(draw_err)?;
                 }
                 Stroke::Faint => {
-                    chart
-                        .draw_series(LineSeries::new(pts, s.color.mix(0.55).stroke_width(1)))
-                        .map_err(draw_err)?;
+                    chart.draw_series(LineSeries::new(pts, s.color.mix(0.55).stroke_width(1))).map_err(draw_err)?;
                 }
                 Stroke::Dashed => {
-                    chart
-                        .draw_series(DashedLineSeries::new(pts, 9, 6, s.color.stroke_width(2)))
-                        .map_err(draw_err)?;
+                    chart.draw_series(DashedLineSeries::new(pts, 9, 6, s.color.stroke_width(2))).map_err(draw_err)?;
                 }
             }
         }
@@ -468,11 +407,7 @@ fn draw<DB: DrawingBackend>(
             })
             .collect();
         if !pulses.is_empty() && fig.markers {
-            entries.push((
-                "pulse onset".into(),
-                RGBColor(200, 60, 60).mix(0.45).stroke_width(1),
-                false,
-            ));
+            entries.push(("pulse onset".into(), RGBColor(200, 60, 60).mix(0.45).stroke_width(1), false));
         }
         let font = ("sans-serif", 15).into_font();
         let top = if panel.title.is_some() { 34 } else { 14 };
@@ -480,21 +415,13 @@ fn draw<DB: DrawingBackend>(
             let y = top + 24 * i as i32;
             if *dashed {
                 for x in [8, 23] {
-                    legend_area
-                        .draw(&PathElement::new(vec![(x, y), (x + 9, y)], *style))
-                        .map_err(draw_err)?;
+                    legend_area.draw(&PathElement::new(vec![(x, y), (x + 9, y)], *style)).map_err(draw_err)?;
                 }
             } else {
-                legend_area
-                    .draw(&PathElement::new(vec![(8, y), (38, y)], *style))
-                    .map_err(draw_err)?;
+                legend_area.draw(&PathElement::new(vec![(8, y), (38, y)], *style)).map_err(draw_err)?;
             }
             legend_area
-                .draw(&Text::new(
-                    label.clone(),
-                    (46, y - 9),
-                    font.clone().color(&RGBColor(40, 40, 40)),
-                ))
+                .draw(&Text::new(label.clone(), (46, y - 9), font.clone().color(&RGBColor(40, 40, 40))))
                 .map_err(draw_err)?;
         }
     }
@@ -519,12 +446,7 @@ fn joint_figure(
             .map(|(i, (c, y))| Panel {
                 title: Some(c.display()),
                 y_label: y_label.to_string(),
-                series: vec![Series {
-                    label: c.display(),
-                    y,
-                    color: PALETTE[i % 10],
-                    stroke,
-                }],
+                series: vec![Series { label: c.display(), y, color: PALETTE[i % 10], stroke }],
             })
             .collect()
     } else {
@@ -534,21 +456,11 @@ fn joint_figure(
             series: cols
                 .into_iter()
                 .enumerate()
-                .map(|(i, (c, y))| Series {
-                    label: c.display(),
-                    y,
-                    color: PALETTE[i % 10],
-                    stroke,
-                })
+                .map(|(i, (c, y))| Series { label: c.display(), y, color: PALETTE[i % 10], stroke })
                 .collect(),
         }]
     };
-    Some(Figure {
-        stem: stem.into(),
-        title: title.into(),
-        panels,
-        markers: !stem.starts_with("plan_"),
-    })
+    Some(Figure { stem: stem.into(), title: title.into(), panels, markers: !stem.starts_with("plan_") })
 }
 
 /// The figures that apply to `trace`.
@@ -557,10 +469,7 @@ fn figures(trace: &Trace) -> Vec<Figure> {
     let joints: Vec<Coord> = coords.iter().filter(|c| !c.is_base()).cloned().collect();
     let col = |name: String| trace.column(&name).map(<[f64]>::to_vec);
     let gather = |f: &dyn Fn(&Coord) -> String| -> Vec<(Coord, Vec<f64>)> {
-        joints
-            .iter()
-            .filter_map(|c| Some((c.clone(), col(f(c))?)))
-            .collect()
+        joints.iter().filter_map(|c| Some((c.clone(), col(f(c))?))).collect()
     };
     let t = trace.column("t_s").unwrap_or(&[]);
     let mut out = Vec::new();
@@ -569,84 +478,42 @@ fn figures(trace: &Trace) -> Vec<Figure> {
     if space {
         // Figs 3–4: end-effector position and velocity, plan vs actual.
         for (stem, title, unit, diff) in [
-            (
-                "ee_position",
-                "End-effector position: plan and actual",
-                "m",
-                false,
-            ),
-            (
-                "ee_velocity",
-                "End-effector velocity: plan and actual",
-                "m/s",
-                true,
-            ),
+            ("ee_position", "End-effector position: plan and actual", "m", false),
+            ("ee_velocity", "End-effector velocity: plan and actual", "m/s", true),
         ] {
             let mut panels = Vec::new();
             for (i, axis) in ["x", "y", "z"].iter().enumerate() {
-                let (Some(a), Some(r)) =
-                    (col(format!("ee_{axis}_m")), col(format!("ref_ee_{axis}_m")))
-                else {
+                let (Some(a), Some(r)) = (col(format!("ee_{axis}_m")), col(format!("ref_ee_{axis}_m"))) else {
                     continue;
                 };
-                let (a, r) = if diff {
-                    (derivative(t, &a), derivative(t, &r))
-                } else {
-                    (a, r)
-                };
-                let q = if diff {
-                    format!("v_{axis}")
-                } else {
-                    axis.to_string()
-                };
+                let (a, r) = if diff { (derivative(t, &a), derivative(t, &r)) } else { (a, r) };
+                let q = if diff { format!("v_{axis}") } else { axis.to_string() };
                 panels.push(Panel {
                     title: Some(format!("{axis} axis")),
                     y_label: format!("{q} ({unit})"),
                     series: vec![
-                        Series {
-                            label: "actual".into(),
-                            y: a,
-                            color: PALETTE[i],
-                            stroke: Stroke::Solid,
-                        },
-                        Series {
-                            label: "plan".into(),
-                            y: r,
-                            color: RGBColor(30, 30, 30),
-                            stroke: Stroke::Dashed,
-                        },
+                        Series { label: "actual".into(), y: a, color: PALETTE[i], stroke: Stroke::Solid },
+                        Series { label: "plan".into(), y: r, color: RGBColor(30, 30, 30), stroke: Stroke::Dashed },
                     ],
                 });
             }
             if !panels.is_empty() {
-                out.push(Figure {
-                    stem: stem.into(),
-                    title: title.into(),
-                    panels,
-                    markers: true,
-                });
+                out.push(Figure { stem: stem.into(), title: title.into(), panels, markers: true });
             }
         }
         // The end-effector error itself (invisible at the scale of the motion).
         let mut err = Vec::new();
         let mut norm2 = vec![0.0; t.len()];
         for (i, axis) in ["x", "y", "z"].iter().enumerate() {
-            let (Some(a), Some(r)) = (
-                trace.column(&format!("ee_{axis}_m")),
-                trace.column(&format!("ref_ee_{axis}_m")),
-            ) else {
+            let (Some(a), Some(r)) = (trace.column(&format!("ee_{axis}_m")), trace.column(&format!("ref_ee_{axis}_m")))
+            else {
                 continue;
             };
             let e: Vec<f64> = a.iter().zip(r).map(|(a, r)| a - r).collect();
             for (n, x) in norm2.iter_mut().zip(&e) {
                 *n += x * x;
             }
-            err.push(Series {
-                label: format!("{axis}"),
-                y: e,
-                color: PALETTE[i],
-                stroke: Stroke::Solid,
-            });
+            err.push(Series { label: format!("{axis}"), y: e, color: PALETTE[i], stroke: Stroke::Solid });
         }
         if !err.is_empty() {
             err.push(Series {
@@ -658,11 +525,7 @@ fn figures(trace: &Trace) -> Vec<Figure> {
             out.push(Figure {
                 stem: "ee_error".into(),
                 title: "End-effector position error p − p_d".into(),
-                panels: vec![Panel {
-                    title: None,
-                    y_label: "error (m)".into(),
-                    series: err,
-                }],
+                panels: vec![Panel { title: None, y_label: "error (m)".into(), series: err }],
                 markers: true,
             });
         }
@@ -685,8 +548,7 @@ fn figures(trace: &Trace) -> Vec<Figure> {
             .iter()
             .filter_map(|c| {
                 let name = trace.names().iter().find(|n| {
-                    n.starts_with(&format!("qdd_ref_{}_", c.label))
-                        || **n == format!("qdd_ref_{}", c.label)
+                    n.starts_with(&format!("qdd_ref_{}_", c.label)) || **n == format!("qdd_ref_{}", c.label)
                 })?;
                 Some((c.clone(), col(name.clone())?))
             })
@@ -743,12 +605,7 @@ fn figures(trace: &Trace) -> Vec<Figure> {
                     title: Some(c.display()),
                     y_label: "torque (N·m)".into(),
                     series: vec![
-                        Series {
-                            label: "applied".into(),
-                            y: applied,
-                            color: PALETTE[i % 10],
-                            stroke: Stroke::Solid,
-                        },
+                        Series { label: "applied".into(), y: applied, color: PALETTE[i % 10], stroke: Stroke::Solid },
                         Series {
                             label: "commanded".into(),
                             y: cmd,
@@ -760,12 +617,7 @@ fn figures(trace: &Trace) -> Vec<Figure> {
             })
             .collect();
         if !panels.is_empty() && panels.len() <= 3 {
-            out.push(Figure {
-                stem: "control_torque".into(),
-                title: "Control torque".into(),
-                panels,
-                markers: true,
-            });
+            out.push(Figure { stem: "control_torque".into(), title: "Control torque".into(), panels, markers: true });
         } else if !panels.is_empty() {
             out.extend(joint_figure(
                 "control_torque",
@@ -800,41 +652,19 @@ fn figures(trace: &Trace) -> Vec<Figure> {
 /// `<name>.png` (1100 px wide) and `<name>.svg`; returns the files written.
 pub fn write_figures(trace: &Trace, dir: &Path) -> Result<Vec<PathBuf>, FigureError> {
     ensure_fonts()?;
-    let t = trace
-        .column("t_s")
-        .filter(|t| !t.is_empty())
-        .ok_or(FigureError::EmptyTrace)?;
-    std::fs::create_dir_all(dir).map_err(|source| FigureError::Io {
-        path: dir.to_path_buf(),
-        source,
-    })?;
+    let t = trace.column("t_s").filter(|t| !t.is_empty()).ok_or(FigureError::EmptyTrace)?;
+    std::fs::create_dir_all(dir).map_err(|source| FigureError::Io { path: dir.to_path_buf(), source })?;
     let pulses = pulse_onsets(trace, t);
     let mut written = Vec::new();
     for fig in figures(trace) {
         let size = (WIDTH, fig.height());
         let png = dir.join(format!("{}.png", fig.stem));
-        draw(
-            BitMapBackend::new(&png, size).into_drawing_area(),
-            t,
-            &pulses,
-            &fig,
-        )
-        .map_err(|reason| FigureError::Draw {
-            path: png.clone(),
-            reason,
-        })?;
+        draw(BitMapBackend::new(&png, size).into_drawing_area(), t, &pulses, &fig)
+            .map_err(|reason| FigureError::Draw { path: png.clone(), reason })?;
         written.push(png);
         let svg = dir.join(format!("{}.svg", fig.stem));
-        draw(
-            SVGBackend::new(&svg, size).into_drawing_area(),
-            t,
-            &pulses,
-            &fig,
-        )
-        .map_err(|reason| FigureError::Draw {
-            path: svg.clone(),
-            reason,
-        })?;
+        draw(SVGBackend::new(&svg, size).into_drawing_area(), t, &pulses, &fig)
+            .map_err(|reason| FigureError::Draw { path: svg.clone(), reason })?;
         written.push(svg);
     }
     Ok(written)
@@ -851,25 +681,16 @@ mod tests {
         let mut cols: Vec<(String, Vec<f64>)> = Vec::new();
         let t: Vec<f64> = (0..n).map(|k| k as f64 * 1e-3).collect();
         let pulses = [0.0, 10.0, 20.0, 30.0, 40.0];
-        let since = |t: f64| {
-            pulses
-                .iter()
-                .filter(|&&p| p <= t)
-                .map(|&p| t - p)
-                .fold(f64::INFINITY, f64::min)
-        };
+        let since = |t: f64| pulses.iter().filter(|&&p| p <= t).map(|&p| t - p).fold(f64::INFINITY, f64::min);
         let q1: Vec<f64> = t
             .iter()
             .map(|&t| {
-                1.047 * (-0.8 * t).exp() * (1.5 * t).cos()
-                    + 0.3 * (-2.0 * since(t)).exp() * (since(t) * 6.0).sin()
+                1.047 * (-0.8 * t).exp() * (1.5 * t).cos() + 0.3 * (-2.0 * since(t)).exp() * (since(t) * 6.0).sin()
             })
             .collect();
         let q2: Vec<f64> = t
             .iter()
-            .map(|&t| {
-                -0.524 * (-0.9 * t).exp() + 0.8 * (-1.5 * since(t)).exp() * (since(t) * 5.0).sin()
-            })
+            .map(|&t| -0.524 * (-0.9 * t).exp() + 0.8 * (-1.5 * since(t)).exp() * (since(t) * 5.0).sin())
             .collect();
         let d = |y: &[f64]| derivative(&t, y);
         let dq1 = d(&q1);
@@ -880,11 +701,7 @@ mod tests {
             .map(|(k, &t)| {
                 -3.5 * (-3.0 * t).exp()
                     + 0.07 * if k % 2 == 0 { 1.0 } else { -1.0 }
-                    + if t > 5.0 {
-                        1.5 * (-3.0 * since(t)).exp()
-                    } else {
-                        0.0
-                    }
+                    + if t > 5.0 { 1.5 * (-3.0 * since(t)).exp() } else { 0.0 }
             })
             .collect();
         let cmd2: Vec<f64> = cmd1.iter().map(|x| 0.6 * x).collect();
@@ -892,13 +709,7 @@ mod tests {
         let dist = |amp: f64, w: f64| -> Vec<f64> {
             t.iter()
                 .enumerate()
-                .map(|(k, &t)| {
-                    if since(t) < w {
-                        amp
-                    } else {
-                        4e-6 * ((k * 7919 % 1000) as f64 / 500.0 - 1.0)
-                    }
-                })
+                .map(|(k, &t)| if since(t) < w { amp } else { 4e-6 * ((k * 7919 % 1000) as f64 / 500.0 - 1.0) })
                 .collect()
         };
         cols.push(("t_s".into(), t.clone()));
@@ -914,25 +725,12 @@ mod tests {
         cols.push(("tau_2_nm".into(), cmd2.iter().map(sat).collect()));
         cols.push(("dist_1_nm".into(), dist(15.0, 0.03)));
         cols.push(("dist_2_nm".into(), dist(10.0, 0.02)));
-        cols.push((
-            "phi_1".into(),
-            t.iter().map(|&t| 3e-5 * (5.0 + 0.5 * t).cos()).collect(),
-        ));
-        cols.push((
-            "phi_2".into(),
-            t.iter().map(|&t| 2e-5 * (3.0 + 0.7 * t).cos()).collect(),
-        ));
-        cols.push((
-            "phi_hat_1".into(),
-            t.iter()
-                .map(|&t| 3e-5 * (5.0 + 0.5 * t).cos() * (1.0 - (-t).exp()))
-                .collect(),
-        ));
+        cols.push(("phi_1".into(), t.iter().map(|&t| 3e-5 * (5.0 + 0.5 * t).cos()).collect()));
+        cols.push(("phi_2".into(), t.iter().map(|&t| 2e-5 * (3.0 + 0.7 * t).cos()).collect()));
+        cols.push(("phi_hat_1".into(), t.iter().map(|&t| 3e-5 * (5.0 + 0.5 * t).cos() * (1.0 - (-t).exp())).collect()));
         cols.push((
             "phi_hat_2".into(),
-            t.iter()
-                .map(|&t| 2e-5 * (3.0 + 0.7 * t).cos() * (1.0 - (-2.0 * t).exp()))
-                .collect(),
+            t.iter().map(|&t| 2e-5 * (3.0 + 0.7 * t).cos() * (1.0 - (-2.0 * t).exp())).collect(),
         ));
         let (names, data) = cols.into_iter().unzip();
         Trace::new(names, data).unwrap()
@@ -947,11 +745,7 @@ mod tests {
             x * x * x * (10.0 - 15.0 * x + 6.0 * x * x)
         };
         let kick = |t: f64| {
-            if t >= 1.0 {
-                0.02 * (-(t - 1.0) * 3.0).exp() * ((t - 1.0) * 12.0).sin()
-            } else {
-                0.0
-            }
+            if t >= 1.0 { 0.02 * (-(t - 1.0) * 3.0).exp() * ((t - 1.0) * 12.0).sin() } else { 0.0 }
         };
         let mut cols: Vec<(String, Vec<f64>)> = vec![("t_s".into(), t.clone())];
         let (a, b) = ([5.83, 0.0, 0.0], [5.0, -2.0, 1.0]);
@@ -959,62 +753,34 @@ mod tests {
             let r: Vec<f64> = t.iter().map(|&t| a[i] + (b[i] - a[i]) * s(t)).collect();
             cols.push((
                 format!("ee_{ax}_m"),
-                r.iter()
-                    .zip(&t)
-                    .map(|(r, &t)| r + kick(t) * (i as f64 + 1.0) / 3.0)
-                    .collect(),
+                r.iter().zip(&t).map(|(r, &t)| r + kick(t) * (i as f64 + 1.0) / 3.0).collect(),
             ));
             cols.push((format!("ref_ee_{ax}_m"), r));
         }
         let q0 = [1.9739, -1.3833, 2.0170, -1.1265, 2.2512, 1.3833, 1.1677];
         for c in ["base_x", "base_y", "base_z"] {
             cols.push((format!("tau_cmd_{c}_n"), vec![0.0; n]));
-            cols.push((
-                format!("tau_{c}_n"),
-                t.iter().map(|&t| 5.0 * kick(t)).collect(),
-            ));
+            cols.push((format!("tau_{c}_n"), t.iter().map(|&t| 5.0 * kick(t)).collect()));
             cols.push((
                 format!("dist_{c}_n"),
-                t.iter()
-                    .map(|&t| if (1.0..1.01).contains(&t) { 200.0 } else { 0.0 })
-                    .collect(),
+                t.iter().map(|&t| if (1.0..1.01).contains(&t) { 200.0 } else { 0.0 }).collect(),
             ));
         }
         for j in 0..7 {
             let l = format!("joint_{}", j + 1);
-            let qr: Vec<f64> = t
-                .iter()
-                .map(|&t| q0[j] + 0.3 * (j as f64 - 3.0) * s(t))
-                .collect();
-            let e: Vec<f64> = t
-                .iter()
-                .map(|&t| kick(t) * (1.0 + j as f64 * 0.2))
-                .collect();
-            cols.push((
-                format!("q_{l}_rad"),
-                qr.iter().zip(&e).map(|(a, b)| a + b).collect(),
-            ));
+            let qr: Vec<f64> = t.iter().map(|&t| q0[j] + 0.3 * (j as f64 - 3.0) * s(t)).collect();
+            let e: Vec<f64> = t.iter().map(|&t| kick(t) * (1.0 + j as f64 * 0.2)).collect();
+            cols.push((format!("q_{l}_rad"), qr.iter().zip(&e).map(|(a, b)| a + b).collect()));
             cols.push((format!("dq_{l}_rad_s"), derivative(&t, &qr)));
             cols.push((format!("ref_dq_{l}_rad_s"), derivative(&t, &qr)));
-            cols.push((
-                format!("qdd_ref_{l}_rad_s2"),
-                derivative(&t, &derivative(&t, &qr)),
-            ));
+            cols.push((format!("qdd_ref_{l}_rad_s2"), derivative(&t, &derivative(&t, &qr))));
             cols.push((format!("ref_q_{l}_rad"), qr));
             cols.push((format!("e_{l}_rad"), e.clone()));
-            cols.push((
-                format!("tau_cmd_{l}_nm"),
-                e.iter().map(|x| -400.0 * x).collect(),
-            ));
-            cols.push((
-                format!("tau_{l}_nm"),
-                e.iter().map(|x| -400.0 * x).collect(),
-            ));
+            cols.push((format!("tau_cmd_{l}_nm"), e.iter().map(|x| -400.0 * x).collect()));
+            cols.push((format!("tau_{l}_nm"), e.iter().map(|x| -400.0 * x).collect()));
             cols.push((
                 format!("dist_{l}_nm"),
-                t.iter()
-                    .map(|&t| if (1.0..1.01).contains(&t) { 20.0 } else { 0.0 })
-                    .collect(),
+                t.iter().map(|&t| if (1.0..1.01).contains(&t) { 20.0 } else { 0.0 }).collect(),
             ));
         }
         let (names, data) = cols.into_iter().unzip();
@@ -1042,16 +808,7 @@ mod tests {
 
     #[test]
     fn two_link_figures_are_written() {
-        check(
-            &two_link_trace(),
-            "2link",
-            &[
-                "joint_angles",
-                "joint_velocities",
-                "control_torque",
-                "observer_error",
-            ],
-        );
+        check(&two_link_trace(), "2link", &["joint_angles", "joint_velocities", "control_torque", "observer_error"]);
     }
 
     #[test]
@@ -1078,17 +835,11 @@ mod tests {
         use crate::sim::engine::{Sample, StepObserver};
         use crate::sim::trace::TraceRecorder;
         use nalgebra::SVector;
-        let mut coords: Vec<String> = [
-            "base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz",
-        ]
-        .map(String::from)
-        .to_vec();
+        let mut coords: Vec<String> =
+            ["base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz"].map(String::from).to_vec();
         coords.extend((1..=7).map(|j| format!("joint_{j}")));
-        let outs: Vec<String> = [
-            "ee_x_m", "ee_y_m", "ee_z_m", "base_x_m", "base_y_m", "base_z_m",
-        ]
-        .map(String::from)
-        .to_vec();
+        let outs: Vec<String> =
+            ["ee_x_m", "ee_y_m", "ee_z_m", "base_x_m", "base_y_m", "base_z_m"].map(String::from).to_vec();
         let (dt, tt) = (1e-3, 3.0);
         let mut rec = TraceRecorder::<13>::new(&coords, &outs, 14, dt, tt, 1);
         for k in 0..=3000 {
@@ -1098,17 +849,9 @@ mod tests {
             for j in 0..7 {
                 q[7 + j] = 0.1 * j as f64 + (t * (1.0 + j as f64)).sin() * 0.1;
             }
-            let e =
-                SVector::<f64, 13>::from_fn(|i, _| 0.01 * (-(t)).exp() * (i as f64 + 1.0).sin());
+            let e = SVector::<f64, 13>::from_fn(|i, _| 0.01 * (-(t)).exp() * (i as f64 + 1.0).sin());
             let out = [5.0 + 0.1 * t, -t * 0.2, 1.0, 0.0, 0.0, 0.0];
-            let rout = [
-                5.0 + 0.1 * t,
-                -t * 0.2 + 0.01 * (-t).exp(),
-                1.0,
-                0.0,
-                0.0,
-                0.0,
-            ];
+            let rout = [5.0 + 0.1 * t, -t * 0.2 + 0.01 * (-t).exp(), 1.0, 0.0, 0.0, 0.0];
             let pulse = (1.0..1.01).contains(&t);
             let s = Sample {
                 t,
@@ -1129,10 +872,7 @@ mod tests {
             rec.observe(&s);
         }
         let trace = rec.finish();
-        assert_eq!(
-            pulse_onsets(&trace, trace.column("t_s").unwrap()),
-            vec![1.0]
-        );
+        assert_eq!(pulse_onsets(&trace, trace.column("t_s").unwrap()), vec![1.0]);
         check(
             &trace,
             "recorded_space",
@@ -1155,14 +895,8 @@ mod tests {
         assert_eq!(p, vec![0.0, 10.0, 20.0, 30.0, 40.0]);
         // Noise only: no pulse.
         let t: Vec<f64> = (0..1000).map(|k| k as f64 * 1e-3).collect();
-        let noise: Vec<f64> = (0..1000)
-            .map(|k| 4e-6 * ((k * 7919 % 1000) as f64 / 500.0 - 1.0))
-            .collect();
-        let tr = Trace::new(
-            vec!["t_s".into(), "dist_1_nm".into()],
-            vec![t.clone(), noise],
-        )
-        .unwrap();
+        let noise: Vec<f64> = (0..1000).map(|k| 4e-6 * ((k * 7919 % 1000) as f64 / 500.0 - 1.0)).collect();
+        let tr = Trace::new(vec!["t_s".into(), "dist_1_nm".into()], vec![t.clone(), noise]).unwrap();
         assert!(pulse_onsets(&tr, &t).is_empty());
     }
 

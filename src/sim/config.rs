@@ -139,10 +139,7 @@ fn steps_of(key: &str, x: f64, dt: f64) -> Result<usize, ConfigError> {
     check::positive(key, x)?;
     let k = (x / dt).round();
     if k < 1.0 || ((x / dt) - k).abs() > 1e-9 * k {
-        return Err(ConfigError::new(
-            key,
-            format!("{x} s is not a positive multiple of dt = {dt} s"),
-        ));
+        return Err(ConfigError::new(key, format!("{x} s is not a positive multiple of dt = {dt} s")));
     }
     Ok(k as usize)
 }
@@ -154,8 +151,7 @@ impl ScenarioConfig {
     }
     /// Steps per controller update.
     pub fn control_every(&self) -> usize {
-        self.control_period_s
-            .map_or(1, |p| (p / self.dt_s).round() as usize)
+        self.control_period_s.map_or(1, |p| (p / self.dt_s).round() as usize)
     }
     /// Steps per recorded sample.
     pub fn record_every(&self) -> usize {
@@ -178,10 +174,7 @@ impl ScenarioConfig {
             if 2.0 * std::f64::consts::PI * f * self.dt_s > 1.0 {
                 return Err(ConfigError::new(
                     "scenario.torque_filter_hz",
-                    format!(
-                        "{f} Hz is too fast for dt = {} s (need 2π f dt ≤ 1)",
-                        self.dt_s
-                    ),
+                    format!("{f} Hz is too fast for dt = {} s (need 2π f dt ≤ 1)", self.dt_s),
                 ));
             }
         }
@@ -209,27 +202,19 @@ impl ScenarioConfig {
 impl RunConfig {
     /// Parse and check a run document (a study file without its `[study]` table).
     pub fn from_table(doc: &toml::Table) -> Result<Self, ConfigError> {
-        let cfg: RunConfig = serde_path_to_error::deserialize(toml::Value::Table(doc.clone()))
-            .map_err(|e| {
-                let path = e.path().to_string();
-                ConfigError::new(
-                    if path == "." {
-                        "(document)".to_string()
-                    } else {
-                        path
-                    },
-                    e.into_inner().to_string(),
-                )
-            })?;
+        let cfg: RunConfig = serde_path_to_error::deserialize(toml::Value::Table(doc.clone())).map_err(|e| {
+            let path = e.path().to_string();
+            ConfigError::new(if path == "." { "(document)".to_string() } else { path }, e.into_inner().to_string())
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }
 
     /// Parse and check TOML text (a `[study]` table, if present, is ignored here).
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
-        let mut doc: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-            ConfigError::new("(file)", format!("not valid TOML: {}", e.message()))
-        })?;
+        let mut doc: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| ConfigError::new("(file)", format!("not valid TOML: {}", e.message())))?;
         doc.remove("study");
         Self::from_table(&doc)
     }
@@ -251,16 +236,10 @@ impl RunConfig {
         if matches!(self.scenario.reference, ReferenceConfig::EePath(_))
             && !matches!(self.plant, PlantConfig::SpaceRobot(_))
         {
-            return Err(ConfigError::new(
-                "scenario.reference.kind",
-                "ee_path needs plant.kind = \"space-robot\"",
-            ));
+            return Err(ConfigError::new("scenario.reference.kind", "ee_path needs plant.kind = \"space-robot\""));
         }
         if self.controllers.is_empty() {
-            return Err(ConfigError::new(
-                "controllers",
-                "at least one controller is needed",
-            ));
+            return Err(ConfigError::new("controllers", "at least one controller is needed"));
         }
         for (name, c) in &self.controllers {
             let prefix = format!("controllers.{name}");

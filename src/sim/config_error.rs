@@ -13,10 +13,7 @@ pub struct ConfigError {
 impl ConfigError {
     /// An error at `key` for `reason`.
     pub fn new(key: impl Into<String>, reason: impl Into<String>) -> Self {
-        ConfigError {
-            key: key.into(),
-            reason: reason.into(),
-        }
+        ConfigError { key: key.into(), reason: reason.into() }
     }
 }
 
@@ -26,51 +23,26 @@ pub mod check {
 
     /// x > 0 and finite.
     pub fn positive(key: &str, x: f64) -> Result<(), ConfigError> {
-        if x.is_finite() && x > 0.0 {
-            Ok(())
-        } else {
-            Err(ConfigError::new(key, format!("must be > 0 (got {x})")))
-        }
+        if x.is_finite() && x > 0.0 { Ok(()) } else { Err(ConfigError::new(key, format!("must be > 0 (got {x})"))) }
     }
     /// x ≥ 0 and finite.
     pub fn non_negative(key: &str, x: f64) -> Result<(), ConfigError> {
-        if x.is_finite() && x >= 0.0 {
-            Ok(())
-        } else {
-            Err(ConfigError::new(key, format!("must be ≥ 0 (got {x})")))
-        }
+        if x.is_finite() && x >= 0.0 { Ok(()) } else { Err(ConfigError::new(key, format!("must be ≥ 0 (got {x})"))) }
     }
     /// lo ≤ x ≤ hi.
     pub fn in_closed(key: &str, x: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
         if x >= lo && x <= hi {
             Ok(())
         } else {
-            Err(ConfigError::new(
-                key,
-                format!("must be in [{lo}, {hi}] (got {x})"),
-            ))
+            Err(ConfigError::new(key, format!("must be in [{lo}, {hi}] (got {x})")))
         }
     }
     /// lo < x < hi.
     pub fn in_open(key: &str, x: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
-        if x > lo && x < hi {
-            Ok(())
-        } else {
-            Err(ConfigError::new(
-                key,
-                format!("must be in ({lo}, {hi}) (got {x})"),
-            ))
-        }
+        if x > lo && x < hi { Ok(()) } else { Err(ConfigError::new(key, format!("must be in ({lo}, {hi}) (got {x})"))) }
     }
     /// `len` equals `n`.
     pub fn length(key: &str, len: usize, n: usize) -> Result<(), ConfigError> {
-        if len == n {
-            Ok(())
-        } else {
-            Err(ConfigError::new(
-                key,
-                format!("needs {n} values (got {len})"),
-            ))
-        }
+        if len == n { Ok(()) } else { Err(ConfigError::new(key, format!("needs {n} values (got {len})"))) }
     }
 }

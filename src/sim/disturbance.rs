@@ -113,9 +113,7 @@ fn check_on_grid(key: &str, x: f64, dt: f64) -> Result<(), ConfigError> {
     } else {
         Err(ConfigError::new(
             key,
-            format!(
-                "{x} s is not a multiple of the step dt = {dt} s (edges must lie on the step grid)"
-            ),
+            format!("{x} s is not a multiple of the step dt = {dt} s (edges must lie on the step grid)"),
         ))
     }
 }
@@ -126,10 +124,7 @@ fn check_joints(key: &str, joints: &Option<Vec<usize>>, n: usize) -> Result<(), 
             return Err(ConfigError::new(key, "empty list"));
         }
         if let Some(j) = js.iter().find(|&&j| j == 0 || j > n) {
-            return Err(ConfigError::new(
-                key,
-                format!("coordinate {j} out of 1..={n}"),
-            ));
+            return Err(ConfigError::new(key, format!("coordinate {j} out of 1..={n}")));
         }
     }
     Ok(())
@@ -143,10 +138,7 @@ impl DisturbanceConfig {
                 match p.target {
                     Target::Joints => {
                         let a = p.amplitude_nm.ok_or_else(|| {
-                            ConfigError::new(
-                                format!("{prefix}.amplitude_nm"),
-                                "required for target = \"joints\"",
-                            )
+                            ConfigError::new(format!("{prefix}.amplitude_nm"), "required for target = \"joints\"")
                         })?;
                         check::non_negative(&format!("{prefix}.amplitude_nm"), a.abs())?;
                         if p.force_n.is_some() || p.direction.is_some() {
@@ -158,10 +150,7 @@ impl DisturbanceConfig {
                     }
                     Target::EndEffector => {
                         let f = p.force_n.ok_or_else(|| {
-                            ConfigError::new(
-                                format!("{prefix}.force_n"),
-                                "required for target = \"end_effector\"",
-                            )
+                            ConfigError::new(format!("{prefix}.force_n"), "required for target = \"end_effector\"")
                         })?;
                         check::non_negative(&format!("{prefix}.force_n"), f.abs())?;
                         if p.amplitude_nm.is_some() || p.joints.is_some() {
@@ -173,10 +162,7 @@ impl DisturbanceConfig {
                         if let Some(d) = p.direction
                             && !(Vector3::from(d).norm() > 0.0)
                         {
-                            return Err(ConfigError::new(
-                                format!("{prefix}.direction"),
-                                "must be a non-zero vector",
-                            ));
+                            return Err(ConfigError::new(format!("{prefix}.direction"), "must be a non-zero vector"));
                         }
                     }
                 }
@@ -190,19 +176,13 @@ impl DisturbanceConfig {
                     check::positive(&format!("{prefix}.period_s"), period)?;
                     check_on_grid(&format!("{prefix}.period_s"), period, dt_s)?;
                     if period < p.width_s {
-                        return Err(ConfigError::new(
-                            format!("{prefix}.period_s"),
-                            "shorter than width_s",
-                        ));
+                        return Err(ConfigError::new(format!("{prefix}.period_s"), "shorter than width_s"));
                     }
                 }
                 check::non_negative(&format!("{prefix}.start_s"), p.start_s)?;
                 check_on_grid(&format!("{prefix}.start_s"), p.start_s, dt_s)?;
                 if p.times_s.is_empty() && p.period_s.is_none() {
-                    return Err(ConfigError::new(
-                        format!("{prefix}.times_s"),
-                        "a pulse needs times_s or period_s",
-                    ));
+                    return Err(ConfigError::new(format!("{prefix}.times_s"), "a pulse needs times_s or period_s"));
                 }
                 check_joints(&format!("{prefix}.joints"), &p.joints, n)
             }
@@ -219,22 +199,10 @@ impl DisturbanceConfig {
 impl MeasurementErrorConfig {
     /// Check the four lists have one entry per coordinate.
     pub fn validate(&self, prefix: &str, n: usize) -> Result<(), ConfigError> {
-        check::length(
-            &format!("{prefix}.position_amplitude"),
-            self.position_amplitude.len(),
-            n,
-        )?;
-        check::length(
-            &format!("{prefix}.velocity_amplitude"),
-            self.velocity_amplitude.len(),
-            n,
-        )?;
+        check::length(&format!("{prefix}.position_amplitude"), self.position_amplitude.len(), n)?;
+        check::length(&format!("{prefix}.velocity_amplitude"), self.velocity_amplitude.len(), n)?;
         check::length(&format!("{prefix}.phase_rad"), self.phase_rad.len(), n)?;
-        check::length(
-            &format!("{prefix}.frequency_rad_s"),
-            self.frequency_rad_s.len(),
-            n,
-        )
+        check::length(&format!("{prefix}.frequency_rad_s"), self.frequency_rad_s.len(), n)
     }
 }
 
@@ -277,19 +245,13 @@ impl<const N: usize> Pulses<N> {
         onsets_s.sort_by(f64::total_cmp);
         onsets_s.dedup();
         let force = match c.target {
-            Target::Joints => {
-                PulseForce::Joints(mask::<N>(&c.joints) * c.amplitude_nm.unwrap_or(0.0))
-            }
+            Target::Joints => PulseForce::Joints(mask::<N>(&c.joints) * c.amplitude_nm.unwrap_or(0.0)),
             Target::EndEffector => {
                 let d = Vector3::from(c.direction.unwrap_or([0.0, 1.0, 2.0])).normalize();
                 PulseForce::EndEffector(d * c.force_n.unwrap_or(0.0))
             }
         };
-        Pulses {
-            onsets_s,
-            width_s: c.width_s,
-            force,
-        }
+        Pulses { onsets_s, width_s: c.width_s, force }
     }
 
     /// Whether a pulse is active at `t_s` (a step midpoint).
@@ -322,10 +284,7 @@ impl<const N: usize> Noise<N> {
                 s
             })
             .collect();
-        Noise {
-            hold_s: c.hold_s,
-            samples,
-        }
+        Noise { hold_s: c.hold_s, samples }
     }
 
     fn at(&self, t_s: f64) -> SVector<f64, N> {
@@ -349,6 +308,8 @@ pub struct Disturbances<const N: usize> {
     channel: Channel,
     pulses: Vec<Pulses<N>>,
     noise: Vec<Noise<N>>,
+    /// The joint part at the last step midpoint asked for (it is constant over a step).
+    joint_cache: (f64, SVector<f64, N>),
 }
 
 impl<const N: usize> Disturbances<N> {
@@ -372,51 +333,50 @@ impl<const N: usize> Disturbances<N> {
                 }
             }
         }
-        Disturbances {
-            channel,
-            pulses,
-            noise,
-        }
+        Disturbances { channel, pulses, noise, joint_cache: (f64::NAN, SVector::zeros()) }
     }
 
     /// Sorted, de-duplicated onsets of every pulse (s), for recovery metrics.
     pub fn pulse_onsets_s(&self) -> Vec<f64> {
-        let mut all: Vec<f64> = self
-            .pulses
-            .iter()
-            .flat_map(|p| p.onsets_s.iter().copied())
-            .collect();
+        let mut all: Vec<f64> = self.pulses.iter().flat_map(|p| p.onsets_s.iter().copied()).collect();
         all.sort_by(f64::total_cmp);
         all.dedup();
         all
     }
 
-    /// The disturbance over the step whose midpoint is `t_mid_s`, at configuration `q`.
-    pub fn at<P: Plant<N>>(&self, t_mid_s: f64, plant: &mut P, q: &[f64]) -> DisturbanceValue<N> {
+    /// Joint torques of the pulses and noise active over the step with midpoint `t_mid_s`.
+    fn joint_part(&self, t_mid_s: f64) -> SVector<f64, N> {
         let mut joint = SVector::<f64, N>::zeros();
-        let mut force = SVector::<f64, N>::zeros();
         for p in self.pulses.iter().filter(|p| p.active(t_mid_s)) {
-            match &p.force {
-                PulseForce::Joints(tau) => joint += tau,
-                PulseForce::EndEffector(f) => {
-                    if let Some(g) = plant.end_effector_force(q, f) {
-                        force += g;
-                    }
-                }
+            if let PulseForce::Joints(tau) = &p.force {
+                joint += tau;
             }
         }
         for n in &self.noise {
             joint += n.at(t_mid_s);
         }
+        joint
+    }
+
+    /// The disturbance over the step whose midpoint is `t_mid_s`, at configuration `q`.
+    /// The joint part is computed once per step; end-effector forces at every call
+    /// (they depend on q through J_ee).
+    pub fn at<P: Plant<N>>(&mut self, t_mid_s: f64, plant: &mut P, q: &[f64]) -> DisturbanceValue<N> {
+        if self.joint_cache.0 != t_mid_s {
+            self.joint_cache = (t_mid_s, self.joint_part(t_mid_s));
+        }
+        let joint = self.joint_cache.1;
+        let mut force = SVector::<f64, N>::zeros();
+        for p in self.pulses.iter().filter(|p| p.active(t_mid_s)) {
+            if let PulseForce::EndEffector(f) = &p.force
+                && let Some(g) = plant.end_effector_force(q, f)
+            {
+                force += g;
+            }
+        }
         match self.channel {
-            Channel::Torque => DisturbanceValue {
-                force: force + joint,
-                kinematic: SVector::zeros(),
-            },
-            Channel::Kinematic => DisturbanceValue {
-                force,
-                kinematic: joint,
-            },
+            Channel::Torque => DisturbanceValue { force: force + joint, kinematic: SVector::zeros() },
+            Channel::Kinematic => DisturbanceValue { force, kinematic: joint },
         }
     }
 }
@@ -428,6 +388,8 @@ pub struct MeasurementErrors<const N: usize> {
     b: SVector<f64, N>,
     phase: SVector<f64, N>,
     omega: SVector<f64, N>,
+    /// The last two evaluations: RK4 asks for t + h/2 twice and t + h again at the next step.
+    cache: [(f64, MeasurementErrorValue<N>); 2],
 }
 
 /// Measurement errors at one time.
@@ -445,27 +407,49 @@ impl<const N: usize> MeasurementErrors<N> {
     /// From a validated config, or zero errors when `None`.
     pub fn build(c: Option<&MeasurementErrorConfig>) -> Self {
         let v = |x: &[f64]| SVector::<f64, N>::from_column_slice(x);
+        let zero = MeasurementErrorValue {
+            position: SVector::zeros(),
+            velocity: SVector::zeros(),
+            position_rate: SVector::zeros(),
+        };
+        let cache = [(f64::NAN, zero); 2];
         match c {
             Some(c) => MeasurementErrors {
                 a: v(&c.position_amplitude),
                 b: v(&c.velocity_amplitude),
                 phase: v(&c.phase_rad),
                 omega: v(&c.frequency_rad_s),
+                cache,
             },
             None => MeasurementErrors {
                 a: SVector::zeros(),
                 b: SVector::zeros(),
                 phase: SVector::zeros(),
                 omega: SVector::zeros(),
+                cache,
             },
         }
     }
 
-    /// Errors at `t_s` (eq. 67).
-    pub fn at(&self, t_s: f64) -> MeasurementErrorValue<N> {
-        let arg = self.phase + self.omega * t_s;
-        let s = arg.map(f64::sin);
-        let c = arg.map(f64::cos);
+    /// Errors at `t_s` (eq. 67), remembering the last two times asked for.
+    pub fn at(&mut self, t_s: f64) -> MeasurementErrorValue<N> {
+        if let Some((_, v)) = self.cache.iter().find(|(t, _)| *t == t_s) {
+            return *v;
+        }
+        let value = self.evaluate(t_s);
+        self.cache.swap(0, 1);
+        self.cache[0] = (t_s, value);
+        value
+    }
+
+    fn evaluate(&self, t_s: f64) -> MeasurementErrorValue<N> {
+        let mut s = SVector::<f64, N>::zeros();
+        let mut c = SVector::<f64, N>::zeros();
+        for j in 0..N {
+            if self.a[j] != 0.0 || self.b[j] != 0.0 {
+                (s[j], c[j]) = (self.phase[j] + self.omega[j] * t_s).sin_cos();
+            }
+        }
         MeasurementErrorValue {
             position: self.a.component_mul(&s),
             velocity: self.b.component_mul(&s),
@@ -502,10 +486,7 @@ mod tests {
 
     #[test]
     fn off_grid_pulse_edges_are_rejected() {
-        let c = DisturbanceConfig::Pulse(PulseConfig {
-            width_s: 0.00015,
-            ..pulse(vec![1.0], None)
-        });
+        let c = DisturbanceConfig::Pulse(PulseConfig { width_s: 0.00015, ..pulse(vec![1.0], None) });
         let e = c.validate("scenario.disturbances.p", 2, 1e-4).unwrap_err();
         assert_eq!(e.key, "scenario.disturbances.p.width_s");
         let c = DisturbanceConfig::Pulse(pulse(vec![1.0], None));
@@ -515,11 +496,7 @@ mod tests {
 
     #[test]
     fn noise_realisation_depends_only_on_seed_and_hold_index() {
-        let c = NoiseConfig {
-            amplitude_nm: 4e-6,
-            hold_s: 1e-3,
-            joints: None,
-        };
+        let c = NoiseConfig { amplitude_nm: 4e-6, hold_s: 1e-3, joints: None };
         let cfg = [DisturbanceConfig::UniformNoise(c)];
         let a = Disturbances::<2>::build(&cfg, Channel::Torque, 1.0, 7);
         let b = Disturbances::<2>::build(&cfg, Channel::Torque, 1.0, 7);
@@ -541,7 +518,7 @@ mod tests {
             phase_rad: vec![5.0, 3.0],
             frequency_rad_s: vec![0.5, 0.7],
         };
-        let m = MeasurementErrors::<2>::build(Some(&c));
+        let mut m = MeasurementErrors::<2>::build(Some(&c));
         let (t, h) = (3.3, 1e-5);
         let fd = (m.at(t + h).position - m.at(t - h).position) / (2.0 * h);
         assert!((fd - m.at(t).position_rate).amax() < 1e-12);

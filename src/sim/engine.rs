@@ -212,11 +212,7 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
         x[self.nq..self.nq + N].copy_from_slice(v0.as_slice());
         let e = self.errors.at(0.0);
         self.plant.retract(q0, &e.position, &mut self.q_m);
-        let meas = Measurement {
-            t: 0.0,
-            q: &self.q_m,
-            v: v0 + e.velocity,
-        };
+        let meas = Measurement { t: 0.0, q: &self.q_m, v: v0 + e.velocity };
         self.reference.at(0.0, &mut self.r);
         let (head, ctrl) = x.split_at_mut(self.ctrl_at);
         self.controller.init_state(&meas, &self.r, ctrl);
@@ -241,11 +237,7 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> OdeSystem for ClosedLoop<N, 
 
         let e = self.errors.at(t);
         self.plant.retract(q, &e.position, &mut self.q_m);
-        let meas = Measurement {
-            t,
-            q: &self.q_m,
-            v: v + e.velocity,
-        };
+        let meas = Measurement { t, q: &self.q_m, v: v + e.velocity };
         self.reference.at(t, &mut self.r);
 
         if self.update_command {
@@ -263,8 +255,7 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> OdeSystem for ClosedLoop<N, 
             _ => tau_cmd,
         };
         let tau_applied = self.saturate(&tau_actuator);
-        self.controller
-            .state_rate(&meas, &self.r, xc, &tau_applied, &mut dx[self.ctrl_at..]);
+        self.controller.state_rate(&meas, &self.r, xc, &tau_applied, &mut dx[self.ctrl_at..]);
 
         let d = self.disturbances.at(self.t_mid_s, &mut self.plant, q);
         match self.plant.acceleration(q, &v, &(tau_applied + d.force)) {
@@ -328,8 +319,7 @@ pub fn simulate<const N: usize, P: Plant<N>, C: Controller<N>>(
         let v = SVector::<f64, N>::from_column_slice(&x_start[nq..nq + N]);
         let p = &cl.probe;
         cl.plant.outputs(q, &v, &mut outputs);
-        cl.plant
-            .outputs(&p.reference.q, &p.reference.v, &mut reference_outputs);
+        cl.plant.outputs(&p.reference.q, &p.reference.v, &mut reference_outputs);
         let limit = cl.actuator.limit;
         let sample = Sample {
             t,
@@ -340,9 +330,7 @@ pub fn simulate<const N: usize, P: Plant<N>, C: Controller<N>>(
             tau_cmd: p.tau_cmd,
             tau_applied: p.tau_applied,
             disturbance: p.disturbance,
-            saturated: std::array::from_fn(|i| {
-                limit[i].is_finite() && p.tau_applied[i].abs() >= limit[i]
-            }),
+            saturated: std::array::from_fn(|i| limit[i].is_finite() && p.tau_applied[i].abs() >= limit[i]),
             phi_true: p.phi_true,
             phi_hat: p.phi_hat,
             outputs: &outputs,
@@ -357,39 +345,23 @@ pub fn simulate<const N: usize, P: Plant<N>, C: Controller<N>>(
         }
         let t_next = t + dt;
         if let Some(f) = cl.fault.take() {
-            return Ending::Diverged {
-                t_s: t_next,
-                reason: f.to_string(),
-            };
+            return Ending::Diverged { t_s: t_next, reason: f.to_string() };
         }
         if let Some(i) = x.iter().position(|v| !v.is_finite()) {
-            return Ending::NonFinite {
-                t_s: t_next,
-                reason: format!("state entry {i} is {}", x[i]),
-            };
+            return Ending::NonFinite { t_s: t_next, reason: format!("state entry {i} is {}", x[i]) };
         }
         let v_next = SVector::<f64, N>::from_column_slice(&x[nq..nq + N]);
         if v_next.amax() > numerics.max_velocity {
             return Ending::Diverged {
                 t_s: t_next,
-                reason: format!(
-                    "|v| = {:.3e} above the bound {:.3e}",
-                    v_next.amax(),
-                    numerics.max_velocity
-                ),
+                reason: format!("|v| = {:.3e} above the bound {:.3e}", v_next.amax(), numerics.max_velocity),
             };
         }
-        let err = cl
-            .plant
-            .config_error(&x[..nq], &cl.probe.reference.q)
-            .amax();
+        let err = cl.plant.config_error(&x[..nq], &cl.probe.reference.q).amax();
         if err > numerics.max_error {
             return Ending::Diverged {
                 t_s: t_next,
-                reason: format!(
-                    "|q − q_d| = {err:.3e} above the bound {:.3e}",
-                    numerics.max_error
-                ),
+                reason: format!("|q − q_d| = {err:.3e} above the bound {:.3e}", numerics.max_error),
             };
         }
     }
@@ -481,22 +453,12 @@ mod tests {
             Arc::new(Rest { q: vec![0.0] }),
             Disturbances::build([], Default::default(), 1.0, 0),
             MeasurementErrors::build(None),
-            Actuator {
-                limit: Vector1::new(limit),
-                lowpass_hz: None,
-            },
+            Actuator { limit: Vector1::new(limit), lowpass_hz: None },
         )
     }
 
     fn numerics(n_steps: usize) -> Numerics {
-        Numerics {
-            dt_s: 1e-3,
-            n_steps,
-            method: Method::Rk4,
-            control_every: 1,
-            max_velocity: 1e3,
-            max_error: 1e3,
-        }
+        Numerics { dt_s: 1e-3, n_steps, method: Method::Rk4, control_every: 1, max_velocity: 1e3, max_error: 1e3 }
     }
 
     #[test]
@@ -509,11 +471,7 @@ mod tests {
         // q(t) = (1 + t) e^{−t}, ∫q = 2 − (t + 2) e^{−t}
         let t: f64 = 2.0;
         assert!((x[0] - (1.0 + t) * (-t).exp()).abs() < 1e-12, "{}", x[0]);
-        assert!(
-            (x[2] - (2.0 - (t + 2.0) * (-t).exp())).abs() < 1e-12,
-            "{}",
-            x[2]
-        );
+        assert!((x[2] - (2.0 - (t + 2.0) * (-t).exp())).abs() < 1e-12, "{}", x[2]);
         assert_eq!((last.0, last.1), (2.0, 2001));
     }
 
@@ -540,9 +498,6 @@ mod tests {
         cl.controller.kp = -100.0; // unstable
         let mut x = cl.initial_state(&[1.0], &Vector1::new(0.0));
         let end = simulate(&mut cl, &mut x, &numerics(100_000), &mut []);
-        assert!(
-            matches!(end, Ending::Diverged { t_s, .. } if t_s > 0.1 && t_s < 10.0),
-            "{end:?}"
-        );
+        assert!(matches!(end, Ending::Diverged { t_s, .. } if t_s > 0.1 && t_s < 10.0), "{end:?}");
     }
 }

@@ -43,11 +43,7 @@ impl Tableau {
                 b: vec![1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0],
                 c: vec![0.0, 0.5, 0.5, 1.0],
             },
-            Method::Euler => Tableau {
-                a: vec![vec![]],
-                b: vec![1.0],
-                c: vec![0.0],
-            },
+            Method::Euler => Tableau { a: vec![vec![]], b: vec![1.0], c: vec![0.0] },
         }
     }
 
@@ -70,11 +66,7 @@ impl FixedStep {
     pub fn new(method: Method, dim: usize) -> Self {
         let tableau = Tableau::of(method);
         let k = vec![vec![0.0; dim]; tableau.stages()];
-        FixedStep {
-            tableau,
-            k,
-            stage_x: vec![0.0; dim],
-        }
+        FixedStep { tableau, k, stage_x: vec![0.0; dim] }
     }
 
     /// Advance `x` from t to t + h in place. Allocation-free.

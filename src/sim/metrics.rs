@@ -42,11 +42,7 @@ pub struct MetricsConfig {
 
 impl Default for MetricsConfig {
     fn default() -> Self {
-        MetricsConfig {
-            band: 1e-2,
-            observer_band: 1e-4,
-            ee_band_m: 1e-3,
-        }
+        MetricsConfig { band: 1e-2, observer_band: 1e-4, ee_band_m: 1e-3 }
     }
 }
 
@@ -54,11 +50,7 @@ impl MetricsConfig {
     /// Check every field; `prefix` is the dotted path of this table (e.g. `metrics`).
     pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
         let key = |k: &str| {
-            if prefix.is_empty() {
-                k.to_string()
-            } else {
-                format!("{prefix}.{k}")
-            }
+            if prefix.is_empty() { k.to_string() } else { format!("{prefix}.{k}") }
         };
         check::positive(&key("band"), self.band)?;
         check::positive(&key("observer_band"), self.observer_band)?;
@@ -80,12 +72,7 @@ struct BandTracker {
 
 impl BandTracker {
     const fn new() -> Self {
-        BandTracker {
-            outside: true,
-            enter_t: f64::NAN,
-            prev_abs: f64::NAN,
-            prev_t: f64::NAN,
-        }
+        BandTracker { outside: true, enter_t: f64::NAN, prev_abs: f64::NAN, prev_t: f64::NAN }
     }
 
     /// Start a window at sample (t, a): no interpolation with earlier samples.
@@ -116,21 +103,13 @@ impl BandTracker {
 
     /// Time from `origin` to band entry, or `(end − origin, censored)` if still outside.
     fn elapsed(&self, origin: f64, end: f64) -> (f64, bool) {
-        if self.outside {
-            (end - origin, true)
-        } else {
-            ((self.enter_t - origin).max(0.0), false)
-        }
+        if self.outside { (end - origin, true) } else { ((self.enter_t - origin).max(0.0), false) }
     }
 }
 
 /// Output indices of a 3-vector (x, y, z) among the plant outputs.
 fn find_xyz(output_names: &[String], prefix: &str) -> Option<[usize; 3]> {
-    let idx = |axis: &str| {
-        output_names
-            .iter()
-            .position(|n| *n == format!("{prefix}_{axis}_m"))
-    };
+    let idx = |axis: &str| output_names.iter().position(|n| *n == format!("{prefix}_{axis}_m"));
     Some([idx("x")?, idx("y")?, idx("z")?])
 }
 
@@ -251,11 +230,7 @@ impl<const N: usize> MetricsAccumulator<N> {
         dt_s: f64,
         duration_s: f64,
     ) -> Self {
-        assert_eq!(
-            coordinate_names.len(),
-            N,
-            "one coordinate name per generalised coordinate"
-        );
+        assert_eq!(coordinate_names.len(), N, "one coordinate name per generalised coordinate");
         let mut pulses: Vec<f64> = pulse_onsets_s
             .iter()
             .copied()
@@ -264,11 +239,7 @@ impl<const N: usize> MetricsAccumulator<N> {
         pulses.sort_by(f64::total_cmp);
         pulses.dedup_by(|a, b| (*a - *b).abs() < 0.5 * dt_s);
         let ee = find_xyz(output_names, "ee");
-        let n_steps = if dt_s > 0.0 {
-            (duration_s / dt_s).round() as usize
-        } else {
-            0
-        };
+        let n_steps = if dt_s > 0.0 { (duration_s / dt_s).round() as usize } else { 0 };
         MetricsAccumulator {
             cfg,
             coords: coordinate_names.to_vec(),
@@ -595,11 +566,7 @@ impl<const N: usize> StepObserver<N> for MetricsAccumulator<N> {
             if weighted {
                 self.sum_e2[j] += e * e;
             }
-            self.max_e[j] = if a.is_nan() {
-                f64::NAN
-            } else {
-                self.max_e[j].max(a)
-            };
+            self.max_e[j] = if a.is_nan() { f64::NAN } else { self.max_e[j].max(a) };
             self.final_e[j] = a;
             if first {
                 self.settle[j].start(t, a, band);
@@ -615,11 +582,7 @@ impl<const N: usize> StepObserver<N> for MetricsAccumulator<N> {
         if weighted {
             self.sum_norm2 += norm * norm;
         }
-        self.max_norm = if norm.is_nan() {
-            f64::NAN
-        } else {
-            self.max_norm.max(norm)
-        };
+        self.max_norm = if norm.is_nan() { f64::NAN } else { self.max_norm.max(norm) };
         self.final_norm = norm;
         self.iae += w * norm;
         self.ise += w * norm * norm;
@@ -629,11 +592,7 @@ impl<const N: usize> StepObserver<N> for MetricsAccumulator<N> {
         let mut tau2 = 0.0;
         for j in 0..N {
             let tau = s.tau_applied[j];
-            self.peak_tau[j] = if tau.is_nan() {
-                f64::NAN
-            } else {
-                self.peak_tau[j].max(tau.abs())
-            };
+            self.peak_tau[j] = if tau.is_nan() { f64::NAN } else { self.peak_tau[j].max(tau.abs()) };
             if weighted {
                 self.sum_tau2[j] += tau * tau;
             }
@@ -691,11 +650,7 @@ impl<const N: usize> StepObserver<N> for MetricsAccumulator<N> {
             if weighted {
                 self.ee_sum2 += d * d;
             }
-            self.ee_max = if d.is_nan() {
-                f64::NAN
-            } else {
-                self.ee_max.max(d)
-            };
+            self.ee_max = if d.is_nan() { f64::NAN } else { self.ee_max.max(d) };
             self.ee_final = d;
             if first {
                 self.ee_settle.start(t, d, eb);
@@ -715,16 +670,8 @@ impl<const N: usize> StepObserver<N> for MetricsAccumulator<N> {
             if first {
                 self.base0 = p;
             }
-            let d = norm3(&[
-                p[0] - self.base0[0],
-                p[1] - self.base0[1],
-                p[2] - self.base0[2],
-            ]);
-            self.base_max = if d.is_nan() {
-                f64::NAN
-            } else {
-                self.base_max.max(d)
-            };
+            let d = norm3(&[p[0] - self.base0[0], p[1] - self.base0[1], p[2] - self.base0[2]]);
+            self.base_max = if d.is_nan() { f64::NAN } else { self.base_max.max(d) };
             self.base_final = d;
         }
 
@@ -749,11 +696,7 @@ impl<const N: usize> StepObserver<N> for MetricsAccumulator<N> {
                     self.mom_ang = self.mom_ang.max(ang);
                     if self.mom_ref_norm > 0.0 {
                         let rel = (hn - self.mom_ref_norm).abs() / self.mom_ref_norm;
-                        self.mom_rel = if self.mom_rel.is_nan() {
-                            rel
-                        } else {
-                            self.mom_rel.max(rel)
-                        };
+                        self.mom_rel = if self.mom_rel.is_nan() { rel } else { self.mom_rel.max(rel) };
                     }
                 }
             }
@@ -794,14 +737,7 @@ mod tests {
         f: impl Fn(usize, f64) -> Sig,
     ) -> Vec<(String, f64)> {
         let outs: Vec<String> = outputs.iter().map(|s| s.to_string()).collect();
-        let mut acc = MetricsAccumulator::<2>::new(
-            MetricsConfig::default(),
-            &names2(),
-            &outs,
-            pulses,
-            dt,
-            duration,
-        );
+        let mut acc = MetricsAccumulator::<2>::new(MetricsConfig::default(), &names2(), &outs, pulses, dt, duration);
         let n = (duration / dt).round() as usize;
         let q = [0.0; 2];
         for k in 0..=n {
@@ -832,10 +768,7 @@ mod tests {
     }
 
     fn get(m: &[(String, f64)], name: &str) -> f64 {
-        m.iter()
-            .find(|(n, _)| n == name)
-            .unwrap_or_else(|| panic!("no metric {name}"))
-            .1
+        m.iter().find(|(n, _)| n == name).unwrap_or_else(|| panic!("no metric {name}")).1
     }
 
     fn close(a: f64, b: f64, tol: f64) -> bool {
@@ -851,11 +784,7 @@ mod tests {
             ..Default::default()
         });
         // Settling of e^{-t} into 1e-2: ln(100); of 0.5 e^{-t}: ln(50) (linear interpolation, O(dt²)).
-        assert!(
-            close(get(&m, "settling_time_q_1_s"), 100f64.ln(), 1e-6),
-            "{}",
-            get(&m, "settling_time_q_1_s")
-        );
+        assert!(close(get(&m, "settling_time_q_1_s"), 100f64.ln(), 1e-6), "{}", get(&m, "settling_time_q_1_s"));
         assert!(close(get(&m, "settling_time_q_2_s"), 50f64.ln(), 1e-6));
         assert!(close(get(&m, "settling_time_s"), 100f64.ln(), 1e-6));
         assert_eq!(get(&m, "settling_censored"), 0.0);
@@ -871,11 +800,7 @@ mod tests {
         assert!(close(get(&m, "ise"), 1.25 * geo(2.0), 1e-12));
         assert!(close(get(&m, "iae"), s * geo(1.0), 1e-12));
         // ITAE: ∫ t e^{-t} dt over [0, 10] = 1 − 11 e^{-10}; rectangle error O(dt).
-        assert!(close(
-            get(&m, "itae"),
-            s * (1.0 - 11.0 * (-10f64).exp()),
-            2e-3
-        ));
+        assert!(close(get(&m, "itae"), s * (1.0 - 11.0 * (-10f64).exp()), 2e-3));
         assert_eq!(get(&m, "max_error_q_1"), 1.0);
         assert!(close(get(&m, "max_error"), s, 1e-15));
         assert!(close(get(&m, "final_error_q_1"), (-10f64).exp(), 1e-15));
@@ -894,10 +819,8 @@ mod tests {
 
     #[test]
     fn never_settling_is_censored_at_the_end() {
-        let m = run(&[], &[], 1e-2, 5.0, |_, t| Sig {
-            e: [1.0, if t < 2.0 { 1.0 } else { 0.0 }],
-            ..Default::default()
-        });
+        let m =
+            run(&[], &[], 1e-2, 5.0, |_, t| Sig { e: [1.0, if t < 2.0 { 1.0 } else { 0.0 }], ..Default::default() });
         assert_eq!(get(&m, "settling_time_q_1_s"), 5.0);
         // Entry between t = 1.99 (|e| = 1) and 2.00 (0): 1.99 + 0.99·0.01.
         assert!(close(get(&m, "settling_time_q_2_s"), 1.99 + 0.0099, 1e-12));
@@ -912,23 +835,11 @@ mod tests {
         let dt = 1e-3;
         let m = run(&[], &[8.0, 2.0, 5.0, 5.0], dt, 10.0, |_, t| {
             let out = |w: f64| {
-                [(2.0, 0.5), (5.0, 1.5), (8.0, 0.2)]
-                    .iter()
-                    .any(|&(p, d)| t >= p - 1e-9 && t < p + w * d - 1e-9)
+                [(2.0, 0.5), (5.0, 1.5), (8.0, 0.2)].iter().any(|&(p, d)| t >= p - 1e-9 && t < p + w * d - 1e-9)
             };
-            Sig {
-                e: [
-                    if out(1.0) { 1.0 } else { 1e-3 },
-                    if out(0.5) { -1.0 } else { 0.0 },
-                ],
-                ..Default::default()
-            }
+            Sig { e: [if out(1.0) { 1.0 } else { 1e-3 }, if out(0.5) { -1.0 } else { 0.0 }], ..Default::default() }
         });
-        assert!(
-            close(get(&m, "recovery_time_q_1_s"), 1.5, dt),
-            "{}",
-            get(&m, "recovery_time_q_1_s")
-        );
+        assert!(close(get(&m, "recovery_time_q_1_s"), 1.5, dt), "{}", get(&m, "recovery_time_q_1_s"));
         assert!(close(get(&m, "recovery_time_q_2_s"), 0.75, dt));
         assert!(close(get(&m, "recovery_time_s"), 1.5, dt));
         assert_eq!(get(&m, "recovery_censored"), 0.0);
@@ -941,14 +852,7 @@ mod tests {
         // Pulse at 2 s: outside until 6 s, past the next pulse at 5 s → not recovered,
         // counted as T − 2 = 8 s. The pulse at 5 s is recovered from at 6 s (1 s).
         let m = run(&[], &[2.0, 5.0], 1e-3, 10.0, |_, t| Sig {
-            e: [
-                if (2.0 - 1e-9..6.0 - 1e-9).contains(&t) {
-                    1.0
-                } else {
-                    0.0
-                },
-                0.0,
-            ],
+            e: [if (2.0 - 1e-9..6.0 - 1e-9).contains(&t) { 1.0 } else { 0.0 }, 0.0],
             ..Default::default()
         });
         assert_eq!(get(&m, "recovery_time_q_1_s"), 8.0);
@@ -968,11 +872,7 @@ mod tests {
         // τ_1 = ±1 N·m, switching every 100 steps of 1 ms over 1 s: 10 switches of 2 N·m.
         let m = run(&[], &[], 1e-3, 1.0, |k, _| {
             let hi = (k / 100) % 2 == 0;
-            Sig {
-                tau: [if hi { 1.0 } else { -1.0 }, 0.5],
-                sat: [hi, false],
-                ..Default::default()
-            }
+            Sig { tau: [if hi { 1.0 } else { -1.0 }, 0.5], sat: [hi, false], ..Default::default() }
         });
         assert!(close(get(&m, "chattering_q_1_nm_per_s"), 20.0, 1e-9));
         assert_eq!(get(&m, "chattering_q_2_nm_per_s"), 0.0);
@@ -989,48 +889,23 @@ mod tests {
     #[test]
     fn observer_error_rms_and_convergence() {
         let (dt, tt) = (1e-3, 12.0);
-        let m = run(&[], &[], dt, tt, |_, t| Sig {
-            obs_err: Some([(-t).exp(), 0.0]),
-            ..Default::default()
-        });
-        assert!(close(
-            get(&m, "observer_converge_time_q_1_s"),
-            1e4f64.ln(),
-            1e-6
-        ));
+        let m = run(&[], &[], dt, tt, |_, t| Sig { obs_err: Some([(-t).exp(), 0.0]), ..Default::default() });
+        assert!(close(get(&m, "observer_converge_time_q_1_s"), 1e4f64.ln(), 1e-6));
         assert_eq!(get(&m, "observer_converge_time_q_2_s"), 0.0);
-        assert!(close(
-            get(&m, "observer_converge_time_s"),
-            1e4f64.ln(),
-            1e-6
-        ));
+        assert!(close(get(&m, "observer_converge_time_s"), 1e4f64.ln(), 1e-6));
         assert_eq!(get(&m, "observer_converge_censored"), 0.0);
         let geo = dt * (1.0 - (-2.0 * tt).exp()) / (1.0 - (-2.0 * dt).exp());
-        assert!(close(
-            get(&m, "observer_rms_error_q_1"),
-            (geo / tt).sqrt(),
-            1e-12
-        ));
-        assert!(close(
-            get(&m, "observer_rms_error"),
-            (geo / tt).sqrt(),
-            1e-12
-        ));
+        assert!(close(get(&m, "observer_rms_error_q_1"), (geo / tt).sqrt(), 1e-12));
+        assert!(close(get(&m, "observer_rms_error"), (geo / tt).sqrt(), 1e-12));
     }
 
     #[test]
     fn end_effector_and_base_drift() {
-        let outs = [
-            "base_x_m", "base_y_m", "base_z_m", "ee_x_m", "ee_y_m", "ee_z_m",
-        ];
+        let outs = ["base_x_m", "base_y_m", "base_z_m", "ee_x_m", "ee_y_m", "ee_z_m"];
         let pulses = [1.0];
         // EE error 3-4-0 mm (5 mm) until 1.5 s, then 0.5 mm; base drifts 0.1 m/s along y.
         let m = run(&outs, &pulses, 1e-3, 4.0, |_, t| {
-            let (dx, dy) = if t < 1.5 - 1e-9 {
-                (3e-3, 4e-3)
-            } else {
-                (3e-4, 4e-4)
-            };
+            let (dx, dy) = if t < 1.5 - 1e-9 { (3e-3, 4e-3) } else { (3e-4, 4e-4) };
             Sig {
                 out: vec![1.0, 2.0 + 0.1 * t, 3.0, 5.0 + dx, dy, 1.0],
                 ref_out: vec![1.0, 2.0, 3.0, 5.0, 0.0, 1.0],
@@ -1069,46 +944,24 @@ mod tests {
                 ..Default::default()
             }
         });
-        assert!(
-            close(get(&m, "momentum_drift_rel"), 0.02, 1e-9),
-            "{}",
-            get(&m, "momentum_drift_rel")
-        );
+        assert!(close(get(&m, "momentum_drift_rel"), 0.02, 1e-9), "{}", get(&m, "momentum_drift_rel"));
         assert!(close(get(&m, "linear_momentum_drift_ns"), 0.4, 1e-9));
         assert_eq!(get(&m, "angular_momentum_drift_nms"), 0.0);
     }
 
     #[test]
     fn names_are_stable_and_unique() {
-        let acc =
-            MetricsAccumulator::<2>::new(MetricsConfig::default(), &names2(), &[], &[], 1e-3, 1.0);
+        let acc = MetricsAccumulator::<2>::new(MetricsConfig::default(), &names2(), &[], &[], 1e-3, 1.0);
         let n = acc.names();
         let mut u = n.clone();
         u.sort();
         u.dedup();
         assert_eq!(u.len(), n.len());
-        assert_eq!(
-            &n[..4],
-            &[
-                "rms_error_q_1",
-                "rms_error_q_2",
-                "rms_error",
-                "max_error_q_1"
-            ]
-        );
-        assert!(
-            n.contains(&"settling_time_q_1_s".to_string())
-                && n.contains(&"peak_torque_q_1_nm".to_string())
-        );
+        assert_eq!(&n[..4], &["rms_error_q_1", "rms_error_q_2", "rms_error", "max_error_q_1"]);
+        assert!(n.contains(&"settling_time_q_1_s".to_string()) && n.contains(&"peak_torque_q_1_nm".to_string()));
         // Same names whatever the pulses or outputs.
-        let acc2 = MetricsAccumulator::<2>::new(
-            MetricsConfig::default(),
-            &names2(),
-            &["ee_x_m".into()],
-            &[1.0],
-            1e-3,
-            2.0,
-        );
+        let acc2 =
+            MetricsAccumulator::<2>::new(MetricsConfig::default(), &names2(), &["ee_x_m".into()], &[1.0], 1e-3, 2.0);
         assert_eq!(acc2.names(), n);
     }
 
@@ -1120,18 +973,9 @@ mod tests {
         let c: MetricsConfig = serde_json::from_str(r#"{"band": 0.05}"#).unwrap();
         assert_eq!(c.band, 0.05);
         assert!(c.validate("metrics").is_ok());
-        let bad = MetricsConfig {
-            observer_band: -1.0,
-            ..Default::default()
-        };
-        assert_eq!(
-            bad.validate("metrics").unwrap_err().key,
-            "metrics.observer_band"
-        );
-        let bad = MetricsConfig {
-            ee_band_m: f64::NAN,
-            ..Default::default()
-        };
+        let bad = MetricsConfig { observer_band: -1.0, ..Default::default() };
+        assert_eq!(bad.validate("metrics").unwrap_err().key, "metrics.observer_band");
+        let bad = MetricsConfig { ee_band_m: f64::NAN, ..Default::default() };
         assert_eq!(bad.validate("").unwrap_err().key, "ee_band_m");
     }
 }

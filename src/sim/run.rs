@@ -33,15 +33,11 @@ pub struct RunOutput {
 }
 
 /// Run `controller` of `cfg` on the scenario drawn from `scenario_seed`.
-pub fn run(
-    cfg: &RunConfig,
-    controller: &str,
-    scenario_seed: u64,
-    with_trace: bool,
-) -> Result<RunOutput, ConfigError> {
-    let ctrl = cfg.controllers.get(controller).ok_or_else(|| {
-        ConfigError::new("controllers", format!("no controller named {controller:?}"))
-    })?;
+pub fn run(cfg: &RunConfig, controller: &str, scenario_seed: u64, with_trace: bool) -> Result<RunOutput, ConfigError> {
+    let ctrl = cfg
+        .controllers
+        .get(controller)
+        .ok_or_else(|| ConfigError::new("controllers", format!("no controller named {controller:?}")))?;
     let key = format!("controllers.{controller}");
     match &cfg.plant {
         PlantConfig::TwoLink(p) => {
@@ -67,16 +63,7 @@ pub fn run(
                 ),
                 other => rest_reference::<13, _>(other, &nominal),
             };
-            run_plant(
-                SpaceRobot::true_plant(p),
-                nominal,
-                reference,
-                cfg,
-                ctrl,
-                &key,
-                scenario_seed,
-                with_trace,
-            )
+            run_plant(SpaceRobot::true_plant(p), nominal, reference, cfg, ctrl, &key, scenario_seed, with_trace)
         }
     }
 }
@@ -101,10 +88,7 @@ fn names_for<const N: usize, P: Plant<N>>(plant: &P, cfg: &RunConfig) -> Vec<Str
     .names()
 }
 
-fn rest_reference<const N: usize, P: Plant<N>>(
-    r: &ReferenceConfig,
-    plant: &P,
-) -> Arc<dyn Reference<N>> {
+fn rest_reference<const N: usize, P: Plant<N>>(r: &ReferenceConfig, plant: &P) -> Arc<dyn Reference<N>> {
     let q = match r {
         ReferenceConfig::Hold { q } => q.clone(),
         _ => {
@@ -132,12 +116,8 @@ fn run_plant<const N: usize, P: Plant<N>>(
     let output_names = true_plant.output_names();
     let nq = true_plant.nq();
     let controller = Design::new(ctrl, nominal, key)?;
-    let disturbances = Disturbances::<N>::build(
-        sc.disturbances.values(),
-        sc.disturbance_channel,
-        sc.duration_s,
-        scenario_seed,
-    );
+    let disturbances =
+        Disturbances::<N>::build(sc.disturbances.values(), sc.disturbance_channel, sc.duration_s, scenario_seed);
     let actuator = Actuator {
         limit: SVector::repeat(sc.torque_limit_nm.unwrap_or(f64::INFINITY)),
         lowpass_hz: sc.torque_filter_hz,
@@ -145,10 +125,7 @@ fn run_plant<const N: usize, P: Plant<N>>(
     let mut r0 = crate::control::RefPoint::<N>::at_rest(vec![0.0; true_plant.nq()]);
     reference.at(0.0, &mut r0);
     let q0 = sc.initial_q.clone().unwrap_or_else(|| r0.q.clone());
-    let v0 = sc
-        .initial_v
-        .as_deref()
-        .map_or(r0.v, SVector::from_column_slice);
+    let v0 = sc.initial_v.as_deref().map_or(r0.v, SVector::from_column_slice);
     let mut cl = ClosedLoop::new(
         true_plant,
         controller,
@@ -167,14 +144,7 @@ fn run_plant<const N: usize, P: Plant<N>>(
         sc.duration_s,
     );
     let mut recorder = with_trace.then(|| {
-        TraceRecorder::<N>::new(
-            &coordinate_names,
-            &output_names,
-            nq,
-            sc.dt_s,
-            sc.duration_s,
-            sc.record_every(),
-        )
+        TraceRecorder::<N>::new(&coordinate_names, &output_names, nq, sc.dt_s, sc.duration_s, sc.record_every())
     });
     let numerics = Numerics {
         dt_s: sc.dt_s,
@@ -192,9 +162,5 @@ fn run_plant<const N: usize, P: Plant<N>>(
         }
         simulate(&mut cl, &mut x, &numerics, &mut observers)
     };
-    Ok(RunOutput {
-        ending,
-        metrics: metrics.finish(),
-        trace: recorder.map(TraceRecorder::finish),
-    })
+    Ok(RunOutput { ending, metrics: metrics.finish(), trace: recorder.map(TraceRecorder::finish) })
 }

@@ -71,18 +71,10 @@ impl Trace {
     /// A trace from column names and columns (same count, equal lengths, unique names).
     pub fn new(names: Vec<String>, data: Vec<Vec<f64>>) -> Result<Self, TraceError> {
         if names.len() != data.len() {
-            return Err(TraceError::Shape(format!(
-                "{} names for {} columns",
-                names.len(),
-                data.len()
-            )));
+            return Err(TraceError::Shape(format!("{} names for {} columns", names.len(), data.len())));
         }
         if let Some(first) = data.first() {
-            if let Some((i, c)) = data
-                .iter()
-                .enumerate()
-                .find(|(_, c)| c.len() != first.len())
-            {
+            if let Some((i, c)) = data.iter().enumerate().find(|(_, c)| c.len() != first.len()) {
                 return Err(TraceError::Shape(format!(
                     "column {} has {} rows, expected {}",
                     names[i],
@@ -116,28 +108,18 @@ impl Trace {
 
     /// The column called `name`, if any.
     pub fn column(&self, name: &str) -> Option<&[f64]> {
-        self.names
-            .iter()
-            .position(|n| n == name)
-            .map(|i| self.data[i].as_slice())
+        self.names.iter().position(|n| n == name).map(|i| self.data[i].as_slice())
     }
 
     /// Write the trace as one Parquet file (Float64 columns, Snappy), with `metadata` as
     /// the file's key-value metadata. Written to `<path>.tmp`, closed, then renamed, so a
     /// crash never leaves a truncated file at `path`.
-    pub fn write_parquet(
-        &self,
-        path: &Path,
-        metadata: &[(String, String)],
-    ) -> Result<(), TraceError> {
+    pub fn write_parquet(&self, path: &Path, metadata: &[(String, String)]) -> Result<(), TraceError> {
         let mut tmp = path.as_os_str().to_owned();
         tmp.push(".tmp");
         let tmp = PathBuf::from(tmp);
         let result = self.write_parquet_to(&tmp, metadata).and_then(|()| {
-            std::fs::rename(&tmp, path).map_err(|source| TraceError::Io {
-                path: path.to_path_buf(),
-                source,
-            })
+            std::fs::rename(&tmp, path).map_err(|source| TraceError::Io { path: path.to_path_buf(), source })
         });
         if result.is_err() {
             let _ = std::fs::remove_file(&tmp);
@@ -145,35 +127,18 @@ impl Trace {
         result
     }
 
-    fn write_parquet_to(
-        &self,
-        path: &Path,
-        metadata: &[(String, String)],
-    ) -> Result<(), TraceError> {
-        let fields: Vec<Field> = self
-            .names
-            .iter()
-            .map(|n| Field::new(n, DataType::Float64, false))
-            .collect();
+    fn write_parquet_to(&self, path: &Path, metadata: &[(String, String)]) -> Result<(), TraceError> {
+        let fields: Vec<Field> = self.names.iter().map(|n| Field::new(n, DataType::Float64, false)).collect();
         let schema = Arc::new(Schema::new(fields));
-        let columns: Vec<ArrayRef> = self
-            .data
-            .iter()
-            .map(|c| Arc::new(Float64Array::from(c.clone())) as ArrayRef)
-            .collect();
+        let columns: Vec<ArrayRef> =
+            self.data.iter().map(|c| Arc::new(Float64Array::from(c.clone())) as ArrayRef).collect();
         let batch = RecordBatch::try_new(schema.clone(), columns)?;
-        let kv: Vec<KeyValue> = metadata
-            .iter()
-            .map(|(k, v)| KeyValue::new(k.clone(), v.clone()))
-            .collect();
+        let kv: Vec<KeyValue> = metadata.iter().map(|(k, v)| KeyValue::new(k.clone(), v.clone())).collect();
         let props = WriterProperties::builder()
             .set_compression(Compression::SNAPPY)
             .set_key_value_metadata(if kv.is_empty() { None } else { Some(kv) })
             .build();
-        let file = File::create(path).map_err(|source| TraceError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let file = File::create(path).map_err(|source| TraceError::Io { path: path.to_path_buf(), source })?;
         let mut writer = ArrowWriter::try_new(file, schema, Some(props))?;
         writer.write(&batch)?;
         writer.close()?;
@@ -184,10 +149,7 @@ impl Trace {
     pub fn read_parquet(path: &Path) -> Result<Trace, TraceError> {
         use arrow_array::RecordBatchReader;
         use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-        let file = File::open(path).map_err(|source| TraceError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let file = File::open(path).map_err(|source| TraceError::Io { path: path.to_path_buf(), source })?;
         let reader = ParquetRecordBatchReaderBuilder::try_new(file)?.build()?;
         let schema = reader.schema();
         let names: Vec<String> = schema.fields().iter().map(|f| f.name().clone()).collect();
@@ -195,9 +157,10 @@ impl Trace {
         for batch in reader {
             let batch = batch?;
             for (i, col) in batch.columns().iter().enumerate() {
-                let a = col.as_any().downcast_ref::<Float64Array>().ok_or_else(|| {
-                    TraceError::Shape(format!("column {} is not Float64", names[i]))
-                })?;
+                let a = col
+                    .as_any()
+                    .downcast_ref::<Float64Array>()
+                    .ok_or_else(|| TraceError::Shape(format!("column {} is not Float64", names[i])))?;
                 data[i].extend_from_slice(a.values());
             }
         }
@@ -208,11 +171,7 @@ impl Trace {
 /// The decimation that records one sample per millisecond of simulated time at step
 /// `dt_s` (at least 1: every step when dt ≥ 1 ms).
 pub fn default_decimation(dt_s: f64) -> usize {
-    if dt_s > 0.0 {
-        ((1e-3 / dt_s).round() as usize).max(1)
-    } else {
-        1
-    }
+    if dt_s > 0.0 { ((1e-3 / dt_s).round() as usize).max(1) } else { 1 }
 }
 
 /// Where a column's value comes from in a [`Sample`].
@@ -237,11 +196,7 @@ enum Slot {
 
 /// Units (position, velocity, force) of a coordinate, by name.
 fn units(coord: &str) -> (&'static str, &'static str, &'static str) {
-    if matches!(coord, "base_x" | "base_y" | "base_z") {
-        ("m", "m_s", "n")
-    } else {
-        ("rad", "rad_s", "nm")
-    }
+    if matches!(coord, "base_x" | "base_y" | "base_z") { ("m", "m_s", "n") } else { ("rad", "rad_s", "nm") }
 }
 
 /// Records the samples of a run into columns (see the module docs for the columns).
@@ -270,11 +225,7 @@ impl<const N: usize> TraceRecorder<N> {
         duration_s: f64,
         decimation: usize,
     ) -> Self {
-        assert_eq!(
-            coordinate_names.len(),
-            N,
-            "one coordinate name per generalised coordinate"
-        );
+        assert_eq!(coordinate_names.len(), N, "one coordinate name per generalised coordinate");
         let decimation = decimation.max(1);
         // Configuration entry of each coordinate, where it is a scalar.
         let cfg_index = |j: usize| -> Option<usize> {
@@ -306,10 +257,7 @@ impl<const N: usize> TraceRecorder<N> {
         }
         for (j, c) in cs.iter().enumerate() {
             if let Some(i) = cfg_index(j) {
-                add(
-                    format!("ref_q_{}_{}", label(c), units(c).0),
-                    Slot::QRef(i, j),
-                );
+                add(format!("ref_q_{}_{}", label(c), units(c).0), Slot::QRef(i, j));
             }
         }
         for (j, c) in cs.iter().enumerate() {
@@ -322,10 +270,7 @@ impl<const N: usize> TraceRecorder<N> {
             add(format!("e_{}_{}", c, units(c).0), Slot::E(j));
         }
         for (j, c) in cs.iter().enumerate() {
-            add(
-                format!("tau_cmd_{}_{}", label(c), units(c).2),
-                Slot::TauCmd(j),
-            );
+            add(format!("tau_cmd_{}_{}", label(c), units(c).2), Slot::TauCmd(j));
         }
         for (j, c) in cs.iter().enumerate() {
             add(format!("tau_{}_{}", label(c), units(c).2), Slot::Tau(j));
@@ -348,27 +293,13 @@ impl<const N: usize> TraceRecorder<N> {
         for (i, o) in output_names.iter().enumerate() {
             add(format!("ref_{o}"), Slot::RefOut(i));
         }
-        for (i, m) in ["x_ns", "y_ns", "z_ns", "rx_nms", "ry_nms", "rz_nms"]
-            .iter()
-            .enumerate()
-        {
+        for (i, m) in ["x_ns", "y_ns", "z_ns", "rx_nms", "ry_nms", "rz_nms"].iter().enumerate() {
             add(format!("momentum_{m}"), Slot::Momentum(i));
         }
-        let n_steps = if dt_s > 0.0 {
-            (duration_s / dt_s).round() as usize
-        } else {
-            0
-        };
+        let n_steps = if dt_s > 0.0 { (duration_s / dt_s).round() as usize } else { 0 };
         let rows = n_steps / decimation + 2;
         let data = (0..names.len()).map(|_| Vec::with_capacity(rows)).collect();
-        TraceRecorder {
-            names,
-            slots,
-            data,
-            decimation,
-            n_steps,
-            k: 0,
-        }
+        TraceRecorder { names, slots, data, decimation, n_steps, k: 0 }
     }
 
     /// Column names, in [`Trace`] order.
@@ -378,10 +309,7 @@ impl<const N: usize> TraceRecorder<N> {
 
     /// The recorded trace.
     pub fn finish(self) -> Trace {
-        Trace {
-            names: self.names,
-            data: self.data,
-        }
+        Trace { names: self.names, data: self.data }
     }
 }
 
@@ -456,11 +384,7 @@ mod tests {
             };
             rec.observe(&s);
         }
-        assert_eq!(
-            rec.data[0].capacity(),
-            cap,
-            "preallocated capacity suffices"
-        );
+        assert_eq!(rec.data[0].capacity(), cap, "preallocated capacity suffices");
         rec.finish()
     }
 
@@ -511,36 +435,21 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("detumble_trace_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("trace.parquet");
-        let meta = vec![
-            ("study".to_string(), "paper S1".to_string()),
-            ("seed".to_string(), "42".to_string()),
-        ];
+        let meta = vec![("study".to_string(), "paper S1".to_string()), ("seed".to_string(), "42".to_string())];
         tr.write_parquet(&path, &meta).unwrap();
         assert!(!dir.join("trace.parquet.tmp").exists());
 
         // Read back with the parquet crate's own reader.
         use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
         let builder = ParquetRecordBatchReaderBuilder::try_new(File::open(&path).unwrap()).unwrap();
-        let kv = builder
-            .metadata()
-            .file_metadata()
-            .key_value_metadata()
-            .unwrap()
-            .clone();
-        assert!(
-            kv.iter()
-                .any(|k| k.key == "seed" && k.value.as_deref() == Some("42"))
-        );
+        let kv = builder.metadata().file_metadata().key_value_metadata().unwrap().clone();
+        assert!(kv.iter().any(|k| k.key == "seed" && k.value.as_deref() == Some("42")));
         let mut rows = 0;
         for batch in builder.build().unwrap() {
             let batch = batch.unwrap();
             for (i, name) in tr.names().iter().enumerate() {
                 assert_eq!(batch.schema().field(i).name(), name);
-                let a = batch
-                    .column(i)
-                    .as_any()
-                    .downcast_ref::<Float64Array>()
-                    .unwrap();
+                let a = batch.column(i).as_any().downcast_ref::<Float64Array>().unwrap();
                 let orig = &tr.column(name).unwrap()[rows..rows + batch.num_rows()];
                 for (x, y) in a.values().iter().zip(orig) {
                     assert!(x.to_bits() == y.to_bits(), "{name}: {x} vs {y}");
@@ -553,12 +462,7 @@ mod tests {
         let back = Trace::read_parquet(&path).unwrap();
         assert_eq!(back.names(), tr.names());
         for n in tr.names() {
-            let a: Vec<u64> = back
-                .column(n)
-                .unwrap()
-                .iter()
-                .map(|x| x.to_bits())
-                .collect();
+            let a: Vec<u64> = back.column(n).unwrap().iter().map(|x| x.to_bits()).collect();
             let b: Vec<u64> = tr.column(n).unwrap().iter().map(|x| x.to_bits()).collect();
             assert_eq!(a, b);
         }
@@ -568,13 +472,7 @@ mod tests {
     #[test]
     fn trace_shape_is_checked() {
         assert!(Trace::new(vec!["a".into()], vec![vec![1.0], vec![2.0]]).is_err());
-        assert!(
-            Trace::new(
-                vec!["a".into(), "b".into()],
-                vec![vec![1.0], vec![2.0, 3.0]]
-            )
-            .is_err()
-        );
+        assert!(Trace::new(vec!["a".into(), "b".into()], vec![vec![1.0], vec![2.0, 3.0]]).is_err());
         assert!(Trace::new(vec!["a".into(), "a".into()], vec![vec![1.0], vec![2.0]]).is_err());
         assert!(Trace::new(vec!["a".into()], vec![vec![1.0]]).is_ok());
     }
