@@ -1,0 +1,94 @@
+//! `detumble validate <study>`: check a study fully and print its expanded design
+//! table (TSV on stdout: run_id, scenario_id, design_point, replicate, controller,
+//! seed, [saltelli_matrix, saltelli_row,] one column per factor). Exit 0 if valid,
+//! 2 if not (the message names the key).
+
+use std::io::{BufWriter, Write};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use crate::study::spec::Study;
+use crate::study::store::Shard;
+use crate::study::{load_study, StudyError, EXIT_OK};
+
+/// Arguments of `validate`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ValidateArgs {
+    /// Study file (TOML).
+    pub study: PathBuf,
+    /// Print only the first N runs of the table.
+    #[arg(long)]
+    pub limit: Option<u64>,
+    /// Print only the summary line (to stderr), not the table.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Run the command; errors are printed here and mapped to exit codes.
+pub fn run(args: &ValidateArgs) -> anyhow::Result<ExitCode> {
+    let r = load_study(&args.study).and_then(|(study, _)| {
+        eprintln!(
+            "ok: study \"{}\": {} design points × {} replicates = {} scenarios × {} controllers = {} runs",
+            study.section.name,
+            study.design.n_points(),
+            study.replicates,
+            study.n_scenarios(),
+            study.n_controllers(),
+            study.n_runs()
+        );
+        if !args.quiet {
+            print_design(&study, Shard::ALL, args.limit)?;
+        }
+        Ok(())
+    });
+    match r {
+        Ok(()) => Ok(ExitCode::from(EXIT_OK)),
+        Err(e) => {
+            eprintln!("error: {e}");
+            Ok(ExitCode::from(e.exit_code()))
+        }
+    }
+}
+
+/// Print the design table of a shard as TSV on stdout (a closed pipe ends it quietly).
+pub fn print_design(study: &Study, shard: Shard, limit: Option<u64>) -> Result<(), StudyError> {
+    let stdout = std::io::stdout();
+    let mut w = BufWriter::new(stdout.lock());
+    let salt = study.design.saltelli_n > 0;
+    let mut header = vec!["run_id", "scenario_id", "design_point", "replicate", "controller", "seed"];
+    if salt {
+        header.extend(["saltelli_matrix", "saltelli_row"]);
+    }
+    header.extend(study.factors.iter().map(|f| f.column.as_str()));
+    let res = (|| -> std::io::Result<()> {
+        writeln!(w, "{}", header.join("\t"))?;
+        let mut printed = 0u64;
+        let mut id = shard.k;
+        while id < study.n_runs() {
+            if limit.is_some_and(|l| printed >= l) {
+                break;
+            }
+            let info = study.run_info(id);
+            write!(
+                w,
+                "{}\t{}\t{}\t{}\t{}\t{}",
+                id, info.scenario_id, info.design_point, info.replicate, study.controllers[info.controller], info.seed
+            )?;
+            if let Some((m, j)) = study.design.saltelli_of(info.design_point) {
+                write!(w, "\t{m}\t{j}")?;
+            }
+            for (f, v) in study.factors.iter().zip(study.design.point(info.design_point)) {
+                if f.integer { write!(w, "\t{}", *v as i64)? } else { write!(w, "\t{v}")? }
+            }
+            writeln!(w)?;
+            printed += 1;
+            id += shard.n;
+        }
+        w.flush()
+    })();
+    match res {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        Err(e) => Err(StudyError::io("<stdout>", e)),
+        Ok(()) => Ok(()),
+    }
+}

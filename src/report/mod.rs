@@ -1,0 +1,2 @@
+//! Tables and plots.
+pub mod summary_plots;

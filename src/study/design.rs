@@ -1,0 +1,312 @@
+//! Sampling: expansion of the factors into design points.
+//!
+//! Design points are `grid × samples`: `design_point = grid_index · samples_per_grid + sample_index`,
+//! the grid in row-major order over the grid factors (first factor slowest), and the
+//! same sample matrix reused at every grid point. Sampled factors draw u ∈ [0, 1)
+//! per dimension and map it through the factor's inverse CDF:
+//! - `random`: independent uniforms from `ChaCha8Rng::seed_from_u64(splitmix64(seed ^ DESIGN_SALT))`;
+//! - `lhs`: Latin hypercube, one random permutation of the N strata per factor, jittered;
+//! - `sobol`: Owen-scrambled Sobol points (`sobol_burley`, seed = high 32 bits of
+//!   `splitmix64(seed)`), N ≤ 2^16, ≤ 256 sampled factors;
+//! - `saltelli`: a 2d-dimensional scrambled Sobol sample split into A (first d
+//!   columns) and B (last d), followed by the d matrices A_B^i (A with column i from B).
+//!   Sample rows are laid out in blocks of N: block 0 = A, 1 = B, 2 + i = A_B^i,
+//!   so `sample_index = block · N + j`; the `saltelli_matrix` column holds
+//!   `"A"`, `"B"` or `"AB<i>"` (i = 0-based index among the sampled factors, file order)
+//!   and `saltelli_row` holds j.
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::executor::ConfigError;
+use super::spec::{splitmix64, Factor, FactorKind};
+
+/// Salt mixed into the master seed for the design's random stream.
+pub const DESIGN_SALT: u64 = 0x6465_7369_676e_0001;
+
+/// The design of the sampled factors.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DesignKind {
+    /// Full grid of the grid factors only.
+    #[default]
+    Grid,
+    /// Independent random draws.
+    Random,
+    /// Latin hypercube.
+    #[serde(alias = "latin_hypercube")]
+    Lhs,
+    /// Scrambled Sobol sequence.
+    Sobol,
+    /// Saltelli's A, B, A_B^i scheme (for Sobol sensitivity indices).
+    Saltelli,
+}
+
+impl DesignKind {
+    /// Name as written in the study file.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DesignKind::Grid => "grid",
+            DesignKind::Random => "random",
+            DesignKind::Lhs => "lhs",
+            DesignKind::Sobol => "sobol",
+            DesignKind::Saltelli => "saltelli",
+        }
+    }
+}
+
+/// The expanded design points (values of every factor, file order).
+#[derive(Debug, Clone)]
+pub struct Design {
+    /// Design kind.
+    pub kind: DesignKind,
+    /// Number of factors.
+    pub n_factors: usize,
+    /// Grid values of each factor (empty for sampled factors).
+    grid: Vec<Vec<f64>>,
+    /// Number of grid points (1 without grid factors).
+    pub n_grid: usize,
+    /// Sample rows per grid point (1 without sampled factors).
+    pub n_samples: usize,
+    /// Saltelli base size N (0 unless Saltelli).
+    pub saltelli_n: usize,
+    /// Sample matrix, `n_samples × n_factors`, grid columns unused.
+    samples: Vec<f64>,
+    /// Values of all points, `n_points × n_factors` row-major.
+    values: Vec<f64>,
+}
+
+/// Acklam's rational approximation of the standard normal quantile Φ⁻¹(p),
+/// relative error < 1.2e-9; p is clamped to [1e-300, 1 − 2^-53].
+pub fn inverse_normal_cdf(p: f64) -> f64 {
+    const A: [f64; 6] = [-3.969683028665376e+01, 2.209460984245205e+02, -2.759285104469687e+02, 1.383577518672690e+02, -3.066479806614716e+01, 2.506628277459239e+00];
+    const B: [f64; 5] = [-5.447609879822406e+01, 1.615858368580409e+02, -1.556989798598866e+02, 6.680131188771972e+01, -1.328068155288572e+01];
+    const C: [f64; 6] = [-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e+00, -2.549732539343734e+00, 4.374664141464968e+00, 2.938163982698783e+00];
+    const D: [f64; 4] = [7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e+00, 3.754408661907416e+00];
+    let p = p.clamp(1e-300, 1.0 - f64::EPSILON / 2.0);
+    let plow = 0.02425;
+    if p < plow {
+        let q = (-2.0 * p.ln()).sqrt();
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5]) / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    } else if p <= 1.0 - plow {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    } else {
+        -inverse_normal_cdf(1.0 - p)
+    }
+}
+
+fn sobol(i: usize, dim: usize, seed32: u32) -> f64 {
+    f64::from(sobol_burley::sample(i as u32, dim as u32, seed32))
+}
+
+/// Largest number of design points accepted.
+pub const MAX_POINTS: usize = 50_000_000;
+
+impl Design {
+    /// Expand the factors (`samples` = N of sampled designs, 0 for grid).
+    pub fn expand(kind: DesignKind, factors: &[Factor], samples: u64, seed: u64) -> Result<Design, ConfigError> {
+        let n_factors = factors.len();
+        let grid: Vec<Vec<f64>> = factors
+            .iter()
+            .map(|f| match &f.kind {
+                FactorKind::Grid { values } => values.clone(),
+                _ => Vec::new(),
+            })
+            .collect();
+        let mut n_grid: usize = 1;
+        for (f, g) in factors.iter().zip(&grid) {
+            if !f.is_sampled() {
+                n_grid = n_grid.checked_mul(g.len()).filter(|n| *n <= MAX_POINTS).ok_or_else(|| {
+                    ConfigError::new("study.factors", format!("the grid has more than {MAX_POINTS} points"))
+                })?;
+            }
+        }
+        let sampled: Vec<usize> = (0..n_factors).filter(|&i| factors[i].is_sampled()).collect();
+        let d = sampled.len();
+        let n = samples as usize;
+        let seed32 = (splitmix64(seed) >> 32) as u32;
+        let max_sobol = 1usize << 16;
+        let (n_samples, saltelli_n) = match kind {
+            DesignKind::Grid => (1, 0),
+            DesignKind::Saltelli => (n * (d + 2), n),
+            _ => (n, 0),
+        };
+        if matches!(kind, DesignKind::Sobol | DesignKind::Saltelli) {
+            if n > max_sobol {
+                return Err(ConfigError::new("study.samples", format!("{} supports at most 2^16 = {max_sobol} samples, got {n}", kind.as_str())));
+            }
+            let dims = if kind == DesignKind::Saltelli { 2 * d } else { d };
+            if dims > sobol_burley::NUM_DIMENSIONS as usize {
+                return Err(ConfigError::new("study.factors", format!("{} supports at most {} sampled dimensions, got {dims}", kind.as_str(), sobol_burley::NUM_DIMENSIONS)));
+            }
+        }
+        let total = n_grid.checked_mul(n_samples).filter(|t| *t <= MAX_POINTS);
+        let Some(total) = total else {
+            return Err(ConfigError::new("study.samples", format!("the design has more than {MAX_POINTS} points")));
+        };
+        // u-matrix: n_samples × d
+        let mut u = vec![0.0; n_samples * d];
+        match kind {
+            DesignKind::Grid => {}
+            DesignKind::Random => {
+                let mut rng = ChaCha8Rng::seed_from_u64(splitmix64(seed ^ DESIGN_SALT));
+                for x in u.iter_mut() {
+                    *x = rng.random::<f64>();
+                }
+            }
+            DesignKind::Lhs => {
+                let mut rng = ChaCha8Rng::seed_from_u64(splitmix64(seed ^ DESIGN_SALT));
+                for k in 0..d {
+                    let mut perm: Vec<usize> = (0..n).collect();
+                    for i in (1..n).rev() {
+                        let j = rng.random_range(0..=i);
+                        perm.swap(i, j);
+                    }
+                    for s in 0..n {
+                        u[s * d + k] = (perm[s] as f64 + rng.random::<f64>()) / n as f64;
+                    }
+                }
+            }
+            DesignKind::Sobol => {
+                for s in 0..n {
+                    for k in 0..d {
+                        u[s * d + k] = sobol(s, k, seed32);
+                    }
+                }
+            }
+            DesignKind::Saltelli => {
+                for j in 0..n {
+                    for k in 0..d {
+                        let a = sobol(j, k, seed32);
+                        let b = sobol(j, d + k, seed32);
+                        u[j * d + k] = a;
+                        u[(n + j) * d + k] = b;
+                        for i in 0..d {
+                            u[((2 + i) * n + j) * d + k] = if i == k { b } else { a };
+                        }
+                    }
+                }
+            }
+        }
+        let mut samples_m = vec![0.0; n_samples * n_factors];
+        for s in 0..n_samples {
+            for (k, &fi) in sampled.iter().enumerate() {
+                let mut v = factors[fi].kind.transform(u[s * d + k]);
+                if factors[fi].integer {
+                    v = v.round();
+                }
+                samples_m[s * n_factors + fi] = v;
+            }
+        }
+        let mut values = vec![0.0; total * n_factors];
+        for p in 0..total {
+            let (g, s) = (p / n_samples, p % n_samples);
+            let row = &mut values[p * n_factors..(p + 1) * n_factors];
+            let mut rem = g;
+            for fi in (0..n_factors).rev() {
+                if factors[fi].is_sampled() {
+                    row[fi] = samples_m[s * n_factors + fi];
+                } else {
+                    let len = grid[fi].len();
+                    row[fi] = grid[fi][rem % len];
+                    rem /= len;
+                }
+            }
+        }
+        Ok(Design { kind, n_factors, grid, n_grid, n_samples, saltelli_n, samples: samples_m, values })
+    }
+
+    /// Number of design points.
+    pub fn n_points(&self) -> usize {
+        self.n_grid * self.n_samples
+    }
+
+    /// Factor values of a design point (file order).
+    pub fn point(&self, p: u64) -> &[f64] {
+        let p = p as usize;
+        &self.values[p * self.n_factors..(p + 1) * self.n_factors]
+    }
+
+    /// Saltelli matrix name ("A", "B", "AB<i>") and row j of a design point.
+    pub fn saltelli_of(&self, p: u64) -> Option<(String, u32)> {
+        if self.kind != DesignKind::Saltelli || self.saltelli_n == 0 {
+            return None;
+        }
+        let s = p as usize % self.n_samples;
+        let (block, j) = (s / self.saltelli_n, s % self.saltelli_n);
+        let name = match block {
+            0 => "A".to_string(),
+            1 => "B".to_string(),
+            b => format!("AB{}", b - 2),
+        };
+        Some((name, j as u32))
+    }
+
+    /// Description for metadata.
+    pub fn summary_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "kind": self.kind.as_str(),
+            "n_grid_points": self.n_grid,
+            "samples_per_grid_point": self.n_samples,
+            "saltelli_base_n": self.saltelli_n,
+            "grid_values": self.grid,
+        })
+    }
+
+    /// The sample matrix row `s` (factor order; grid columns are 0).
+    pub fn sample_row(&self, s: usize) -> &[f64] {
+        &self.samples[s * self.n_factors..(s + 1) * self.n_factors]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn f(path: &str, kind: FactorKind) -> Factor {
+        Factor { path: path.into(), column: path.replace('.', "_"), integer: false, kind }
+    }
+
+    #[test]
+    fn normal_quantile() {
+        assert!((inverse_normal_cdf(0.975) - 1.959963984540054).abs() < 1e-8);
+        assert!((inverse_normal_cdf(0.01) + 2.3263478740408408).abs() < 1e-8);
+        assert_eq!(inverse_normal_cdf(0.5), 0.0);
+    }
+
+    #[test]
+    fn grid_crosses_samples_and_lhs_stratifies() {
+        let fs = vec![
+            f("plant.a", FactorKind::Grid { values: vec![1.0, 2.0] }),
+            f("plant.b", FactorKind::Uniform { low: 0.0, high: 1.0 }),
+        ];
+        let d = Design::expand(DesignKind::Lhs, &fs, 10, 3).unwrap();
+        assert_eq!(d.n_points(), 20);
+        assert_eq!(d.point(0)[0], 1.0);
+        assert_eq!(d.point(10)[0], 2.0);
+        assert_eq!(d.point(3)[1], d.point(13)[1]);
+        let mut strata: Vec<usize> = (0..10).map(|p| (d.point(p)[1] * 10.0) as usize).collect();
+        strata.sort();
+        assert_eq!(strata, (0..10).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn saltelli_layout() {
+        let fs = vec![
+            f("plant.a", FactorKind::Uniform { low: 0.0, high: 1.0 }),
+            f("plant.b", FactorKind::Uniform { low: 0.0, high: 1.0 }),
+        ];
+        let d = Design::expand(DesignKind::Saltelli, &fs, 8, 1).unwrap();
+        assert_eq!(d.n_points(), 8 * 4);
+        for j in 0..8u64 {
+            let (a, b, ab0, ab1) = (d.point(j), d.point(8 + j), d.point(16 + j), d.point(24 + j));
+            assert_eq!(ab0, &[b[0], a[1]]);
+            assert_eq!(ab1, &[a[0], b[1]]);
+        }
+        assert_eq!(d.saltelli_of(17), Some(("AB0".to_string(), 1)));
+    }
+}

@@ -1,0 +1,116 @@
+//! The boundary between the study engine and the simulator.
+//!
+//! The engine expands a study into runs and hands each run's *resolved document*
+//! (the study file without `[study]`, with every swept factor set at its dotted
+//! path) to an [`Executor`]. The executor owns the meaning of `[plant]`,
+//! `[scenario]`, `[controllers.<name>]` and `[metrics]`; the engine never parses them.
+
+use std::fmt;
+use std::str::FromStr;
+
+/// What the study engine needs from the simulator.
+pub trait Executor: Sync {
+    /// Check a resolved run document fully (names the offending key); called for
+    /// every design point before anything runs.
+    fn validate(&self, doc: &toml::Table) -> Result<(), ConfigError>;
+    /// Controller names in the document. The `toml` crate is built without
+    /// `preserve_order`, so tables are sorted: the order is **sorted by name**.
+    fn controllers(&self, doc: &toml::Table) -> Result<Vec<String>, ConfigError>;
+    /// Names of the metric columns (same for every run of a study, f64, NaN where
+    /// not applicable; NaN is written as a Parquet null).
+    fn metric_names(&self, doc: &toml::Table) -> Result<Vec<String>, ConfigError>;
+    /// One closed-loop run; never panics on purpose (the engine catches panics anyway).
+    fn run(&self, doc: &toml::Table, controller: &str, scenario_seed: u64) -> RunOutcome;
+}
+
+/// A bad input, naming the offending key by its dotted path.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ConfigError {
+    /// Dotted path of the key (e.g. `controllers.hinf.gamma`).
+    pub key: String,
+    /// Why the value is refused.
+    pub reason: String,
+}
+
+impl ConfigError {
+    /// Convenience constructor.
+    pub fn new(key: impl Into<String>, reason: impl Into<String>) -> Self {
+        Self { key: key.into(), reason: reason.into() }
+    }
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}: {}", self.key, self.reason)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// How a run ended. Numerical outcomes are a status, not an `Err`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum RunStatus {
+    /// Ran to the end.
+    Ok,
+    /// The state left the divergence bound.
+    Diverged,
+    /// A NaN or infinity appeared.
+    NonFinite,
+    /// The controller could not be built for this design point (e.g. γ below the bound).
+    Infeasible,
+    /// The executor failed or panicked (the message is in `fail_reason`).
+    Error,
+}
+
+impl RunStatus {
+    /// All statuses, in the order used by summaries.
+    pub const ALL: [RunStatus; 5] =
+        [RunStatus::Ok, RunStatus::Diverged, RunStatus::NonFinite, RunStatus::Infeasible, RunStatus::Error];
+
+    /// The string written to the `status` column.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RunStatus::Ok => "ok",
+            RunStatus::Diverged => "diverged",
+            RunStatus::NonFinite => "non_finite",
+            RunStatus::Infeasible => "infeasible",
+            RunStatus::Error => "error",
+        }
+    }
+}
+
+impl fmt::Display for RunStatus {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for RunStatus {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        RunStatus::ALL
+            .into_iter()
+            .find(|st| st.as_str() == s)
+            .ok_or_else(|| format!("unknown run status `{s}`"))
+    }
+}
+
+/// The result of one run, as the executor reports it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunOutcome {
+    /// How the run ended.
+    pub status: RunStatus,
+    /// Simulated time of the failure, s (None when `status` is ok).
+    pub fail_time_s: Option<f64>,
+    /// Human-readable reason of the failure.
+    pub fail_reason: Option<String>,
+    /// Metric values in `metric_names` order (NaN where not applicable).
+    pub metrics: Vec<f64>,
+}
+
+impl RunOutcome {
+    /// A failed outcome with all metrics NaN.
+    pub fn failed(status: RunStatus, fail_time_s: Option<f64>, reason: impl Into<String>, n_metrics: usize) -> Self {
+        Self { status, fail_time_s, fail_reason: Some(reason.into()), metrics: vec![f64::NAN; n_metrics] }
+    }
+}

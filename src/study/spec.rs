@@ -1,0 +1,544 @@
+//! Study files: parsing, validation and the resolved study.
+//!
+//! A study file is one TOML document. `[study]` belongs to the engine (schema
+//! below, unknown keys refused); `[plant]`, `[scenario]`, `[controllers.<name>]`
+//! and `[metrics]` belong to the simulator and are only checked by the
+//! [`Executor`]. A factor overrides one numeric key of those tables, named by
+//! its dotted path; the path must exist in the file and hold a number.
+//!
+//! ```toml
+//! [study]
+//! name = "paired_lhs"        # required
+//! description = "…"          # optional
+//! seed = 42                  # master seed, integer ≥ 0
+//! replicates = 4             # scenarios per design point, ≥ 1 (default 1)
+//! design = "lhs"             # grid (default) | random | lhs | sobol | saltelli
+//! samples = 64               # sampled points (saltelli: base N); required iff a factor is sampled
+//!
+//! [[study.factors]]          # grid factor: explicit values …
+//! path = "plant.eps"
+//! values = [0.0, 0.5]
+//! [[study.factors]]          # … or evenly spaced (linspace / logspace)
+//! path = "controllers.pd.kp"
+//! linspace = { from = 1.0, to = 4.0, steps = 4 }
+//! [[study.factors]]          # sampled factors: uniform | log_uniform | normal
+//! path = "scenario.noise.amplitude_nm"
+//! uniform = { low = 0.0, high = 0.3 }
+//! ```
+//!
+//! Grid factors form a full grid (first factor slowest); it is crossed with the
+//! sampled points. Integer-valued keys stay integers: grid values must then be
+//! integral, sampled values are rounded to the nearest integer.
+
+use std::collections::BTreeSet;
+
+use serde::{Deserialize, Serialize};
+
+use super::design::{self, Design, DesignKind};
+use super::executor::{ConfigError, Executor};
+use super::StudyError;
+
+/// The `[study]` table as written.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct StudySection {
+    /// Study name (free text, used in reports).
+    pub name: String,
+    /// Free-text description.
+    pub description: Option<String>,
+    /// Master seed of every random draw of the study.
+    pub seed: i64,
+    /// Scenarios per design point (default 1).
+    #[serde(default = "default_replicates")]
+    pub replicates: i64,
+    /// Design of the sampled factors (default `grid`).
+    #[serde(default)]
+    pub design: DesignKind,
+    /// Number of sampled points (Saltelli: base sample size N).
+    pub samples: Option<i64>,
+    /// Swept factors.
+    #[serde(default)]
+    pub factors: Vec<FactorSpec>,
+}
+
+fn default_replicates() -> i64 {
+    1
+}
+
+/// `{ from, to, steps }` of a linspace/logspace grid factor.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Spacing {
+    /// First value.
+    pub from: f64,
+    /// Last value (inclusive).
+    pub to: f64,
+    /// Number of values, ≥ 1 (1 gives `from`).
+    pub steps: i64,
+}
+
+/// `{ low, high }` of a uniform or log-uniform factor.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Bounds {
+    /// Lower bound.
+    pub low: f64,
+    /// Upper bound, > low.
+    pub high: f64,
+}
+
+/// `{ mean, std }` of a normal factor.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct NormalSpec {
+    /// Mean.
+    pub mean: f64,
+    /// Standard deviation, > 0.
+    pub std: f64,
+}
+
+/// One `[[study.factors]]` entry: `path` plus exactly one of the value keys.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct FactorSpec {
+    /// Dotted path of the overridden key, e.g. `scenario.pulse.amplitude_nm`.
+    pub path: String,
+    /// Grid: explicit values.
+    pub values: Option<Vec<f64>>,
+    /// Grid: evenly spaced values.
+    pub linspace: Option<Spacing>,
+    /// Grid: logarithmically spaced values (from, to > 0).
+    pub logspace: Option<Spacing>,
+    /// Sampled: uniform on [low, high).
+    pub uniform: Option<Bounds>,
+    /// Sampled: log-uniform on [low, high), low > 0.
+    pub log_uniform: Option<Bounds>,
+    /// Sampled: normal.
+    pub normal: Option<NormalSpec>,
+}
+
+/// How a factor takes its values.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FactorKind {
+    /// A grid factor with these values.
+    Grid { values: Vec<f64> },
+    /// Sampled uniformly on [low, high).
+    Uniform { low: f64, high: f64 },
+    /// Sampled log-uniformly on [low, high).
+    LogUniform { low: f64, high: f64 },
+    /// Sampled from a normal distribution.
+    Normal { mean: f64, std: f64 },
+}
+
+impl FactorKind {
+    /// Map u ∈ (0, 1) to a value (sampled kinds only).
+    pub fn transform(&self, u: f64) -> f64 {
+        match *self {
+            FactorKind::Grid { .. } => unreachable!("grid factors are not sampled"),
+            FactorKind::Uniform { low, high } => low + u * (high - low),
+            FactorKind::LogUniform { low, high } => (low.ln() + u * (high.ln() - low.ln())).exp(),
+            FactorKind::Normal { mean, std } => mean + std * design::inverse_normal_cdf(u),
+        }
+    }
+}
+
+/// A checked factor.
+#[derive(Debug, Clone, Serialize)]
+pub struct Factor {
+    /// Dotted path into the run document.
+    pub path: String,
+    /// Parquet column name (dots → underscores).
+    pub column: String,
+    /// The base key is a TOML integer: values are written (and set) as integers.
+    pub integer: bool,
+    /// Grid or distribution.
+    pub kind: FactorKind,
+}
+
+impl Factor {
+    /// Whether the factor is sampled (not a grid factor).
+    pub fn is_sampled(&self) -> bool {
+        !matches!(self.kind, FactorKind::Grid { .. })
+    }
+}
+
+/// The identity of one run in the expanded design.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunInfo {
+    /// Index of the run in the expanded design.
+    pub run_id: u64,
+    /// `run_id / n_controllers`.
+    pub scenario_id: u64,
+    /// `scenario_id / replicates`.
+    pub design_point: u64,
+    /// `scenario_id % replicates`.
+    pub replicate: u32,
+    /// `run_id % n_controllers` (index into [`Study::controllers`]).
+    pub controller: usize,
+    /// Seed of all scenario randomness: [`scenario_seed`]`(master seed, scenario_id)`.
+    pub seed: u64,
+}
+
+/// A validated, expanded study.
+#[derive(Debug, Clone)]
+pub struct Study {
+    /// The study file's text as read.
+    pub text: String,
+    /// The `[study]` table.
+    pub section: StudySection,
+    /// Master seed.
+    pub seed: u64,
+    /// Scenarios per design point.
+    pub replicates: u64,
+    /// Checked factors, in file order.
+    pub factors: Vec<Factor>,
+    /// The run document without `[study]`.
+    pub base: toml::Table,
+    /// Controller names (sorted, see [`Executor::controllers`]).
+    pub controllers: Vec<String>,
+    /// Metric column names.
+    pub metric_names: Vec<String>,
+    /// The expanded design points.
+    pub design: Design,
+    /// FNV-1a 64 hash (hex) of the canonical JSON of the whole parsed document:
+    /// identifies the study of a results folder (comments and layout do not count).
+    pub hash: String,
+}
+
+/// SplitMix64 finaliser (Steele, Lea & Flood 2014).
+pub fn splitmix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Seed of scenario `scenario_id`: `splitmix64(splitmix64(master_seed) ^ scenario_id)`.
+/// Every controller of a scenario gets the same seed (common random numbers).
+pub fn scenario_seed(master_seed: u64, scenario_id: u64) -> u64 {
+    splitmix64(splitmix64(master_seed) ^ scenario_id)
+}
+
+/// FNV-1a 64-bit hash as 16 hex digits.
+pub fn fnv1a_hex(bytes: &[u8]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+/// Top-level shape of a study file, only to get located errors (line, column, key) from toml.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(dead_code)]
+struct FileShape {
+    study: StudySection,
+    plant: toml::Table,
+    scenario: Option<toml::Table>,
+    controllers: toml::Table,
+    metrics: Option<toml::Table>,
+}
+
+const RUN_TABLES: [&str; 4] = ["plant", "scenario", "controllers", "metrics"];
+
+fn cfg(key: impl Into<String>, reason: impl Into<String>) -> StudyError {
+    StudyError::Config(ConfigError::new(key, reason))
+}
+
+/// Find the numeric value at a dotted path; `Err(reason)` if absent or not a number.
+fn lookup<'a>(doc: &'a toml::Table, path: &str) -> Result<&'a toml::Value, String> {
+    let mut parts = path.split('.');
+    let first = parts.next().unwrap_or_default();
+    let mut cur = doc.get(first).ok_or_else(|| format!("no table `{first}` in the study file"))?;
+    let mut walked = first.to_string();
+    for p in parts {
+        let t = cur.as_table().ok_or_else(|| format!("`{walked}` is not a table"))?;
+        walked.push('.');
+        walked.push_str(p);
+        cur = t.get(p).ok_or_else(|| format!("no key `{walked}` in the study file (a factor must override an existing numeric key)"))?;
+    }
+    match cur {
+        toml::Value::Integer(_) | toml::Value::Float(_) => Ok(cur),
+        other => Err(format!("`{path}` holds a {} , not a number", other.type_str())),
+    }
+}
+
+/// Set the value at a dotted path that [`lookup`] accepted.
+pub fn set_path(doc: &mut toml::Table, path: &str, value: toml::Value) {
+    let mut parts: Vec<&str> = path.split('.').collect();
+    let last = parts.pop().expect("non-empty path");
+    let mut t = doc;
+    for p in parts {
+        t = t.get_mut(p).and_then(|v| v.as_table_mut()).expect("path checked at load");
+    }
+    t.insert(last.to_string(), value);
+}
+
+fn grid_values(fs: &FactorSpec, key: &str) -> Result<Option<Vec<f64>>, StudyError> {
+    if let Some(v) = &fs.values {
+        if v.is_empty() {
+            return Err(cfg(format!("{key}.values"), "empty list: a grid factor needs at least one value"));
+        }
+        return Ok(Some(v.clone()));
+    }
+    for (name, sp, log) in [("linspace", &fs.linspace, false), ("logspace", &fs.logspace, true)] {
+        let Some(s) = sp else { continue };
+        let k = format!("{key}.{name}");
+        if s.steps < 1 {
+            return Err(cfg(format!("{k}.steps"), format!("empty range: steps must be ≥ 1, got {}", s.steps)));
+        }
+        if s.steps > 1_000_000 {
+            return Err(cfg(format!("{k}.steps"), "more than 1e6 steps"));
+        }
+        if log && (s.from <= 0.0 || s.to <= 0.0) {
+            return Err(cfg(&k, format!("logspace needs from, to > 0, got {} and {}", s.from, s.to)));
+        }
+        let n = s.steps as usize;
+        let vals = (0..n)
+            .map(|i| {
+                let f = if n == 1 { 0.0 } else { i as f64 / (n - 1) as f64 };
+                if log { (s.from.ln() + f * (s.to.ln() - s.from.ln())).exp() } else { s.from + f * (s.to - s.from) }
+            })
+            .collect();
+        return Ok(Some(vals));
+    }
+    Ok(None)
+}
+
+fn factor_kind(fs: &FactorSpec, key: &str) -> Result<FactorKind, StudyError> {
+    let given = [
+        fs.values.is_some(),
+        fs.linspace.is_some(),
+        fs.logspace.is_some(),
+        fs.uniform.is_some(),
+        fs.log_uniform.is_some(),
+        fs.normal.is_some(),
+    ];
+    let n = given.iter().filter(|g| **g).count();
+    if n != 1 {
+        return Err(cfg(
+            key,
+            format!("factor `{}` needs exactly one of values, linspace, logspace, uniform, log_uniform, normal ({n} given)", fs.path),
+        ));
+    }
+    if let Some(values) = grid_values(fs, key)? {
+        if let Some(bad) = values.iter().find(|v| !v.is_finite()) {
+            return Err(cfg(format!("{key}.values"), format!("value {bad} is not finite")));
+        }
+        return Ok(FactorKind::Grid { values });
+    }
+    let fin = |x: f64, k: &str| if x.is_finite() { Ok(()) } else { Err(cfg(k, format!("{x} is not finite"))) };
+    if let Some(b) = &fs.uniform {
+        fin(b.low, &format!("{key}.uniform.low"))?;
+        fin(b.high, &format!("{key}.uniform.high"))?;
+        if b.low >= b.high {
+            return Err(cfg(format!("{key}.uniform"), format!("empty range: low = {} must be < high = {}", b.low, b.high)));
+        }
+        return Ok(FactorKind::Uniform { low: b.low, high: b.high });
+    }
+    if let Some(b) = &fs.log_uniform {
+        fin(b.low, &format!("{key}.log_uniform.low"))?;
+        fin(b.high, &format!("{key}.log_uniform.high"))?;
+        if b.low <= 0.0 {
+            return Err(cfg(format!("{key}.log_uniform.low"), format!("must be > 0, got {}", b.low)));
+        }
+        if b.low >= b.high {
+            return Err(cfg(format!("{key}.log_uniform"), format!("empty range: low = {} must be < high = {}", b.low, b.high)));
+        }
+        return Ok(FactorKind::LogUniform { low: b.low, high: b.high });
+    }
+    let nm = fs.normal.as_ref().expect("one kind given");
+    fin(nm.mean, &format!("{key}.normal.mean"))?;
+    if !(nm.std > 0.0 && nm.std.is_finite()) {
+        return Err(cfg(format!("{key}.normal.std"), format!("must be > 0, got {}", nm.std)));
+    }
+    Ok(FactorKind::Normal { mean: nm.mean, std: nm.std })
+}
+
+/// Columns that factor and metric columns must not shadow.
+pub const FIXED_COLUMNS: [&str; 12] = [
+    "run_id",
+    "scenario_id",
+    "design_point",
+    "replicate",
+    "seed",
+    "controller",
+    "saltelli_matrix",
+    "saltelli_row",
+    "status",
+    "fail_time_s",
+    "fail_reason",
+    "wall_time_s",
+];
+
+impl Study {
+    /// Parse and fully validate a study file's text; `executor_for` picks the
+    /// executor from the run document (see [`super::executor_for`]).
+    pub fn load(text: &str, exec: &dyn Executor) -> Result<Study, StudyError> {
+        let shape: FileShape = toml::from_str(text).map_err(|e| StudyError::Toml(e.to_string()))?;
+        let mut doc: toml::Table = toml::from_str(text).map_err(|e| StudyError::Toml(e.to_string()))?;
+        let hash = fnv1a_hex(serde_json::to_string(&doc).expect("toml is JSON-serialisable").as_bytes());
+        doc.remove("study");
+        let base = doc;
+        let section = shape.study;
+        if section.name.trim().is_empty() {
+            return Err(cfg("study.name", "must not be empty"));
+        }
+        if section.seed < 0 {
+            return Err(cfg("study.seed", format!("must be ≥ 0, got {}", section.seed)));
+        }
+        if section.replicates < 1 {
+            return Err(cfg("study.replicates", format!("must be ≥ 1, got {}", section.replicates)));
+        }
+        let mut factors = Vec::new();
+        let mut seen_paths = BTreeSet::new();
+        let mut seen_cols = BTreeSet::new();
+        for (i, fs) in section.factors.iter().enumerate() {
+            let key = format!("study.factors[{i}]");
+            let path = fs.path.trim();
+            if path.is_empty() {
+                return Err(cfg(format!("{key}.path"), "empty path"));
+            }
+            let head = path.split('.').next().unwrap_or_default();
+            if !RUN_TABLES.contains(&head) || !path.contains('.') {
+                return Err(cfg(
+                    path,
+                    format!("`{path}` is not a run parameter: factor paths start with plant., scenario., controllers. or metrics. ({key}.path)"),
+                ));
+            }
+            if !seen_paths.insert(path.to_string()) {
+                return Err(cfg(path, format!("duplicate factor `{path}` ({key})")));
+            }
+            let base_value = lookup(&base, path).map_err(|r| cfg(path, format!("unknown factor path: {r} ({key}.path)")))?;
+            let integer = matches!(base_value, toml::Value::Integer(_));
+            let column = path.replace('.', "_");
+            if FIXED_COLUMNS.contains(&column.as_str()) || !seen_cols.insert(column.clone()) {
+                return Err(cfg(path, format!("column name `{column}` of factor `{path}` collides with another column")));
+            }
+            let kind = factor_kind(fs, path)?;
+            if integer {
+                if let FactorKind::Grid { values } = &kind {
+                    if let Some(v) = values.iter().find(|v| v.fract() != 0.0 || v.abs() > 9.0e15) {
+                        return Err(cfg(path, format!("`{path}` is an integer key; grid value {v} is not an integer")));
+                    }
+                }
+            }
+            factors.push(Factor { path: path.to_string(), column, integer, kind });
+        }
+        let any_sampled = factors.iter().any(Factor::is_sampled);
+        let samples = match (section.design, any_sampled, section.samples) {
+            (DesignKind::Grid, true, _) => {
+                return Err(cfg("study.design", "design = \"grid\" takes grid factors only; choose random, lhs, sobol or saltelli for sampled factors"));
+            }
+            (DesignKind::Grid, false, Some(_)) => return Err(cfg("study.samples", "only sampled designs take samples")),
+            (DesignKind::Grid, false, None) => 0,
+            (_, false, _) => {
+                return Err(cfg("study.design", format!("design = \"{}\" needs at least one sampled factor (uniform, log_uniform or normal)", section.design.as_str())));
+            }
+            (_, true, None) => return Err(cfg("study.samples", format!("design = \"{}\" needs samples", section.design.as_str()))),
+            (_, true, Some(n)) if n < 1 => return Err(cfg("study.samples", format!("must be ≥ 1, got {n}"))),
+            (_, true, Some(n)) => n as u64,
+        };
+        let design = Design::expand(section.design, &factors, samples, section.seed as u64).map_err(|e| cfg(e.key, e.reason))?;
+        let replicates = section.replicates as u64;
+        let n_runs_est = (design.n_points() as u128) * replicates as u128;
+        if n_runs_est > 1u128 << 40 {
+            return Err(cfg("study.replicates", "the design has more than 2^40 scenarios"));
+        }
+        let controllers = exec.controllers(&base).map_err(StudyError::Config)?;
+        if controllers.is_empty() {
+            return Err(cfg("controllers", "no controller given"));
+        }
+        let metric_names = exec.metric_names(&base).map_err(StudyError::Config)?;
+        for m in &metric_names {
+            if FIXED_COLUMNS.contains(&m.as_str()) || seen_cols.contains(m) {
+                return Err(cfg(format!("metrics.{m}"), format!("metric column `{m}` collides with another column")));
+            }
+        }
+        let study = Study {
+            text: text.to_string(),
+            section,
+            seed: 0,
+            replicates,
+            factors,
+            base,
+            controllers,
+            metric_names,
+            design,
+            hash,
+        };
+        let study = Study { seed: study.section.seed as u64, ..study };
+        exec.validate(&study.base).map_err(StudyError::Config)?;
+        for p in 0..study.design.n_points() {
+            let doc = study.resolved_doc(p as u64);
+            exec.validate(&doc).map_err(|e| {
+                let vals: Vec<String> =
+                    study.factors.iter().zip(study.design.point(p as u64)).map(|(f, v)| format!("{} = {v}", f.path)).collect();
+                StudyError::Config(ConfigError::new(e.key, format!("{} (at design point {p}: {})", e.reason, vals.join(", "))))
+            })?;
+        }
+        Ok(study)
+    }
+
+    /// Number of controllers.
+    pub fn n_controllers(&self) -> u64 {
+        self.controllers.len() as u64
+    }
+
+    /// Number of scenarios: design points × replicates.
+    pub fn n_scenarios(&self) -> u64 {
+        self.design.n_points() as u64 * self.replicates
+    }
+
+    /// Number of runs: scenarios × controllers.
+    pub fn n_runs(&self) -> u64 {
+        self.n_scenarios() * self.n_controllers()
+    }
+
+    /// The identity of run `run_id`: `run_id = scenario_id · n_controllers + controller`,
+    /// `scenario_id = design_point · replicates + replicate`.
+    pub fn run_info(&self, run_id: u64) -> RunInfo {
+        let nc = self.n_controllers();
+        let scenario_id = run_id / nc;
+        RunInfo {
+            run_id,
+            scenario_id,
+            design_point: scenario_id / self.replicates,
+            replicate: (scenario_id % self.replicates) as u32,
+            controller: (run_id % nc) as usize,
+            seed: scenario_seed(self.seed, scenario_id),
+        }
+    }
+
+    /// The run document of a design point: the base document with every factor set.
+    pub fn resolved_doc(&self, design_point: u64) -> toml::Table {
+        let mut doc = self.base.clone();
+        for (f, &v) in self.factors.iter().zip(self.design.point(design_point)) {
+            let value = if f.integer { toml::Value::Integer(v as i64) } else { toml::Value::Float(v) };
+            set_path(&mut doc, &f.path, value);
+        }
+        doc
+    }
+
+    /// JSON of everything resolved about the study (written into the Parquet metadata
+    /// and the manifest): base document, factors, design, controllers, metrics.
+    pub fn resolved_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "name": self.section.name,
+            "master_seed": self.seed,
+            "replicates": self.replicates,
+            "design": self.design.summary_json(),
+            "factors": self.factors,
+            "controllers": self.controllers,
+            "metrics": self.metric_names,
+            "base_document": self.base,
+            "n_design_points": self.design.n_points(),
+            "n_scenarios": self.n_scenarios(),
+            "n_runs": self.n_runs(),
+            "layout": "run_id = scenario_id * n_controllers + controller_index; scenario_id = design_point * replicates + replicate; design_point = grid_index * samples_per_grid_point + sample_index; seed = splitmix64(splitmix64(master_seed) ^ scenario_id)",
+        })
+    }
+}

@@ -1,0 +1,514 @@
+//! Summaries of a results folder, computed from its Parquet files only.
+//!
+//! Per controller and design point (and per controller over all points,
+//! `design_point` null), for each metric over the runs with status `ok` and a
+//! non-null value: n, mean, 95 % confidence interval of the mean
+//! (mean ± t₀.₉₇₅,ₙ₋₁ · s/√n, Student t), sample standard deviation s (n − 1),
+//! percentiles p50/p95/p99 (linear interpolation between order statistics,
+//! "type 7"), max; with n_runs, n_failed (status ≠ ok) and the failure rate.
+//!
+//! Paired differences (with ≥ 2 controllers): for each pair (a, b) and metric, over
+//! the scenario_ids where both runs are ok with a value, d = m_a − m_b; mean, 95 % CI
+//! and std of d, per design point and overall. This is valid because all controllers
+//! meet the same scenario draws (common random numbers).
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::Path;
+use std::sync::Arc;
+
+use arrow_array::{Array, ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray, UInt64Array};
+use arrow_schema::{DataType, Field, Schema};
+use parquet::arrow::ArrowWriter;
+
+use super::store::{self, col};
+use super::StudyError;
+
+/// The run records of a folder, columnar, sorted by run_id.
+#[derive(Debug, Clone, Default)]
+pub struct RunTable {
+    /// Study name.
+    pub study_name: String,
+    /// Controller names.
+    pub controllers: Vec<String>,
+    /// Metric names.
+    pub metrics: Vec<String>,
+    /// Factor column names.
+    pub factors: Vec<String>,
+    /// Per row: run_id.
+    pub run_id: Vec<u64>,
+    /// Per row: scenario_id.
+    pub scenario_id: Vec<u64>,
+    /// Per row: design point.
+    pub design_point: Vec<u64>,
+    /// Per row: controller index.
+    pub controller: Vec<usize>,
+    /// Per row: status is ok.
+    pub ok: Vec<bool>,
+    /// `factor_values[f][row]`.
+    pub factor_values: Vec<Vec<f64>>,
+    /// `metric_values[m][row]`, NaN when null or the run is not ok.
+    pub metric_values: Vec<Vec<f64>>,
+}
+
+fn folder_err(root: &Path, reason: impl Into<String>) -> StudyError {
+    StudyError::Folder { path: root.to_path_buf(), reason: reason.into() }
+}
+
+fn strings(v: &serde_json::Value) -> Vec<String> {
+    v.as_array().map(|a| a.iter().filter_map(|x| x.as_str().map(String::from)).collect()).unwrap_or_default()
+}
+
+fn f64_column(b: &RecordBatch, name: &str) -> Option<Vec<f64>> {
+    let c = b.column_by_name(name)?;
+    if let Some(a) = c.as_any().downcast_ref::<Float64Array>() {
+        return Some((0..a.len()).map(|i| if a.is_null(i) { f64::NAN } else { a.value(i) }).collect());
+    }
+    if let Some(a) = c.as_any().downcast_ref::<Int64Array>() {
+        return Some((0..a.len()).map(|i| if a.is_null(i) { f64::NAN } else { a.value(i) as f64 }).collect());
+    }
+    None
+}
+
+impl RunTable {
+    /// Read every chunk of a results folder (the columns summaries need).
+    pub fn read(root: &Path) -> Result<RunTable, StudyError> {
+        let m = store::read_manifest(root)?;
+        if m.get("format").and_then(|v| v.as_str()) != Some(store::FORMAT) {
+            return Err(folder_err(root, "not a detumble results folder"));
+        }
+        let controllers = strings(&m["controllers"]);
+        let metrics = strings(&m["metrics"]);
+        let factors: Vec<String> = m["factors"]
+            .as_array()
+            .map(|a| a.iter().filter_map(|f| f["column"].as_str().map(String::from)).collect())
+            .unwrap_or_default();
+        let mut t = RunTable {
+            study_name: m["study_name"].as_str().unwrap_or("").to_string(),
+            factor_values: vec![Vec::new(); factors.len()],
+            metric_values: vec![Vec::new(); metrics.len()],
+            controllers,
+            metrics,
+            factors,
+            ..Default::default()
+        };
+        let mut cols: Vec<&str> = vec!["run_id", "scenario_id", "design_point", "controller", "status"];
+        cols.extend(t.factors.iter().map(String::as_str));
+        cols.extend(t.metrics.iter().map(String::as_str));
+        let cols: Vec<String> = cols.into_iter().map(String::from).collect();
+        let col_refs: Vec<&str> = cols.iter().map(String::as_str).collect();
+        let mut parts: Vec<(u64, usize, RecordBatch)> = Vec::new();
+        for b in store::read_batches(root, Some(&col_refs))? {
+            let ids = col::<UInt64Array>(&b, "run_id").ok_or_else(|| folder_err(root, "chunk without run_id"))?;
+            let first = if b.num_rows() > 0 { ids.value(0) } else { 0 };
+            parts.push((first, parts.len(), b));
+        }
+        parts.sort_by_key(|p| (p.0, p.1));
+        for (_, _, b) in parts {
+            let bad = || folder_err(root, "chunk with missing or mistyped columns");
+            let ids = col::<UInt64Array>(&b, "run_id").ok_or_else(bad)?;
+            let sc = col::<UInt64Array>(&b, "scenario_id").ok_or_else(bad)?;
+            let dp = col::<UInt64Array>(&b, "design_point").ok_or_else(bad)?;
+            let ct = col::<StringArray>(&b, "controller").ok_or_else(bad)?;
+            let st = col::<StringArray>(&b, "status").ok_or_else(bad)?;
+            let start = t.run_id.len();
+            for i in 0..b.num_rows() {
+                t.run_id.push(ids.value(i));
+                t.scenario_id.push(sc.value(i));
+                t.design_point.push(dp.value(i));
+                let c = t.controllers.iter().position(|n| n == ct.value(i)).ok_or_else(|| folder_err(root, format!("unknown controller {}", ct.value(i))))?;
+                t.controller.push(c);
+                t.ok.push(st.value(i) == "ok");
+            }
+            for (fi, f) in t.factors.iter().enumerate() {
+                t.factor_values[fi].extend(f64_column(&b, f).ok_or_else(bad)?);
+            }
+            for (mi, m) in t.metrics.iter().enumerate() {
+                let v = f64_column(&b, m).ok_or_else(bad)?;
+                t.metric_values[mi].extend(v.into_iter().enumerate().map(|(i, x)| if t.ok[start + i] { x } else { f64::NAN }));
+            }
+        }
+        // rows within and across chunks are now ordered by run_id when chunks do not
+        // interleave; sort fully to be safe (shards interleave).
+        let mut order: Vec<usize> = (0..t.run_id.len()).collect();
+        order.sort_by_key(|&i| t.run_id[i]);
+        if order.windows(2).any(|w| w[0] > w[1]) {
+            let perm = |v: &Vec<f64>| order.iter().map(|&i| v[i]).collect::<Vec<f64>>();
+            t.factor_values = t.factor_values.iter().map(perm).collect();
+            t.metric_values = t.metric_values.iter().map(perm).collect();
+            t.run_id = order.iter().map(|&i| t.run_id[i]).collect();
+            t.scenario_id = order.iter().map(|&i| t.scenario_id[i]).collect();
+            t.design_point = order.iter().map(|&i| t.design_point[i]).collect();
+            t.controller = order.iter().map(|&i| t.controller[i]).collect();
+            t.ok = order.iter().map(|&i| t.ok[i]).collect();
+        }
+        Ok(t)
+    }
+
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.run_id.len()
+    }
+
+    /// Whether there is no row.
+    pub fn is_empty(&self) -> bool {
+        self.run_id.is_empty()
+    }
+}
+
+/// Statistics of a sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stats {
+    /// Number of values.
+    pub n: u64,
+    /// Mean.
+    pub mean: f64,
+    /// Lower end of the 95 % CI of the mean.
+    pub ci95_low: f64,
+    /// Upper end of the 95 % CI of the mean.
+    pub ci95_high: f64,
+    /// Sample standard deviation (n − 1).
+    pub std: f64,
+    /// Median.
+    pub p50: f64,
+    /// 95th percentile.
+    pub p95: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Maximum.
+    pub max: f64,
+}
+
+/// Quantile t₍p, ν₎ of Student's t: exact for ν = 1, 2, else the Cornish–Fisher
+/// expansion to order ν⁻⁴ (error < 1e-4 for ν ≥ 3 at p = 0.975).
+pub fn student_t_quantile(p: f64, nu: f64) -> f64 {
+    if nu <= 1.0 {
+        return (std::f64::consts::PI * (p - 0.5)).tan();
+    }
+    if nu <= 2.0 {
+        return (2.0 * p - 1.0) / (2.0 * p * (1.0 - p)).sqrt();
+    }
+    let z = super::design::inverse_normal_cdf(p);
+    let (z2, z3) = (z * z, z * z * z);
+    let z5 = z3 * z2;
+    let z7 = z5 * z2;
+    let z9 = z7 * z2;
+    z + (z3 + z) / (4.0 * nu)
+        + (5.0 * z5 + 16.0 * z3 + 3.0 * z) / (96.0 * nu * nu)
+        + (3.0 * z7 + 19.0 * z5 + 17.0 * z3 - 15.0 * z) / (384.0 * nu.powi(3))
+        + (79.0 * z9 + 776.0 * z7 + 1482.0 * z5 - 1920.0 * z3 - 945.0 * z) / (92160.0 * nu.powi(4))
+}
+
+/// Percentile of sorted values, linear interpolation ("type 7").
+pub fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let h = (sorted.len() - 1) as f64 * q;
+    let (lo, hi) = (h.floor() as usize, h.ceil() as usize);
+    sorted[lo] + (h - lo as f64) * (sorted[hi] - sorted[lo])
+}
+
+/// Statistics of the finite values of `v` (summed in the given order: deterministic).
+pub fn stats(v: &[f64]) -> Stats {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| !x.is_nan()).collect();
+    let n = s.len();
+    if n == 0 {
+        let nan = f64::NAN;
+        return Stats { n: 0, mean: nan, ci95_low: nan, ci95_high: nan, std: nan, p50: nan, p95: nan, p99: nan, max: nan };
+    }
+    let mean = s.iter().sum::<f64>() / n as f64;
+    let std = if n > 1 { (s.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt() } else { f64::NAN };
+    let half = if n > 1 { student_t_quantile(0.975, (n - 1) as f64) * std / (n as f64).sqrt() } else { f64::NAN };
+    s.sort_by(f64::total_cmp);
+    Stats {
+        n: n as u64,
+        mean,
+        ci95_low: mean - half,
+        ci95_high: mean + half,
+        std,
+        p50: percentile(&s, 0.5),
+        p95: percentile(&s, 0.95),
+        p99: percentile(&s, 0.99),
+        max: s[n - 1],
+    }
+}
+
+/// One row of `summary.parquet`.
+#[derive(Debug, Clone)]
+pub struct GroupStats {
+    /// Controller index.
+    pub controller: usize,
+    /// Design point (None: all points).
+    pub design_point: Option<u64>,
+    /// Factor values at the point (None: all points).
+    pub factor_values: Option<Vec<f64>>,
+    /// Metric index.
+    pub metric: usize,
+    /// Runs of the group.
+    pub n_runs: u64,
+    /// Runs with status ≠ ok.
+    pub n_failed: u64,
+    /// Statistics over the ok runs.
+    pub stats: Stats,
+}
+
+/// One row of `paired_differences.parquet`.
+#[derive(Debug, Clone)]
+pub struct PairedStats {
+    /// First controller (index).
+    pub a: usize,
+    /// Second controller (index).
+    pub b: usize,
+    /// Design point (None: all).
+    pub design_point: Option<u64>,
+    /// Metric index.
+    pub metric: usize,
+    /// Statistics of m_a − m_b over common ok scenarios.
+    pub stats: Stats,
+}
+
+/// All summaries of a folder.
+#[derive(Debug, Clone)]
+pub struct Summary {
+    /// Rows read.
+    pub n_rows: usize,
+    /// The table read.
+    pub table: RunTable,
+    /// Per controller × design point × metric (and overall).
+    pub groups: Vec<GroupStats>,
+    /// Paired differences.
+    pub paired: Vec<PairedStats>,
+    /// Rows per status.
+    pub status_counts: BTreeMap<String, u64>,
+}
+
+/// Compute the summaries of `table`.
+pub fn compute(table: RunTable, status_counts: BTreeMap<String, u64>) -> Summary {
+    let nc = table.controllers.len();
+    let nm = table.metrics.len();
+    // group rows: (controller, design_point) → row indices (sorted by run_id)
+    let mut by_point: BTreeMap<(usize, u64), Vec<usize>> = BTreeMap::new();
+    for i in 0..table.len() {
+        by_point.entry((table.controller[i], table.design_point[i])).or_default().push(i);
+    }
+    let mut groups = Vec::new();
+    for c in 0..nc {
+        let rows: Vec<usize> = (0..table.len()).filter(|&i| table.controller[i] == c).collect();
+        let failed = rows.iter().filter(|&&i| !table.ok[i]).count() as u64;
+        for m in 0..nm {
+            let v: Vec<f64> = rows.iter().map(|&i| table.metric_values[m][i]).collect();
+            groups.push(GroupStats { controller: c, design_point: None, factor_values: None, metric: m, n_runs: rows.len() as u64, n_failed: failed, stats: stats(&v) });
+        }
+    }
+    for ((c, p), rows) in &by_point {
+        let failed = rows.iter().filter(|&&i| !table.ok[i]).count() as u64;
+        let fv: Vec<f64> = table.factor_values.iter().map(|f| f[rows[0]]).collect();
+        for m in 0..nm {
+            let v: Vec<f64> = rows.iter().map(|&i| table.metric_values[m][i]).collect();
+            groups.push(GroupStats { controller: *c, design_point: Some(*p), factor_values: Some(fv.clone()), metric: m, n_runs: rows.len() as u64, n_failed: failed, stats: stats(&v) });
+        }
+    }
+    // paired: scenario → per controller row
+    let mut paired = Vec::new();
+    if nc >= 2 {
+        let mut scen: BTreeMap<u64, (u64, Vec<Option<usize>>)> = BTreeMap::new();
+        for i in 0..table.len() {
+            let e = scen.entry(table.scenario_id[i]).or_insert_with(|| (table.design_point[i], vec![None; nc]));
+            e.1[table.controller[i]] = Some(i);
+        }
+        for a in 0..nc {
+            for b in (a + 1)..nc {
+                for m in 0..nm {
+                    let mut all = Vec::new();
+                    let mut per_point: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
+                    for (p, rows) in scen.values() {
+                        if let (Some(ia), Some(ib)) = (rows[a], rows[b]) {
+                            let d = table.metric_values[m][ia] - table.metric_values[m][ib];
+                            if !d.is_nan() {
+                                all.push(d);
+                                per_point.entry(*p).or_default().push(d);
+                            }
+                        }
+                    }
+                    paired.push(PairedStats { a, b, design_point: None, metric: m, stats: stats(&all) });
+                    for (p, d) in per_point {
+                        paired.push(PairedStats { a, b, design_point: Some(p), metric: m, stats: stats(&d) });
+                    }
+                }
+            }
+        }
+    }
+    Summary { n_rows: table.len(), table, groups, paired, status_counts }
+}
+
+fn opt(v: f64) -> Option<f64> {
+    if v.is_nan() { None } else { Some(v) }
+}
+
+fn write_parquet(path: &Path, batch: &RecordBatch) -> Result<(), StudyError> {
+    let perr = |e: &dyn std::fmt::Display| StudyError::Parquet { path: path.to_path_buf(), msg: e.to_string() };
+    let tmp = path.with_extension("parquet.partial");
+    let f = fs::File::create(&tmp).map_err(|e| StudyError::io(&tmp, e))?;
+    let mut w = ArrowWriter::try_new(f, batch.schema(), None).map_err(|e| perr(&e))?;
+    w.write(batch).map_err(|e| perr(&e))?;
+    w.close().map_err(|e| perr(&e))?;
+    fs::rename(&tmp, path).map_err(|e| StudyError::io(path, e))
+}
+
+fn stats_fields() -> Vec<Field> {
+    ["mean", "ci95_low", "ci95_high", "std", "p50", "p95", "p99", "max"]
+        .into_iter()
+        .map(|n| Field::new(n, DataType::Float64, true))
+        .collect()
+}
+
+fn stats_columns(s: &[Stats]) -> Vec<ArrayRef> {
+    let get: [fn(&Stats) -> f64; 8] = [|s| s.mean, |s| s.ci95_low, |s| s.ci95_high, |s| s.std, |s| s.p50, |s| s.p95, |s| s.p99, |s| s.max];
+    get.iter().map(|g| Arc::new(Float64Array::from_iter(s.iter().map(|x| opt(g(x))))) as ArrayRef).collect()
+}
+
+fn fmt(v: f64) -> String {
+    if v.is_nan() {
+        "–".into()
+    } else if v == 0.0 || (v.abs() >= 1e-3 && v.abs() < 1e5) {
+        format!("{v:.4}")
+    } else {
+        format!("{v:.3e}")
+    }
+}
+
+/// Read a results folder and write `summary.parquet`, `paired_differences.parquet`
+/// and `summary.md` into `out`.
+pub fn summarize(root: &Path, out: &Path) -> Result<Summary, StudyError> {
+    let table = RunTable::read(root)?;
+    let mut status_counts = BTreeMap::new();
+    for b in store::read_batches(root, Some(&["status"]))? {
+        let st = col::<StringArray>(&b, "status").ok_or_else(|| folder_err(root, "no status column"))?;
+        for i in 0..b.num_rows() {
+            *status_counts.entry(st.value(i).to_string()).or_insert(0) += 1;
+        }
+    }
+    let s = compute(table, status_counts);
+    fs::create_dir_all(out).map_err(|e| StudyError::io(out, e))?;
+    let t = &s.table;
+    // summary.parquet
+    let mut fields = vec![Field::new("controller", DataType::Utf8, false), Field::new("design_point", DataType::UInt64, true)];
+    fields.extend(t.factors.iter().map(|f| Field::new(f, DataType::Float64, true)));
+    fields.extend([
+        Field::new("metric", DataType::Utf8, false),
+        Field::new("n_runs", DataType::UInt64, false),
+        Field::new("n_failed", DataType::UInt64, false),
+        Field::new("failure_rate", DataType::Float64, true),
+        Field::new("n", DataType::UInt64, false),
+    ]);
+    fields.extend(stats_fields());
+    let g = &s.groups;
+    let mut cols: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from_iter_values(g.iter().map(|x| t.controllers[x.controller].as_str()))),
+        Arc::new(UInt64Array::from_iter(g.iter().map(|x| x.design_point))),
+    ];
+    for fi in 0..t.factors.len() {
+        cols.push(Arc::new(Float64Array::from_iter(g.iter().map(|x| x.factor_values.as_ref().map(|v| v[fi])))));
+    }
+    cols.push(Arc::new(StringArray::from_iter_values(g.iter().map(|x| t.metrics[x.metric].as_str()))));
+    cols.push(Arc::new(UInt64Array::from_iter_values(g.iter().map(|x| x.n_runs))));
+    cols.push(Arc::new(UInt64Array::from_iter_values(g.iter().map(|x| x.n_failed))));
+    cols.push(Arc::new(Float64Array::from_iter(g.iter().map(|x| opt(x.n_failed as f64 / x.n_runs as f64)))));
+    cols.push(Arc::new(UInt64Array::from_iter_values(g.iter().map(|x| x.stats.n))));
+    cols.extend(stats_columns(&g.iter().map(|x| x.stats).collect::<Vec<_>>()));
+    let batch = RecordBatch::try_new(Arc::new(Schema::new(fields)), cols).map_err(|e| folder_err(out, e.to_string()))?;
+    write_parquet(&out.join("summary.parquet"), &batch)?;
+    // paired_differences.parquet
+    let p = &s.paired;
+    let mut fields = vec![
+        Field::new("controller_a", DataType::Utf8, false),
+        Field::new("controller_b", DataType::Utf8, false),
+        Field::new("design_point", DataType::UInt64, true),
+        Field::new("metric", DataType::Utf8, false),
+        Field::new("n_pairs", DataType::UInt64, false),
+    ];
+    fields.extend(stats_fields());
+    let mut cols: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from_iter_values(p.iter().map(|x| t.controllers[x.a].as_str()))),
+        Arc::new(StringArray::from_iter_values(p.iter().map(|x| t.controllers[x.b].as_str()))),
+        Arc::new(UInt64Array::from_iter(p.iter().map(|x| x.design_point))),
+        Arc::new(StringArray::from_iter_values(p.iter().map(|x| t.metrics[x.metric].as_str()))),
+        Arc::new(UInt64Array::from_iter_values(p.iter().map(|x| x.stats.n))),
+    ];
+    cols.extend(stats_columns(&p.iter().map(|x| x.stats).collect::<Vec<_>>()));
+    let batch = RecordBatch::try_new(Arc::new(Schema::new(fields)), cols).map_err(|e| folder_err(out, e.to_string()))?;
+    write_parquet(&out.join("paired_differences.parquet"), &batch)?;
+    // summary.md
+    let mut md = format!("# Summary of study \"{}\"\n\n{} runs read from `{}`.\n\n| status | runs |\n|---|---|\n", t.study_name, s.n_rows, root.display());
+    for (k, v) in &s.status_counts {
+        md.push_str(&format!("| {k} | {v} |\n"));
+    }
+    md.push_str("\n## Per controller, all design points\n\nStatistics over the runs with status `ok`; 95 % CI of the mean (Student t).\n\n");
+    md.push_str("| metric | controller | runs | failure rate | n | mean | 95 % CI | std | p50 | p95 | p99 | max |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    let mut overall: Vec<&GroupStats> = g.iter().filter(|x| x.design_point.is_none()).collect();
+    overall.sort_by_key(|x| (x.metric, x.controller));
+    for x in overall {
+        let st = &x.stats;
+        md.push_str(&format!(
+            "| {} | {} | {} | {:.2} % | {} | {} | [{}, {}] | {} | {} | {} | {} | {} |\n",
+            t.metrics[x.metric], t.controllers[x.controller], x.n_runs, 100.0 * x.n_failed as f64 / x.n_runs.max(1) as f64,
+            st.n, fmt(st.mean), fmt(st.ci95_low), fmt(st.ci95_high), fmt(st.std), fmt(st.p50), fmt(st.p95), fmt(st.p99), fmt(st.max)
+        ));
+    }
+    if !p.is_empty() {
+        md.push_str("\n## Paired differences (a − b over common scenarios), all design points\n\n| metric | a | b | pairs | mean a − b | 95 % CI | std |\n|---|---|---|---|---|---|---|\n");
+        for x in p.iter().filter(|x| x.design_point.is_none()) {
+            let st = &x.stats;
+            md.push_str(&format!(
+                "| {} | {} | {} | {} | {} | [{}, {}] | {} |\n",
+                t.metrics[x.metric], t.controllers[x.a], t.controllers[x.b], st.n, fmt(st.mean), fmt(st.ci95_low), fmt(st.ci95_high), fmt(st.std)
+            ));
+        }
+    }
+    let per_point: Vec<&GroupStats> = g.iter().filter(|x| x.design_point.is_some()).collect();
+    md.push_str("\n## Per design point\n\n");
+    if per_point.len() > 400 {
+        md.push_str(&format!("{} rows: see `summary.parquet`.\n", per_point.len()));
+    } else {
+        let mut head = "| metric | controller | design point |".to_string();
+        let mut sep = "|---|---|---|".to_string();
+        for f in &t.factors {
+            head.push_str(&format!(" {f} |"));
+            sep.push_str("---|");
+        }
+        md.push_str(&format!("{head} runs | failure rate | mean | 95 % CI | p95 | max |\n{sep}---|---|---|---|---|---|\n"));
+        let mut rows = per_point;
+        rows.sort_by_key(|x| (x.metric, x.design_point, x.controller));
+        for x in rows {
+            let st = &x.stats;
+            let fv: String = x.factor_values.as_ref().map(|v| v.iter().map(|f| format!(" {} |", fmt(*f))).collect()).unwrap_or_default();
+            md.push_str(&format!(
+                "| {} | {} | {} |{fv} {} | {:.2} % | {} | [{}, {}] | {} | {} |\n",
+                t.metrics[x.metric], t.controllers[x.controller], x.design_point.unwrap_or(0), x.n_runs,
+                100.0 * x.n_failed as f64 / x.n_runs.max(1) as f64, fmt(st.mean), fmt(st.ci95_low), fmt(st.ci95_high), fmt(st.p95), fmt(st.max)
+            ));
+        }
+    }
+    store::write_atomic(&out.join("summary.md"), md.as_bytes())?;
+    Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn t_quantiles_and_stats() {
+        assert!((student_t_quantile(0.975, 1.0) - 12.706204736).abs() < 1e-6);
+        assert!((student_t_quantile(0.975, 2.0) - 4.302652730).abs() < 1e-6);
+        assert!((student_t_quantile(0.975, 5.0) - 2.570581836).abs() < 2e-3);
+        assert!((student_t_quantile(0.975, 30.0) - 2.042272456).abs() < 1e-5);
+        let s = stats(&[1.0, 2.0, 3.0, 4.0, f64::NAN]);
+        assert_eq!(s.n, 4);
+        assert_eq!(s.mean, 2.5);
+        assert_eq!(s.p50, 2.5);
+        assert!((s.p95 - 3.85).abs() < 1e-12);
+        assert_eq!(s.max, 4.0);
+    }
+}
