@@ -27,7 +27,7 @@ def read_duckdb(root: Path):
     con = duckdb.connect()
     rel = con.sql(f"SELECT * FROM read_parquet('{glob(root)}', hive_partitioning = false)")
     types = {name: str(t) for name, t in zip(rel.columns, rel.types)}
-    n = con.sql(f"SELECT count(*) FROM read_parquet('{glob(root)}')").fetchone()[0]
+    n = con.sql(f"SELECT count(*) FROM read_parquet('{glob(root)}')").fetchall()[0][0]
     by = con.sql(
         f"SELECT controller, status, count(*) AS runs FROM read_parquet('{glob(root)}') "
         "GROUP BY ALL ORDER BY ALL"

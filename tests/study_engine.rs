@@ -138,7 +138,7 @@ fn study_of_2400_runs_is_read_as_one_table_by_duckdb_polars_and_pyarrow_and_summ
     let md = std::fs::read_to_string(sd.join("summary.md")).unwrap();
     assert!(md.contains("Paired differences") && md.contains("| rms_error_rad | stiff | 1200 |"), "{md}");
     let py = Command::new("python3")
-        .args(["-c", "import sys, duckdb\nn = duckdb.sql(f\"select count(*) from '{sys.argv[1]}/summary.parquet' where design_point is null\").fetchone()[0]\nassert n == 2 * 8, n\nn = duckdb.sql(f\"select count(*) from '{sys.argv[1]}/paired_differences.parquet' where design_point is null\").fetchone()[0]\nassert n == 8, n", sd.to_str().unwrap()])
+        .args(["-c", "import sys, duckdb\nn = duckdb.sql(f\"select count(*) from '{sys.argv[1]}/summary.parquet' where design_point is null\").fetchall()[0][0]\nassert n == 2 * 8, n\nn = duckdb.sql(f\"select count(*) from '{sys.argv[1]}/paired_differences.parquet' where design_point is null\").fetchall()[0][0]\nassert n == 8, n", sd.to_str().unwrap()])
         .output()
         .unwrap();
     assert!(py.status.success(), "{}", stderr(&py));

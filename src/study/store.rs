@@ -372,40 +372,61 @@ impl ResultsFolder {
             "layout": "runs/shard-<K>-of-<N>/chunk-<first run_id>.parquet; run_id = scenario_id * n_controllers + controller index; scenario_id = design_point * replicates + replicate",
         });
         let manifest_path = root.join("manifest.json");
-        let mut fresh = false;
-        if manifest_path.exists() {
-            let m = read_manifest(root)?;
-            if m.get("format").and_then(|v| v.as_str()) != Some(FORMAT) {
-                return Err(refuse("manifest.json is not a detumble results manifest".into()));
+        // A new folder is built beside the target and renamed onto it (an absent or
+        // empty target), so that concurrent shards never see a half-made folder.
+        let mut attempts = 0;
+        loop {
+            attempts += 1;
+            if manifest_path.exists() {
+                let m = read_manifest(root)?;
+                if m.get("format").and_then(|v| v.as_str()) != Some(FORMAT) {
+                    return Err(refuse("manifest.json is not a detumble results manifest".into()));
+                }
+                let h = m.get("study_hash").and_then(|v| v.as_str()).unwrap_or("");
+                if h != study.hash {
+                    let name = m.get("study_name").and_then(|v| v.as_str()).unwrap_or("?");
+                    return Err(refuse(format!(
+                        "it holds results of another study (\"{name}\", hash {h}; this study \"{}\" has hash {}); use a new --out folder",
+                        study.section.name, study.hash
+                    )));
+                }
+                break;
             }
-            let h = m.get("study_hash").and_then(|v| v.as_str()).unwrap_or("");
-            if h != study.hash {
-                let name = m.get("study_name").and_then(|v| v.as_str()).unwrap_or("?");
-                return Err(refuse(format!(
-                    "it holds results of another study (\"{name}\", hash {h}; this study \"{}\" has hash {}); use a new --out folder",
-                    study.section.name, study.hash
-                )));
-            }
-        } else if root.exists() {
-            let non_empty = fs::read_dir(root).map_err(|e| StudyError::io(root, e))?.next().is_some();
-            if non_empty {
+            if root.exists() && fs::read_dir(root).map_err(|e| StudyError::io(root, e))?.next().is_some() {
+                if attempts < 50 {
+                    // another process may be renaming its new folder into place right now
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                    continue;
+                }
                 return Err(refuse("not a detumble results folder (no manifest.json) and not empty".into()));
             }
-            fresh = true;
-        } else {
-            fresh = true;
-        }
-        let shard_dir = root.join("runs").join(shard.dir_name());
-        fs::create_dir_all(&shard_dir).map_err(|e| StudyError::io(&shard_dir, e))?;
-        if fresh {
-            write_atomic(&root.join("study.toml"), study.text.as_bytes())?;
+            let parent = match root.parent() {
+                Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+                _ => PathBuf::from("."),
+            };
+            fs::create_dir_all(&parent).map_err(|e| StudyError::io(&parent, e))?;
+            let leaf = root.file_name().and_then(|n| n.to_str()).unwrap_or("results");
+            let tmp = parent.join(format!(".{leaf}.tmp-{}", std::process::id()));
+            let _ = fs::remove_dir_all(&tmp);
+            fs::create_dir_all(tmp.join("runs")).map_err(|e| StudyError::io(&tmp, e))?;
+            write_atomic(&tmp.join("study.toml"), study.text.as_bytes())?;
             let mut m = identity.clone();
             m["created_unix_s"] = json!(now_unix_s());
             m["shards"] = json!({});
             m["runs_written"] = json!(0);
             m["complete"] = json!(false);
-            write_atomic(&manifest_path, serde_json::to_string_pretty(&m).expect("json").as_bytes())?;
+            write_atomic(&tmp.join("manifest.json"), serde_json::to_string_pretty(&m).expect("json").as_bytes())?;
+            let renamed = fs::rename(&tmp, root);
+            let _ = fs::remove_dir_all(&tmp);
+            if let Err(e) = renamed {
+                if manifest_path.exists() || attempts < 50 {
+                    continue; // lost the race: check the winner's manifest
+                }
+                return Err(StudyError::io(root, e));
+            }
         }
+        let shard_dir = root.join("runs").join(shard.dir_name());
+        fs::create_dir_all(&shard_dir).map_err(|e| StudyError::io(&shard_dir, e))?;
         // Remove temporary files this shard left when it was killed.
         for f in fs::read_dir(&shard_dir).map_err(|e| StudyError::io(&shard_dir, e))? {
             let p = f.map_err(|e| StudyError::io(&shard_dir, e))?.path();
