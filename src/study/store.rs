@@ -138,12 +138,18 @@ fn now_unix_s() -> u64 {
 
 /// Write a file atomically: temporary name in the same folder, fsync, rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), StudyError> {
+    write_atomic_with(path, bytes, true)
+}
+
+/// [`write_atomic`], with the fsync optional (progress files: rebuilt from the chunks,
+/// and a kill cannot lose what was written, only a power cut can).
+pub fn write_atomic_with(path: &Path, bytes: &[u8], durable: bool) -> Result<(), StudyError> {
     static COUNTER: AtomicU64 = AtomicU64::new(0);
     let dir = path.parent().unwrap_or(Path::new("."));
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
     let tmp = dir.join(format!(".tmp-{name}-{}-{}", std::process::id(), COUNTER.fetch_add(1, Ordering::Relaxed)));
     let mut f = File::create(&tmp).map_err(|e| StudyError::io(&tmp, e))?;
-    f.write_all(bytes).and_then(|_| f.sync_all()).map_err(|e| StudyError::io(&tmp, e))?;
+    f.write_all(bytes).and_then(|_| if durable { f.sync_all() } else { Ok(()) }).map_err(|e| StudyError::io(&tmp, e))?;
     fs::rename(&tmp, path).map_err(|e| StudyError::io(path, e))
 }
 
@@ -500,7 +506,7 @@ impl ResultsFolder {
             "complete": complete,
             "updated_unix_s": now_unix_s(),
         });
-        write_atomic(&self.shard_dir.join("_progress.json"), serde_json::to_string_pretty(&p).expect("json").as_bytes())?;
+        write_atomic_with(&self.shard_dir.join("_progress.json"), serde_json::to_string_pretty(&p).expect("json").as_bytes(), false)?;
         self.refresh_manifest()
     }
 
@@ -533,6 +539,6 @@ impl ResultsFolder {
         m["runs_failed"] = json!(best.2);
         m["complete"] = json!(complete);
         m["updated_unix_s"] = json!(now_unix_s());
-        write_atomic(&self.root.join("manifest.json"), serde_json::to_string_pretty(&m).expect("json").as_bytes())
+        write_atomic_with(&self.root.join("manifest.json"), serde_json::to_string_pretty(&m).expect("json").as_bytes(), false)
     }
 }

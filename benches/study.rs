@@ -1,0 +1,130 @@
+//! Study-engine benchmark (harness = false): `cargo bench --bench study`.
+//!
+//! 1. Throughput: a short-horizon mock study (`studies/mock_bench.toml`, 500 Euler
+//!    steps per run), run in-process with 1 and 2 rayon threads, alternating, best of
+//!    3 each; prints runs/s and the ratio (target ≥ 1.9 on an idle 2-core machine —
+//!    the machine is shared, so only the ratio within one call means something).
+//! 2. Peak memory: 10 000 and 100 000 runs, each in a child process (this binary with
+//!    `--child-mem N`) that reads its VmHWM from /proc/self/status at the end
+//!    (target: flat, ≤ 200 MB; rows are streamed in chunks, never all held).
+//! Options: `--runs N` (throughput study size, default 40 000).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use detumble::study::runner::{run_study, RunOptions};
+use detumble::study::store::Shard;
+
+fn study_file(dir: &std::path::Path, runs: u64) -> PathBuf {
+    let base = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/studies/mock_bench.toml")).unwrap();
+    // 10 sampled points × replicates × 1 controller
+    let text = base.replace("replicates = 1000", &format!("replicates = {}", runs.div_ceil(10)));
+    let p = dir.join(format!("bench_{runs}.toml"));
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("detumble-bench-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Runs/s of one full study (engine + mock + Parquet) with `threads` threads.
+fn one_run(study: &std::path::Path, threads: usize, out: &std::path::Path) -> f64 {
+    let _ = std::fs::remove_dir_all(out);
+    let (s, exec) = detumble::study::load_study(study).unwrap();
+    let opts = RunOptions { threads: Some(threads), shard: Shard::ALL, ..RunOptions::default() };
+    let t0 = Instant::now();
+    let r = run_study(&s, exec.as_ref(), out, &opts).unwrap();
+    let secs = t0.elapsed().as_secs_f64();
+    assert_eq!(r.executed, s.n_runs());
+    s.n_runs() as f64 / secs
+}
+
+/// Runs/s of the runs alone (no Parquet, no folder): the engine's parallel part.
+fn compute_only(study: &std::path::Path, threads: usize) -> f64 {
+    use rayon::prelude::*;
+    let (s, exec) = detumble::study::load_study(study).unwrap();
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    let t0 = Instant::now();
+    let ok = pool.install(|| {
+        (0..s.n_runs()).into_par_iter().filter(|&id| detumble::study::runner::execute_run(&s, exec.as_ref(), id).status == detumble::study::RunStatus::Ok).count()
+    });
+    assert!(ok > 0);
+    s.n_runs() as f64 / t0.elapsed().as_secs_f64()
+}
+
+/// Runs/s-like rate of a pure arithmetic loop: how many cores the shared machine gives us now.
+fn calibration(threads: usize) -> f64 {
+    use rayon::prelude::*;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    let t0 = Instant::now();
+    let x: u64 = pool.install(|| {
+        (0..4000u64).into_par_iter().map(|i| {
+            let mut z = i;
+            for _ in 0..20_000 { z = z.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407); }
+            z & 1
+        }).sum()
+    });
+    std::hint::black_box(x);
+    4000.0 / t0.elapsed().as_secs_f64()
+}
+
+fn vm_hwm_kb() -> u64 {
+    let s = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    s.lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0)
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    if let Some(i) = args.iter().position(|a| a == "--child-mem") {
+        let runs: u64 = args[i + 1].parse().unwrap();
+        let dir = tmpdir(&format!("mem{runs}"));
+        let study = study_file(&dir, runs);
+        let t0 = Instant::now();
+        let rate = one_run(&study, 2, &dir.join("out"));
+        println!("runs={runs} vmhwm_kb={} secs={:.2} runs_per_s={rate:.0}", vm_hwm_kb(), t0.elapsed().as_secs_f64());
+        let _ = std::fs::remove_dir_all(&dir);
+        return;
+    }
+    let runs: u64 = args.iter().position(|a| a == "--runs").map(|i| args[i + 1].parse().unwrap()).unwrap_or(40_000);
+    let dir = tmpdir("throughput");
+    let study = study_file(&dir, runs);
+    let (mut k1, mut k2) = (0.0f64, 0.0f64);
+    for _ in 0..3 {
+        k1 = k1.max(calibration(1));
+        k2 = k2.max(calibration(2));
+    }
+    println!("calibration (pure arithmetic, shows how many cores the shared machine gives): ratio {:.2}", k2 / k1);
+    let (mut c1, mut c2) = (0.0f64, 0.0f64);
+    for _ in 0..3 {
+        c1 = c1.max(compute_only(&study, 1));
+        c2 = c2.max(compute_only(&study, 2));
+    }
+    println!("runs only, no Parquet ({runs} short runs, best of 3): 1 thread {c1:.0} runs/s, 2 threads {c2:.0} runs/s, ratio {:.2}", c2 / c1);
+    let (mut best1, mut best2) = (0.0f64, 0.0f64);
+    for _ in 0..3 {
+        best1 = best1.max(one_run(&study, 1, &dir.join("t1")));
+        best2 = best2.max(one_run(&study, 2, &dir.join("t2")));
+    }
+    println!("study throughput ({runs} short runs, 500 steps each, best of 3):");
+    println!("  1 thread : {best1:>9.0} runs/s");
+    println!("  2 threads: {best2:>9.0} runs/s");
+    println!("  ratio    : {:.2} (target ≥ 1.9 on an idle 2-core machine)", best2 / best1);
+    let _ = std::fs::remove_dir_all(&dir);
+    let me = std::env::current_exe().unwrap();
+    println!("peak memory (VmHWM of a child process running the study with 2 threads):");
+    for n in [10_000u64, 100_000] {
+        let o = std::process::Command::new(&me).args(["--child-mem", &n.to_string()]).output().unwrap();
+        let line = String::from_utf8_lossy(&o.stdout);
+        let kb: u64 = line.split_whitespace().find_map(|w| w.strip_prefix("vmhwm_kb=")).and_then(|v| v.parse().ok()).unwrap_or(0);
+        println!("  {n:>7} runs: {:>7.1} MB  ({})", kb as f64 / 1024.0, line.trim());
+        assert!(o.status.success(), "child failed: {}", String::from_utf8_lossy(&o.stderr));
+    }
+}
