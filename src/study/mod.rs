@@ -93,7 +93,7 @@ pub fn executor_for(doc: &toml::Table) -> Result<Box<dyn Executor>, ConfigError>
 /// Read a study file, pick its executor by `plant.kind` and validate it fully.
 pub fn load_study(path: &std::path::Path) -> Result<(spec::Study, Box<dyn Executor>), StudyError> {
     let text = std::fs::read_to_string(path).map_err(|e| StudyError::io(path, e))?;
-    let doc: toml::Table = toml::from_str(&text).map_err(|e| StudyError::Toml(e.to_string()))?;
+    let doc: toml::Table = toml::from_str(&text).map_err(|e| spec::toml_error(&text, &e))?;
     let exec = executor_for(&doc).map_err(StudyError::Config)?;
     let study = spec::Study::load(&text, exec.as_ref())?;
     Ok((study, exec))

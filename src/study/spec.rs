@@ -242,6 +242,40 @@ struct FileShape {
     metrics: Option<toml::Table>,
 }
 
+/// A TOML/schema error of a study file, prefixed with the dotted key at its location
+/// (`study.seed: TOML parse error at line 4 …`) when one can be read off the text.
+pub fn toml_error(text: &str, e: &toml::de::Error) -> StudyError {
+    let msg = e.to_string();
+    match e.span().and_then(|sp| key_at(text, sp.start)) {
+        Some(k) => StudyError::Toml(format!("{k}: {msg}")),
+        None => StudyError::Toml(msg),
+    }
+}
+
+/// The dotted key of the line holding byte `pos`: enclosing `[table]` + `key =`.
+fn key_at(text: &str, pos: usize) -> Option<String> {
+    let before = text.get(..pos.min(text.len()))?;
+    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+    let rest = text.get(line_start..)?;
+    let line = rest.lines().next().unwrap_or("").trim();
+    let header = |l: &str| l.trim_start_matches('[').trim_end_matches(']').trim().to_string();
+    let mut table = text.get(..line_start)?.lines().rev().map(str::trim).find(|l| l.starts_with('[')).map(header).unwrap_or_default();
+    let mut lhs = "";
+    if line.starts_with('[') {
+        table = header(line.split('#').next().unwrap_or(line).trim());
+    } else if !line.starts_with('#') {
+        if let Some(eq) = line.find('=') {
+            lhs = line[..eq].trim().trim_matches('"');
+        }
+    }
+    match (table.is_empty(), lhs.is_empty()) {
+        (_, false) if table.is_empty() => Some(lhs.to_string()),
+        (false, false) => Some(format!("{table}.{lhs}")),
+        (false, true) => Some(table),
+        _ => None,
+    }
+}
+
 const RUN_TABLES: [&str; 4] = ["plant", "scenario", "controllers", "metrics"];
 
 fn cfg(key: impl Into<String>, reason: impl Into<String>) -> StudyError {
@@ -378,8 +412,8 @@ impl Study {
     /// Parse and fully validate a study file's text; `executor_for` picks the
     /// executor from the run document (see [`super::executor_for`]).
     pub fn load(text: &str, exec: &dyn Executor) -> Result<Study, StudyError> {
-        let shape: FileShape = toml::from_str(text).map_err(|e| StudyError::Toml(e.to_string()))?;
-        let mut doc: toml::Table = toml::from_str(text).map_err(|e| StudyError::Toml(e.to_string()))?;
+        let shape: FileShape = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
+        let mut doc: toml::Table = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
         let hash = fnv1a_hex(serde_json::to_string(&doc).expect("toml is JSON-serialisable").as_bytes());
         doc.remove("study");
         let base = doc;
