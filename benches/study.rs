@@ -7,7 +7,7 @@
 //! 2. Peak memory: 10 000 and 100 000 runs, each in a child process (this binary with
 //!    `--child-mem N`) that reads its VmHWM from /proc/self/status at the end
 //!    (target: flat, ≤ 200 MB; rows are streamed in chunks, never all held).
-//! Options: `--runs N` (throughput study size, default 40 000).
+//! Options: `--runs N` (throughput study size, default 100 000).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -31,16 +31,26 @@ fn tmpdir(name: &str) -> PathBuf {
     d
 }
 
-/// Runs/s of one full study (engine + mock + Parquet) with `threads` threads.
-fn one_run(study: &std::path::Path, threads: usize, out: &std::path::Path) -> f64 {
+/// CPU time (user + system) of this process so far, s (from /proc/self/stat, 10 ms ticks).
+fn cpu_s() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = s.rsplit_once(')').map_or("", |x| x.1);
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let t = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (t(11) + t(12)) / 100.0
+}
+
+/// Runs/s and CPU s per run of one full study (engine + mock + Parquet) with `threads` threads.
+fn one_run(study: &std::path::Path, threads: usize, out: &std::path::Path) -> (f64, f64) {
     let _ = std::fs::remove_dir_all(out);
     let (s, exec) = detumble::study::load_study(study).unwrap();
     let opts = RunOptions { threads: Some(threads), shard: Shard::ALL, ..RunOptions::default() };
-    let t0 = Instant::now();
+    let (t0, c0) = (Instant::now(), cpu_s());
     let r = run_study(&s, exec.as_ref(), out, &opts).unwrap();
     let secs = t0.elapsed().as_secs_f64();
+    let cpu = cpu_s() - c0;
     assert_eq!(r.executed, s.n_runs());
-    s.n_runs() as f64 / secs
+    (s.n_runs() as f64 / secs, cpu / s.n_runs() as f64)
 }
 
 /// Runs/s of the runs alone (no Parquet, no folder): the engine's parallel part.
@@ -88,12 +98,12 @@ fn main() {
         let dir = tmpdir(&format!("mem{runs}"));
         let study = study_file(&dir, runs);
         let t0 = Instant::now();
-        let rate = one_run(&study, 2, &dir.join("out"));
+        let (rate, _) = one_run(&study, 2, &dir.join("out"));
         println!("runs={runs} vmhwm_kb={} secs={:.2} runs_per_s={rate:.0}", vm_hwm_kb(), t0.elapsed().as_secs_f64());
         let _ = std::fs::remove_dir_all(&dir);
         return;
     }
-    let runs: u64 = args.iter().position(|a| a == "--runs").map(|i| args[i + 1].parse().unwrap()).unwrap_or(40_000);
+    let runs: u64 = args.iter().position(|a| a == "--runs").map(|i| args[i + 1].parse().unwrap()).unwrap_or(100_000);
     let dir = tmpdir("throughput");
     let study = study_file(&dir, runs);
     let (mut k1, mut k2) = (0.0f64, 0.0f64);
@@ -109,14 +119,22 @@ fn main() {
     }
     println!("runs only, no Parquet ({runs} short runs, best of 3): 1 thread {c1:.0} runs/s, 2 threads {c2:.0} runs/s, ratio {:.2}", c2 / c1);
     let (mut best1, mut best2) = (0.0f64, 0.0f64);
+    let (mut cpu1, mut cpu2) = (f64::INFINITY, f64::INFINITY);
     for _ in 0..3 {
-        best1 = best1.max(one_run(&study, 1, &dir.join("t1")));
-        best2 = best2.max(one_run(&study, 2, &dir.join("t2")));
+        let (r1, c1) = one_run(&study, 1, &dir.join("t1"));
+        let (r2, c2) = one_run(&study, 2, &dir.join("t2"));
+        (best1, cpu1) = (best1.max(r1), cpu1.min(c1));
+        (best2, cpu2) = (best2.max(r2), cpu2.min(c2));
     }
     println!("study throughput ({runs} short runs, 500 steps each, best of 3):");
     println!("  1 thread : {best1:>9.0} runs/s");
     println!("  2 threads: {best2:>9.0} runs/s");
     println!("  ratio    : {:.2} (target ≥ 1.9 on an idle 2-core machine)", best2 / best1);
+    println!(
+        "  CPU time per run: 1 thread {:.2} µs, 2 threads {:.2} µs (equal: no parallel overhead, the speed-up is bounded by the free cores)",
+        cpu1 * 1e6,
+        cpu2 * 1e6
+    );
     let _ = std::fs::remove_dir_all(&dir);
     let me = std::env::current_exe().unwrap();
     println!("peak memory (VmHWM of a child process running the study with 2 threads):");

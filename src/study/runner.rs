@@ -1,11 +1,12 @@
 //! Running a study: the runs of one shard, in parallel (rayon, one run per task,
 //! no parallelism inside a run), streamed to Parquet chunks.
 //!
-//! The main thread hands batches of pending run ids (ascending) to the rayon pool;
-//! the batch size adapts (doubling from 2 × threads while a batch takes < 0.25 s,
-//! at most `chunk_rows`). A writer thread receives the finished batches through a
-//! bounded channel and writes a chunk every `chunk_rows` rows or `flush_interval`,
-//! so at most about three chunks of rows are ever held in memory. Every value of a
+//! Every worker of the rayon pool takes the next pending run id (ascending) from a
+//! shared counter, runs it and sends the row through a bounded channel; there is no
+//! barrier between runs. A writer thread puts the rows back in run_id order (the
+//! window is bounded by the channel), writes a chunk every `chunk_rows` rows or
+//! `flush_interval`, and moves the progress bar in batches, so at most about two
+//! chunks of rows are ever held in memory. Every value of a
 //! row depends only on (study, run_id): the rows are the same for any thread count,
 //! any sharding and any interruption/resume. A panic inside a run is caught and
 //! recorded as status `error`.
@@ -13,11 +14,11 @@
 use std::cell::{Cell, RefCell};
 use std::panic::{self, AssertUnwindSafe};
 use std::path::Path;
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::mpsc;
 use std::sync::Once;
 use std::time::{Duration, Instant};
-
-use rayon::prelude::*;
 
 use super::executor::{Executor, RunOutcome, RunStatus};
 use super::spec::Study;
@@ -152,7 +153,6 @@ pub fn run_study(study: &Study, exec: &dyn Executor, out: &Path, opts: &RunOptio
         }
         b.build().map_err(|e| StudyError::Arg { arg: "--threads".into(), reason: e.to_string() })?
     };
-    let threads = pool.current_num_threads();
     if let Some(bar) = &opts.progress {
         bar.set_length(runs_in_shard);
         bar.set_position(already_done);
@@ -162,13 +162,22 @@ pub fn run_study(study: &Study, exec: &dyn Executor, out: &Path, opts: &RunOptio
     let flush_interval = opts.flush_interval;
     folder.write_progress(runs_in_shard, already_done, failed_before, pending.is_empty())?;
 
-    let (tx, rx) = mpsc::sync_channel::<Vec<RunRow>>(2);
+    // Workers pull the next pending run from a shared counter (no batch barriers) and
+    // send (position, row) through a bounded channel; the writer puts rows back in
+    // run_id order (the window is bounded by the channel), cuts chunks and moves the bar.
+    let next = AtomicUsize::new(0);
+    let cap = chunk_rows.clamp(64, 4096);
+    let (tx, rx) = mpsc::sync_channel::<(usize, RunRow)>(cap);
     let result = std::thread::scope(|s| {
         let folder = &folder;
+        let progress = opts.progress.clone();
         let writer = s.spawn(move || -> Result<(u64, u64), StudyError> {
             let mut buf: Vec<RunRow> = Vec::with_capacity(chunk_rows);
+            let mut reorder: BTreeMap<usize, RunRow> = BTreeMap::new();
+            let mut expect = 0usize;
             let (mut written, mut failed) = (already_done, failed_before);
             let mut last_flush = Instant::now();
+            let (mut bar_pending, mut last_bar) = (0u64, Instant::now());
             let flush = |buf: &mut Vec<RunRow>, written: &mut u64, failed: &mut u64, complete: bool| -> Result<(), StudyError> {
                 if !buf.is_empty() {
                     folder.write_chunk(study, buf)?;
@@ -178,49 +187,64 @@ pub fn run_study(study: &Study, exec: &dyn Executor, out: &Path, opts: &RunOptio
                 }
                 folder.write_progress(runs_in_shard, *written, *failed, complete)
             };
-            for batch in rx {
-                for row in batch {
-                    buf.push(row);
-                    if buf.len() >= chunk_rows {
-                        flush(&mut buf, &mut written, &mut failed, false)?;
-                        last_flush = Instant::now();
+            loop {
+                let wait = flush_interval.saturating_sub(last_flush.elapsed()).max(Duration::from_millis(10));
+                match rx.recv_timeout(wait) {
+                    Ok((i, row)) => {
+                        reorder.insert(i, row);
+                        while let Some(r) = reorder.remove(&expect) {
+                            expect += 1;
+                            bar_pending += 1;
+                            buf.push(r);
+                            if buf.len() >= chunk_rows {
+                                flush(&mut buf, &mut written, &mut failed, false)?;
+                                last_flush = Instant::now();
+                            }
+                        }
                     }
+                    Err(mpsc::RecvTimeoutError::Timeout) => {}
+                    Err(mpsc::RecvTimeoutError::Disconnected) => break,
                 }
                 if !buf.is_empty() && last_flush.elapsed() >= flush_interval {
                     flush(&mut buf, &mut written, &mut failed, false)?;
                     last_flush = Instant::now();
                 }
+                if bar_pending > 0 && (bar_pending >= 256 || last_bar.elapsed() >= Duration::from_millis(100)) {
+                    if let Some(bar) = &progress {
+                        bar.inc(bar_pending);
+                    }
+                    bar_pending = 0;
+                    last_bar = Instant::now();
+                }
+            }
+            if !reorder.is_empty() {
+                return Err(StudyError::Parquet { path: folder.root.clone(), msg: format!("{} rows lost their predecessor (a worker died)", reorder.len()) });
+            }
+            if let Some(bar) = &progress {
+                bar.inc(bar_pending);
             }
             let complete = written + buf.len() as u64 == runs_in_shard;
             flush(&mut buf, &mut written, &mut failed, complete)?;
             Ok((written, failed))
         });
-        let mut start = 0usize;
-        let mut batch = (2 * threads).max(8).min(chunk_rows);
-        let mut send_failed = false;
-        while start < pending.len() {
-            let end = (start + batch).min(pending.len());
-            let tb = Instant::now();
-            let rows: Vec<RunRow> =
-                pool.install(|| pending[start..end].par_iter().with_max_len(1).map(|&id| execute_run(study, exec, id)).collect());
-            if let Some(bar) = &opts.progress {
-                bar.inc((end - start) as u64);
+        let pending = &pending;
+        let next = &next;
+        let tx = tx; // owned here, dropped after the workers so that the writer ends
+        pool.broadcast(|_| {
+            let tx = tx.clone();
+            loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                if i >= pending.len() {
+                    break;
+                }
+                let row = execute_run(study, exec, pending[i]);
+                if tx.send((i, row)).is_err() {
+                    break; // the writer stopped on an error
+                }
             }
-            if tx.send(rows).is_err() {
-                send_failed = true;
-                break;
-            }
-            start = end;
-            if tb.elapsed() < Duration::from_millis(250) {
-                batch = (batch * 2).min(chunk_rows);
-            }
-        }
+        });
         drop(tx);
-        let r = writer.join().unwrap_or_else(|_| Err(StudyError::Parquet { path: out.to_path_buf(), msg: "writer thread panicked".into() }));
-        if send_failed && r.is_ok() {
-            return Err(StudyError::Parquet { path: out.to_path_buf(), msg: "writer thread stopped early".into() });
-        }
-        r
+        writer.join().unwrap_or_else(|_| Err(StudyError::Parquet { path: out.to_path_buf(), msg: "writer thread panicked".into() }))
     });
     let (written, failed) = result?;
     if let Some(bar) = &opts.progress {
