@@ -7,6 +7,7 @@
 //! 2. Peak memory: 10 000 and 100 000 runs, each in a child process (this binary with
 //!    `--child-mem N`) that reads its VmHWM from /proc/self/status at the end
 //!    (target: flat, ≤ 200 MB; rows are streamed in chunks, never all held).
+//!
 //! Options: `--runs N` (throughput study size, default 100 000).
 
 use std::path::PathBuf;

@@ -79,6 +79,7 @@ pub struct Design {
 
 /// Acklam's rational approximation of the standard normal quantile Φ⁻¹(p),
 /// relative error < 1.2e-9; p is clamped to [1e-300, 1 − 2^-53].
+#[allow(clippy::excessive_precision)] // the published coefficients, as printed
 pub fn inverse_normal_cdf(p: f64) -> f64 {
     const A: [f64; 6] = [-3.969683028665376e+01, 2.209460984245205e+02, -2.759285104469687e+02, 1.383577518672690e+02, -3.066479806614716e+01, 2.506628277459239e+00];
     const B: [f64; 5] = [-5.447609879822406e+01, 1.615858368580409e+02, -1.556989798598866e+02, 6.680131188771972e+01, -1.328068155288572e+01];

@@ -246,10 +246,8 @@ impl Executor for MockExecutor {
             let t = i as f64 * dt;
             let u = (-kp * x - c.kd * v).clamp(-u_max, u_max);
             let mut d = noise * (2.0 * rng.random::<f64>() - 1.0);
-            if let Some(pl) = &p.scenario.pulse {
-                if t >= pl.start_s && t < pl.start_s + pl.width_s {
-                    d += pl.amplitude_nm;
-                }
+            if let Some(pl) = p.scenario.pulse.as_ref().filter(|pl| t >= pl.start_s && t < pl.start_s + pl.width_s) {
+                d += pl.amplitude_nm;
             }
             let a = -w2 * x - damp * v + u + d;
             x += dt * v;

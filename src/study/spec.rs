@@ -263,10 +263,8 @@ fn key_at(text: &str, pos: usize) -> Option<String> {
     let mut lhs = "";
     if line.starts_with('[') {
         table = header(line.split('#').next().unwrap_or(line).trim());
-    } else if !line.starts_with('#') {
-        if let Some(eq) = line.find('=') {
-            lhs = line[..eq].trim().trim_matches('"');
-        }
+    } else if let Some(eq) = line.find('=').filter(|_| !line.starts_with('#')) {
+        lhs = line[..eq].trim().trim_matches('"');
     }
     match (table.is_empty(), lhs.is_empty()) {
         (_, false) if table.is_empty() => Some(lhs.to_string()),
@@ -453,12 +451,11 @@ impl Study {
                 return Err(cfg(path, format!("column name `{column}` of factor `{path}` collides with another column")));
             }
             let kind = factor_kind(fs, path)?;
-            if integer {
-                if let FactorKind::Grid { values } = &kind {
-                    if let Some(v) = values.iter().find(|v| v.fract() != 0.0 || v.abs() > 9.0e15) {
-                        return Err(cfg(path, format!("`{path}` is an integer key; grid value {v} is not an integer")));
-                    }
-                }
+            if integer
+                && let FactorKind::Grid { values } = &kind
+                && let Some(v) = values.iter().find(|v| v.fract() != 0.0 || v.abs() > 9.0e15)
+            {
+                return Err(cfg(path, format!("`{path}` is an integer key; grid value {v} is not an integer")));
             }
             factors.push(Factor { path: path.to_string(), column, integer, kind });
         }
