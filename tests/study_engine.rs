@@ -180,6 +180,13 @@ fn rows_are_identical_for_1_and_2_threads_and_1_or_3_shards() {
     assert!(ra == rows(&p), "1 vs 3 concurrent shards");
     assert_complete(&c, 2400);
     assert_complete(&p, 2400);
+    // mixed layouts: one shard of three, then the rest as a single shard
+    let mixed = d.join("mixed");
+    assert!(matches!(code(&run(&s, &mixed, &["--shard", "1/3"])), 0 | 3));
+    assert_eq!(read_manifest(&mixed).unwrap()["complete"], serde_json::json!(false));
+    assert_eq!(code(&run(&s, &mixed, &[])), 3);
+    assert!(ra == rows(&mixed), "1/3 then 0/1");
+    assert_complete(&mixed, 2400);
     // rerunning a finished folder does nothing and keeps the exit code
     let before = snapshot(&a.join("runs"));
     assert_eq!(code(&run(&s, &a, &[])), 3);

@@ -573,3 +573,68 @@ impl Study {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::study::mock::MockExecutor;
+
+    const TEXT: &str = r#"
+[study]
+name = "t"
+seed = 9
+replicates = 3
+design = "random"
+samples = 2
+[[study.factors]]
+path = "plant.panic_at"
+values = [0]
+[[study.factors]]
+path = "controllers.b.kd"
+uniform = { low = 1.0, high = 2.0 }
+[plant]
+kind = "mock"
+omega_rad_s = 2.0
+panic_at = 0
+[scenario]
+duration_s = 0.1
+dt_s = 0.01
+[controllers.a]
+kp = 1.0
+kd = 1.0
+[controllers.b]
+kp = 1.0
+kd = 1.0
+[metrics]
+band_rad = 0.1
+"#;
+
+    #[test]
+    fn layout_seeds_and_resolution() {
+        let s = Study::load(TEXT, &MockExecutor).unwrap();
+        assert_eq!((s.design.n_points(), s.n_scenarios(), s.n_runs()), (2, 6, 12));
+        assert_eq!(s.controllers, ["a", "b"]);
+        let (r6, r7) = (s.run_info(6), s.run_info(7));
+        assert_eq!((r6.scenario_id, r6.design_point, r6.replicate, r6.controller), (3, 1, 0, 0));
+        assert_eq!((r7.scenario_id, r7.controller), (3, 1));
+        assert_eq!(r6.seed, r7.seed, "common random numbers");
+        assert_eq!(r6.seed, scenario_seed(9, 3));
+        assert_ne!(s.run_info(8).seed, r6.seed);
+        let doc = s.resolved_doc(1);
+        assert_eq!(doc["plant"]["panic_at"], toml::Value::Integer(0), "integer keys stay integers");
+        let kd = doc["controllers"]["b"]["kd"].as_float().unwrap();
+        assert!((1.0..2.0).contains(&kd) && kd != 1.0);
+        assert_eq!(doc["controllers"]["a"]["kd"].as_float(), Some(1.0), "other controllers untouched");
+        // the hash ignores layout and comments but not values
+        let reformatted = TEXT.replace("seed = 9", "seed   =   9 # same");
+        assert_eq!(Study::load(&reformatted, &MockExecutor).unwrap().hash, s.hash);
+        assert_ne!(Study::load(&TEXT.replace("seed = 9", "seed = 10"), &MockExecutor).unwrap().hash, s.hash);
+    }
+
+    #[test]
+    fn key_of_a_toml_error() {
+        let text = "[study]\nname = \"x\"\nseed = 1.5\n";
+        let e = toml::from_str::<FileShape>(text).err().unwrap();
+        assert!(toml_error(text, &e).to_string().contains("study.seed: "));
+    }
+}
