@@ -14,7 +14,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::study::runner::{run_study, RunOptions};
 use crate::study::store::Shard;
-use crate::study::{load_study, StudyError, EXIT_OK, EXIT_RUNS_FAILED};
+use crate::study::{load_study, load_study_with, Executor, StudyError, EXIT_OK, EXIT_RUNS_FAILED};
 
 /// Arguments of `run`.
 #[derive(clap::Args, Debug, Clone)]
@@ -41,9 +41,15 @@ pub struct RunArgs {
     pub flush_secs: f64,
 }
 
-/// Run the command; errors are printed here and mapped to the exit codes above.
+/// Run the command with the executor chosen by `plant.kind` ([`crate::study::executor_for`]);
+/// errors are printed here and mapped to the exit codes above.
 pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
-    match inner(args) {
+    run_with(args, None)
+}
+
+/// [`run`] with a given executor (`None`: chosen by `plant.kind`).
+pub fn run_with(args: &RunArgs, exec: Option<&dyn Executor>) -> anyhow::Result<ExitCode> {
+    match inner(args, exec) {
         Ok(code) => Ok(ExitCode::from(code)),
         Err(e) => {
             eprintln!("error: {e}");
@@ -52,7 +58,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     }
 }
 
-fn inner(args: &RunArgs) -> Result<u8, StudyError> {
+fn inner(args: &RunArgs, given: Option<&dyn Executor>) -> Result<u8, StudyError> {
     let shard = match &args.shard {
         Some(s) => Shard::parse(s)?,
         None => Shard::ALL,
@@ -66,7 +72,15 @@ fn inner(args: &RunArgs) -> Result<u8, StudyError> {
     if !(args.flush_secs > 0.0 && args.flush_secs.is_finite()) {
         return Err(StudyError::Arg { arg: "--flush-secs".into(), reason: "must be > 0".into() });
     }
-    let (study, exec) = load_study(&args.study)?;
+    let (study, chosen) = match given {
+        Some(e) => (load_study_with(&args.study, e)?, None),
+        None => load_study(&args.study).map(|(s, e)| (s, Some(e)))?,
+    };
+    let exec: &dyn Executor = match (&chosen, given) {
+        (Some(e), _) => e.as_ref(),
+        (None, Some(e)) => e,
+        (None, None) => unreachable!("one executor is set"),
+    };
     if args.dry_run {
         super::validate::print_design(&study, shard, None)?;
         return Ok(EXIT_OK);
@@ -85,7 +99,7 @@ fn inner(args: &RunArgs) -> Result<u8, StudyError> {
         flush_interval: Duration::from_secs_f64(args.flush_secs),
         progress: Some(bar),
     };
-    let r = run_study(&study, exec.as_ref(), out, &opts)?;
+    let r = run_study(&study, exec, out, &opts)?;
     if std::io::stderr().is_terminal() || std::env::var_os("DETUMBLE_VERBOSE").is_some() {
         let secs = r.elapsed.as_secs_f64();
         eprintln!(

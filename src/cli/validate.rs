@@ -9,7 +9,7 @@ use std::process::ExitCode;
 
 use crate::study::spec::Study;
 use crate::study::store::Shard;
-use crate::study::{load_study, StudyError, EXIT_OK};
+use crate::study::{load_study, load_study_with, Executor, StudyError, EXIT_OK};
 
 /// Arguments of `validate`.
 #[derive(clap::Args, Debug, Clone)]
@@ -24,9 +24,19 @@ pub struct ValidateArgs {
     pub quiet: bool,
 }
 
-/// Run the command; errors are printed here and mapped to exit codes.
+/// Run the command with the executor chosen by `plant.kind`; errors are printed
+/// here and mapped to exit codes.
 pub fn run(args: &ValidateArgs) -> anyhow::Result<ExitCode> {
-    let r = load_study(&args.study).and_then(|(study, _)| {
+    run_with(args, None)
+}
+
+/// [`run`] with a given executor (`None`: chosen by `plant.kind`).
+pub fn run_with(args: &ValidateArgs, exec: Option<&dyn Executor>) -> anyhow::Result<ExitCode> {
+    let loaded = match exec {
+        Some(e) => load_study_with(&args.study, e),
+        None => load_study(&args.study).map(|(s, _)| s),
+    };
+    let r = loaded.and_then(|study| {
         eprintln!(
             "ok: study \"{}\": {} design points × {} replicates = {} scenarios × {} controllers = {} runs",
             study.section.name,

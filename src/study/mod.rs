@@ -90,6 +90,12 @@ pub fn executor_for(doc: &toml::Table) -> Result<Box<dyn Executor>, ConfigError>
     }
 }
 
+/// Read a study file and validate it fully against a given executor.
+pub fn load_study_with(path: &std::path::Path, exec: &dyn Executor) -> Result<spec::Study, StudyError> {
+    let text = std::fs::read_to_string(path).map_err(|e| StudyError::io(path, e))?;
+    spec::Study::load(&text, exec)
+}
+
 /// Read a study file, pick its executor by `plant.kind` and validate it fully.
 pub fn load_study(path: &std::path::Path) -> Result<(spec::Study, Box<dyn Executor>), StudyError> {
     let text = std::fs::read_to_string(path).map_err(|e| StudyError::io(path, e))?;
