@@ -107,6 +107,8 @@ fn main() {
     let runs: u64 = args.iter().position(|a| a == "--runs").map(|i| args[i + 1].parse().unwrap()).unwrap_or(100_000);
     let dir = tmpdir("throughput");
     let study = study_file(&dir, runs);
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!("machine: {} CPUs, load average {}", std::thread::available_parallelism().map_or(0, |n| n.get()), load.split_whitespace().take(3).collect::<Vec<_>>().join(" "));
     let (mut k1, mut k2) = (0.0f64, 0.0f64);
     for _ in 0..3 {
         k1 = k1.max(calibration(1));
