@@ -510,7 +510,8 @@ impl ResultsFolder {
         self.refresh_manifest()
     }
 
-    fn refresh_manifest(&self) -> Result<(), StudyError> {
+    /// Aggregate every shard's `_progress.json`.
+    fn collect_shards(&self) -> Result<(serde_json::Map<String, serde_json::Value>, BTreeMap<u64, (u64, u64, u64)>), StudyError> {
         let mut shards = serde_json::Map::new();
         let mut per_n: BTreeMap<u64, (u64, u64, u64)> = BTreeMap::new(); // n → (shards complete, written, failed)
         let runs = self.root.join("runs");
@@ -528,13 +529,33 @@ impl ResultsFolder {
             }
             shards.insert(name, p);
         }
+        Ok((shards, per_n))
+    }
+
+    /// Rewrite the manifest from the progress files. Shards refresh it concurrently:
+    /// after its rename, a writer re-reads the progress files and writes again if they
+    /// changed meanwhile, so the last manifest written reflects the last progress.
+    fn refresh_manifest(&self) -> Result<(), StudyError> {
+        let (mut shards, mut per_n) = self.collect_shards()?;
+        for _ in 0..20 {
+            self.write_manifest(&shards, &per_n)?;
+            let (now, now_n) = self.collect_shards()?;
+            if now == shards {
+                return Ok(());
+            }
+            (shards, per_n) = (now, now_n);
+        }
+        Ok(())
+    }
+
+    fn write_manifest(&self, shards: &serde_json::Map<String, serde_json::Value>, per_n: &BTreeMap<u64, (u64, u64, u64)>) -> Result<(), StudyError> {
         let best = per_n.iter().max_by_key(|(_, v)| v.1).map(|(_, v)| *v).unwrap_or((0, 0, 0));
         let complete = per_n.iter().any(|(n, v)| v.0 == *n);
         let mut m = match read_manifest(&self.root) {
             Ok(m) => m,
             Err(_) => self.identity.clone(),
         };
-        m["shards"] = serde_json::Value::Object(shards);
+        m["shards"] = serde_json::Value::Object(shards.clone());
         m["runs_written"] = json!(best.1);
         m["runs_failed"] = json!(best.2);
         m["complete"] = json!(complete);
