@@ -226,6 +226,11 @@ pub struct ResumeState {
     pub rows_found: u64,
 }
 
+/// Progress of each shard folder, by `K-of-N`.
+type ShardMap = serde_json::Map<String, serde_json::Value>;
+/// Per layout N: (shards complete, runs written, runs failed).
+type PerLayout = BTreeMap<u64, (u64, u64, u64)>;
+
 /// An opened results folder, for one shard.
 pub struct ResultsFolder {
     /// The folder.
@@ -511,7 +516,7 @@ impl ResultsFolder {
     }
 
     /// Aggregate every shard's `_progress.json`.
-    fn collect_shards(&self) -> Result<(serde_json::Map<String, serde_json::Value>, BTreeMap<u64, (u64, u64, u64)>), StudyError> {
+    fn collect_shards(&self) -> Result<(ShardMap, PerLayout), StudyError> {
         let mut shards = serde_json::Map::new();
         let mut per_n: BTreeMap<u64, (u64, u64, u64)> = BTreeMap::new(); // n → (shards complete, written, failed)
         let runs = self.root.join("runs");
@@ -548,7 +553,7 @@ impl ResultsFolder {
         Ok(())
     }
 
-    fn write_manifest(&self, shards: &serde_json::Map<String, serde_json::Value>, per_n: &BTreeMap<u64, (u64, u64, u64)>) -> Result<(), StudyError> {
+    fn write_manifest(&self, shards: &ShardMap, per_n: &PerLayout) -> Result<(), StudyError> {
         let best = per_n.iter().max_by_key(|(_, v)| v.1).map(|(_, v)| *v).unwrap_or((0, 0, 0));
         let complete = per_n.iter().any(|(n, v)| v.0 == *n);
         let mut m = match read_manifest(&self.root) {
