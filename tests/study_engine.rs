@@ -20,11 +20,29 @@ fn study(name: &str) -> PathBuf {
     root().join("studies").join(name)
 }
 
-fn tmp(name: &str) -> PathBuf {
+/// A scratch folder, removed when the test passes (kept for inspection when it fails).
+struct Tmp(PathBuf);
+
+impl std::ops::Deref for Tmp {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for Tmp {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+fn tmp(name: &str) -> Tmp {
     let d = std::env::temp_dir().join(format!("detumble-study-test-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    d
+    Tmp(d)
 }
 
 fn detumble(args: &[&str]) -> Output {
@@ -108,7 +126,8 @@ fn validate_and_dry_run_print_the_design_table() {
 #[test]
 fn study_of_2400_runs_is_read_as_one_table_by_duckdb_polars_and_pyarrow_and_summarized() {
     let t0 = Instant::now();
-    let out = tmp("python").join("res");
+    let scratch = tmp("python");
+    let out = scratch.join("res");
     let o = run(&study("mock_paired.toml"), &out, &["--threads", "2", "--chunk-rows", "500"]);
     assert_eq!(code(&o), 3, "weak controller diverges sometimes → exit 3: {}", stderr(&o));
     assert_complete(&out, 2400);
@@ -247,9 +266,11 @@ fn resume_after_sigkill_gives_the_same_rows() {
 
 #[test]
 fn panics_and_divergence_are_isolated_rows() {
-    let out = tmp("isolation").join("res");
+    let scratch = tmp("isolation");
+    let out = scratch.join("res");
     let o = run(&study("mock_grid.toml"), &out, &[]);
     assert_eq!(code(&o), 3, "{}", stderr(&o));
+    assert_eq!(stderr(&o), "", "quiet when stderr is not a terminal: no bar, no panic messages");
     assert_complete(&out, 96);
     let mut n_err = 0;
     for b in read_batches(&out, None).unwrap() {
@@ -271,7 +292,8 @@ fn panics_and_divergence_are_isolated_rows() {
 
 #[test]
 fn saltelli_matrices_are_laid_out_by_block() {
-    let out = tmp("saltelli").join("res");
+    let scratch = tmp("saltelli");
+    let out = scratch.join("res");
     let o = run(&study("mock_saltelli.toml"), &out, &[]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     let mut count: BTreeMap<String, u64> = BTreeMap::new();
@@ -290,7 +312,8 @@ fn saltelli_matrices_are_laid_out_by_block() {
 
 #[test]
 fn bad_studies_fail_naming_the_key_and_leave_the_folder_untouched() {
-    let out = tmp("bad").join("res");
+    let scratch = tmp("bad");
+    let out = scratch.join("res");
     assert_eq!(code(&run(&study("mock_grid.toml"), &out, &[])), 3);
     let before = snapshot(&out);
     let dir = root().join("tests/data/bad_studies");
