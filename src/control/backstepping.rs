@@ -464,7 +464,28 @@ mod tests {
         ctrl: Backstepping<2, TwoLink>,
         reference: RefPoint<2>,
         measurement_errors: bool,
+        /// The paper's S2 pulses (one-shot and periodic, no random noise).
+        pulses: bool,
         peak_cmd: f64,
+    }
+
+    /// S2 pulse torques (N·m) at time t: 15 N·m × 0.02 s at 0, 10, 30 s on both joints,
+    /// plus every 10 s from 0: 15 N·m × 0.03 s on joint 1, 10 N·m × 0.02 s on joint 2.
+    fn pulses(t: f64) -> Vector2<f64> {
+        let mut d = Vector2::zeros();
+        for tk in [0.0, 10.0, 30.0] {
+            if t >= tk && t < tk + 0.02 {
+                d += Vector2::new(15.0, 15.0);
+            }
+        }
+        let phase = t - 10.0 * (t / 10.0).floor();
+        if phase < 0.03 {
+            d[0] += 15.0;
+        }
+        if phase < 0.02 {
+            d[1] += 10.0;
+        }
+        d
     }
 
     fn measure(t: f64, x: &[f64], with_errors: bool) -> ([f64; 2], Vector2<f64>) {
@@ -488,7 +509,8 @@ mod tests {
             let applied = cmd.map(|c| c.clamp(-2.0, 2.0));
             self.ctrl.state_rate(&meas, &self.reference, &x[4..], &applied, &mut dx[4..]);
             let v = Vector2::new(x[2], x[3]);
-            let a = self.plant.acceleration(&x[..2], &v, &applied).unwrap();
+            let force = if self.pulses { applied + pulses(t) } else { applied };
+            let a = self.plant.acceleration(&x[..2], &v, &force).unwrap();
             dx[0] = x[2];
             dx[1] = x[3];
             dx[2] = a[0];
@@ -498,6 +520,8 @@ mod tests {
 
     struct Figures {
         q_end: [f64; 2],
+        /// max |q_j| over the last 5 s.
+        tail_max: [f64; 2],
         settle: [f64; 2],
         rms: [f64; 2],
         peak_cmd: f64,
@@ -505,11 +529,21 @@ mod tests {
     }
 
     fn run_s1(params: &BacksteppingParams, duration: f64, measurement_errors: bool) -> Figures {
+        run(params, duration, measurement_errors, false)
+    }
+
+    fn run(params: &BacksteppingParams, duration: f64, measurement_errors: bool, pulses: bool) -> Figures {
         let plant = TwoLink::true_plant(&TwoLinkParams::default());
         let ctrl = controller(params);
         let n = 4 + ctrl.state_len();
-        let mut sys =
-            Loop { plant, ctrl, reference: RefPoint::at_rest(vec![0.0, 0.0]), measurement_errors, peak_cmd: 0.0 };
+        let mut sys = Loop {
+            plant,
+            ctrl,
+            reference: RefPoint::at_rest(vec![0.0, 0.0]),
+            measurement_errors,
+            pulses,
+            peak_cmd: 0.0,
+        };
         let mut x = vec![0.0; n];
         x[0] = FRAC_PI_3;
         x[1] = -FRAC_PI_6;
@@ -518,7 +552,7 @@ mod tests {
         let dt = 1e-4;
         let steps = (duration / dt).round() as usize;
         let mut integ = FixedStep::new(Method::Rk4, n);
-        let (mut settle, mut sq) = ([0.0; 2], [0.0; 2]);
+        let (mut settle, mut sq, mut tail_max) = ([0.0; 2], [0.0; 2], [0.0f64; 2]);
         let start = std::time::Instant::now();
         for k in 0..steps {
             let t = k as f64 * dt;
@@ -527,12 +561,16 @@ mod tests {
                 if x[j].abs() >= 1e-2 {
                     settle[j] = t + dt;
                 }
+                if t >= duration - 5.0 {
+                    tail_max[j] = tail_max[j].max(x[j].abs());
+                }
             }
             integ.step(&mut sys, t, dt, &mut x);
         }
         let seconds = start.elapsed().as_secs_f64();
         Figures {
             q_end: [x[0], x[1]],
+            tail_max,
             settle,
             rms: [(sq[0] / steps as f64).sqrt(), (sq[1] / steps as f64).sqrt()],
             peak_cmd: sys.peak_cmd,
@@ -636,6 +674,40 @@ mod tests {
     }
 
     #[test]
+    fn s2_sign_consistent_law_converges_and_the_printed_one_does_not() {
+        let f = run(&BacksteppingParams::paper(), 50.0, true, true);
+        eprintln!(
+            "S2 paper preset: q(50) = {:?}, max |q| over [45, 50] s = {:?}, RMS = {:?}, {:.3} s wall",
+            f.q_end, f.tail_max, f.rms, f.seconds
+        );
+        let printed = BacksteppingParams { law: Some(Law::Printed), ..BacksteppingParams::paper() };
+        let g = run(&printed, 50.0, true, true);
+        eprintln!("S2 printed law: q(50) = {:?}, max |q| over [45, 50] s = {:?}", g.q_end, g.tail_max);
+        assert!(f.tail_max[0] < 1e-2 && f.tail_max[1] < 1e-2);
+        assert!(g.tail_max[0].max(g.tail_max[1]) > 1e-1);
+    }
+
+    /// Figures of the variants for reports, not checks (`--ignored --nocapture`).
+    #[test]
+    #[ignore]
+    fn variant_figures() {
+        let printed = BacksteppingParams { law: Some(Law::Printed), ..BacksteppingParams::paper() };
+        let f = run(&printed, 50.0, true, false);
+        eprintln!("S1 printed: q(50) {:?} tail {:?} settle {:?} rms {:?}", f.q_end, f.tail_max, f.settle, f.rms);
+        let none = BacksteppingParams { xdot2: Some(Xdot2::None), ..BacksteppingParams::paper() };
+        let f = run(&none, 50.0, true, false);
+        eprintln!("S1 xdot2 none: q(50) {:?} tail {:?} settle {:?} rms {:?}", f.q_end, f.tail_max, f.settle, f.rms);
+        let f = run(&none, 50.0, true, true);
+        eprintln!("S2 xdot2 none: q(50) {:?} tail {:?} settle {:?} rms {:?}", f.q_end, f.tail_max, f.settle, f.rms);
+        let f = run(&BacksteppingParams::sound(), 50.0, true, true);
+        eprintln!("S2 sound: q(50) {:?} tail {:?} settle {:?} rms {:?}", f.q_end, f.tail_max, f.settle, f.rms);
+        let observer = ObserverParams { channel: ObserverChannel::Off, ..ObserverParams::default() };
+        let off = BacksteppingParams { observer, ..BacksteppingParams::paper() };
+        let f = run(&off, 50.0, true, false);
+        eprintln!("S1 observer off: q(50) {:?} tail {:?} settle {:?} rms {:?}", f.q_end, f.tail_max, f.settle, f.rms);
+    }
+
+    #[test]
     fn sound_preset_converges_faster() {
         let f = run_s1(&BacksteppingParams::sound(), 10.0, true);
         eprintln!("S1 sound preset: q(10) = {:?}, settle = {:?} s, RMS = {:?}", f.q_end, f.settle, f.rms);
@@ -654,5 +726,70 @@ mod tests {
         assert!(toml::from_str::<BacksteppingParams>("k3 = 1.0").is_err());
         let bad = BacksteppingParams { k1: Some(-1.0), ..BacksteppingParams::paper() };
         assert_eq!(bad.validate("controllers.bs").unwrap_err().key, "controllers.bs.k1");
+    }
+}
+
+#[cfg(test)]
+mod cost {
+    //! Per-evaluation cost, measured in CPU time of this thread (run with `--ignored`).
+    use super::*;
+    use crate::model::two_link::{TwoLink, TwoLinkParams};
+    use nalgebra::Vector2;
+    use std::hint::black_box;
+
+    fn cpu_ns() -> f64 {
+        let s = std::fs::read_to_string("/proc/thread-self/schedstat").unwrap();
+        s.split_whitespace().next().unwrap().parse().unwrap()
+    }
+
+    fn per_call(n: usize, mut f: impl FnMut(usize)) -> f64 {
+        let t0 = cpu_ns();
+        for i in 0..n {
+            f(i);
+        }
+        (cpu_ns() - t0) / n as f64
+    }
+
+    #[test]
+    #[ignore]
+    fn cost_per_evaluation() {
+        let n = 2_000_000;
+        let x0: Vec<f64> = (0..1024).map(|i| ((i as f64) * 0.37).sin() * 1e-3).collect();
+        let powf = per_call(n, |i| {
+            black_box(crate::control::observer::sig(black_box(x0[i & 1023]), 0.04));
+        });
+        let explog = per_call(n, |i| {
+            black_box((0.04 * black_box(x0[i & 1023]).abs().ln()).exp());
+        });
+        let sincos = per_call(n, |i| {
+            black_box(black_box(x0[i & 1023]).sin_cos());
+        });
+        let sin = per_call(n, |i| {
+            black_box(black_box(x0[i & 1023]).sin());
+        });
+        let mut plant = TwoLink::true_plant(&TwoLinkParams::default());
+        let acc = per_call(n, |i| {
+            let q = [x0[i & 1023], x0[(i + 1) & 1023]];
+            black_box(plant.acceleration(&q, &Vector2::new(0.1, 0.2), &Vector2::new(0.5, -0.1)).unwrap());
+        });
+        let mut c = Backstepping::new(&BacksteppingParams::paper(), TwoLink::nominal(&TwoLinkParams::default()))
+            .unwrap();
+        let r = RefPoint::at_rest(vec![0.0, 0.0]);
+        let mut x = vec![0.0; c.state_len()];
+        let mut dx = vec![0.0; c.state_len()];
+        let q0 = [0.3, -0.2];
+        c.init_state(&Measurement { t: 0.0, q: &q0, v: Vector2::zeros() }, &r, &mut x);
+        let ctrl = per_call(n, |i| {
+            let q = [0.3 + x0[i & 1023], -0.2 + x0[(i + 7) & 1023]];
+            x[5] = x0[(i + 3) & 1023];
+            let m = Measurement { t: i as f64, q: &q, v: Vector2::new(0.1, x0[(i + 5) & 1023]) };
+            let tau = c.command(&m, &r, &x);
+            c.state_rate(&m, &r, &x, &tau, &mut dx);
+            black_box(&dx);
+        });
+        eprintln!(
+            "ns per call: sig^0.04 {powf:.1}, exp(a ln|x|) {explog:.1}, sin_cos {sincos:.1}, sin {sin:.1}, \
+             plant acceleration {acc:.1}, controller command + state_rate {ctrl:.1}"
+        );
     }
 }

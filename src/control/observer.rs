@@ -255,7 +255,7 @@ mod tests {
     }
 
     /// Runs 20 s at dt = 1e−4 s (RK4); returns (time after which |φ̂ − φ| stays below
-    /// `tol` on every coordinate, max error over [t_conv_bound, 20 s]).
+    /// `tol` on every coordinate, max error over [after, 20 s]).
     fn run(tol: f64, after: f64) -> (f64, f64) {
         let obs = Ftismdo::<2>::new(&ObserverParams::default()).unwrap();
         let n = 2 + obs.state_len();
@@ -286,9 +286,12 @@ mod tests {
     #[test]
     fn ftismdo_estimate_converges_in_finite_time() {
         // φ(0) = (0.005, −0.02) vs φ̂(0) = 0; |φ̇| ≤ 0.006 < L1 = 0.08.
-        let (t_conv, max_after) = run(1e-4, 3.0);
-        assert!(t_conv < 3.0, "|φ̂ − φ| last above 1e−4 at t = {t_conv} s");
-        assert!(max_after < 1e-4, "max |φ̂ − φ| over [3, 20] s = {max_after:e}");
+        // Measured (RK4, dt = 1e−4 s): |φ̂ − φ| < 1e−4 for good after 0.73 s; afterwards
+        // a chattering residual ≤ 3.3e−5 (the discrete-time floor of the relay terms).
+        let (t_conv, max_after) = run(1e-4, 1.5);
+        eprintln!("FTISMDO: |φ̂ − φ| < 1e−4 after {t_conv:.4} s, max {max_after:.2e} on [1.5, 20] s");
+        assert!(t_conv < 1.5, "|φ̂ − φ| last above 1e−4 at t = {t_conv} s");
+        assert!(max_after < 5e-5, "max |φ̂ − φ| over [1.5, 20] s = {max_after:e}");
     }
 
     #[test]
