@@ -7,6 +7,7 @@
 
 pub mod backstepping;
 pub mod care;
+pub mod design;
 pub mod differentiator;
 pub mod hinf;
 pub mod observer;
@@ -38,7 +39,11 @@ pub struct RefPoint<const N: usize> {
 impl<const N: usize> RefPoint<N> {
     /// A resting reference at configuration `q`.
     pub fn at_rest(q: Vec<f64>) -> Self {
-        RefPoint { q, v: SVector::zeros(), a: SVector::zeros() }
+        RefPoint {
+            q,
+            v: SVector::zeros(),
+            a: SVector::zeros(),
+        }
     }
 }
 
