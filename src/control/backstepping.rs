@@ -160,9 +160,16 @@ impl BacksteppingParams {
         }
     }
 
-    /// Check every field; keys are `{prefix}.field` (e.g. `controllers.bs.k1`).
+    /// Check every field; keys are `{prefix}.field` (e.g. `controllers.bs.k1`), just
+    /// `field` for an empty prefix.
     pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
-        let key = |f: &str| format!("{prefix}.{f}");
+        let key = |f: &str| {
+            if prefix.is_empty() {
+                f.to_string()
+            } else {
+                format!("{prefix}.{f}")
+            }
+        };
         let g = self.resolve();
         check::positive(&key("k1"), g.k1)?;
         check::non_negative(&key("k2"), g.k2)?;
@@ -283,9 +290,11 @@ pub struct Backstepping<const N: usize, P: Plant<N>> {
 }
 
 impl<const N: usize, P: Plant<N>> Backstepping<N, P> {
-    /// A controller from validated parameters and the nominal plant it believes in.
+    /// A controller from its parameters (validated here; error keys are relative to the
+    /// controller's table, e.g. `k1`, `observer.a1`) and the nominal plant it believes in.
     pub fn new(params: &BacksteppingParams, nominal: P) -> Result<Self, ConfigError> {
-        params.validate("controller")?;
+        // keys relative to the controller table (`k1`, `observer.a1`); the caller prefixes
+        params.validate("")?;
         let gains = params.resolve();
         let channel = params.observer.channel;
         let observer = match channel {

@@ -53,18 +53,25 @@ impl Default for DifferentiatorParams {
 }
 
 impl DifferentiatorParams {
-    /// Check every field; keys are `{prefix}.field`.
+    /// Check every field; keys are `{prefix}.field` (just `field` for an empty prefix).
     pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        let join_key = |prefix: &str, f: &str| {
+            if prefix.is_empty() {
+                f.to_string()
+            } else {
+                format!("{prefix}.{f}")
+            }
+        };
         if !(1..=MAX_ORDER).contains(&self.order) {
             return Err(ConfigError::new(
-                format!("{prefix}.order"),
+                join_key(prefix, "order"),
                 format!("must be in 1..={MAX_ORDER} (got {})", self.order),
             ));
         }
-        check::positive(&format!("{prefix}.lipschitz"), self.lipschitz)?;
+        check::positive(&join_key(prefix, "lipschitz"), self.lipschitz)?;
         if self.lambda.len() < self.order + 1 {
             return Err(ConfigError::new(
-                format!("{prefix}.lambda"),
+                join_key(prefix, "lambda"),
                 format!(
                     "needs at least order + 1 = {} values (got {})",
                     self.order + 1,
@@ -73,7 +80,7 @@ impl DifferentiatorParams {
             ));
         }
         for (i, &l) in self.lambda.iter().enumerate() {
-            check::positive(&format!("{prefix}.lambda[{i}]"), l)?;
+            check::positive(&join_key(prefix, &format!("lambda[{i}]")), l)?;
         }
         Ok(())
     }

@@ -88,9 +88,16 @@ impl Default for ObserverParams {
 }
 
 impl ObserverParams {
-    /// Check every field; keys are `{prefix}.field` (e.g. `controllers.bs.observer.a1`).
+    /// Check every field; keys are `{prefix}.field` (e.g. `controllers.bs.observer.a1`),
+    /// just `field` for an empty prefix.
     pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
-        let key = |f: &str| format!("{prefix}.{f}");
+        let key = |f: &str| {
+            if prefix.is_empty() {
+                f.to_string()
+            } else {
+                format!("{prefix}.{f}")
+            }
+        };
         for (name, g) in [
             ("l1", self.l1),
             ("l2", self.l2),

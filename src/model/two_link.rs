@@ -82,7 +82,13 @@ impl Default for TwoLinkParams {
 impl TwoLinkParams {
     /// Check every field; keys are `{prefix}.field` (e.g. `plant.eps`).
     pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
-        let key = |f: &str| format!("{prefix}.{f}");
+        let key = |f: &str| {
+            if prefix.is_empty() {
+                f.to_string()
+            } else {
+                format!("{prefix}.{f}")
+            }
+        };
         check::positive(&key("j1"), self.j1)?;
         check::positive(&key("j2"), self.j2)?;
         check::positive(&key("m1"), self.m1)?;
