@@ -821,6 +821,34 @@ mod tests {
             ..BacksteppingParams::paper()
         };
         let f = run(&off, 50.0, true, false);
+        for scale in [1.0, 50.0] {
+            let base = ObserverParams::default();
+            let mut observer = ObserverParams {
+                channel: ObserverChannel::Matched,
+                l1: base.l1 * scale,
+                l2: base.l2 * scale,
+                b1: base.b1 * scale,
+                b2: base.b2 * scale,
+                big_l1: base.big_l1 * scale,
+                ..base
+            };
+            observer.differentiator.lipschitz *= scale;
+            let matched = BacksteppingParams {
+                observer,
+                ..BacksteppingParams::paper()
+            };
+            for pulses in [false, true] {
+                let f = run(&matched, 50.0, true, pulses);
+                eprintln!(
+                    "{} matched observer ×{scale}: q(50) {:?} tail {:?} settle {:?} rms {:?}",
+                    if pulses { "S2" } else { "S1" },
+                    f.q_end,
+                    f.tail_max,
+                    f.settle,
+                    f.rms
+                );
+            }
+        }
         eprintln!(
             "S1 observer off: q(50) {:?} tail {:?} settle {:?} rms {:?}",
             f.q_end, f.tail_max, f.settle, f.rms
@@ -835,6 +863,22 @@ mod tests {
             f.q_end, f.settle, f.rms
         );
         assert!(f.q_end[0].abs() < 1e-3 && f.q_end[1].abs() < 1e-3);
+    }
+
+    #[test]
+    fn new_reports_keys_relative_to_the_controller_table() {
+        let nominal = || TwoLink::nominal(&TwoLinkParams::default());
+        let bad = BacksteppingParams {
+            k1: Some(0.0),
+            ..BacksteppingParams::paper()
+        };
+        assert_eq!(Backstepping::new(&bad, nominal()).unwrap_err().key, "k1");
+        let mut bad = BacksteppingParams::paper();
+        bad.observer.differentiator.lipschitz = -1.0;
+        assert_eq!(
+            Backstepping::new(&bad, nominal()).unwrap_err().key,
+            "observer.differentiator.lipschitz"
+        );
     }
 
     #[test]
