@@ -97,3 +97,17 @@ fn s2_printed_law_fails_where_the_sign_consistent_one_converges() {
     assert!(g < 1e-2, "sign-consistent law: {g}");
     assert!(b > 1e-2, "printed law converged anyway: {b}");
 }
+
+#[test]
+fn s1_with_the_printed_coupling_stops_at_an_indefinite_mass_matrix() {
+    // eq. 63 as printed (M2 = m1 r1 l1 cos(q2 − q1)): det M < 0 for |cos(q2 − q1)| > 0.39,
+    // so the arm cannot reach q = 0 (cos = 1) without crossing a singular mass matrix.
+    let text = S1.replacen("eps = 0.5", "eps = 0.5\ncoupling = \"printed\"", 1);
+    assert_ne!(text, S1);
+    let out = run_named(&text, "backstepping");
+    eprintln!("S1, printed coupling: {:?}", out.ending);
+    match out.ending {
+        Ending::Diverged { t_s, .. } => assert!(t_s < 10.0, "stopped at {t_s} s"),
+        other => panic!("expected a mass-matrix fault, got {other:?}"),
+    }
+}
