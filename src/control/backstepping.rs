@@ -268,6 +268,10 @@ struct Cache<const N: usize> {
 }
 
 /// The backstepping + FTISMDO controller; owns its nominal plant `P`.
+///
+/// `state_rate` reuses M0⁻¹, C0 q̇ and the observer outputs computed by `command` when it
+/// is called with bit-identical inputs (the closed loop's protocol within one
+/// evaluation); otherwise (e.g. a held command between digital updates) it recomputes.
 #[derive(Debug, Clone)]
 pub struct Backstepping<const N: usize, P: Plant<N>> {
     gains: BacksteppingGains,
