@@ -285,12 +285,14 @@ mod tests {
                 let e = sys.0.kinetic_energy(&x[..2], &Vector2::new(x[2], x[3]));
                 drift = drift.max(((e - e0) / e0).abs());
             }
+            eprintln!("ε = {eps}: max relative energy drift over 10 s = {drift:.2e}");
             assert!(drift < 1e-9, "ε = {eps}: relative energy drift {drift:e}");
         }
     }
 
     #[test]
     fn mass_matrix_is_spd_for_every_eps_with_corrected_coupling() {
+        let mut lowest = f64::INFINITY;
         for ie in 0..=10 {
             let eps = ie as f64 / 10.0;
             let mut plant = TwoLink::true_plant(&params(eps, Coupling::Corrected));
@@ -301,9 +303,11 @@ mod tests {
                     assert_eq!(m, m.transpose());
                     let min_eig = m.symmetric_eigenvalues().min();
                     assert!(min_eig > 1e-3, "ε = {eps}, q = {q:?}: λ_min = {min_eig}");
+                    lowest = lowest.min(min_eig);
                 }
             }
         }
+        eprintln!("smallest eigenvalue of M over the grid: {lowest:.4e} kg·m²");
     }
 
     #[test]
