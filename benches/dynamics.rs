@@ -17,14 +17,16 @@ fn per_call_us(n: usize, mut f: impl FnMut()) -> f64 {
     for _ in 0..n / 10 {
         f();
     }
-    // best of 5 batches (the machine is shared)
+    // best of 50 short batches: on a shared machine the minimum is the
+    // uncontended cost (preemptions only ever add time)
+    let batch = (n / 50).max(1);
     let mut best = f64::INFINITY;
-    for _ in 0..5 {
+    for _ in 0..50 {
         let t0 = Instant::now();
-        for _ in 0..n {
+        for _ in 0..batch {
             f();
         }
-        best = best.min(t0.elapsed().as_secs_f64() * 1e6 / n as f64);
+        best = best.min(t0.elapsed().as_secs_f64() * 1e6 / batch as f64);
     }
     best
 }
@@ -52,7 +54,7 @@ fn bench(label: &str, model: &MultibodyModel, urdf: Option<PathBuf>) {
     let v = DVector::from_fn(model.nv(), |i, _| 0.2 - 0.05 * i as f64);
     let a = DVector::from_fn(model.nv(), |i, _| -0.1 + 0.07 * i as f64);
     let (q, v, a) = (q.as_slice(), v.as_slice(), a.as_slice());
-    let n = 200_000;
+    let n = 500_000;
     let t_crba = per_call_us(n, || {
         black_box(crba(model, &mut data, black_box(q)));
     });

@@ -525,3 +525,81 @@ fn urdf_inertial_origin_and_rotation_are_honoured() {
     let mb = crba(&b, &mut db, q.as_slice()).clone();
     assert!(rel(&ma, &mb) < 1e-12, "{ma} {mb}");
 }
+
+// ---- allocation-free hot paths ----
+
+mod counting_alloc {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    thread_local! {
+        /// Allocations made by this thread (each test runs on its own thread).
+        pub static COUNT: Cell<usize> = const { Cell::new(0) };
+    }
+
+    pub struct Counting;
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            unsafe { System.alloc(l) }
+        }
+        unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+            unsafe { System.dealloc(p, l) }
+        }
+        unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            unsafe { System.realloc(p, l, n) }
+        }
+    }
+
+    pub fn count() -> usize {
+        COUNT.with(|c| c.get())
+    }
+}
+
+#[global_allocator]
+static ALLOC: counting_alloc::Counting = counting_alloc::Counting;
+
+#[test]
+fn algorithms_do_not_allocate() {
+    for (name, model) in models() {
+        let mut data = MultibodyData::new(&model);
+        let mut rng = Rng(12);
+        let q = random_q(&model, &mut rng);
+        let v = rng.vec(model.nv(), 1.0);
+        let a = rng.vec(model.nv(), 1.0);
+        let mut jac = DMatrix::zeros(6, model.nv());
+        let mut qd = vec![0.0; model.nq()];
+        let mut q1 = vec![0.0; model.nq()];
+        let mut dq = vec![0.0; model.nv()];
+        let frame = model.frame_id(if name.starts_with("panda") { "panda_hand" } else { "ee" }).unwrap();
+        let (q, v, a) = (q.as_slice(), v.as_slice(), a.as_slice());
+        let before = counting_alloc::count();
+        forward_kinematics(&model, &mut data, q);
+        let _ = frame_pose(&model, &data, frame);
+        frame_jacobian(&model, &mut data, q, frame, &mut jac);
+        crba(&model, &mut data, q);
+        rnea(&model, &mut data, q, v, a);
+        bias_forces(&model, &mut data, q, v);
+        aba(&model, &mut data, q, v, a);
+        coriolis_matrix(&model, &mut data, q, v);
+        let _ = center_of_mass(&model, &mut data, q);
+        let _ = momentum(&model, &mut data, q, v);
+        let _ = kinetic_energy(&model, &mut data, q, v);
+        generalized_inertia(&model, &mut data, q);
+        generalized_jacobian(&model, &mut data, q, frame);
+        config_rate(&model, q, v, &mut qd);
+        integrate_config(&model, q, v, 1e-3, &mut q1);
+        normalize_config(&model, &mut q1);
+        config_difference_into(&model, &q1, q, &mut dq);
+        let after = counting_alloc::count();
+        assert_eq!(after - before, 0, "{name}: {} allocations in the hot path", after - before);
+    }
+}
+
+#[test]
+fn model_and_data_are_send_and_sync() {
+    fn check<T: Send + Sync + Clone>() {}
+    check::<MultibodyModel>();
+    check::<MultibodyData>();
+}

@@ -183,13 +183,23 @@ pub fn frame_se3(model: &MultibodyModel, data: &MultibodyData, frame: FrameId) -
 /// `[linear; angular]`, linear = velocity of the frame origin.
 pub fn frame_jacobian(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], frame: FrameId, out: &mut DMatrix<f64>) {
     forward_kinematics(model, data, q);
+    fill_frame_jacobian(model, &data.o_m, frame, out);
+}
+
+/// Frame Jacobian from body poses `o_m` (see [`frame_jacobian`]).
+pub(crate) fn fill_frame_jacobian(model: &MultibodyModel, o_m: &[Se3], frame: FrameId, out: &mut DMatrix<f64>) {
     assert_eq!(out.shape(), (6, model.nv), "Jacobian output must be 6 × nv");
     out.fill(0.0);
-    let pf = frame_se3(model, data, frame).trans;
+    let f = &model.frames[frame.0];
+    let pf = match f.body {
+        Some(b) => o_m[b].compose(&f.placement),
+        None => f.placement,
+    }
+    .trans;
     let mut body = model.frames[frame.0].body;
     while let Some(i) = body {
         let b = &model.bodies[i];
-        let om = &data.o_m[i];
+        let om = &o_m[i];
         match b.joint {
             JointKind::Revolute { axis } => {
                 let aw = om.rot * axis;
@@ -324,16 +334,15 @@ pub fn crba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64]) 
     for i in 0..nb {
         let b = &model.bodies[i];
         let x = joint_transform(model, i, q);
-        data.li_m[i] = x;
         let om = match b.parent {
             Some(p) => data.o_m[p].compose(&x),
             None => x,
         };
         data.o_m[i] = om;
-        data.ycrb[i] = InertiaOrigin::from_inertia(&b.inertia).transformed(&om);
+        data.ycrb[i] = b.inertia_o.transformed(&om);
         data.s_w[i] = match b.joint {
             JointKind::Revolute { axis } => {
-                let aw = om.rot * axis;
+                let aw = if axis.x == 0.0 && axis.y == 0.0 && axis.z == 1.0 { om.rot.column(2).into_owned() } else { om.rot * axis };
                 Motion { lin: om.trans.cross(&aw), ang: aw }
             }
             JointKind::Prismatic { axis } => Motion { lin: om.rot * axis, ang: Vector3::zeros() },

@@ -14,7 +14,7 @@
 
 use nalgebra::{DMatrix, DVector, Matrix6, Quaternion, UnitQuaternion, Vector3};
 
-use super::algorithms::{MultibodyData, crba, frame_jacobian};
+use super::algorithms::{MultibodyData, crba, fill_frame_jacobian, forward_kinematics};
 use super::tree::{FrameId, MultibodyModel};
 
 /// `data.hbb_inv_hbm = H_bb⁻¹ H_bm` from `data.mass_matrix` (floating only).
@@ -48,18 +48,27 @@ pub fn generalized_inertia<'a>(model: &MultibodyModel, data: &'a mut MultibodyDa
 /// of `frame` into `data.generalized_jacobian`. For a fixed root it is the
 /// frame Jacobian.
 pub fn generalized_jacobian<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], frame: FrameId) -> &'a DMatrix<f64> {
-    let mut jac = std::mem::take(&mut data.jac);
-    frame_jacobian(model, data, q, frame, &mut jac);
     let n = model.n_joints();
     let off = model.joint_offset();
-    data.generalized_jacobian.copy_from(&jac.view((0, off), (6, n)));
     if model.is_floating() {
-        crba(model, data, q);
+        crba(model, data, q); // also sets data.o_m
         solve_base_block(model, data);
-        let jb = jac.view((0, 0), (6, 6));
-        data.generalized_jacobian.gemm(-1.0, &jb, &data.hbb_inv_hbm, 1.0);
+    } else {
+        forward_kinematics(model, data, q);
     }
-    data.jac = jac;
+    fill_frame_jacobian(model, &data.o_m, frame, &mut data.jac);
+    let (jac, x, out) = (&data.jac, &data.hbb_inv_hbm, &mut data.generalized_jacobian);
+    for j in 0..n {
+        for r in 0..6 {
+            let mut s = jac[(r, off + j)];
+            if off == 6 {
+                for k in 0..6 {
+                    s -= jac[(r, k)] * x[(k, j)];
+                }
+            }
+            out[(r, j)] = s;
+        }
+    }
     &data.generalized_jacobian
 }
 

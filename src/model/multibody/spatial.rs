@@ -332,7 +332,16 @@ impl InertiaOrigin {
         let p = &amb.trans;
         let rh = r * self.h;
         // Ī' = R Ī Rᵀ − ([Rh]×[p]× + [p]×[Rh]×) − m [p]×²,  [a]×[b]× = b aᵀ − (a·b) I
-        let mut ibar = r * self.ibar * r.transpose();
+        // R Ī Rᵀ is symmetric: compute the upper triangle only
+        let ri = r * self.ibar;
+        let mut ibar = Matrix3::zeros();
+        for c in 0..3 {
+            for rr in 0..=c {
+                let v = ri.row(rr).dot(&r.row(c));
+                ibar[(rr, c)] = v;
+                ibar[(c, rr)] = v;
+            }
+        }
         let prh = p * rh.transpose();
         ibar -= prh + prh.transpose();
         ibar -= p * p.transpose() * self.mass;

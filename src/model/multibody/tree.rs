@@ -12,7 +12,7 @@ use std::collections::HashMap;
 use nalgebra::{DVector, Matrix3, SymmetricEigen, Vector3};
 
 use super::MultibodyError;
-use super::spatial::{Inertia, Se3};
+use super::spatial::{Inertia, InertiaOrigin, Se3};
 
 /// How the root link is attached to the world.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -49,6 +49,8 @@ pub struct Body {
     pub placement: Se3,
     /// Inertia of the body (merged links included) in its frame.
     pub inertia: Inertia,
+    /// The same inertia in origin form (kept in sync with `inertia`).
+    pub inertia_o: InertiaOrigin,
     /// Index of the first configuration coordinate.
     pub iq: usize,
     /// Index of the first velocity coordinate.
@@ -239,6 +241,7 @@ impl MultibodyModel {
                     joint: JointKind::Free,
                     placement: Se3::IDENTITY,
                     inertia: links[root_link].inertia,
+                    inertia_o: InertiaOrigin::from_inertia(&links[root_link].inertia),
                     iq: 0,
                     iv: 0,
                     is_base: true,
@@ -282,6 +285,7 @@ impl MultibodyModel {
                         joint: kind,
                         placement: pose_in_pbody,
                         inertia: links[c].inertia,
+                        inertia_o: InertiaOrigin::from_inertia(&links[c].inertia),
                         iq: nq,
                         iv: nv,
                         is_base: false,
@@ -308,6 +312,9 @@ impl MultibodyModel {
             }
         }
         let _ = world_merged_mass_links;
+        for b in &mut bodies {
+            b.inertia_o = InertiaOrigin::from_inertia(&b.inertia);
+        }
         let chain = bodies.iter().enumerate().all(|(i, b)| b.parent == i.checked_sub(1));
         Ok(MultibodyModel { bodies, frames, joint_names: joint_order_names, root, nq, nv, chain })
     }
@@ -370,6 +377,7 @@ impl MultibodyModel {
             let (fm, fi) = if b.is_base { (base_mass_factor, base_inertia_factor) } else { (mass_factor, inertia_factor) };
             b.inertia.mass *= fm;
             b.inertia.inertia_com *= fi;
+            b.inertia_o = InertiaOrigin::from_inertia(&b.inertia);
         }
         out
     }
