@@ -32,15 +32,17 @@ fn per_call_us(n: usize, mut f: impl FnMut()) -> f64 {
 }
 
 fn pinocchio(urdf: &PathBuf, floating: bool) -> Option<serde_json::Value> {
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/reference/pinocchio_reference.py");
-    let out = std::process::Command::new(std::env::var("PYTHON").unwrap_or_else(|_| "python3".into()))
-        .arg(script)
-        .arg("--model")
-        .arg(urdf)
-        .arg(if floating { "--floating" } else { "--fixed" })
-        .arg("--bench")
-        .output()
-        .ok()?;
+    let script =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/reference/pinocchio_reference.py");
+    let out =
+        std::process::Command::new(std::env::var("PYTHON").unwrap_or_else(|_| "python3".into()))
+            .arg(script)
+            .arg("--model")
+            .arg(urdf)
+            .arg(if floating { "--floating" } else { "--fixed" })
+            .arg("--bench")
+            .output()
+            .ok()?;
     if !out.status.success() {
         return None;
     }
@@ -59,13 +61,30 @@ fn bench(label: &str, model: &MultibodyModel, urdf: Option<PathBuf>) {
         black_box(crba(model, &mut data, black_box(q)));
     });
     let t_rnea = per_call_us(n, || {
-        black_box(rnea(model, &mut data, black_box(q), black_box(v), black_box(a)));
+        black_box(rnea(
+            model,
+            &mut data,
+            black_box(q),
+            black_box(v),
+            black_box(a),
+        ));
     });
     let t_aba = per_call_us(n, || {
-        black_box(aba(model, &mut data, black_box(q), black_box(v), black_box(a)));
+        black_box(aba(
+            model,
+            &mut data,
+            black_box(q),
+            black_box(v),
+            black_box(a),
+        ));
     });
     let t_cor = per_call_us(n / 10, || {
-        black_box(coriolis_matrix(model, &mut data, black_box(q), black_box(v)));
+        black_box(coriolis_matrix(
+            model,
+            &mut data,
+            black_box(q),
+            black_box(v),
+        ));
     });
     println!(
         "{label:<40} nv={:>2}  CRBA {t_crba:6.3} µs  RNEA {t_rnea:6.3} µs  ABA {t_aba:6.3} µs  (Coriolis matrix {t_cor:6.3} µs)",
@@ -89,7 +108,10 @@ fn bench(label: &str, model: &MultibodyModel, urdf: Option<PathBuf>) {
             t_aba / g("aba")
         );
     } else {
-        println!("{:<40}        (Pinocchio not available: python3 -c 'import pinocchio' failed)", "");
+        println!(
+            "{:<40}        (Pinocchio not available: python3 -c 'import pinocchio' failed)",
+            ""
+        );
     }
     println!(
         "{:<40}        ratio ours/Pinocchio-C++ quoted for the 13-DOF robot (0.51, 1.0, 2.0 µs): {:.2} {:.2} {:.2}",
@@ -103,8 +125,16 @@ fn bench(label: &str, model: &MultibodyModel, urdf: Option<PathBuf>) {
 fn main() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let sr_urdf = root.join("models/space_robot.urdf");
-    bench("space robot, floating (13 DOF)", &MultibodyModel::space_robot(RootJoint::Floating), Some(sr_urdf.clone()));
-    bench("space robot arm, fixed base (7 DOF)", &MultibodyModel::space_robot(RootJoint::Fixed), Some(sr_urdf));
+    bench(
+        "space robot, floating (13 DOF)",
+        &MultibodyModel::space_robot(RootJoint::Floating),
+        Some(sr_urdf.clone()),
+    );
+    bench(
+        "space robot arm, fixed base (7 DOF)",
+        &MultibodyModel::space_robot(RootJoint::Fixed),
+        Some(sr_urdf),
+    );
     let panda = root.join("tests/data/panda_arm.urdf");
     let m = MultibodyModel::from_urdf_file(&panda, RootJoint::Fixed).expect("panda_arm.urdf");
     bench("Franka Panda, fixed base (7 DOF)", &m, Some(panda));

@@ -31,9 +31,21 @@ impl Rng {
         let n = (x * x + y * y + z * z + w * w).sqrt();
         let (x, y, z, w) = (x / n, y / n, z / n, w / n);
         vec![
-            vec![1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
-            vec![2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
-            vec![2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
+            vec![
+                1.0 - 2.0 * (y * y + z * z),
+                2.0 * (x * y - z * w),
+                2.0 * (x * z + y * w),
+            ],
+            vec![
+                2.0 * (x * y + z * w),
+                1.0 - 2.0 * (x * x + z * z),
+                2.0 * (y * z - x * w),
+            ],
+            vec![
+                2.0 * (x * z - y * w),
+                2.0 * (y * z + x * w),
+                1.0 - 2.0 * (x * x + y * y),
+            ],
         ]
     }
 }
@@ -79,23 +91,43 @@ fn flatten(v: &Value, out: &mut Vec<f64>) {
 }
 
 /// Runs ours (`ours_model`, a path or `space-robot`) and Pinocchio (`urdf`) and compares.
-fn compare(label: &str, ours_model: &str, urdf: &Path, floating: bool, ee: &str, n_joints: usize, prismatic: &[usize], seed: u64) {
+#[allow(clippy::too_many_arguments)]
+fn compare(
+    label: &str,
+    ours_model: &str,
+    urdf: &Path,
+    floating: bool,
+    ee: &str,
+    n_joints: usize,
+    prismatic: &[usize],
+    seed: u64,
+) {
     let dir = std::env::temp_dir().join(format!("detumble_dynref_{}_{label}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let input = dir.join("cases.json");
     let ours = dir.join("ours.json");
     let reference = dir.join("pinocchio.json");
-    std::fs::write(&input, cases(n_joints, floating, prismatic, seed).to_string()).unwrap();
+    std::fs::write(
+        &input,
+        cases(n_joints, floating, prismatic, seed).to_string(),
+    )
+    .unwrap();
     let mode = if floating { "--floating" } else { "--fixed" };
 
     let st = Command::new(env!("CARGO_BIN_EXE_detumble"))
-        .args(["dynamics", "--model", ours_model, mode, "--ee", ee, "--input"])
+        .args([
+            "dynamics", "--model", ours_model, mode, "--ee", ee, "--input",
+        ])
         .arg(&input)
         .arg("--output")
         .arg(&ours)
         .output()
         .expect("run detumble");
-    assert!(st.status.success(), "{label}: detumble dynamics failed: {}", String::from_utf8_lossy(&st.stderr));
+    assert!(
+        st.status.success(),
+        "{label}: detumble dynamics failed: {}",
+        String::from_utf8_lossy(&st.stderr)
+    );
 
     let script = root().join("tests/reference/pinocchio_reference.py");
     let st = Command::new(python())
@@ -107,7 +139,12 @@ fn compare(label: &str, ours_model: &str, urdf: &Path, floating: bool, ee: &str,
         .arg("--output")
         .arg(&reference)
         .output()
-        .unwrap_or_else(|e| panic!("{label}: cannot run `{}` (python3 with `pip install pin` is required): {e}", python()));
+        .unwrap_or_else(|e| {
+            panic!(
+                "{label}: cannot run `{}` (python3 with `pip install pin` is required): {e}",
+                python()
+            )
+        });
     assert!(
         st.status.success(),
         "{label}: the Pinocchio reference failed (python3 with `pip install pin numpy` is required):\n{}",
@@ -116,11 +153,30 @@ fn compare(label: &str, ours_model: &str, urdf: &Path, floating: bool, ee: &str,
 
     let a: Value = serde_json::from_str(&std::fs::read_to_string(&ours).unwrap()).unwrap();
     let b: Value = serde_json::from_str(&std::fs::read_to_string(&reference).unwrap()).unwrap();
-    let (ca, cb) = (a["cases"].as_array().unwrap(), b["cases"].as_array().unwrap());
+    let (ca, cb) = (
+        a["cases"].as_array().unwrap(),
+        b["cases"].as_array().unwrap(),
+    );
     assert_eq!(ca.len(), cb.len());
-    let mut expected_keys = vec!["M", "h", "qdd", "qdd_joints", "ee_position", "ee_rotation", "J_ee", "kinetic_energy"];
+    let mut expected_keys = vec![
+        "M",
+        "h",
+        "qdd",
+        "qdd_joints",
+        "ee_position",
+        "ee_rotation",
+        "J_ee",
+        "kinetic_energy",
+    ];
     if floating {
-        expected_keys.extend(["M_joints", "H_star", "J_star", "com_position", "linear_momentum", "angular_momentum_com"]);
+        expected_keys.extend([
+            "M_joints",
+            "H_star",
+            "J_star",
+            "com_position",
+            "linear_momentum",
+            "angular_momentum_com",
+        ]);
     }
     let mut worst = 0.0f64;
     for (k, (x, y)) in ca.iter().zip(cb).enumerate() {
@@ -129,22 +185,51 @@ fn compare(label: &str, ours_model: &str, urdf: &Path, floating: bool, ee: &str,
             flatten(&x["outputs"][key], &mut u);
             flatten(&y["outputs"][key], &mut w);
             assert_eq!(u.len(), w.len(), "{label} case {k} {key}: sizes differ");
-            let diff: f64 = u.iter().zip(&w).map(|(p, q)| (p - q) * (p - q)).sum::<f64>().sqrt();
+            let diff: f64 = u
+                .iter()
+                .zip(&w)
+                .map(|(p, q)| (p - q) * (p - q))
+                .sum::<f64>()
+                .sqrt();
             let norm: f64 = w.iter().map(|p| p * p).sum::<f64>().sqrt();
             let rel = diff / norm.max(1e-12);
             worst = worst.max(rel);
-            assert!(rel < TOL, "{label} case {k} {key}: relative error {rel:.3e}\n ours {u:?}\n pinocchio {w:?}");
+            assert!(
+                rel < TOL,
+                "{label} case {k} {key}: relative error {rel:.3e}\n ours {u:?}\n pinocchio {w:?}"
+            );
         }
     }
-    eprintln!("{label}: worst relative error {worst:.2e} over {} cases", ca.len());
+    eprintln!(
+        "{label}: worst relative error {worst:.2e} over {} cases",
+        ca.len()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn space_robot_floating_matches_pinocchio() {
     let urdf = root().join("models/space_robot.urdf");
-    compare("sr_floating_dh", "space-robot", &urdf, true, "ee", 7, &[], 1);
-    compare("sr_floating_urdf", urdf.to_str().unwrap(), &urdf, true, "ee", 7, &[], 2);
+    compare(
+        "sr_floating_dh",
+        "space-robot",
+        &urdf,
+        true,
+        "ee",
+        7,
+        &[],
+        1,
+    );
+    compare(
+        "sr_floating_urdf",
+        urdf.to_str().unwrap(),
+        &urdf,
+        true,
+        "ee",
+        7,
+        &[],
+        2,
+    );
 }
 
 #[test]
@@ -157,24 +242,78 @@ fn space_robot_fixed_matches_pinocchio() {
 fn panda_arm_matches_pinocchio() {
     let urdf = root().join("tests/data/panda_arm.urdf");
     let p = urdf.to_str().unwrap();
-    compare("panda_arm_fixed", p, &urdf, false, "panda_hand_tcp", 7, &[], 4);
-    compare("panda_arm_floating", p, &urdf, true, "panda_hand_tcp", 7, &[], 5);
+    compare(
+        "panda_arm_fixed",
+        p,
+        &urdf,
+        false,
+        "panda_hand_tcp",
+        7,
+        &[],
+        4,
+    );
+    compare(
+        "panda_arm_floating",
+        p,
+        &urdf,
+        true,
+        "panda_hand_tcp",
+        7,
+        &[],
+        5,
+    );
 }
 
 #[test]
 fn panda_with_fingers_tree_matches_pinocchio() {
     let urdf = root().join("tests/data/panda.urdf");
     let p = urdf.to_str().unwrap();
-    compare("panda_tree_fixed", p, &urdf, false, "panda_leftfinger", 9, &[7, 8], 6);
-    compare("panda_tree_floating", p, &urdf, true, "panda_rightfinger", 9, &[7, 8], 7);
+    compare(
+        "panda_tree_fixed",
+        p,
+        &urdf,
+        false,
+        "panda_leftfinger",
+        9,
+        &[7, 8],
+        6,
+    );
+    compare(
+        "panda_tree_floating",
+        p,
+        &urdf,
+        true,
+        "panda_rightfinger",
+        9,
+        &[7, 8],
+        7,
+    );
 }
 
 #[test]
 fn kinova_matches_pinocchio() {
     let urdf = root().join("tests/data/kinova.urdf");
     let p = urdf.to_str().unwrap();
-    compare("kinova_fixed", p, &urdf, false, "j2s6s200_end_effector", 6, &[], 8);
-    compare("kinova_floating", p, &urdf, true, "j2s6s200_end_effector", 6, &[], 9);
+    compare(
+        "kinova_fixed",
+        p,
+        &urdf,
+        false,
+        "j2s6s200_end_effector",
+        6,
+        &[],
+        8,
+    );
+    compare(
+        "kinova_floating",
+        p,
+        &urdf,
+        true,
+        "j2s6s200_end_effector",
+        6,
+        &[],
+        9,
+    );
 }
 
 #[test]
@@ -186,7 +325,15 @@ fn bad_input_names_the_field() {
     c["cases"][1]["inputs"]["qd_joints"] = json!([1.0, 2.0]);
     std::fs::write(&input, c.to_string()).unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_detumble"))
-        .args(["dynamics", "--model", "space-robot", "--floating", "--ee", "ee", "--input"])
+        .args([
+            "dynamics",
+            "--model",
+            "space-robot",
+            "--floating",
+            "--ee",
+            "ee",
+            "--input",
+        ])
         .arg(&input)
         .arg("--output")
         .arg(dir.join("o.json"))
@@ -199,7 +346,15 @@ fn bad_input_names_the_field() {
     c["cases"][0]["inputs"]["base_R"] = json!([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 1.0]]);
     std::fs::write(&input, c.to_string()).unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_detumble"))
-        .args(["dynamics", "--model", "space-robot", "--floating", "--ee", "ee", "--input"])
+        .args([
+            "dynamics",
+            "--model",
+            "space-robot",
+            "--floating",
+            "--ee",
+            "ee",
+            "--input",
+        ])
         .arg(&input)
         .arg("--output")
         .arg(dir.join("o.json"))
@@ -208,7 +363,15 @@ fn bad_input_names_the_field() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("cases[0].inputs.base_R"));
     let out = Command::new(env!("CARGO_BIN_EXE_detumble"))
-        .args(["dynamics", "--model", "space-robot", "--fixed", "--ee", "hand", "--input"])
+        .args([
+            "dynamics",
+            "--model",
+            "space-robot",
+            "--fixed",
+            "--ee",
+            "hand",
+            "--input",
+        ])
         .arg(&input)
         .arg("--output")
         .arg(dir.join("o.json"))

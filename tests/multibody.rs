@@ -29,10 +29,22 @@ fn data_path(rel: &str) -> PathBuf {
 fn models() -> Vec<(&'static str, MultibodyModel)> {
     let panda = data_path("tests/data/panda.urdf");
     vec![
-        ("space_robot floating", MultibodyModel::space_robot(RootJoint::Floating)),
-        ("space_robot fixed", MultibodyModel::space_robot(RootJoint::Fixed)),
-        ("panda (tree, prismatic fingers) floating", MultibodyModel::from_urdf_file(&panda, RootJoint::Floating).unwrap()),
-        ("panda (tree, prismatic fingers) fixed", MultibodyModel::from_urdf_file(&panda, RootJoint::Fixed).unwrap()),
+        (
+            "space_robot floating",
+            MultibodyModel::space_robot(RootJoint::Floating),
+        ),
+        (
+            "space_robot fixed",
+            MultibodyModel::space_robot(RootJoint::Fixed),
+        ),
+        (
+            "panda (tree, prismatic fingers) floating",
+            MultibodyModel::from_urdf_file(&panda, RootJoint::Floating).unwrap(),
+        ),
+        (
+            "panda (tree, prismatic fingers) fixed",
+            MultibodyModel::from_urdf_file(&panda, RootJoint::Fixed).unwrap(),
+        ),
     ]
 }
 
@@ -60,9 +72,15 @@ fn mass_matrix_is_symmetric_positive_definite() {
         for _ in 0..5 {
             let q = random_q(&model, &mut rng);
             let m = crba(&model, &mut data, q.as_slice()).clone();
-            assert!((&m - m.transpose()).norm() <= 1e-14 * m.norm(), "{name}: M not symmetric");
+            assert!(
+                (&m - m.transpose()).norm() <= 1e-14 * m.norm(),
+                "{name}: M not symmetric"
+            );
             let eig = m.clone().symmetric_eigenvalues();
-            assert!(eig.min() > 0.0, "{name}: M not positive definite, eigenvalues {eig}");
+            assert!(
+                eig.min() > 0.0,
+                "{name}: M not positive definite, eigenvalues {eig}"
+            );
             assert!(m.cholesky().is_some(), "{name}: Cholesky of M failed");
         }
     }
@@ -81,13 +99,39 @@ fn rnea_crba_aba_are_consistent() {
             let h = bias_forces(&model, &mut data, q.as_slice(), v.as_slice()).clone();
             let tau = rnea(&model, &mut data, q.as_slice(), v.as_slice(), a.as_slice()).clone();
             let lhs = &m * &a + &h;
-            assert!(relv(&lhs, &tau) < 1e-12, "{name}: M a + h != RNEA: {}", relv(&lhs, &tau));
-            let qdd = aba(&model, &mut data, q.as_slice(), v.as_slice(), tau.as_slice()).clone();
-            assert!(relv(&qdd, &a) < 1e-10, "{name}: ABA(RNEA(a)) != a: {}", relv(&qdd, &a));
+            assert!(
+                relv(&lhs, &tau) < 1e-12,
+                "{name}: M a + h != RNEA: {}",
+                relv(&lhs, &tau)
+            );
+            let qdd = aba(
+                &model,
+                &mut data,
+                q.as_slice(),
+                v.as_slice(),
+                tau.as_slice(),
+            )
+            .clone();
+            assert!(
+                relv(&qdd, &a) < 1e-10,
+                "{name}: ABA(RNEA(a)) != a: {}",
+                relv(&qdd, &a)
+            );
             let tau2 = rng.vec(model.nv(), 3.0);
-            let qdd2 = aba(&model, &mut data, q.as_slice(), v.as_slice(), tau2.as_slice()).clone();
+            let qdd2 = aba(
+                &model,
+                &mut data,
+                q.as_slice(),
+                v.as_slice(),
+                tau2.as_slice(),
+            )
+            .clone();
             let expect = m.clone().cholesky().unwrap().solve(&(&tau2 - &h));
-            assert!(relv(&qdd2, &expect) < 1e-10, "{name}: ABA != M⁻¹(τ − h): {}", relv(&qdd2, &expect));
+            assert!(
+                relv(&qdd2, &expect) < 1e-10,
+                "{name}: ABA != M⁻¹(τ − h): {}",
+                relv(&qdd2, &expect)
+            );
         }
     }
 }
@@ -111,7 +155,8 @@ fn coriolis_matrix_reproduces_bias_and_mdot_minus_2c_is_skew() {
                 integrate_config(&model, q.as_slice(), v.as_slice(), t, qt.as_mut_slice());
                 crba(&model, &mut data, qt.as_slice()).clone()
             };
-            let mdot = ((m_at(eps) - m_at(-eps)) * 8.0 - (m_at(2.0 * eps) - m_at(-2.0 * eps))) / (12.0 * eps);
+            let mdot = ((m_at(eps) - m_at(-eps)) * 8.0 - (m_at(2.0 * eps) - m_at(-2.0 * eps)))
+                / (12.0 * eps);
             let n = &mdot - &c * 2.0;
             let skew_err = (&n + n.transpose()).norm() / mdot.norm().max(c.norm());
             assert!(skew_err < 1e-9, "{name}: Ṁ − 2C not skew: {skew_err:.3e}");
@@ -133,7 +178,8 @@ fn crba_is_the_hessian_of_kinetic_energy() {
         let nv = model.nv();
         let hstep = 0.5;
         let mut hess = DMatrix::zeros(nv, nv);
-        let mut ke = |v: &DVector<f64>| kinetic_energy(&model, &mut data, q.as_slice(), v.as_slice());
+        let mut ke =
+            |v: &DVector<f64>| kinetic_energy(&model, &mut data, q.as_slice(), v.as_slice());
         for i in 0..nv {
             for j in 0..nv {
                 let mut e = |si: f64, sj: f64| {
@@ -142,31 +188,66 @@ fn crba_is_the_hessian_of_kinetic_energy() {
                     v[j] += sj * hstep;
                     ke(&v)
                 };
-                hess[(i, j)] = (e(1.0, 1.0) - e(1.0, -1.0) - e(-1.0, 1.0) + e(-1.0, -1.0)) / (4.0 * hstep * hstep);
+                hess[(i, j)] = (e(1.0, 1.0) - e(1.0, -1.0) - e(-1.0, 1.0) + e(-1.0, -1.0))
+                    / (4.0 * hstep * hstep);
             }
         }
-        assert!(rel(&hess, &m) < 1e-9, "{name}: Hessian of T != M: {:.3e}", rel(&hess, &m));
+        assert!(
+            rel(&hess, &m) < 1e-9,
+            "{name}: Hessian of T != M: {:.3e}",
+            rel(&hess, &m)
+        );
         let t = kinetic_energy(&model, &mut data, q.as_slice(), v0.as_slice());
-        assert!((t - 0.5 * v0.dot(&(&m * &v0))).abs() < 1e-12 * t.abs().max(1.0), "{name}: T != ½ vᵀ M v");
+        assert!(
+            (t - 0.5 * v0.dot(&(&m * &v0))).abs() < 1e-12 * t.abs().max(1.0),
+            "{name}: T != ½ vᵀ M v"
+        );
     }
 }
 
-fn rk4_free_motion(model: &MultibodyModel, q0: &DVector<f64>, v0: &DVector<f64>, dt: f64, steps: usize) -> (DVector<f64>, DVector<f64>) {
+fn rk4_free_motion(
+    model: &MultibodyModel,
+    q0: &DVector<f64>,
+    v0: &DVector<f64>,
+    dt: f64,
+    steps: usize,
+) -> (DVector<f64>, DVector<f64>) {
     let mut data = MultibodyData::new(model);
     let (nq, nv) = (model.nq(), model.nv());
     let tau = vec![0.0; nv];
     let mut q = q0.clone();
     let mut v = v0.clone();
-    let mut deriv = |q: &DVector<f64>, v: &DVector<f64>, dq: &mut DVector<f64>, dv: &mut DVector<f64>| {
-        config_rate(model, q.as_slice(), v.as_slice(), dq.as_mut_slice());
-        dv.copy_from(aba(model, &mut data, q.as_slice(), v.as_slice(), &tau));
-    };
-    let (mut k1q, mut k2q, mut k3q, mut k4q) = (DVector::zeros(nq), DVector::zeros(nq), DVector::zeros(nq), DVector::zeros(nq));
-    let (mut k1v, mut k2v, mut k3v, mut k4v) = (DVector::zeros(nv), DVector::zeros(nv), DVector::zeros(nv), DVector::zeros(nv));
+    let mut deriv =
+        |q: &DVector<f64>, v: &DVector<f64>, dq: &mut DVector<f64>, dv: &mut DVector<f64>| {
+            config_rate(model, q.as_slice(), v.as_slice(), dq.as_mut_slice());
+            dv.copy_from(aba(model, &mut data, q.as_slice(), v.as_slice(), &tau));
+        };
+    let (mut k1q, mut k2q, mut k3q, mut k4q) = (
+        DVector::zeros(nq),
+        DVector::zeros(nq),
+        DVector::zeros(nq),
+        DVector::zeros(nq),
+    );
+    let (mut k1v, mut k2v, mut k3v, mut k4v) = (
+        DVector::zeros(nv),
+        DVector::zeros(nv),
+        DVector::zeros(nv),
+        DVector::zeros(nv),
+    );
     for _ in 0..steps {
         deriv(&q, &v, &mut k1q, &mut k1v);
-        deriv(&(&q + &k1q * (dt / 2.0)), &(&v + &k1v * (dt / 2.0)), &mut k2q, &mut k2v);
-        deriv(&(&q + &k2q * (dt / 2.0)), &(&v + &k2v * (dt / 2.0)), &mut k3q, &mut k3v);
+        deriv(
+            &(&q + &k1q * (dt / 2.0)),
+            &(&v + &k1v * (dt / 2.0)),
+            &mut k2q,
+            &mut k2v,
+        );
+        deriv(
+            &(&q + &k2q * (dt / 2.0)),
+            &(&v + &k2v * (dt / 2.0)),
+            &mut k3q,
+            &mut k3v,
+        );
         deriv(&(&q + &k3q * dt), &(&v + &k3v * dt), &mut k4q, &mut k4v);
         q += (&k1q + &k2q * 2.0 + &k3q * 2.0 + &k4q) * (dt / 6.0);
         v += (&k1v + &k2v * 2.0 + &k3v * 2.0 + &k4v) * (dt / 6.0);
@@ -219,7 +300,11 @@ fn generalized_inertia_does_not_depend_on_base_pose() {
             q2[k] *= 10.0;
         }
         let hs2 = generalized_inertia(&model, &mut data, q2.as_slice()).clone();
-        assert!(rel(&hs2, &hs) < 1e-12, "H* changed with the base pose: {:.3e}", rel(&hs2, &hs));
+        assert!(
+            rel(&hs2, &hs) < 1e-12,
+            "H* changed with the base pose: {:.3e}",
+            rel(&hs2, &hs)
+        );
         // and it differs from M_mm (the base moves)
         let m = crba(&model, &mut data, q2.as_slice()).clone();
         assert!(rel(&m.view((6, 6), (7, 7)).into_owned(), &hs) > 1e-3);
@@ -246,7 +331,10 @@ fn end_effector_twist_is_generalized_jacobian_times_joint_rates_under_zero_momen
         v.rows_mut(6, 7).copy_from(&qdm);
         // zero momentum, from the independent momentum routine
         let (p, l) = momentum(&model, &mut data, q.as_slice(), v.as_slice());
-        assert!(p.norm() < 1e-10 && l.norm() < 1e-9, "momentum not zero: {p} {l}");
+        assert!(
+            p.norm() < 1e-10 && l.norm() < 1e-9,
+            "momentum not zero: {p} {l}"
+        );
         let jstar = generalized_jacobian(&model, &mut data, q.as_slice(), ee).clone();
         let twist = &jstar * &qdm;
         // the end-effector twist by finite differences of its pose along q ⊕ v t
@@ -261,7 +349,11 @@ fn end_effector_twist_is_generalized_jacobian_times_joint_rates_under_zero_momen
         let lin = (pp.translation.vector - pm.translation.vector) / (2.0 * eps);
         let ang = (pp.rotation * pm.rotation.inverse()).scaled_axis() / (2.0 * eps);
         let fd = DVector::from_iterator(6, lin.iter().chain(ang.iter()).copied());
-        assert!(relv(&twist, &fd) < 1e-7, "J* q̇ != EE twist: {:.3e}", relv(&twist, &fd));
+        assert!(
+            relv(&twist, &fd) < 1e-7,
+            "J* q̇ != EE twist: {:.3e}",
+            relv(&twist, &fd)
+        );
     }
 }
 
@@ -270,7 +362,13 @@ fn frame_jacobian_matches_finite_differences() {
     let mut rng = Rng(8);
     for (name, model) in models() {
         let mut data = MultibodyData::new(&model);
-        let frame = model.frame_id(if name.starts_with("panda") { "panda_leftfinger" } else { "ee" }).unwrap();
+        let frame = model
+            .frame_id(if name.starts_with("panda") {
+                "panda_leftfinger"
+            } else {
+                "ee"
+            })
+            .unwrap();
         let q = random_q(&model, &mut rng);
         let v = rng.vec(model.nv(), 1.0);
         let mut j = DMatrix::zeros(6, model.nv());
@@ -287,7 +385,11 @@ fn frame_jacobian_matches_finite_differences() {
         let lin = (pp.translation.vector - pm.translation.vector) / (2.0 * eps);
         let ang = (pp.rotation * pm.rotation.inverse()).scaled_axis() / (2.0 * eps);
         let fd = DVector::from_iterator(6, lin.iter().chain(ang.iter()).copied());
-        assert!(relv(&twist, &fd) < 1e-7, "{name}: J v != FD twist: {:.3e}", relv(&twist, &fd));
+        assert!(
+            relv(&twist, &fd) < 1e-7,
+            "{name}: J v != FD twist: {:.3e}",
+            relv(&twist, &fd)
+        );
     }
 }
 
@@ -298,23 +400,49 @@ fn urdf_and_dh_space_robot_agree() {
     for root in [RootJoint::Floating, RootJoint::Fixed] {
         let a = MultibodyModel::space_robot(root);
         let b = MultibodyModel::from_urdf_file(&urdf, root).unwrap();
-        assert_eq!((a.nq(), a.nv(), a.n_joints()), (b.nq(), b.nv(), b.n_joints()));
+        assert_eq!(
+            (a.nq(), a.nv(), a.n_joints()),
+            (b.nq(), b.nv(), b.n_joints())
+        );
         assert_eq!(a.joint_names(), b.joint_names());
         let (mut da, mut db) = (MultibodyData::new(&a), MultibodyData::new(&b));
-        let close = |x: &DMatrix<f64>, y: &DMatrix<f64>, what: &str| assert!(rel(x, y) < 1e-12, "{root:?} {what}: {:.3e}", rel(x, y));
-        let closev = |x: &DVector<f64>, y: &DVector<f64>, what: &str| assert!(relv(x, y) < 1e-12, "{root:?} {what}: {:.3e}", relv(x, y));
+        let close = |x: &DMatrix<f64>, y: &DMatrix<f64>, what: &str| {
+            assert!(rel(x, y) < 1e-12, "{root:?} {what}: {:.3e}", rel(x, y))
+        };
+        let closev = |x: &DVector<f64>, y: &DVector<f64>, what: &str| {
+            assert!(relv(x, y) < 1e-12, "{root:?} {what}: {:.3e}", relv(x, y))
+        };
         for _ in 0..5 {
             let q = random_q(&a, &mut rng);
             let v = rng.vec(a.nv(), 1.0);
             let acc = rng.vec(a.nv(), 1.0);
             let (q, v, acc) = (q.as_slice(), v.as_slice(), acc.as_slice());
             close(crba(&a, &mut da, q), crba(&b, &mut db, q), "M");
-            closev(bias_forces(&a, &mut da, q, v), bias_forces(&b, &mut db, q, v), "h");
-            closev(rnea(&a, &mut da, q, v, acc), rnea(&b, &mut db, q, v, acc), "rnea");
-            closev(aba(&a, &mut da, q, v, acc), aba(&b, &mut db, q, v, acc), "aba");
-            close(coriolis_matrix(&a, &mut da, q, v), coriolis_matrix(&b, &mut db, q, v), "C");
+            closev(
+                bias_forces(&a, &mut da, q, v),
+                bias_forces(&b, &mut db, q, v),
+                "h",
+            );
+            closev(
+                rnea(&a, &mut da, q, v, acc),
+                rnea(&b, &mut db, q, v, acc),
+                "rnea",
+            );
+            closev(
+                aba(&a, &mut da, q, v, acc),
+                aba(&b, &mut db, q, v, acc),
+                "aba",
+            );
+            close(
+                coriolis_matrix(&a, &mut da, q, v),
+                coriolis_matrix(&b, &mut db, q, v),
+                "C",
+            );
             for f in a.frames() {
-                let (fa, fb) = (a.frame_id(&f.name).unwrap(), b.frame_id(&f.name).expect("same frames"));
+                let (fa, fb) = (
+                    a.frame_id(&f.name).unwrap(),
+                    b.frame_id(&f.name).expect("same frames"),
+                );
                 let (mut ja, mut jb) = (DMatrix::zeros(6, a.nv()), DMatrix::zeros(6, b.nv()));
                 frame_jacobian(&a, &mut da, q, fa, &mut ja);
                 frame_jacobian(&b, &mut db, q, fb, &mut jb);
@@ -322,16 +450,36 @@ fn urdf_and_dh_space_robot_agree() {
                     close(&ja, &jb, "J");
                 }
                 let (pa, pb) = (frame_pose(&a, &da, fa), frame_pose(&b, &db, fb));
-                assert!((pa.to_homogeneous() - pb.to_homogeneous()).norm() < 1e-12, "frame {} pose", f.name);
+                assert!(
+                    (pa.to_homogeneous() - pb.to_homogeneous()).norm() < 1e-12,
+                    "frame {} pose",
+                    f.name
+                );
             }
             let ee = a.frame_id("ee").unwrap();
-            close(generalized_inertia(&a, &mut da, q), generalized_inertia(&b, &mut db, q), "H*");
-            close(generalized_jacobian(&a, &mut da, q, ee), generalized_jacobian(&b, &mut db, q, ee), "J*");
-            let (ca, cb) = (center_of_mass(&a, &mut da, q), center_of_mass(&b, &mut db, q));
+            close(
+                generalized_inertia(&a, &mut da, q),
+                generalized_inertia(&b, &mut db, q),
+                "H*",
+            );
+            close(
+                generalized_jacobian(&a, &mut da, q, ee),
+                generalized_jacobian(&b, &mut db, q, ee),
+                "J*",
+            );
+            let (ca, cb) = (
+                center_of_mass(&a, &mut da, q),
+                center_of_mass(&b, &mut db, q),
+            );
             assert!((ca - cb).norm() < 1e-12 * ca.norm().max(1.0));
             let (ma, mb) = (momentum(&a, &mut da, q, v), momentum(&b, &mut db, q, v));
-            assert!((ma.0 - mb.0).norm() + (ma.1 - mb.1).norm() < 1e-10 * (ma.0.norm() + ma.1.norm()));
-            let (ka, kb) = (kinetic_energy(&a, &mut da, q, v), kinetic_energy(&b, &mut db, q, v));
+            assert!(
+                (ma.0 - mb.0).norm() + (ma.1 - mb.1).norm() < 1e-10 * (ma.0.norm() + ma.1.norm())
+            );
+            let (ka, kb) = (
+                kinetic_energy(&a, &mut da, q, v),
+                kinetic_energy(&b, &mut db, q, v),
+            );
             assert!((ka - kb).abs() < 1e-12 * ka);
         }
     }
@@ -343,22 +491,33 @@ fn space_robot_structure() {
     assert_eq!((m.nq(), m.nv(), m.n_joints()), (14, 13, 7));
     let f = MultibodyModel::space_robot(RootJoint::Fixed);
     assert_eq!((f.nq(), f.nv(), f.n_joints()), (7, 7, 7));
-    assert!(m.frame_id("ee").is_some() && m.frame_id("base").is_some() && m.frame_id("nope").is_none());
+    assert!(
+        m.frame_id("ee").is_some() && m.frame_id("base").is_some() && m.frame_id("nope").is_none()
+    );
     assert!((m.total_mass() - (2811.0 + 4.0 * 2.8 + 2.0 * 25.39 + 10.6)).abs() < 1e-9);
     // At q = 0 joint 1 sits at the mount and the arm is ≤ 2.22 m from it.
     let mut d = MultibodyData::new(&m);
     let q = m.neutral_config();
     forward_kinematics(&m, &mut d, q.as_slice());
-    let shoulder = frame_pose(&m, &d, m.frame_id("link1").unwrap()).translation.vector;
+    let shoulder = frame_pose(&m, &d, m.frame_id("link1").unwrap())
+        .translation
+        .vector;
     assert!((shoulder - Vector3::new(4.0, -0.5, 0.25)).norm() < 1e-15);
-    let ee = frame_pose(&m, &d, m.frame_id("ee").unwrap()).translation.vector;
+    let ee = frame_pose(&m, &d, m.frame_id("ee").unwrap())
+        .translation
+        .vector;
     assert!((ee - shoulder).norm() <= 2.22 + 1e-9);
     // the brief's q0 reaches r_A = (5.83, 0, 0) with identity orientation (to ~1e-4 before refinement)
     let mut q0 = m.neutral_config();
-    q0.as_mut_slice()[7..].copy_from_slice(&[1.9739, -1.3833, 2.0170, -1.1265, 2.2512, 1.3833, 1.1677]);
+    q0.as_mut_slice()[7..]
+        .copy_from_slice(&[1.9739, -1.3833, 2.0170, -1.1265, 2.2512, 1.3833, 1.1677]);
     forward_kinematics(&m, &mut d, q0.as_slice());
     let pose = frame_pose(&m, &d, m.frame_id("ee").unwrap());
-    assert!((pose.translation.vector - Vector3::new(5.83, 0.0, 0.0)).norm() < 1e-3, "{}", pose.translation.vector);
+    assert!(
+        (pose.translation.vector - Vector3::new(5.83, 0.0, 0.0)).norm() < 1e-3,
+        "{}",
+        pose.translation.vector
+    );
     assert!(pose.rotation.angle() < 1e-3);
 }
 
@@ -400,7 +559,10 @@ fn configuration_operations() {
     let r_ref = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[6], q[3], q[4], q[5]));
     let w_local = r_ref.inverse() * Vector3::new(v[3], v[4], v[5]) * dt;
     expect.rows_mut(3, 3).copy_from(&w_local);
-    assert!(relv(&d, &expect) < 1e-12, "difference(integrate(q, v dt), q) != v dt: {d} {expect}");
+    assert!(
+        relv(&d, &expect) < 1e-12,
+        "difference(integrate(q, v dt), q) != v dt: {d} {expect}"
+    );
     // the quaternion stays unit and the rate matches the exponential map to O(dt²)
     let n: f64 = q1.rows(3, 4).norm();
     assert!((n - 1.0).abs() < 1e-14);
@@ -409,8 +571,11 @@ fn configuration_operations() {
     let fd = (&q1 - &q) / dt;
     assert!((fd - &qdot).norm() < 1e-2 * dt * 100.0);
     // world-frame ω: R(t) = exp(ω t) R
-    let quat = |x: &DVector<f64>| UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(x[6], x[3], x[4], x[5]));
-    let r_expected = UnitQuaternion::from_scaled_axis(Vector3::new(v[3], v[4], v[5]) * dt) * quat(&q);
+    let quat = |x: &DVector<f64>| {
+        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(x[6], x[3], x[4], x[5]))
+    };
+    let r_expected =
+        UnitQuaternion::from_scaled_axis(Vector3::new(v[3], v[4], v[5]) * dt) * quat(&q);
     assert!(quat(&q1).angle_to(&r_expected) < 1e-14);
     let mut qn = q.clone();
     for k in 3..7 {
@@ -448,68 +613,127 @@ fn err_of(xml: &str) -> (MultibodyError, String) {
 fn urdf_rejects_a_loop() {
     let xml = urdf(
         &[("a", GOOD_LINK), ("b", GOOD_LINK), ("c", GOOD_LINK)],
-        &[("j1", "revolute", "a", "b"), ("j2", "revolute", "b", "c"), ("j3", "revolute", "a", "c")],
+        &[
+            ("j1", "revolute", "a", "b"),
+            ("j2", "revolute", "b", "c"),
+            ("j3", "revolute", "a", "c"),
+        ],
     );
     let (e, msg) = err_of(&xml);
-    assert!(matches!(e, MultibodyError::Loop { ref link, .. } if link == "c"), "{e:?}");
+    assert!(
+        matches!(e, MultibodyError::Loop { ref link, .. } if link == "c"),
+        "{e:?}"
+    );
     assert!(msg.contains("`c`") && msg.contains("j3"), "{msg}");
     // a closed cycle with no root
-    let xml = urdf(&[("a", GOOD_LINK), ("b", GOOD_LINK)], &[("j1", "revolute", "a", "b"), ("j2", "revolute", "b", "a")]);
+    let xml = urdf(
+        &[("a", GOOD_LINK), ("b", GOOD_LINK)],
+        &[("j1", "revolute", "a", "b"), ("j2", "revolute", "b", "a")],
+    );
     let (e, _) = err_of(&xml);
     assert!(matches!(e, MultibodyError::Loop { .. }), "{e:?}");
 }
 
 #[test]
 fn urdf_rejects_a_missing_parent() {
-    let xml = urdf(&[("a", GOOD_LINK), ("b", GOOD_LINK)], &[("j1", "revolute", "ghost", "b"), ("j0", "fixed", "a", "b")]);
+    let xml = urdf(
+        &[("a", GOOD_LINK), ("b", GOOD_LINK)],
+        &[("j1", "revolute", "ghost", "b"), ("j0", "fixed", "a", "b")],
+    );
     let e = MultibodyModel::from_urdf_str(&xml, RootJoint::Fixed).expect_err("must be rejected");
     let msg = e.to_string();
     assert!(msg.contains("ghost") || msg.contains("j1"), "{msg}");
-    let xml = urdf(&[("a", GOOD_LINK), ("b", GOOD_LINK)], &[("j1", "revolute", "ghost", "b")]);
+    let xml = urdf(
+        &[("a", GOOD_LINK), ("b", GOOD_LINK)],
+        &[("j1", "revolute", "ghost", "b")],
+    );
     let (e, msg) = err_of(&xml);
-    assert!(matches!(e, MultibodyError::MissingParent { ref joint, ref link } if joint == "j1" && link == "ghost"), "{e:?}");
+    assert!(
+        matches!(e, MultibodyError::MissingParent { ref joint, ref link } if joint == "j1" && link == "ghost"),
+        "{e:?}"
+    );
     assert!(msg.contains("j1") && msg.contains("ghost"));
 }
 
 #[test]
 fn urdf_rejects_an_unknown_joint_type() {
-    let xml = urdf(&[("a", GOOD_LINK), ("b", GOOD_LINK)], &[("elbow", "hinge", "a", "b")]);
+    let xml = urdf(
+        &[("a", GOOD_LINK), ("b", GOOD_LINK)],
+        &[("elbow", "hinge", "a", "b")],
+    );
     let (e, msg) = err_of(&xml);
-    assert!(matches!(e, MultibodyError::UnknownJointType { ref joint, ref kind } if joint == "elbow" && kind == "hinge"), "{e:?}");
+    assert!(
+        matches!(e, MultibodyError::UnknownJointType { ref joint, ref kind } if joint == "elbow" && kind == "hinge"),
+        "{e:?}"
+    );
     assert!(msg.contains("elbow") && msg.contains("hinge"));
-    let xml = urdf(&[("a", GOOD_LINK), ("b", GOOD_LINK)], &[("ball", "spherical", "a", "b")]);
+    let xml = urdf(
+        &[("a", GOOD_LINK), ("b", GOOD_LINK)],
+        &[("ball", "spherical", "a", "b")],
+    );
     let (e, msg) = err_of(&xml);
-    assert!(matches!(e, MultibodyError::UnsupportedJointType { .. }) && msg.contains("ball"), "{e:?}");
+    assert!(
+        matches!(e, MultibodyError::UnsupportedJointType { .. }) && msg.contains("ball"),
+        "{e:?}"
+    );
 }
 
 #[test]
 fn urdf_rejects_zero_or_negative_mass() {
     let zero = r#"<inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial>"#;
-    let xml = urdf(&[("a", GOOD_LINK), ("forearm", zero)], &[("j1", "revolute", "a", "forearm")]);
+    let xml = urdf(
+        &[("a", GOOD_LINK), ("forearm", zero)],
+        &[("j1", "revolute", "a", "forearm")],
+    );
     let (e, msg) = err_of(&xml);
-    assert!(matches!(e, MultibodyError::NonPositiveMass { ref link, .. } if link == "forearm"), "{e:?}");
+    assert!(
+        matches!(e, MultibodyError::NonPositiveMass { ref link, .. } if link == "forearm"),
+        "{e:?}"
+    );
     assert!(msg.contains("forearm"));
     let neg = r#"<inertial><mass value="-2"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial>"#;
-    let xml = urdf(&[("a", GOOD_LINK), ("b", GOOD_LINK), ("tool", neg)], &[("j1", "revolute", "a", "b"), ("j2", "fixed", "b", "tool")]);
+    let xml = urdf(
+        &[("a", GOOD_LINK), ("b", GOOD_LINK), ("tool", neg)],
+        &[("j1", "revolute", "a", "b"), ("j2", "fixed", "b", "tool")],
+    );
     let (e, msg) = err_of(&xml);
-    assert!(matches!(e, MultibodyError::NonPositiveMass { ref link, mass } if link == "tool" && mass == -2.0), "{e:?}");
+    assert!(
+        matches!(e, MultibodyError::NonPositiveMass { ref link, mass } if link == "tool" && mass == -2.0),
+        "{e:?}"
+    );
     assert!(msg.contains("tool"));
     // a massless frame on a fixed joint is fine
-    let xml = urdf(&[("a", GOOD_LINK), ("b", GOOD_LINK), ("tcp", zero)], &[("j1", "revolute", "a", "b"), ("j2", "fixed", "b", "tcp")]);
+    let xml = urdf(
+        &[("a", GOOD_LINK), ("b", GOOD_LINK), ("tcp", zero)],
+        &[("j1", "revolute", "a", "b"), ("j2", "fixed", "b", "tcp")],
+    );
     assert!(MultibodyModel::from_urdf_str(&xml, RootJoint::Fixed).is_ok());
 }
 
 #[test]
 fn urdf_rejects_an_inertia_violating_the_triangle_inequality() {
     let bad = r#"<inertial><origin xyz="0 0 0" rpy="0.3 0.2 0.1"/><mass value="1"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="3"/></inertial>"#;
-    let xml = urdf(&[("a", GOOD_LINK), ("wrist", bad)], &[("j1", "revolute", "a", "wrist")]);
+    let xml = urdf(
+        &[("a", GOOD_LINK), ("wrist", bad)],
+        &[("j1", "revolute", "a", "wrist")],
+    );
     let (e, msg) = err_of(&xml);
-    assert!(matches!(e, MultibodyError::InvalidInertia { ref link, .. } if link == "wrist"), "{e:?}");
+    assert!(
+        matches!(e, MultibodyError::InvalidInertia { ref link, .. } if link == "wrist"),
+        "{e:?}"
+    );
     assert!(msg.contains("wrist") && msg.contains("triangle"), "{msg}");
     let negative = r#"<inertial><mass value="1"/><inertia ixx="-1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial>"#;
-    let xml = urdf(&[("a", GOOD_LINK), ("w2", negative)], &[("j1", "revolute", "a", "w2")]);
+    let xml = urdf(
+        &[("a", GOOD_LINK), ("w2", negative)],
+        &[("j1", "revolute", "a", "w2")],
+    );
     let (e, msg) = err_of(&xml);
-    assert!(matches!(e, MultibodyError::InvalidInertia { ref link, .. } if link == "w2") && msg.contains("w2"), "{e:?}");
+    assert!(
+        matches!(e, MultibodyError::InvalidInertia { ref link, .. } if link == "w2")
+            && msg.contains("w2"),
+        "{e:?}"
+    );
 }
 
 #[test]
@@ -517,8 +741,22 @@ fn urdf_inertial_origin_and_rotation_are_honoured() {
     // A link whose inertial frame is rotated and offset equals one given directly.
     let rotated = r#"<inertial><origin xyz="0.1 0.2 0.3" rpy="0 0 1.5707963267948966"/><mass value="2"/><inertia ixx="1" ixy="0" ixz="0" iyy="2" iyz="0" izz="2.5"/></inertial>"#;
     let direct = r#"<inertial><origin xyz="0.1 0.2 0.3" rpy="0 0 0"/><mass value="2"/><inertia ixx="2" ixy="0" ixz="0" iyy="1" iyz="0" izz="2.5"/></inertial>"#;
-    let a = MultibodyModel::from_urdf_str(&urdf(&[("a", GOOD_LINK), ("b", rotated)], &[("j", "revolute", "a", "b")]), RootJoint::Floating).unwrap();
-    let b = MultibodyModel::from_urdf_str(&urdf(&[("a", GOOD_LINK), ("b", direct)], &[("j", "revolute", "a", "b")]), RootJoint::Floating).unwrap();
+    let a = MultibodyModel::from_urdf_str(
+        &urdf(
+            &[("a", GOOD_LINK), ("b", rotated)],
+            &[("j", "revolute", "a", "b")],
+        ),
+        RootJoint::Floating,
+    )
+    .unwrap();
+    let b = MultibodyModel::from_urdf_str(
+        &urdf(
+            &[("a", GOOD_LINK), ("b", direct)],
+            &[("j", "revolute", "a", "b")],
+        ),
+        RootJoint::Floating,
+    )
+    .unwrap();
     let q = a.neutral_config();
     let (mut da, mut db) = (MultibodyData::new(&a), MultibodyData::new(&b));
     let ma = crba(&a, &mut da, q.as_slice()).clone();
@@ -572,7 +810,13 @@ fn algorithms_do_not_allocate() {
         let mut qd = vec![0.0; model.nq()];
         let mut q1 = vec![0.0; model.nq()];
         let mut dq = vec![0.0; model.nv()];
-        let frame = model.frame_id(if name.starts_with("panda") { "panda_hand" } else { "ee" }).unwrap();
+        let frame = model
+            .frame_id(if name.starts_with("panda") {
+                "panda_hand"
+            } else {
+                "ee"
+            })
+            .unwrap();
         let (q, v, a) = (q.as_slice(), v.as_slice(), a.as_slice());
         let before = counting_alloc::count();
         forward_kinematics(&model, &mut data, q);
@@ -593,7 +837,12 @@ fn algorithms_do_not_allocate() {
         normalize_config(&model, &mut q1);
         config_difference_into(&model, &q1, q, &mut dq);
         let after = counting_alloc::count();
-        assert_eq!(after - before, 0, "{name}: {} allocations in the hot path", after - before);
+        assert_eq!(
+            after - before,
+            0,
+            "{name}: {} allocations in the hot path",
+            after - before
+        );
     }
 }
 

@@ -19,7 +19,10 @@
 //! * frame Jacobian (world-aligned, `[linear; angular]`, linear = velocity of the
 //!   frame origin), centre of mass, momentum, kinetic energy.
 
-use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Matrix6, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{
+    DMatrix, DVector, Isometry3, Matrix3, Matrix6, Rotation3, Translation3, UnitQuaternion,
+    Vector3, Vector6,
+};
 
 use super::spatial::{Force, Inertia, InertiaOrigin, Motion, Se3, SymInertia6, skew};
 use super::tree::{FrameId, JointKind, MultibodyModel};
@@ -125,15 +128,22 @@ fn joint_transform(model: &MultibodyModel, i: usize, q: &[f64]) -> Se3 {
                 let n0 = c0 * c + c1 * s;
                 let n1 = c1 * c - c0 * s;
                 let rot = Matrix3::from_columns(&[n0, n1, r.column(2).into_owned()]);
-                Se3 { rot, trans: b.placement.trans }
+                Se3 {
+                    rot,
+                    trans: b.placement.trans,
+                }
             } else {
                 let r = super::spatial::axis_angle(&axis, q[b.iq]);
-                Se3 { rot: b.placement.rot * r, trans: b.placement.trans }
+                Se3 {
+                    rot: b.placement.rot * r,
+                    trans: b.placement.trans,
+                }
             }
         }
-        JointKind::Prismatic { axis } => {
-            Se3 { rot: b.placement.rot, trans: b.placement.trans + b.placement.rot * (axis * q[b.iq]) }
-        }
+        JointKind::Prismatic { axis } => Se3 {
+            rot: b.placement.rot,
+            trans: b.placement.trans + b.placement.rot * (axis * q[b.iq]),
+        },
         JointKind::Free => Se3 {
             rot: MultibodyModel::base_rotation(&q[b.iq..b.iq + 7]),
             trans: Vector3::new(q[b.iq], q[b.iq + 1], q[b.iq + 2]),
@@ -143,9 +153,21 @@ fn joint_transform(model: &MultibodyModel, i: usize, q: &[f64]) -> Se3 {
 
 #[inline(always)]
 fn check_sizes(model: &MultibodyModel, q: &[f64], vs: &[&[f64]]) {
-    assert_eq!(q.len(), model.nq, "q has length {} but the model has nq = {}", q.len(), model.nq);
+    assert_eq!(
+        q.len(),
+        model.nq,
+        "q has length {} but the model has nq = {}",
+        q.len(),
+        model.nq
+    );
     for v in vs {
-        assert_eq!(v.len(), model.nv, "velocity-sized input has length {} but nv = {}", v.len(), model.nv);
+        assert_eq!(
+            v.len(),
+            model.nv,
+            "velocity-sized input has length {} but nv = {}",
+            v.len(),
+            model.nv
+        );
     }
 }
 
@@ -181,13 +203,24 @@ pub fn frame_se3(model: &MultibodyModel, data: &MultibodyData, frame: FrameId) -
 
 /// Frame Jacobian (6 × nv) into `out`: world-aligned axes, rows
 /// `[linear; angular]`, linear = velocity of the frame origin.
-pub fn frame_jacobian(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], frame: FrameId, out: &mut DMatrix<f64>) {
+pub fn frame_jacobian(
+    model: &MultibodyModel,
+    data: &mut MultibodyData,
+    q: &[f64],
+    frame: FrameId,
+    out: &mut DMatrix<f64>,
+) {
     forward_kinematics(model, data, q);
     fill_frame_jacobian(model, &data.o_m, frame, out);
 }
 
 /// Frame Jacobian from body poses `o_m` (see [`frame_jacobian`]).
-pub(crate) fn fill_frame_jacobian(model: &MultibodyModel, o_m: &[Se3], frame: FrameId, out: &mut DMatrix<f64>) {
+pub(crate) fn fill_frame_jacobian(
+    model: &MultibodyModel,
+    o_m: &[Se3],
+    frame: FrameId,
+    out: &mut DMatrix<f64>,
+) {
     assert_eq!(out.shape(), (6, model.nv), "Jacobian output must be 6 × nv");
     out.fill(0.0);
     let f = &model.frames[frame.0];
@@ -238,25 +271,48 @@ pub(crate) fn fill_frame_jacobian(model: &MultibodyModel, o_m: &[Se3], frame: Fr
 fn free_root_velocity(rot: &Matrix3<f64>, v: &[f64]) -> (Motion, Motion) {
     let lin = rot.tr_mul(&Vector3::new(v[0], v[1], v[2]));
     let ang = rot.tr_mul(&Vector3::new(v[3], v[4], v[5]));
-    (Motion { lin, ang }, Motion { lin: -ang.cross(&lin), ang: Vector3::zeros() })
+    (
+        Motion { lin, ang },
+        Motion {
+            lin: -ang.cross(&lin),
+            ang: Vector3::zeros(),
+        },
+    )
 }
 
 /// Inverse dynamics (RNEA): `τ = M(q) a + h(q, v)` into `data.tau` (no gravity).
-pub fn rnea<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], v: &[f64], a: &[f64]) -> &'a DVector<f64> {
+pub fn rnea<'a>(
+    model: &MultibodyModel,
+    data: &'a mut MultibodyData,
+    q: &[f64],
+    v: &[f64],
+    a: &[f64],
+) -> &'a DVector<f64> {
     check_sizes(model, q, &[v, a]);
     rnea_impl(model, data, q, v, Some(a));
     &data.tau
 }
 
 /// Bias forces `h(q, v) = C(q, v) v` (RNEA with zero acceleration) into `data.tau`.
-pub fn bias_forces<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], v: &[f64]) -> &'a DVector<f64> {
+pub fn bias_forces<'a>(
+    model: &MultibodyModel,
+    data: &'a mut MultibodyData,
+    q: &[f64],
+    v: &[f64],
+) -> &'a DVector<f64> {
     check_sizes(model, q, &[v]);
     rnea_impl(model, data, q, v, None);
     &data.tau
 }
 
 #[inline(always)]
-fn rnea_impl(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v: &[f64], a: Option<&[f64]>) {
+fn rnea_impl(
+    model: &MultibodyModel,
+    data: &mut MultibodyData,
+    q: &[f64],
+    v: &[f64],
+    a: Option<&[f64]>,
+) {
     let nb = model.bodies.len();
     for i in 0..nb {
         let b = &model.bodies[i];
@@ -266,8 +322,12 @@ fn rnea_impl(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v: &[f
             JointKind::Free => {
                 let (vb, mut ab) = free_root_velocity(&x.rot, &v[b.iv..b.iv + 6]);
                 if let Some(a) = a {
-                    ab.lin += x.rot.tr_mul(&Vector3::new(a[b.iv], a[b.iv + 1], a[b.iv + 2]));
-                    ab.ang += x.rot.tr_mul(&Vector3::new(a[b.iv + 3], a[b.iv + 4], a[b.iv + 5]));
+                    ab.lin += x
+                        .rot
+                        .tr_mul(&Vector3::new(a[b.iv], a[b.iv + 1], a[b.iv + 2]));
+                    ab.ang += x
+                        .rot
+                        .tr_mul(&Vector3::new(a[b.iv + 3], a[b.iv + 4], a[b.iv + 5]));
                 }
                 (vb, ab)
             }
@@ -328,7 +388,11 @@ fn rnea_impl(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v: &[f
 ///
 /// Composite inertias and motion subspaces in the world frame (as Pinocchio):
 /// `M[j, i] = s_jᵀ I^c_i s_i` for `j` an ancestor of `i`.
-pub fn crba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64]) -> &'a DMatrix<f64> {
+pub fn crba<'a>(
+    model: &MultibodyModel,
+    data: &'a mut MultibodyData,
+    q: &[f64],
+) -> &'a DMatrix<f64> {
     check_sizes(model, q, &[]);
     let nb = model.bodies.len();
     for i in 0..nb {
@@ -342,10 +406,20 @@ pub fn crba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64]) 
         data.ycrb[i] = b.inertia_o.transformed(&om);
         data.s_w[i] = match b.joint {
             JointKind::Revolute { axis } => {
-                let aw = if axis.x == 0.0 && axis.y == 0.0 && axis.z == 1.0 { om.rot.column(2).into_owned() } else { om.rot * axis };
-                Motion { lin: om.trans.cross(&aw), ang: aw }
+                let aw = if axis.x == 0.0 && axis.y == 0.0 && axis.z == 1.0 {
+                    om.rot.column(2).into_owned()
+                } else {
+                    om.rot * axis
+                };
+                Motion {
+                    lin: om.trans.cross(&aw),
+                    ang: aw,
+                }
             }
-            JointKind::Prismatic { axis } => Motion { lin: om.rot * axis, ang: Vector3::zeros() },
+            JointKind::Prismatic { axis } => Motion {
+                lin: om.rot * axis,
+                ang: Vector3::zeros(),
+            },
             JointKind::Free => Motion::ZERO,
         };
     }
@@ -389,7 +463,10 @@ pub fn crba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64]) 
             JointKind::Free => {
                 // composite inertia of the whole system, world axes, at the base origin
                 let pb = data.o_m[i].trans;
-                let yb = y.transformed(&Se3 { rot: Matrix3::identity(), trans: -pb });
+                let yb = y.transformed(&Se3 {
+                    rot: Matrix3::identity(),
+                    trans: -pb,
+                });
                 let mat = yb.to_matrix();
                 for c in 0..6 {
                     for rr in 0..6 {
@@ -406,7 +483,13 @@ pub fn crba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64]) 
 }
 
 /// Forward dynamics (ABA): `v̇ = M⁻¹ (τ − h)` into `data.ddq`.
-pub fn aba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], v: &[f64], tau: &[f64]) -> &'a DVector<f64> {
+pub fn aba<'a>(
+    model: &MultibodyModel,
+    data: &'a mut MultibodyData,
+    q: &[f64],
+    v: &[f64],
+    tau: &[f64],
+) -> &'a DVector<f64> {
     check_sizes(model, q, &[v, tau]);
     let nb = model.bodies.len();
     let mut root_bias = Motion::ZERO;
@@ -429,10 +512,16 @@ pub fn aba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], v
                 let mut vi = vp;
                 let ci = if matches!(b.joint, JointKind::Revolute { .. }) {
                     vi.ang += w;
-                    Motion { lin: vi.lin.cross(&w), ang: vi.ang.cross(&w) }
+                    Motion {
+                        lin: vi.lin.cross(&w),
+                        ang: vi.ang.cross(&w),
+                    }
                 } else {
                     vi.lin += w;
-                    Motion { lin: vi.ang.cross(&w), ang: Vector3::zeros() }
+                    Motion {
+                        lin: vi.ang.cross(&w),
+                        ang: Vector3::zeros(),
+                    }
                 };
                 (vi, ci)
             }
@@ -447,7 +536,17 @@ pub fn aba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], v
         match b.joint {
             JointKind::Revolute { axis } | JointKind::Prismatic { axis } => {
                 let revolute = matches!(b.joint, JointKind::Revolute { .. });
-                let s = if revolute { Motion { lin: Vector3::zeros(), ang: axis } } else { Motion { lin: axis, ang: Vector3::zeros() } };
+                let s = if revolute {
+                    Motion {
+                        lin: Vector3::zeros(),
+                        ang: axis,
+                    }
+                } else {
+                    Motion {
+                        lin: axis,
+                        ang: Vector3::zeros(),
+                    }
+                };
                 let ia = data.ia[i];
                 let uf = ia.act(&s);
                 let d_inv = 1.0 / s.dot(&uf);
@@ -539,7 +638,12 @@ fn force_cross_bar_matrix(f: &Force) -> Matrix6<f64> {
 
 /// Coriolis matrix `C(q, v)` with `C v = h` and `Ṁ − 2C` skew-symmetric, in
 /// our coordinates, into `data.coriolis`. Also computes `o_m`.
-pub fn coriolis_matrix<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], v: &[f64]) -> &'a DMatrix<f64> {
+pub fn coriolis_matrix<'a>(
+    model: &MultibodyModel,
+    data: &'a mut MultibodyData,
+    q: &[f64],
+    v: &[f64],
+) -> &'a DMatrix<f64> {
     check_sizes(model, q, &[v]);
     let nb = model.bodies.len();
     data.s_world.fill(0.0);
@@ -573,14 +677,23 @@ pub fn coriolis_matrix<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, 
                         data.ds_world[(r, b.iv + 3 + k)] = pde[r];
                     }
                 }
-                Motion { lin: pd + p.cross(&w), ang: w }
+                Motion {
+                    lin: pd + p.cross(&w),
+                    ang: w,
+                }
             }
             JointKind::Revolute { axis } | JointKind::Prismatic { axis } => {
                 let aw = om.rot * axis;
                 let s = if matches!(b.joint, JointKind::Revolute { .. }) {
-                    Motion { lin: om.trans.cross(&aw), ang: aw }
+                    Motion {
+                        lin: om.trans.cross(&aw),
+                        ang: aw,
+                    }
                 } else {
-                    Motion { lin: aw, ang: Vector3::zeros() }
+                    Motion {
+                        lin: aw,
+                        ang: Vector3::zeros(),
+                    }
                 };
                 let ov = vp + s * v[b.iv];
                 let ds = ov.cross(&s);
@@ -615,7 +728,11 @@ pub fn coriolis_matrix<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, 
     }
     for i in 0..nb {
         let b = &model.bodies[i];
-        let ni = if matches!(b.joint, JointKind::Free) { 6 } else { 1 };
+        let ni = if matches!(b.joint, JointKind::Free) {
+            6
+        } else {
+            1
+        };
         for ci in 0..ni {
             let col = b.iv + ci;
             let s: Vector6<f64> = data.s_world.fixed_view::<6, 1>(0, col).into_owned();
@@ -627,7 +744,11 @@ pub fn coriolis_matrix<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, 
             let mut j = Some(i);
             while let Some(jb) = j {
                 let bj = &model.bodies[jb];
-                let nj = if matches!(bj.joint, JointKind::Free) { 6 } else { 1 };
+                let nj = if matches!(bj.joint, JointKind::Free) {
+                    6
+                } else {
+                    1
+                };
                 for cj in 0..nj {
                     let colj = bj.iv + cj;
                     let sj = data.s_world.fixed_view::<6, 1>(0, colj);
@@ -658,7 +779,12 @@ pub fn center_of_mass(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64
 
 /// Total linear momentum (kg·m/s) and angular momentum about the centre of
 /// mass (kg·m²/s), world axes. Computes `o_m` and body twists.
-pub fn momentum(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v: &[f64]) -> (Vector3<f64>, Vector3<f64>) {
+pub fn momentum(
+    model: &MultibodyModel,
+    data: &mut MultibodyData,
+    q: &[f64],
+    v: &[f64],
+) -> (Vector3<f64>, Vector3<f64>) {
     let com = center_of_mass(model, data, q);
     let total = world_momentum(model, data, q, v);
     (total.lin, total.ang - com.cross(&total.lin))
@@ -698,11 +824,21 @@ fn world_momentum(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v
 }
 
 /// Kinetic energy ½ vᵀ M v, J.
-pub fn kinetic_energy(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v: &[f64]) -> f64 {
+pub fn kinetic_energy(
+    model: &MultibodyModel,
+    data: &mut MultibodyData,
+    q: &[f64],
+    v: &[f64],
+) -> f64 {
     check_sizes(model, q, &[v]);
     for i in 0..model.bodies.len() {
         data.li_m[i] = joint_transform(model, i, q);
     }
     body_velocities(model, data, v);
-    model.bodies.iter().enumerate().map(|(i, b)| b.inertia.kinetic_energy(&data.v[i])).sum()
+    model
+        .bodies
+        .iter()
+        .enumerate()
+        .map(|(i, b)| b.inertia.kinetic_energy(&data.v[i]))
+        .sum()
 }

@@ -25,7 +25,10 @@ pub struct DhRow {
 impl DhRow {
     /// `Tz(d) Tx(a) Rx(α)`: DH frame i in the link-i frame.
     pub fn distal_transform(&self) -> Se3 {
-        Se3::new(axis_angle(&Vector3::x(), self.alpha), Vector3::new(self.a, 0.0, self.d))
+        Se3::new(
+            axis_angle(&Vector3::x(), self.alpha),
+            Vector3::new(self.a, 0.0, self.d),
+        )
     }
 }
 
@@ -47,10 +50,16 @@ impl DhArm {
     pub fn build(&self, root: RootJoint) -> Result<MultibodyModel, MultibodyError> {
         let n = self.rows.len();
         assert_eq!(self.link_inertias.len(), n, "one inertia per DH row");
-        let mut links = vec![LinkSpec { name: self.base_name.clone(), inertia: self.base_inertia }];
+        let mut links = vec![LinkSpec {
+            name: self.base_name.clone(),
+            inertia: self.base_inertia,
+        }];
         let mut joints = Vec::new();
         for i in 0..n {
-            links.push(LinkSpec { name: format!("link{}", i + 1), inertia: self.link_inertias[i] });
+            links.push(LinkSpec {
+                name: format!("link{}", i + 1),
+                inertia: self.link_inertias[i],
+            });
             let (parent, origin) = if i == 0 {
                 (self.base_name.clone(), self.mount)
             } else {
@@ -64,7 +73,10 @@ impl DhArm {
                 origin,
             });
         }
-        links.push(LinkSpec { name: self.ee_name.clone(), inertia: Inertia::ZERO });
+        links.push(LinkSpec {
+            name: self.ee_name.clone(),
+            inertia: Inertia::ZERO,
+        });
         joints.push(JointSpec {
             name: format!("{}_joint", self.ee_name),
             kind: JointSpecKind::Fixed,

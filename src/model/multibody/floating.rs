@@ -21,7 +21,9 @@ use super::tree::{FrameId, MultibodyModel};
 fn solve_base_block(model: &MultibodyModel, data: &mut MultibodyData) {
     let n = model.n_joints();
     let hbb: Matrix6<f64> = data.mass_matrix.fixed_view::<6, 6>(0, 0).into_owned();
-    let ch = hbb.cholesky().expect("base inertia block H_bb is positive definite for a positive base mass");
+    let ch = hbb
+        .cholesky()
+        .expect("base inertia block H_bb is positive definite for a positive base mass");
     for j in 0..n {
         let col = data.mass_matrix.fixed_view::<6, 1>(0, 6 + j).into_owned();
         let x = ch.solve(&col);
@@ -31,15 +33,21 @@ fn solve_base_block(model: &MultibodyModel, data: &mut MultibodyData) {
 
 /// Generalized inertia `H*` (n_joints × n_joints) into `data.generalized_inertia`.
 /// For a fixed root it is `M`.
-pub fn generalized_inertia<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64]) -> &'a DMatrix<f64> {
+pub fn generalized_inertia<'a>(
+    model: &MultibodyModel,
+    data: &'a mut MultibodyData,
+    q: &[f64],
+) -> &'a DMatrix<f64> {
     crba(model, data, q);
     let n = model.n_joints();
     let off = model.joint_offset();
-    data.generalized_inertia.copy_from(&data.mass_matrix.view((off, off), (n, n)));
+    data.generalized_inertia
+        .copy_from(&data.mass_matrix.view((off, off), (n, n)));
     if model.is_floating() {
         solve_base_block(model, data);
         let hbm = data.mass_matrix.view((0, 6), (6, n));
-        data.generalized_inertia.gemm_tr(-1.0, &hbm, &data.hbb_inv_hbm, 1.0);
+        data.generalized_inertia
+            .gemm_tr(-1.0, &hbm, &data.hbb_inv_hbm, 1.0);
     }
     &data.generalized_inertia
 }
@@ -47,7 +55,12 @@ pub fn generalized_inertia<'a>(model: &MultibodyModel, data: &'a mut MultibodyDa
 /// Generalized Jacobian `J*` (6 × n_joints, world-aligned `[linear; angular]`)
 /// of `frame` into `data.generalized_jacobian`. For a fixed root it is the
 /// frame Jacobian.
-pub fn generalized_jacobian<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], frame: FrameId) -> &'a DMatrix<f64> {
+pub fn generalized_jacobian<'a>(
+    model: &MultibodyModel,
+    data: &'a mut MultibodyData,
+    q: &[f64],
+    frame: FrameId,
+) -> &'a DMatrix<f64> {
     let n = model.n_joints();
     let off = model.joint_offset();
     if model.is_floating() {
@@ -139,7 +152,9 @@ pub fn config_difference_into(model: &MultibodyModel, q: &[f64], q_ref: &[f64], 
             out[k] = q[k] - q_ref[k];
         }
         let r = UnitQuaternion::from_quaternion(Quaternion::new(q[6], q[3], q[4], q[5]));
-        let rr = UnitQuaternion::from_quaternion(Quaternion::new(q_ref[6], q_ref[3], q_ref[4], q_ref[5]));
+        let rr = UnitQuaternion::from_quaternion(Quaternion::new(
+            q_ref[6], q_ref[3], q_ref[4], q_ref[5],
+        ));
         let d = (rr.inverse() * r).scaled_axis();
         out[3..6].copy_from_slice(d.as_slice());
         for k in 6..model.nv() {

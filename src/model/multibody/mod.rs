@@ -33,12 +33,12 @@ pub mod tree;
 pub mod urdf;
 
 pub use algorithms::{
-    MultibodyData, aba, bias_forces, center_of_mass, coriolis_matrix, crba, forward_kinematics, frame_jacobian, frame_pose,
-    frame_se3, kinetic_energy, momentum, rnea,
+    MultibodyData, aba, bias_forces, center_of_mass, coriolis_matrix, crba, forward_kinematics,
+    frame_jacobian, frame_pose, frame_se3, kinetic_energy, momentum, rnea,
 };
 pub use floating::{
-    config_difference, config_difference_into, config_rate, generalized_inertia, generalized_jacobian, integrate_config,
-    normalize_config,
+    config_difference, config_difference_into, config_rate, generalized_inertia,
+    generalized_jacobian, integrate_config, normalize_config,
 };
 pub use tree::{FrameId, JointKind, MultibodyModel, RootJoint};
 
@@ -65,11 +65,15 @@ pub enum MultibodyError {
     MultipleRoots { first: String, second: String },
     #[error("joint `{joint}` has unknown type `{kind}`")]
     UnknownJointType { joint: String, kind: String },
-    #[error("joint `{joint}` has unsupported type `{kind}` (revolute, continuous, prismatic, fixed only)")]
+    #[error(
+        "joint `{joint}` has unsupported type `{kind}` (revolute, continuous, prismatic, fixed only)"
+    )]
     UnsupportedJointType { joint: String, kind: String },
     #[error("joint `{joint}` has a zero or non-finite axis")]
     ZeroAxis { joint: String },
-    #[error("link `{link}` has mass {mass} kg: a moving body needs a positive mass (zero is allowed only for frames attached by fixed joints)")]
+    #[error(
+        "link `{link}` has mass {mass} kg: a moving body needs a positive mass (zero is allowed only for frames attached by fixed joints)"
+    )]
     NonPositiveMass { link: String, mass: f64 },
     #[error("link `{link}` has an invalid inertia: {reason}")]
     InvalidInertia { link: String, reason: String },

@@ -42,8 +42,13 @@ pub const LINK_INERTIA_KGM2: [[f64; 3]; 7] = [
 
 /// The Table 1 robot as a DH arm description.
 pub fn space_robot_dh() -> DhArm {
-    let rows: Vec<DhRow> =
-        (0..7).map(|i| DhRow { a: DH_A_M[i], alpha: DH_ALPHA_DEG[i].to_radians(), d: DH_D_M[i] }).collect();
+    let rows: Vec<DhRow> = (0..7)
+        .map(|i| DhRow {
+            a: DH_A_M[i],
+            alpha: DH_ALPHA_DEG[i].to_radians(),
+            d: DH_D_M[i],
+        })
+        .collect();
     let link_inertias = (0..7)
         .map(|i| {
             let [ix, iy, iz] = LINK_INERTIA_KGM2[i];
@@ -57,8 +62,15 @@ pub fn space_robot_dh() -> DhArm {
     let [bx, by, bz] = BASE_INERTIA_KGM2;
     DhArm {
         base_name: "base".into(),
-        base_inertia: Inertia::new(BASE_MASS_KG, Vector3::zeros(), Matrix3::from_diagonal(&Vector3::new(bx, by, bz))),
-        mount: Se3::new(Matrix3::identity(), Vector3::new(MOUNT_M[0], MOUNT_M[1], MOUNT_M[2])),
+        base_inertia: Inertia::new(
+            BASE_MASS_KG,
+            Vector3::zeros(),
+            Matrix3::from_diagonal(&Vector3::new(bx, by, bz)),
+        ),
+        mount: Se3::new(
+            Matrix3::identity(),
+            Vector3::new(MOUNT_M[0], MOUNT_M[1], MOUNT_M[2]),
+        ),
         rows,
         link_inertias,
         ee_name: "ee".into(),
@@ -69,6 +81,8 @@ impl MultibodyModel {
     /// The Table 1 space robot built from its DH table (frames `base`,
     /// `link1`..`link7`, `ee`; joints `joint1`..`joint7`).
     pub fn space_robot(root: RootJoint) -> Self {
-        space_robot_dh().build(root).expect("the Table 1 model is valid")
+        space_robot_dh()
+            .build(root)
+            .expect("the Table 1 model is valid")
     }
 }

@@ -42,7 +42,9 @@ pub fn axis_angle(axis: &Vector3<f64>, angle: f64) -> Matrix3<f64> {
 
 /// Rotation from URDF roll–pitch–yaw angles: `R = Rz(yaw) Ry(pitch) Rx(roll)`.
 pub fn rpy_to_matrix(roll: f64, pitch: f64, yaw: f64) -> Matrix3<f64> {
-    axis_angle(&Vector3::z(), yaw) * axis_angle(&Vector3::y(), pitch) * axis_angle(&Vector3::x(), roll)
+    axis_angle(&Vector3::z(), yaw)
+        * axis_angle(&Vector3::y(), pitch)
+        * axis_angle(&Vector3::x(), roll)
 }
 
 /// Spatial motion vector (twist or spatial acceleration): `[linear; angular]`.
@@ -64,28 +66,42 @@ pub struct Force {
 }
 
 impl Motion {
-    pub const ZERO: Motion = Motion { lin: Vector3::new(0.0, 0.0, 0.0), ang: Vector3::new(0.0, 0.0, 0.0) };
+    pub const ZERO: Motion = Motion {
+        lin: Vector3::new(0.0, 0.0, 0.0),
+        ang: Vector3::new(0.0, 0.0, 0.0),
+    };
     #[inline(always)]
     pub fn new(lin: Vector3<f64>, ang: Vector3<f64>) -> Self {
         Motion { lin, ang }
     }
     #[inline(always)]
     pub fn to_vector(&self) -> Vector6<f64> {
-        Vector6::new(self.lin.x, self.lin.y, self.lin.z, self.ang.x, self.ang.y, self.ang.z)
+        Vector6::new(
+            self.lin.x, self.lin.y, self.lin.z, self.ang.x, self.ang.y, self.ang.z,
+        )
     }
     #[inline(always)]
     pub fn from_vector(v: &Vector6<f64>) -> Self {
-        Motion { lin: Vector3::new(v[0], v[1], v[2]), ang: Vector3::new(v[3], v[4], v[5]) }
+        Motion {
+            lin: Vector3::new(v[0], v[1], v[2]),
+            ang: Vector3::new(v[3], v[4], v[5]),
+        }
     }
     /// Motion cross product `self × m`.
     #[inline(always)]
     pub fn cross(&self, m: &Motion) -> Motion {
-        Motion { lin: self.ang.cross(&m.lin) + self.lin.cross(&m.ang), ang: self.ang.cross(&m.ang) }
+        Motion {
+            lin: self.ang.cross(&m.lin) + self.lin.cross(&m.ang),
+            ang: self.ang.cross(&m.ang),
+        }
     }
     /// Dual cross product `self ×* f`.
     #[inline(always)]
     pub fn cross_force(&self, f: &Force) -> Force {
-        Force { lin: self.ang.cross(&f.lin), ang: self.ang.cross(&f.ang) + self.lin.cross(&f.lin) }
+        Force {
+            lin: self.ang.cross(&f.lin),
+            ang: self.ang.cross(&f.ang) + self.lin.cross(&f.lin),
+        }
     }
     /// Power `m · f`.
     #[inline(always)]
@@ -98,7 +114,10 @@ impl std::ops::Add for Motion {
     type Output = Motion;
     #[inline(always)]
     fn add(self, o: Motion) -> Motion {
-        Motion { lin: self.lin + o.lin, ang: self.ang + o.ang }
+        Motion {
+            lin: self.lin + o.lin,
+            ang: self.ang + o.ang,
+        }
     }
 }
 impl std::ops::AddAssign for Motion {
@@ -112,37 +131,54 @@ impl std::ops::Sub for Motion {
     type Output = Motion;
     #[inline(always)]
     fn sub(self, o: Motion) -> Motion {
-        Motion { lin: self.lin - o.lin, ang: self.ang - o.ang }
+        Motion {
+            lin: self.lin - o.lin,
+            ang: self.ang - o.ang,
+        }
     }
 }
 impl std::ops::Mul<f64> for Motion {
     type Output = Motion;
     #[inline(always)]
     fn mul(self, s: f64) -> Motion {
-        Motion { lin: self.lin * s, ang: self.ang * s }
+        Motion {
+            lin: self.lin * s,
+            ang: self.ang * s,
+        }
     }
 }
 
 impl Force {
-    pub const ZERO: Force = Force { lin: Vector3::new(0.0, 0.0, 0.0), ang: Vector3::new(0.0, 0.0, 0.0) };
+    pub const ZERO: Force = Force {
+        lin: Vector3::new(0.0, 0.0, 0.0),
+        ang: Vector3::new(0.0, 0.0, 0.0),
+    };
     #[inline(always)]
     pub fn new(lin: Vector3<f64>, ang: Vector3<f64>) -> Self {
         Force { lin, ang }
     }
     #[inline(always)]
     pub fn to_vector(&self) -> Vector6<f64> {
-        Vector6::new(self.lin.x, self.lin.y, self.lin.z, self.ang.x, self.ang.y, self.ang.z)
+        Vector6::new(
+            self.lin.x, self.lin.y, self.lin.z, self.ang.x, self.ang.y, self.ang.z,
+        )
     }
     #[inline(always)]
     pub fn from_vector(v: &Vector6<f64>) -> Self {
-        Force { lin: Vector3::new(v[0], v[1], v[2]), ang: Vector3::new(v[3], v[4], v[5]) }
+        Force {
+            lin: Vector3::new(v[0], v[1], v[2]),
+            ang: Vector3::new(v[3], v[4], v[5]),
+        }
     }
 }
 impl std::ops::Add for Force {
     type Output = Force;
     #[inline(always)]
     fn add(self, o: Force) -> Force {
-        Force { lin: self.lin + o.lin, ang: self.ang + o.ang }
+        Force {
+            lin: self.lin + o.lin,
+            ang: self.ang + o.ang,
+        }
     }
 }
 impl std::ops::AddAssign for Force {
@@ -156,14 +192,20 @@ impl std::ops::Sub for Force {
     type Output = Force;
     #[inline(always)]
     fn sub(self, o: Force) -> Force {
-        Force { lin: self.lin - o.lin, ang: self.ang - o.ang }
+        Force {
+            lin: self.lin - o.lin,
+            ang: self.ang - o.ang,
+        }
     }
 }
 impl std::ops::Mul<f64> for Force {
     type Output = Force;
     #[inline(always)]
     fn mul(self, s: f64) -> Force {
-        Force { lin: self.lin * s, ang: self.ang * s }
+        Force {
+            lin: self.lin * s,
+            ang: self.ang * s,
+        }
     }
 }
 
@@ -194,13 +236,19 @@ impl Se3 {
     /// Composition `aMc = aMb · bMc`.
     #[inline(always)]
     pub fn compose(&self, b: &Se3) -> Se3 {
-        Se3 { rot: self.rot * b.rot, trans: self.rot * b.trans + self.trans }
+        Se3 {
+            rot: self.rot * b.rot,
+            trans: self.rot * b.trans + self.trans,
+        }
     }
     /// Inverse `bMa`.
     #[inline(always)]
     pub fn inverse(&self) -> Se3 {
         let rt = self.rot.transpose();
-        Se3 { rot: rt, trans: -(rt * self.trans) }
+        Se3 {
+            rot: rt,
+            trans: -(rt * self.trans),
+        }
     }
     /// Point in B → point in A.
     #[inline(always)]
@@ -211,25 +259,37 @@ impl Se3 {
     #[inline(always)]
     pub fn act_motion(&self, m: &Motion) -> Motion {
         let ang = self.rot * m.ang;
-        Motion { lin: self.rot * m.lin + self.trans.cross(&ang), ang }
+        Motion {
+            lin: self.rot * m.lin + self.trans.cross(&ang),
+            ang,
+        }
     }
     /// Motion in A coordinates → B coordinates.
     #[inline(always)]
     pub fn act_inv_motion(&self, m: &Motion) -> Motion {
         let rt = self.rot.transpose();
-        Motion { lin: rt * (m.lin - self.trans.cross(&m.ang)), ang: rt * m.ang }
+        Motion {
+            lin: rt * (m.lin - self.trans.cross(&m.ang)),
+            ang: rt * m.ang,
+        }
     }
     /// Force in B coordinates → A coordinates.
     #[inline(always)]
     pub fn act_force(&self, f: &Force) -> Force {
         let lin = self.rot * f.lin;
-        Force { lin, ang: self.rot * f.ang + self.trans.cross(&lin) }
+        Force {
+            lin,
+            ang: self.rot * f.ang + self.trans.cross(&lin),
+        }
     }
     /// Force in A coordinates → B coordinates.
     #[inline(always)]
     pub fn act_inv_force(&self, f: &Force) -> Force {
         let rt = self.rot.transpose();
-        Force { lin: rt * f.lin, ang: rt * (f.ang - self.trans.cross(&f.lin)) }
+        Force {
+            lin: rt * f.lin,
+            ang: rt * (f.ang - self.trans.cross(&f.lin)),
+        }
     }
 }
 
@@ -252,16 +312,26 @@ impl Default for Inertia {
 }
 
 impl Inertia {
-    pub const ZERO: Inertia =
-        Inertia { mass: 0.0, com: Vector3::new(0.0, 0.0, 0.0), inertia_com: Matrix3::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0) };
+    pub const ZERO: Inertia = Inertia {
+        mass: 0.0,
+        com: Vector3::new(0.0, 0.0, 0.0),
+        inertia_com: Matrix3::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    };
     pub fn new(mass: f64, com: Vector3<f64>, inertia_com: Matrix3<f64>) -> Self {
-        Inertia { mass, com, inertia_com }
+        Inertia {
+            mass,
+            com,
+            inertia_com,
+        }
     }
     /// `I · m` (momentum of a body moving with twist `m`).
     #[inline(always)]
     pub fn act(&self, m: &Motion) -> Force {
         let lin = (m.lin - self.com.cross(&m.ang)) * self.mass;
-        Force { lin, ang: self.inertia_com * m.ang + self.com.cross(&lin) }
+        Force {
+            lin,
+            ang: self.inertia_com * m.ang + self.com.cross(&lin),
+        }
     }
     /// The same inertia expressed in frame A, given `aMb` (self in B).
     #[inline(always)]
@@ -277,14 +347,22 @@ impl Inertia {
     pub fn add(&self, o: &Inertia) -> Inertia {
         let m = self.mass + o.mass;
         if m <= 0.0 {
-            return Inertia { mass: 0.0, com: Vector3::zeros(), inertia_com: self.inertia_com + o.inertia_com };
+            return Inertia {
+                mass: 0.0,
+                com: Vector3::zeros(),
+                inertia_com: self.inertia_com + o.inertia_com,
+            };
         }
         let com = (self.com * self.mass + o.com * o.mass) / m;
         let d = self.com - o.com;
         let sd = skew(&d);
         // parallel axis: m1 m2 / m · (|d|² I − d dᵀ) = −(m1 m2/m) [d]×²
         let inertia_com = self.inertia_com + o.inertia_com - sd * sd * (self.mass * o.mass / m);
-        Inertia { mass: m, com, inertia_com }
+        Inertia {
+            mass: m,
+            com,
+            inertia_com,
+        }
     }
     /// Kinetic energy ½ mᵀ I m.
     #[inline(always)]
@@ -296,10 +374,12 @@ impl Inertia {
         let mut out = Matrix6::zeros();
         let sc = skew(&self.com);
         let m = self.mass;
-        out.fixed_view_mut::<3, 3>(0, 0).copy_from(&(Matrix3::identity() * m));
+        out.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(Matrix3::identity() * m));
         out.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-sc * m));
         out.fixed_view_mut::<3, 3>(3, 0).copy_from(&(sc * m));
-        out.fixed_view_mut::<3, 3>(3, 3).copy_from(&(self.inertia_com - sc * sc * m));
+        out.fixed_view_mut::<3, 3>(3, 3)
+            .copy_from(&(self.inertia_com - sc * sc * m));
         out
     }
 }
@@ -318,12 +398,19 @@ impl InertiaOrigin {
     #[inline(always)]
     pub fn from_inertia(i: &Inertia) -> Self {
         let sc = skew(&i.com);
-        InertiaOrigin { mass: i.mass, h: i.com * i.mass, ibar: i.inertia_com - sc * sc * i.mass }
+        InertiaOrigin {
+            mass: i.mass,
+            h: i.com * i.mass,
+            ibar: i.inertia_com - sc * sc * i.mass,
+        }
     }
     /// `I · m`: `(m v − h × ω, Ī ω + h × v)`.
     #[inline(always)]
     pub fn act(&self, m: &Motion) -> Force {
-        Force { lin: m.lin * self.mass - self.h.cross(&m.ang), ang: self.ibar * m.ang + self.h.cross(&m.lin) }
+        Force {
+            lin: m.lin * self.mass - self.h.cross(&m.ang),
+            ang: self.ibar * m.ang + self.h.cross(&m.lin),
+        }
     }
     /// Expressed in A given `aMb` (self in B).
     #[inline(always)]
@@ -349,7 +436,11 @@ impl InertiaOrigin {
         ibar[(0, 0)] += d;
         ibar[(1, 1)] += d;
         ibar[(2, 2)] += d;
-        InertiaOrigin { mass: self.mass, h: rh + p * self.mass, ibar }
+        InertiaOrigin {
+            mass: self.mass,
+            h: rh + p * self.mass,
+            ibar,
+        }
     }
     #[inline(always)]
     pub fn add_assign(&mut self, o: &InertiaOrigin) {
@@ -361,7 +452,8 @@ impl InertiaOrigin {
     pub fn to_matrix(&self) -> Matrix6<f64> {
         let mut out = Matrix6::zeros();
         let sh = skew(&self.h);
-        out.fixed_view_mut::<3, 3>(0, 0).copy_from(&(Matrix3::identity() * self.mass));
+        out.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(Matrix3::identity() * self.mass));
         out.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-sh));
         out.fixed_view_mut::<3, 3>(3, 0).copy_from(&sh);
         out.fixed_view_mut::<3, 3>(3, 3).copy_from(&self.ibar);
@@ -382,12 +474,19 @@ impl SymInertia6 {
     pub fn from_inertia(i: &Inertia) -> Self {
         let sc = skew(&i.com);
         let m = i.mass;
-        SymInertia6 { a: Matrix3::identity() * m, b: -sc * m, c: i.inertia_com - sc * sc * m }
+        SymInertia6 {
+            a: Matrix3::identity() * m,
+            b: -sc * m,
+            c: i.inertia_com - sc * sc * m,
+        }
     }
     /// `I · m`.
     #[inline(always)]
     pub fn act(&self, m: &Motion) -> Force {
-        Force { lin: self.a * m.lin + self.b * m.ang, ang: self.b.tr_mul(&m.lin) + self.c * m.ang }
+        Force {
+            lin: self.a * m.lin + self.b * m.ang,
+            ang: self.b.tr_mul(&m.lin) + self.c * m.ang,
+        }
     }
     /// Expressed in A given `aMb` (self in B): `X* I X⁻¹`.
     #[inline(always)]
@@ -415,7 +514,8 @@ impl SymInertia6 {
         let mut out = Matrix6::zeros();
         out.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.a);
         out.fixed_view_mut::<3, 3>(0, 3).copy_from(&self.b);
-        out.fixed_view_mut::<3, 3>(3, 0).copy_from(&self.b.transpose());
+        out.fixed_view_mut::<3, 3>(3, 0)
+            .copy_from(&self.b.transpose());
         out.fixed_view_mut::<3, 3>(3, 3).copy_from(&self.c);
         out
     }
@@ -446,7 +546,11 @@ mod tests {
         let comp = x.compose(&x.inverse());
         assert!((comp.rot - Matrix3::identity()).norm() < 1e-12 && comp.trans.norm() < 1e-12);
         // inertia transform agrees with act: (X I) (X m) = X (I m)
-        let i = Inertia::new(2.5, Vector3::new(0.1, 0.2, -0.3), Matrix3::new(1.0, 0.1, 0.0, 0.1, 2.0, 0.2, 0.0, 0.2, 1.5));
+        let i = Inertia::new(
+            2.5,
+            Vector3::new(0.1, 0.2, -0.3),
+            Matrix3::new(1.0, 0.1, 0.0, 0.1, 2.0, 0.2, 0.0, 0.2, 1.5),
+        );
         let lhs = i.transformed(&x).act(&x.act_motion(&m));
         let rhs = x.act_force(&i.act(&m));
         assert!((lhs.to_vector() - rhs.to_vector()).norm() < 1e-12);

@@ -117,15 +117,24 @@ pub struct JointSpec {
 /// inertia whose principal moments satisfy the triangle inequality.
 pub fn validate_link_inertia(link: &str, i: &Inertia) -> Result<(), MultibodyError> {
     if !i.mass.is_finite() || i.mass < 0.0 {
-        return Err(MultibodyError::NonPositiveMass { link: link.to_string(), mass: i.mass });
+        return Err(MultibodyError::NonPositiveMass {
+            link: link.to_string(),
+            mass: i.mass,
+        });
     }
     let m = &i.inertia_com;
     if m.iter().any(|x| !x.is_finite()) {
-        return Err(MultibodyError::InvalidInertia { link: link.to_string(), reason: "non-finite entry".into() });
+        return Err(MultibodyError::InvalidInertia {
+            link: link.to_string(),
+            reason: "non-finite entry".into(),
+        });
     }
     let scale = m.norm().max(1e-300);
     if (m - m.transpose()).norm() > 1e-12 * scale {
-        return Err(MultibodyError::InvalidInertia { link: link.to_string(), reason: "not symmetric".into() });
+        return Err(MultibodyError::InvalidInertia {
+            link: link.to_string(),
+            reason: "not symmetric".into(),
+        });
     }
     if i.mass == 0.0 {
         if m.norm() > 0.0 {
@@ -165,11 +174,17 @@ impl MultibodyModel {
     /// link does not exist, a link with two parent joints or on a cycle
     /// (kinematic loop), several roots, bad inertias, a zero axis, a moving
     /// body without mass.
-    pub fn from_links_joints(links: &[LinkSpec], joints: &[JointSpec], root: RootJoint) -> Result<Self, MultibodyError> {
+    pub fn from_links_joints(
+        links: &[LinkSpec],
+        joints: &[JointSpec],
+        root: RootJoint,
+    ) -> Result<Self, MultibodyError> {
         let mut link_index: HashMap<&str, usize> = HashMap::new();
         for (k, l) in links.iter().enumerate() {
             if link_index.insert(l.name.as_str(), k).is_some() {
-                return Err(MultibodyError::DuplicateLink { link: l.name.clone() });
+                return Err(MultibodyError::DuplicateLink {
+                    link: l.name.clone(),
+                });
             }
             validate_link_inertia(&l.name, &l.inertia)?;
         }
@@ -178,24 +193,38 @@ impl MultibodyModel {
         let mut children: Vec<Vec<usize>> = vec![Vec::new(); links.len()];
         for (jk, j) in joints.iter().enumerate() {
             if !joint_names.insert(j.name.as_str()) {
-                return Err(MultibodyError::DuplicateJoint { joint: j.name.clone() });
+                return Err(MultibodyError::DuplicateJoint {
+                    joint: j.name.clone(),
+                });
             }
-            let p = *link_index
-                .get(j.parent.as_str())
-                .ok_or_else(|| MultibodyError::MissingParent { joint: j.name.clone(), link: j.parent.clone() })?;
-            let c = *link_index
-                .get(j.child.as_str())
-                .ok_or_else(|| MultibodyError::MissingChild { joint: j.name.clone(), link: j.child.clone() })?;
+            let p = *link_index.get(j.parent.as_str()).ok_or_else(|| {
+                MultibodyError::MissingParent {
+                    joint: j.name.clone(),
+                    link: j.parent.clone(),
+                }
+            })?;
+            let c =
+                *link_index
+                    .get(j.child.as_str())
+                    .ok_or_else(|| MultibodyError::MissingChild {
+                        joint: j.name.clone(),
+                        link: j.child.clone(),
+                    })?;
             if let Some(prev) = parent_joint[c] {
                 return Err(MultibodyError::Loop {
                     link: j.child.clone(),
-                    detail: format!("is the child of both joint `{}` and joint `{}`", joints[prev].name, j.name),
+                    detail: format!(
+                        "is the child of both joint `{}` and joint `{}`",
+                        joints[prev].name, j.name
+                    ),
                 });
             }
             match j.kind {
                 JointSpecKind::Revolute(a) | JointSpecKind::Prismatic(a) => {
-                    if !(a.norm() > 1e-12) || a.iter().any(|x| !x.is_finite()) {
-                        return Err(MultibodyError::ZeroAxis { joint: j.name.clone() });
+                    if a.iter().any(|x| !x.is_finite()) || a.norm() <= 1e-12 {
+                        return Err(MultibodyError::ZeroAxis {
+                            joint: j.name.clone(),
+                        });
                     }
                 }
                 JointSpecKind::Fixed => {}
@@ -203,9 +232,13 @@ impl MultibodyModel {
             parent_joint[c] = Some(jk);
             children[p].push(jk);
         }
-        let roots: Vec<usize> = (0..links.len()).filter(|&k| parent_joint[k].is_none()).collect();
+        let roots: Vec<usize> = (0..links.len())
+            .filter(|&k| parent_joint[k].is_none())
+            .collect();
         if links.is_empty() {
-            return Err(MultibodyError::NoRoot { detail: "the description has no link".into() });
+            return Err(MultibodyError::NoRoot {
+                detail: "the description has no link".into(),
+            });
         }
         if roots.is_empty() {
             return Err(MultibodyError::Loop {
@@ -251,7 +284,11 @@ impl MultibodyModel {
                 link_body[root_link] = Some(Some(0));
             }
         }
-        frames.push(Frame { name: links[root_link].name.clone(), body: link_body[root_link].unwrap(), placement: Se3::IDENTITY });
+        frames.push(Frame {
+            name: links[root_link].name.clone(),
+            body: link_body[root_link].unwrap(),
+            placement: Se3::IDENTITY,
+        });
         let mut joint_order_names = Vec::new();
         let mut stack: Vec<usize> = children[root_link].iter().rev().copied().collect();
         let mut visited = 1usize;
@@ -297,26 +334,47 @@ impl MultibodyModel {
                     link_pose[c] = Se3::IDENTITY;
                 }
             }
-            frames.push(Frame { name: links[c].name.clone(), body: link_body[c].unwrap(), placement: link_pose[c] });
+            frames.push(Frame {
+                name: links[c].name.clone(),
+                body: link_body[c].unwrap(),
+                placement: link_pose[c],
+            });
             for &cj in children[c].iter().rev() {
                 stack.push(cj);
             }
         }
         if visited < links.len() {
             let k = (0..links.len()).find(|&k| link_body[k].is_none()).unwrap();
-            return Err(MultibodyError::Loop { link: links[k].name.clone(), detail: "lies on a closed kinematic loop".into() });
+            return Err(MultibodyError::Loop {
+                link: links[k].name.clone(),
+                detail: "lies on a closed kinematic loop".into(),
+            });
         }
         for b in &bodies {
-            if !(b.inertia.mass > 0.0) {
-                return Err(MultibodyError::NonPositiveMass { link: b.name.clone(), mass: b.inertia.mass });
+            if b.inertia.mass.is_nan() || b.inertia.mass <= 0.0 {
+                return Err(MultibodyError::NonPositiveMass {
+                    link: b.name.clone(),
+                    mass: b.inertia.mass,
+                });
             }
         }
         let _ = world_merged_mass_links;
         for b in &mut bodies {
             b.inertia_o = InertiaOrigin::from_inertia(&b.inertia);
         }
-        let chain = bodies.iter().enumerate().all(|(i, b)| b.parent == i.checked_sub(1));
-        Ok(MultibodyModel { bodies, frames, joint_names: joint_order_names, root, nq, nv, chain })
+        let chain = bodies
+            .iter()
+            .enumerate()
+            .all(|(i, b)| b.parent == i.checked_sub(1));
+        Ok(MultibodyModel {
+            bodies,
+            frames,
+            joint_names: joint_order_names,
+            root,
+            nq,
+            nv,
+            chain,
+        })
     }
 
     /// Number of configuration coordinates.
@@ -371,10 +429,20 @@ impl MultibodyModel {
     /// Model with arm-link masses and inertias scaled by `mass_factor`,
     /// `inertia_factor` (rotational inertia about each body's centre of mass)
     /// and the base's by `base_mass_factor`, `base_inertia_factor`.
-    pub fn scaled(&self, mass_factor: f64, inertia_factor: f64, base_mass_factor: f64, base_inertia_factor: f64) -> Self {
+    pub fn scaled(
+        &self,
+        mass_factor: f64,
+        inertia_factor: f64,
+        base_mass_factor: f64,
+        base_inertia_factor: f64,
+    ) -> Self {
         let mut out = self.clone();
         for b in &mut out.bodies {
-            let (fm, fi) = if b.is_base { (base_mass_factor, base_inertia_factor) } else { (mass_factor, inertia_factor) };
+            let (fm, fi) = if b.is_base {
+                (base_mass_factor, base_inertia_factor)
+            } else {
+                (mass_factor, inertia_factor)
+            };
             b.inertia.mass *= fm;
             b.inertia.inertia_com *= fi;
             b.inertia_o = InertiaOrigin::from_inertia(&b.inertia);
