@@ -1,7 +1,8 @@
 //! `detumble dynamics` against Pinocchio (`tests/reference/pinocchio_reference.py`)
 //! on the shipped space robot (floating and fixed) and third-party arms
 //! (Franka Panda 7-DOF, Panda with its prismatic fingers as a tree, Kinova
-//! Jaco 6-DOF). Norm-wise relative agreement 1e−8 on every output.
+//! Jaco 6-DOF). Norm-wise relative agreement 1e−8 on every output, the
+//! Coriolis matrix `C` included (against `computeCoriolisMatrix`, converted).
 //!
 //! Needs `python3` with `pin` (Pinocchio) and `numpy`; it FAILS if they are
 //! missing (`PYTHON` overrides the interpreter).
@@ -161,6 +162,7 @@ fn compare(
     let mut expected_keys = vec![
         "M",
         "h",
+        "C",
         "qdd",
         "qdd_joints",
         "ee_position",

@@ -5,7 +5,8 @@
 //! `tau_joints` (chain order) and, floating, `base_position`, `base_R` (3×3
 //! row-major), `base_lin_vel_world` (velocity of the base origin),
 //! `base_ang_vel_world`. Output `{"cases": [{"outputs": {...}}, ...]}` in the
-//! same order, SI units, matrices as row-major nested lists.
+//! same order, SI units, matrices as row-major nested lists. Besides the
+//! keys of the issue, `C` is the Coriolis matrix (`C v = h`, `Ṁ − 2C` skew).
 
 use std::path::PathBuf;
 
@@ -14,7 +15,7 @@ use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, UnitQuaternion};
 use serde_json::{Map, Value, json};
 
 use crate::model::multibody::{
-    MultibodyData, MultibodyModel, RootJoint, aba, bias_forces, crba, frame_jacobian, frame_se3,
+    MultibodyData, MultibodyModel, RootJoint, aba, bias_forces, coriolis_matrix, crba, frame_jacobian, frame_se3,
     generalized_inertia, generalized_jacobian, kinetic_energy, momentum,
 };
 
@@ -175,6 +176,7 @@ pub fn run(args: &DynamicsArgs) -> Result<()> {
         );
         let qdd = aba(&model, &mut data, q, v, tau).clone();
         out.insert("qdd".into(), vec_json(qdd.as_slice()));
+        out.insert("C".into(), mat_json(coriolis_matrix(&model, &mut data, q, v)));
         out.insert("qdd_joints".into(), vec_json(&qdd.as_slice()[off..]));
         frame_jacobian(&model, &mut data, q, ee, &mut jac);
         let pose = frame_se3(&model, &data, ee);

@@ -14,6 +14,8 @@ Conventions converted from Pinocchio's:
   * Our a = 0 corresponds to Pinocchio's a_pin = Tdot v = [-w_b x v_b; 0; 0],
     so h = T^T rnea(q, v_pin, Tdot v); qdd = T^T (aba(q, v_pin, T tau) - Tdot v).
   * Frame Jacobian in LOCAL_WORLD_ALIGNED, times T.
+  * Coriolis matrix: C = T^T C_pin T + T^T M_pin Tdot, Tdot = d/dt blockdiag(R^T, R^T, I)
+    = blockdiag(-[w_b]x R^T, -[w_b]x R^T, 0).
   * No gravity (space).
 """
 import argparse
@@ -90,6 +92,14 @@ def outputs(model, data, ee_id, inputs, floating):
     M_pin = np.triu(M_pin) + np.triu(M_pin, 1).T
     M = T.T @ M_pin @ T
     h = T.T @ pin.rnea(model, data, q, v_pin, Tdot_v)
+    # Coriolis matrix: with J_ours = J_pin T, C = T^T C_pin T + T^T M_pin Tdot
+    C_pin = pin.computeCoriolisMatrix(model, data, q, v_pin).copy()
+    Tdot = np.zeros_like(T)
+    if floating:
+        w_b = v_pin[3:6]
+        Tdot[:3, :3] = -skew(w_b) @ T[:3, :3]
+        Tdot[3:6, 3:6] = -skew(w_b) @ T[3:6, 3:6]
+    C = T.T @ C_pin @ T + T.T @ M_pin @ Tdot
     a_pin = pin.aba(model, data, q, v_pin, T @ tau)
     qdd = T.T @ (a_pin - Tdot_v)
     pin.forwardKinematics(model, data, q, v_pin)
@@ -103,6 +113,7 @@ def outputs(model, data, ee_id, inputs, floating):
         "M": M.tolist(),
         "h": h.tolist(),
         "qdd": qdd.tolist(),
+        "C": C.tolist(),
         "qdd_joints": qdd[off:].tolist(),
         "ee_position": oMf.translation.tolist(),
         "ee_rotation": oMf.rotation.tolist(),
