@@ -292,9 +292,28 @@ fn panda_with_fingers_tree_matches_pinocchio() {
     );
 }
 
+/// Path of a robot description shipped by the `example-robot-data` package
+/// (for descriptions we do not copy into `tests/data`).
+fn example_robot_data(rel: &str) -> PathBuf {
+    let script = root().join("tests/reference/pinocchio_reference.py");
+    let out = Command::new(python())
+        .arg(&script)
+        .args(["--erd-path", rel])
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run `{}` (python3 with `pip install pin example-robot-data` is required): {e}", python()));
+    assert!(
+        out.status.success(),
+        "example-robot-data is required (`pip install example-robot-data`):\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    PathBuf::from(String::from_utf8(out.stdout).unwrap().trim())
+}
+
 #[test]
-fn kinova_matches_pinocchio() {
-    let urdf = root().join("tests/data/kinova.urdf");
+fn kinova_from_example_robot_data_matches_pinocchio() {
+    // Kinova Jaco 2 (6 DOF, continuous joints, transmissions), BSD, read from
+    // the installed example-robot-data rather than copied here.
+    let urdf = example_robot_data("kinova_description/robots/kinova.urdf");
     let p = urdf.to_str().unwrap();
     compare(
         "kinova_fixed",

@@ -2,6 +2,8 @@
 """Reference outputs of `detumble dynamics`, computed with Pinocchio.
 
 Usage:
+  pinocchio_reference.py --erd-path kinova_description/robots/kinova.urdf
+      # prints the absolute path of a file of the example-robot-data package
   pinocchio_reference.py --model FILE.urdf (--floating | --fixed) --ee FRAME \
       --input cases.json --output ref.json
   pinocchio_reference.py --model FILE.urdf --floating --bench   # µs per call
@@ -159,7 +161,33 @@ def bench(model, n_calls=200000):
     return res
 
 
+def erd_path(rel):
+    """Absolute path of `rel` in example-robot-data (PyPI `example-robot-data`
+    installs its robots under the cmeel prefix, next to Pinocchio)."""
+    import os
+
+    candidates = []
+    try:
+        import example_robot_data  # older releases ship a Python module
+
+        candidates.append(os.path.join(os.path.dirname(example_robot_data.__file__), "robots"))
+    except ImportError:
+        pass
+    prefix = os.path.dirname(pin.__file__)
+    for _ in range(6):
+        prefix = os.path.dirname(prefix)
+        candidates.append(os.path.join(prefix, "share", "example-robot-data", "robots"))
+    for c in candidates:
+        path = os.path.join(c, rel)
+        if os.path.isfile(path):
+            return os.path.abspath(path)
+    raise SystemExit(f"example-robot-data file {rel} not found (pip install example-robot-data); looked in {candidates}")
+
+
 def main():
+    if len(sys.argv) == 3 and sys.argv[1] == "--erd-path":
+        print(erd_path(sys.argv[2]))
+        return 0
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", required=True)
     g = ap.add_mutually_exclusive_group(required=True)
