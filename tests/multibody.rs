@@ -285,6 +285,42 @@ fn free_floating_robot_conserves_momentum_and_energy() {
 }
 
 #[test]
+fn results_do_not_lose_precision_far_from_the_origin() {
+    // M, C, h, H*, J* do not depend on the base position; a base 10 km away
+    // must give the same numbers up to the precision of its position (2e4 m ·
+    // 1e-16); world-frame sums are taken about the base, not the world origin.
+    let model = MultibodyModel::space_robot(RootJoint::Floating);
+    let ee = model.frame_id("ee").unwrap();
+    let mut data = MultibodyData::new(&model);
+    let mut rng = Rng(13);
+    let q = random_q(&model, &mut rng);
+    let v = rng.vec(model.nv(), 1.0);
+    let mut far = q.clone();
+    far[0] += 1.0e4;
+    far[1] -= 2.0e4;
+    far[2] += 5.0e3;
+    let (q, far, v) = (q.as_slice(), far.as_slice(), v.as_slice());
+    let m0 = crba(&model, &mut data, q).clone();
+    let m1 = crba(&model, &mut data, far).clone();
+    assert!(rel(&m1, &m0) < 1e-11, "M: {:.3e}", rel(&m1, &m0));
+    let c0 = coriolis_matrix(&model, &mut data, q, v).clone();
+    let c1 = coriolis_matrix(&model, &mut data, far, v).clone();
+    assert!(rel(&c1, &c0) < 1e-11, "C: {:.3e}", rel(&c1, &c0));
+    let h0 = bias_forces(&model, &mut data, q, v).clone();
+    let h1 = bias_forces(&model, &mut data, far, v).clone();
+    assert!(relv(&h1, &h0) < 1e-11, "h: {:.3e}", relv(&h1, &h0));
+    let j0 = generalized_jacobian(&model, &mut data, q, ee).clone();
+    let j1 = generalized_jacobian(&model, &mut data, far, ee).clone();
+    assert!(rel(&j1, &j0) < 1e-11, "J*: {:.3e}", rel(&j1, &j0));
+    let (p0, l0) = momentum(&model, &mut data, q, v);
+    let (p1, l1) = momentum(&model, &mut data, far, v);
+    assert!(
+        (p1 - p0).norm() < 1e-12 * p0.norm() && (l1 - l0).norm() < 1e-9 * l0.norm(),
+        "momentum"
+    );
+}
+
+#[test]
 fn generalized_inertia_does_not_depend_on_base_pose() {
     let model = MultibodyModel::space_robot(RootJoint::Floating);
     let mut data = MultibodyData::new(&model);

@@ -171,6 +171,18 @@ fn check_sizes(model: &MultibodyModel, q: &[f64], vs: &[&[f64]]) {
     }
 }
 
+/// Fixed point about which world-frame spatial quantities are taken: the
+/// current base position when floating (so that precision does not degrade
+/// when the base is far from the world origin), else the world origin.
+#[inline(always)]
+fn reference_point(model: &MultibodyModel, q: &[f64]) -> Vector3<f64> {
+    if model.is_floating() {
+        Vector3::new(q[0], q[1], q[2])
+    } else {
+        Vector3::zeros()
+    }
+}
+
 /// Body poses `data.li_m` (in parent) and `data.o_m` (in world) for `q`.
 pub fn forward_kinematics(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64]) {
     check_sizes(model, q, &[]);
@@ -395,6 +407,7 @@ pub fn crba<'a>(
 ) -> &'a DMatrix<f64> {
     check_sizes(model, q, &[]);
     let nb = model.bodies.len();
+    let p0 = reference_point(model, q);
     for i in 0..nb {
         let b = &model.bodies[i];
         let x = joint_transform(model, i, q);
@@ -403,7 +416,12 @@ pub fn crba<'a>(
             None => x,
         };
         data.o_m[i] = om;
-        data.ycrb[i] = b.inertia_o.transformed(&om);
+        // spatial quantities about the reference point p0 (world axes)
+        let om_ref = Se3 {
+            rot: om.rot,
+            trans: om.trans - p0,
+        };
+        data.ycrb[i] = b.inertia_o.transformed(&om_ref);
         data.s_w[i] = match b.joint {
             JointKind::Revolute { axis } => {
                 let aw = if axis.x == 0.0 && axis.y == 0.0 && axis.z == 1.0 {
@@ -412,7 +430,7 @@ pub fn crba<'a>(
                     om.rot * axis
                 };
                 Motion {
-                    lin: om.trans.cross(&aw),
+                    lin: om_ref.trans.cross(&aw),
                     ang: aw,
                 }
             }
@@ -447,7 +465,7 @@ pub fn crba<'a>(
                         }
                         JointKind::Free => {
                             // base columns S_b = [[I, [p]×], [0, I]]: (f, n − p × f)
-                            let pb = data.o_m[p].trans;
+                            let pb = data.o_m[p].trans - p0;
                             let n = f.ang - pb.cross(&f.lin);
                             for k in 0..3 {
                                 m[(bp.iv + k, b.iv)] = f.lin[k];
@@ -462,7 +480,7 @@ pub fn crba<'a>(
             }
             JointKind::Free => {
                 // composite inertia of the whole system, world axes, at the base origin
-                let pb = data.o_m[i].trans;
+                let pb = data.o_m[i].trans - p0;
                 let yb = y.transformed(&Se3 {
                     rot: Matrix3::identity(),
                     trans: -pb,
@@ -646,6 +664,7 @@ pub fn coriolis_matrix<'a>(
 ) -> &'a DMatrix<f64> {
     check_sizes(model, q, &[v]);
     let nb = model.bodies.len();
+    let p0 = reference_point(model, q);
     data.s_world.fill(0.0);
     data.ds_world.fill(0.0);
     for i in 0..nb {
@@ -657,6 +676,10 @@ pub fn coriolis_matrix<'a>(
             None => x,
         };
         data.o_m[i] = om;
+        let om_ref = Se3 {
+            rot: om.rot,
+            trans: om.trans - p0,
+        };
         let vp = match b.parent {
             Some(p) => data.ov[p],
             None => Motion::ZERO,
@@ -665,7 +688,7 @@ pub fn coriolis_matrix<'a>(
             JointKind::Free => {
                 let pd = Vector3::new(v[b.iv], v[b.iv + 1], v[b.iv + 2]);
                 let w = Vector3::new(v[b.iv + 3], v[b.iv + 4], v[b.iv + 5]);
-                let p = om.trans;
+                let p = om_ref.trans;
                 for k in 0..3 {
                     data.s_world[(k, b.iv + k)] = 1.0;
                     data.s_world[(3 + k, b.iv + 3 + k)] = 1.0;
@@ -686,7 +709,7 @@ pub fn coriolis_matrix<'a>(
                 let aw = om.rot * axis;
                 let s = if matches!(b.joint, JointKind::Revolute { .. }) {
                     Motion {
-                        lin: om.trans.cross(&aw),
+                        lin: om_ref.trans.cross(&aw),
                         ang: aw,
                     }
                 } else {
@@ -706,7 +729,7 @@ pub fn coriolis_matrix<'a>(
             }
         };
         data.ov[i] = ov;
-        let iw = b.inertia.transformed(&om);
+        let iw = b.inertia.transformed(&om_ref);
         let imat = iw.to_matrix();
         let hv = iw.act(&ov);
         // B = ½ (v×* I − I v× + (I v)×̄*),  v×* = −(v×)ᵀ
@@ -785,9 +808,10 @@ pub fn momentum(
     q: &[f64],
     v: &[f64],
 ) -> (Vector3<f64>, Vector3<f64>) {
-    let com = center_of_mass(model, data, q);
-    let total = world_momentum(model, data, q, v);
-    (total.lin, total.ang - com.cross(&total.lin))
+    check_sizes(model, q, &[v]);
+    let com = center_of_mass(model, data, q); // also sets li_m, o_m
+    let total = momentum_about(model, data, v, &com);
+    (total.lin, total.ang)
 }
 
 /// Body twists (body coordinates) into `data.v` after `data.li_m` is set.
@@ -812,13 +836,21 @@ fn body_velocities(model: &MultibodyModel, data: &mut MultibodyData, v: &[f64]) 
     }
 }
 
-/// Total spatial momentum about the world origin, world axes.
-fn world_momentum(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v: &[f64]) -> Force {
-    forward_kinematics(model, data, q);
+/// Total spatial momentum about the point `c`, world axes (after `o_m` is set).
+fn momentum_about(
+    model: &MultibodyModel,
+    data: &mut MultibodyData,
+    v: &[f64],
+    c: &Vector3<f64>,
+) -> Force {
     body_velocities(model, data, v);
     let mut h = Force::ZERO;
     for (i, b) in model.bodies.iter().enumerate() {
-        h += data.o_m[i].act_force(&b.inertia.act(&data.v[i]));
+        let x = Se3 {
+            rot: data.o_m[i].rot,
+            trans: data.o_m[i].trans - c,
+        };
+        h += x.act_force(&b.inertia.act(&data.v[i]));
     }
     h
 }
