@@ -17,11 +17,11 @@ fn per_call_us(n: usize, mut f: impl FnMut()) -> f64 {
     for _ in 0..n / 10 {
         f();
     }
-    // best of 50 short batches: on a shared machine the minimum is the
+    // best of 200 short batches: on a shared machine the minimum is the
     // uncontended cost (preemptions only ever add time)
-    let batch = (n / 50).max(1);
+    let batch = (n / 200).max(1);
     let mut best = f64::INFINITY;
-    for _ in 0..50 {
+    for _ in 0..200 {
         let t0 = Instant::now();
         for _ in 0..batch {
             f();
