@@ -464,12 +464,14 @@ pub fn crba<'a>(
                             m[(b.iv, bp.iv)] = val;
                         }
                         JointKind::Free => {
-                            // base columns S_b = [[I, [p_b − p0]×], [0, I]] with p0 = p_b: (f, n)
+                            // base columns S_b = [[I, [p]×], [0, I]]: (f, n − p × f)
+                            let pb = data.o_m[p].trans - p0;
+                            let n = f.ang - pb.cross(&f.lin);
                             for k in 0..3 {
                                 m[(bp.iv + k, b.iv)] = f.lin[k];
-                                m[(bp.iv + 3 + k, b.iv)] = f.ang[k];
+                                m[(bp.iv + 3 + k, b.iv)] = n[k];
                                 m[(b.iv, bp.iv + k)] = f.lin[k];
-                                m[(b.iv, bp.iv + 3 + k)] = f.ang[k];
+                                m[(b.iv, bp.iv + 3 + k)] = n[k];
                             }
                         }
                     }
@@ -477,8 +479,13 @@ pub fn crba<'a>(
                 }
             }
             JointKind::Free => {
-                // composite inertia of the whole system, world axes, about p0 = the base origin
-                let mat = y.to_matrix();
+                // composite inertia of the whole system, world axes, at the base origin
+                let pb = data.o_m[i].trans - p0;
+                let yb = y.transformed(&Se3 {
+                    rot: Matrix3::identity(),
+                    trans: -pb,
+                });
+                let mat = yb.to_matrix();
                 for c in 0..6 {
                     for rr in 0..6 {
                         m[(b.iv + rr, b.iv + c)] = mat[(rr, c)];
