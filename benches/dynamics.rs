@@ -1,8 +1,12 @@
 //! µs per CRBA, RNEA and ABA call for the 13-DOF floating space robot and
 //! 7-DOF fixed-base arms (the space robot's arm, the Franka Panda), with
 //! Pinocchio's figures alongside when `python3` with `pin` is available
-//! (measured through its Python bindings, so they include the call overhead;
-//! Pinocchio's C++ figures for the 13-DOF robot are about 0.51 / 1.0 / 2.0 µs).
+//! (measured through its Python bindings, so they include the call overhead).
+//!
+//! For reference, Pinocchio 4.1's C++ (`crba`, `rnea`, `aba` on the same
+//! models, g++ -O3, best of 200 batches, measured on the 2-core development
+//! machine, Dec 2026): 13-DOF floating 0.48 / 0.91 / 2.19 µs (baseline x86-64),
+//! 0.45 / 0.96 / 2.12 µs (-march=native); 7-DOF fixed 0.37 / 0.79 / 1.81 µs.
 //!
 //! `cargo bench --bench dynamics` (plain `Instant` loop, `harness = false`).
 

@@ -196,8 +196,10 @@ pub fn forward_kinematics(model: &MultibodyModel, data: &mut MultibodyData, q: &
     }
 }
 
-/// World pose of a frame (after [`forward_kinematics`] or any algorithm that
-/// computes `o_m`: `frame_jacobian`, `coriolis_matrix`, `center_of_mass`, `momentum`).
+/// World pose of a frame, from `data.o_m` as left by [`forward_kinematics`]
+/// or by `crba`, `frame_jacobian`, `coriolis_matrix`, `center_of_mass`,
+/// `momentum`, `generalized_jacobian` (not by `rnea`, `bias_forces`, `aba`,
+/// `kinetic_energy`, which only update parent-relative poses).
 pub fn frame_pose(model: &MultibodyModel, data: &MultibodyData, frame: FrameId) -> Isometry3<f64> {
     let x = frame_se3(model, data, frame);
     let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(x.rot));
