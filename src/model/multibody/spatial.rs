@@ -419,23 +419,25 @@ impl InertiaOrigin {
         let p = &amb.trans;
         let rh = r * self.h;
         // Ī' = R Ī Rᵀ − ([Rh]×[p]× + [p]×[Rh]×) − m [p]×²,  [a]×[b]× = b aᵀ − (a·b) I
-        // R Ī Rᵀ is symmetric: compute the upper triangle only
+        // symmetric: the upper triangle only, all terms fused
         let ri = r * self.ibar;
+        let m = self.mass;
+        let d = 2.0 * rh.dot(p) + m * p.norm_squared();
         let mut ibar = Matrix3::zeros();
         for c in 0..3 {
             for rr in 0..=c {
-                let v = ri.row(rr).dot(&r.row(c));
+                let mut v =
+                    ri[(rr, 0)] * r[(c, 0)] + ri[(rr, 1)] * r[(c, 1)] + ri[(rr, 2)] * r[(c, 2)]
+                        - p[rr] * rh[c]
+                        - rh[rr] * p[c]
+                        - m * p[rr] * p[c];
+                if rr == c {
+                    v += d;
+                }
                 ibar[(rr, c)] = v;
                 ibar[(c, rr)] = v;
             }
         }
-        let prh = p * rh.transpose();
-        ibar -= prh + prh.transpose();
-        ibar -= p * p.transpose() * self.mass;
-        let d = 2.0 * rh.dot(p) + self.mass * p.norm_squared();
-        ibar[(0, 0)] += d;
-        ibar[(1, 1)] += d;
-        ibar[(2, 2)] += d;
         InertiaOrigin {
             mass: self.mass,
             h: rh + p * self.mass,
