@@ -1,8 +1,12 @@
 //! µs per CRBA, RNEA and ABA call for the 13-DOF floating space robot and
 //! 7-DOF fixed-base arms (the space robot's arm, the Franka Panda), with
 //! Pinocchio's figures alongside when `python3` with `pin` is available
-//! (measured through its Python bindings, so they include the call overhead;
-//! Pinocchio's C++ figures for the 13-DOF robot are about 0.51 / 1.0 / 2.0 µs).
+//! (measured through its Python bindings, so they include the call overhead).
+//!
+//! For reference, Pinocchio 4.1's C++ (`crba`, `rnea`, `aba` on the same
+//! models, g++ -O3, best of 200 batches, measured on the 2-core development
+//! machine, Dec 2026): 13-DOF floating 0.48 / 0.91 / 2.19 µs (baseline x86-64),
+//! 0.45 / 0.96 / 2.12 µs (-march=native); 7-DOF fixed 0.37 / 0.79 / 1.81 µs.
 //!
 //! `cargo bench --bench dynamics` (plain `Instant` loop, `harness = false`).
 
@@ -17,14 +21,16 @@ fn per_call_us(n: usize, mut f: impl FnMut()) -> f64 {
     for _ in 0..n / 10 {
         f();
     }
-    // best of 5 batches (the machine is shared)
+    // best of 200 short batches: on a shared machine the minimum is the
+    // uncontended cost (preemptions only ever add time)
+    let batch = (n / 200).max(1);
     let mut best = f64::INFINITY;
-    for _ in 0..5 {
+    for _ in 0..200 {
         let t0 = Instant::now();
-        for _ in 0..n {
+        for _ in 0..batch {
             f();
         }
-        best = best.min(t0.elapsed().as_secs_f64() * 1e6 / n as f64);
+        best = best.min(t0.elapsed().as_secs_f64() * 1e6 / batch as f64);
     }
     best
 }
@@ -52,7 +58,7 @@ fn bench(label: &str, model: &MultibodyModel, urdf: Option<PathBuf>) {
     let v = DVector::from_fn(model.nv(), |i, _| 0.2 - 0.05 * i as f64);
     let a = DVector::from_fn(model.nv(), |i, _| -0.1 + 0.07 * i as f64);
     let (q, v, a) = (q.as_slice(), v.as_slice(), a.as_slice());
-    let n = 200_000;
+    let n = 500_000;
     let t_crba = per_call_us(n, || {
         black_box(crba(model, &mut data, black_box(q)));
     });

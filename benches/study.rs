@@ -13,7 +13,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use detumble::study::runner::{run_study, RunOptions};
+use detumble::study::runner::{RunOptions, run_study};
 use detumble::study::store::Shard;
 
 fn study_file(dir: &std::path::Path, runs: u64) -> PathBuf {
@@ -61,7 +61,12 @@ fn compute_only(study: &std::path::Path, threads: usize) -> f64 {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
     let t0 = Instant::now();
     let ok = pool.install(|| {
-        (0..s.n_runs()).into_par_iter().filter(|&id| detumble::study::runner::execute_run(&s, exec.as_ref(), id).status == detumble::study::RunStatus::Ok).count()
+        (0..s.n_runs())
+            .into_par_iter()
+            .filter(|&id| {
+                detumble::study::runner::execute_run(&s, exec.as_ref(), id).status == detumble::study::RunStatus::Ok
+            })
+            .count()
     });
     assert!(ok > 0);
     s.n_runs() as f64 / t0.elapsed().as_secs_f64()
@@ -73,11 +78,16 @@ fn calibration(threads: usize) -> f64 {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
     let t0 = Instant::now();
     let x: u64 = pool.install(|| {
-        (0..4000u64).into_par_iter().map(|i| {
-            let mut z = i;
-            for _ in 0..20_000 { z = z.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407); }
-            z & 1
-        }).sum()
+        (0..4000u64)
+            .into_par_iter()
+            .map(|i| {
+                let mut z = i;
+                for _ in 0..20_000 {
+                    z = z.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                }
+                z & 1
+            })
+            .sum()
     });
     std::hint::black_box(x);
     4000.0 / t0.elapsed().as_secs_f64()
@@ -108,7 +118,11 @@ fn main() {
     let dir = tmpdir("throughput");
     let study = study_file(&dir, runs);
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
-    println!("machine: {} CPUs, load average {}", std::thread::available_parallelism().map_or(0, |n| n.get()), load.split_whitespace().take(3).collect::<Vec<_>>().join(" "));
+    println!(
+        "machine: {} CPUs, load average {}",
+        std::thread::available_parallelism().map_or(0, |n| n.get()),
+        load.split_whitespace().take(3).collect::<Vec<_>>().join(" ")
+    );
     let (mut k1, mut k2) = (0.0f64, 0.0f64);
     for _ in 0..3 {
         k1 = k1.max(calibration(1));
@@ -120,7 +134,10 @@ fn main() {
         c1 = c1.max(compute_only(&study, 1));
         c2 = c2.max(compute_only(&study, 2));
     }
-    println!("runs only, no Parquet ({runs} short runs, best of 3): 1 thread {c1:.0} runs/s, 2 threads {c2:.0} runs/s, ratio {:.2}", c2 / c1);
+    println!(
+        "runs only, no Parquet ({runs} short runs, best of 3): 1 thread {c1:.0} runs/s, 2 threads {c2:.0} runs/s, ratio {:.2}",
+        c2 / c1
+    );
     let (mut best1, mut best2) = (0.0f64, 0.0f64);
     let (mut cpu1, mut cpu2) = (f64::INFINITY, f64::INFINITY);
     for _ in 0..3 {
@@ -144,7 +161,8 @@ fn main() {
     for n in [10_000u64, 100_000] {
         let o = std::process::Command::new(&me).args(["--child-mem", &n.to_string()]).output().unwrap();
         let line = String::from_utf8_lossy(&o.stdout);
-        let kb: u64 = line.split_whitespace().find_map(|w| w.strip_prefix("vmhwm_kb=")).and_then(|v| v.parse().ok()).unwrap_or(0);
+        let kb: u64 =
+            line.split_whitespace().find_map(|w| w.strip_prefix("vmhwm_kb=")).and_then(|v| v.parse().ok()).unwrap_or(0);
         println!("  {n:>7} runs: {:>7.1} MB  ({})", kb as f64 / 1024.0, line.trim());
         assert!(o.status.success(), "child failed: {}", String::from_utf8_lossy(&o.stderr));
     }

@@ -1,7 +1,8 @@
 //! `detumble dynamics` against Pinocchio (`tests/reference/pinocchio_reference.py`)
 //! on the shipped space robot (floating and fixed) and third-party arms
 //! (Franka Panda 7-DOF, Panda with its prismatic fingers as a tree, Kinova
-//! Jaco 6-DOF). Norm-wise relative agreement 1e−8 on every output.
+//! Jaco 6-DOF). Norm-wise relative agreement 1e−8 on every output, the
+//! Coriolis matrix `C` included (against `computeCoriolisMatrix`, converted).
 //!
 //! Needs `python3` with `pin` (Pinocchio) and `numpy`; it FAILS if they are
 //! missing (`PYTHON` overrides the interpreter).
@@ -79,6 +80,7 @@ fn flatten(v: &Value, out: &mut Vec<f64>) {
 }
 
 /// Runs ours (`ours_model`, a path or `space-robot`) and Pinocchio (`urdf`) and compares.
+#[allow(clippy::too_many_arguments)]
 fn compare(
     label: &str,
     ours_model: &str,
@@ -129,7 +131,8 @@ fn compare(
     let b: Value = serde_json::from_str(&std::fs::read_to_string(&reference).unwrap()).unwrap();
     let (ca, cb) = (a["cases"].as_array().unwrap(), b["cases"].as_array().unwrap());
     assert_eq!(ca.len(), cb.len());
-    let mut expected_keys = vec!["M", "h", "qdd", "qdd_joints", "ee_position", "ee_rotation", "J_ee", "kinetic_energy"];
+    let mut expected_keys =
+        vec!["M", "h", "C", "qdd", "qdd_joints", "ee_position", "ee_rotation", "J_ee", "kinetic_energy"];
     if floating {
         expected_keys.extend([
             "M_joints",
@@ -187,9 +190,26 @@ fn panda_with_fingers_tree_matches_pinocchio() {
     compare("panda_tree_floating", p, &urdf, true, "panda_rightfinger", 9, &[7, 8], 7);
 }
 
+/// Path of a robot description shipped by the `example-robot-data` package
+/// (for descriptions we do not copy into `tests/data`).
+fn example_robot_data(rel: &str) -> PathBuf {
+    let script = root().join("tests/reference/pinocchio_reference.py");
+    let out = Command::new(python()).arg(&script).args(["--erd-path", rel]).output().unwrap_or_else(|e| {
+        panic!("cannot run `{}` (python3 with `pip install pin example-robot-data` is required): {e}", python())
+    });
+    assert!(
+        out.status.success(),
+        "example-robot-data is required (`pip install example-robot-data`):\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    PathBuf::from(String::from_utf8(out.stdout).unwrap().trim())
+}
+
 #[test]
-fn kinova_matches_pinocchio() {
-    let urdf = root().join("tests/data/kinova.urdf");
+fn kinova_from_example_robot_data_matches_pinocchio() {
+    // Kinova Jaco 2 (6 DOF, continuous joints, transmissions), BSD, read from
+    // the installed example-robot-data rather than copied here.
+    let urdf = example_robot_data("kinova_description/robots/kinova.urdf");
     let p = urdf.to_str().unwrap();
     compare("kinova_fixed", p, &urdf, false, "j2s6s200_end_effector", 6, &[], 8);
     compare("kinova_floating", p, &urdf, true, "j2s6s200_end_effector", 6, &[], 9);

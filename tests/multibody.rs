@@ -215,6 +215,39 @@ fn free_floating_robot_conserves_momentum_and_energy() {
 }
 
 #[test]
+fn results_do_not_lose_precision_far_from_the_origin() {
+    // M, C, h, H*, J* do not depend on the base position; a base 10 km away
+    // must give the same numbers up to the precision of its position (2e4 m ·
+    // 1e-16); world-frame sums are taken about the base, not the world origin.
+    let model = MultibodyModel::space_robot(RootJoint::Floating);
+    let ee = model.frame_id("ee").unwrap();
+    let mut data = MultibodyData::new(&model);
+    let mut rng = Rng(13);
+    let q = random_q(&model, &mut rng);
+    let v = rng.vec(model.nv(), 1.0);
+    let mut far = q.clone();
+    far[0] += 1.0e4;
+    far[1] -= 2.0e4;
+    far[2] += 5.0e3;
+    let (q, far, v) = (q.as_slice(), far.as_slice(), v.as_slice());
+    let m0 = crba(&model, &mut data, q).clone();
+    let m1 = crba(&model, &mut data, far).clone();
+    assert!(rel(&m1, &m0) < 1e-11, "M: {:.3e}", rel(&m1, &m0));
+    let c0 = coriolis_matrix(&model, &mut data, q, v).clone();
+    let c1 = coriolis_matrix(&model, &mut data, far, v).clone();
+    assert!(rel(&c1, &c0) < 1e-11, "C: {:.3e}", rel(&c1, &c0));
+    let h0 = bias_forces(&model, &mut data, q, v).clone();
+    let h1 = bias_forces(&model, &mut data, far, v).clone();
+    assert!(relv(&h1, &h0) < 1e-11, "h: {:.3e}", relv(&h1, &h0));
+    let j0 = generalized_jacobian(&model, &mut data, q, ee).clone();
+    let j1 = generalized_jacobian(&model, &mut data, far, ee).clone();
+    assert!(rel(&j1, &j0) < 1e-11, "J*: {:.3e}", rel(&j1, &j0));
+    let (p0, l0) = momentum(&model, &mut data, q, v);
+    let (p1, l1) = momentum(&model, &mut data, far, v);
+    assert!((p1 - p0).norm() < 1e-12 * p0.norm() && (l1 - l0).norm() < 1e-9 * l0.norm(), "momentum");
+}
+
+#[test]
 fn generalized_inertia_does_not_depend_on_base_pose() {
     let model = MultibodyModel::space_robot(RootJoint::Floating);
     let mut data = MultibodyData::new(&model);
@@ -566,4 +599,82 @@ fn urdf_inertial_origin_and_rotation_are_honoured() {
     let ma = crba(&a, &mut da, q.as_slice()).clone();
     let mb = crba(&b, &mut db, q.as_slice()).clone();
     assert!(rel(&ma, &mb) < 1e-12, "{ma} {mb}");
+}
+
+// ---- allocation-free hot paths ----
+
+mod counting_alloc {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    thread_local! {
+        /// Allocations made by this thread (each test runs on its own thread).
+        pub static COUNT: Cell<usize> = const { Cell::new(0) };
+    }
+
+    pub struct Counting;
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            unsafe { System.alloc(l) }
+        }
+        unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+            unsafe { System.dealloc(p, l) }
+        }
+        unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            unsafe { System.realloc(p, l, n) }
+        }
+    }
+
+    pub fn count() -> usize {
+        COUNT.with(|c| c.get())
+    }
+}
+
+#[global_allocator]
+static ALLOC: counting_alloc::Counting = counting_alloc::Counting;
+
+#[test]
+fn algorithms_do_not_allocate() {
+    for (name, model) in models() {
+        let mut data = MultibodyData::new(&model);
+        let mut rng = Rng(12);
+        let q = random_q(&model, &mut rng);
+        let v = rng.vec(model.nv(), 1.0);
+        let a = rng.vec(model.nv(), 1.0);
+        let mut jac = DMatrix::zeros(6, model.nv());
+        let mut qd = vec![0.0; model.nq()];
+        let mut q1 = vec![0.0; model.nq()];
+        let mut dq = vec![0.0; model.nv()];
+        let frame = model.frame_id(if name.starts_with("panda") { "panda_hand" } else { "ee" }).unwrap();
+        let (q, v, a) = (q.as_slice(), v.as_slice(), a.as_slice());
+        let before = counting_alloc::count();
+        forward_kinematics(&model, &mut data, q);
+        let _ = frame_pose(&model, &data, frame);
+        frame_jacobian(&model, &mut data, q, frame, &mut jac);
+        crba(&model, &mut data, q);
+        rnea(&model, &mut data, q, v, a);
+        bias_forces(&model, &mut data, q, v);
+        aba(&model, &mut data, q, v, a);
+        coriolis_matrix(&model, &mut data, q, v);
+        let _ = center_of_mass(&model, &mut data, q);
+        let _ = momentum(&model, &mut data, q, v);
+        let _ = kinetic_energy(&model, &mut data, q, v);
+        generalized_inertia(&model, &mut data, q);
+        generalized_jacobian(&model, &mut data, q, frame);
+        config_rate(&model, q, v, &mut qd);
+        integrate_config(&model, q, v, 1e-3, &mut q1);
+        normalize_config(&model, &mut q1);
+        config_difference_into(&model, &q1, q, &mut dq);
+        let after = counting_alloc::count();
+        assert_eq!(after - before, 0, "{name}: {} allocations in the hot path", after - before);
+    }
+}
+
+#[test]
+fn model_and_data_are_send_and_sync() {
+    fn check<T: Send + Sync + Clone>() {}
+    check::<MultibodyModel>();
+    check::<MultibodyData>();
 }

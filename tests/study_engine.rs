@@ -115,8 +115,12 @@ fn validate_and_dry_run_print_the_design_table() {
     }
     // paired: both controllers of a scenario get the same seed
     let o = detumble(&["validate", study("mock_paired.toml").to_str().unwrap(), "--limit", "4"]);
-    let lines: Vec<Vec<String>> =
-        String::from_utf8(o.stdout).unwrap().lines().skip(1).map(|l| l.split('\t').map(String::from).collect()).collect();
+    let lines: Vec<Vec<String>> = String::from_utf8(o.stdout)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split('\t').map(String::from).collect())
+        .collect();
     assert_eq!(lines.len(), 4);
     assert_eq!(lines[0][5], lines[1][5]);
     assert_ne!(lines[0][5], lines[2][5]);
@@ -136,7 +140,14 @@ fn study_of_2400_runs_is_read_as_one_table_by_duckdb_polars_and_pyarrow_and_summ
     assert!(r.iter().any(|x| x.1.contains("status=\"ok\"")));
     for engine in ["duckdb", "pyarrow", "polars"] {
         let py = Command::new("python3")
-            .args([root().join("scripts/read_results.py").to_str().unwrap(), out.to_str().unwrap(), "--engine", engine, "--expect-rows", "2400"])
+            .args([
+                root().join("scripts/read_results.py").to_str().unwrap(),
+                out.to_str().unwrap(),
+                "--engine",
+                engine,
+                "--expect-rows",
+                "2400",
+            ])
             .output()
             .expect("python3");
         assert!(py.status.success(), "{engine}: {}\n{}", String::from_utf8_lossy(&py.stdout), stderr(&py));
@@ -151,7 +162,15 @@ fn study_of_2400_runs_is_read_as_one_table_by_duckdb_polars_and_pyarrow_and_summ
     let s = detumble(&["summarize", out.to_str().unwrap()]);
     assert_eq!(code(&s), 0, "{}", stderr(&s));
     let sd = out.join("summary");
-    for f in ["summary.parquet", "paired_differences.parquet", "summary.md", "plots/rms_error_rad_ecdf.png", "plots/rms_error_rad_ecdf.svg", "plots/rms_error_rad_vs_plant_eps.png", "plots/iae_rad_s_vs_controllers_weak_kd.svg"] {
+    for f in [
+        "summary.parquet",
+        "paired_differences.parquet",
+        "summary.md",
+        "plots/rms_error_rad_ecdf.png",
+        "plots/rms_error_rad_ecdf.svg",
+        "plots/rms_error_rad_vs_plant_eps.png",
+        "plots/iae_rad_s_vs_controllers_weak_kd.svg",
+    ] {
         assert!(sd.join(f).is_file(), "{f} missing");
     }
     let md = std::fs::read_to_string(sd.join("summary.md")).unwrap();
@@ -182,7 +201,16 @@ fn rows_are_identical_for_1_and_2_threads_and_1_or_3_shards() {
     let children: Vec<_> = (0..3)
         .map(|k| {
             Command::new(bin())
-                .args(["run", s.to_str().unwrap(), "--out", p.to_str().unwrap(), "--threads", "1", "--shard", &format!("{k}/3")])
+                .args([
+                    "run",
+                    s.to_str().unwrap(),
+                    "--out",
+                    p.to_str().unwrap(),
+                    "--threads",
+                    "1",
+                    "--shard",
+                    &format!("{k}/3"),
+                ])
                 .stderr(Stdio::piped())
                 .spawn()
                 .unwrap()
@@ -210,8 +238,10 @@ fn rows_are_identical_for_1_and_2_threads_and_1_or_3_shards() {
     let before = snapshot(&a.join("runs"));
     assert_eq!(code(&run(&s, &a, &[])), 3);
     let after = snapshot(&a.join("runs"));
-    assert_eq!(before.keys().filter(|k| k.extension().is_some_and(|e| e == "parquet")).collect::<Vec<_>>(),
-               after.keys().filter(|k| k.extension().is_some_and(|e| e == "parquet")).collect::<Vec<_>>());
+    assert_eq!(
+        before.keys().filter(|k| k.extension().is_some_and(|e| e == "parquet")).collect::<Vec<_>>(),
+        after.keys().filter(|k| k.extension().is_some_and(|e| e == "parquet")).collect::<Vec<_>>()
+    );
 }
 
 #[test]
@@ -237,7 +267,9 @@ fn resume_after_sigkill_gives_the_same_rows() {
         let t0 = Instant::now();
         loop {
             let n = chunk_files(&out).map(|f| f.len()).unwrap_or(0);
-            if (target_chunks == 0 && t0.elapsed() > Duration::from_millis(30)) || (target_chunks > 0 && n >= target_chunks) {
+            if (target_chunks == 0 && t0.elapsed() > Duration::from_millis(30))
+                || (target_chunks > 0 && n >= target_chunks)
+            {
                 break;
             }
             if child.try_wait().unwrap().is_some() || t0.elapsed() > Duration::from_secs(120) {
@@ -276,7 +308,8 @@ fn panics_and_divergence_are_isolated_rows() {
     for b in read_batches(&out, None).unwrap() {
         let st = b.column_by_name("status").unwrap().as_any().downcast_ref::<arrow_array::StringArray>().unwrap();
         let why = b.column_by_name("fail_reason").unwrap().as_any().downcast_ref::<arrow_array::StringArray>().unwrap();
-        let pa = b.column_by_name("plant_panic_at").unwrap().as_any().downcast_ref::<arrow_array::Int64Array>().unwrap();
+        let pa =
+            b.column_by_name("plant_panic_at").unwrap().as_any().downcast_ref::<arrow_array::Int64Array>().unwrap();
         for i in 0..b.num_rows() {
             if pa.value(i) == 1 {
                 n_err += 1;
@@ -298,7 +331,8 @@ fn saltelli_matrices_are_laid_out_by_block() {
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     let mut count: BTreeMap<String, u64> = BTreeMap::new();
     for b in read_batches(&out, None).unwrap() {
-        let m = b.column_by_name("saltelli_matrix").unwrap().as_any().downcast_ref::<arrow_array::StringArray>().unwrap();
+        let m =
+            b.column_by_name("saltelli_matrix").unwrap().as_any().downcast_ref::<arrow_array::StringArray>().unwrap();
         let dp = b.column_by_name("design_point").unwrap().as_any().downcast_ref::<arrow_array::UInt64Array>().unwrap();
         let j = b.column_by_name("saltelli_row").unwrap().as_any().downcast_ref::<arrow_array::UInt32Array>().unwrap();
         for i in 0..b.num_rows() {
@@ -322,8 +356,13 @@ fn bad_studies_fail_naming_the_key_and_leave_the_folder_untouched() {
     assert!(files.len() >= 20, "corpus of {} files", files.len());
     for f in &files {
         let text = std::fs::read_to_string(f).unwrap();
-        let expect = text.lines().find_map(|l| l.strip_prefix("# expect: ")).unwrap_or_else(|| panic!("{f:?}: no # expect:"));
-        let args: Vec<&str> = text.lines().find_map(|l| l.strip_prefix("# args: ")).map(|a| a.split_whitespace().collect()).unwrap_or_default();
+        let expect =
+            text.lines().find_map(|l| l.strip_prefix("# expect: ")).unwrap_or_else(|| panic!("{f:?}: no # expect:"));
+        let args: Vec<&str> = text
+            .lines()
+            .find_map(|l| l.strip_prefix("# args: "))
+            .map(|a| a.split_whitespace().collect())
+            .unwrap_or_default();
         let o = run(f, &out, &args);
         let err = stderr(&o);
         assert_eq!(code(&o), 2, "{f:?}: exit code; stderr: {err}");
@@ -348,7 +387,11 @@ fn a_folder_of_another_study_is_refused() {
     assert!(stderr(&o).contains("another study"), "{}", stderr(&o));
     // same study with one value changed is another study too
     let changed = d.join("changed.toml");
-    std::fs::write(&changed, std::fs::read_to_string(study("mock_grid.toml")).unwrap().replace("seed = 11", "seed = 12")).unwrap();
+    std::fs::write(
+        &changed,
+        std::fs::read_to_string(study("mock_grid.toml")).unwrap().replace("seed = 11", "seed = 12"),
+    )
+    .unwrap();
     assert_eq!(code(&run(&changed, &out, &[])), 4);
     assert!(snapshot(&out) == before);
     // a non-empty folder without a manifest

@@ -12,9 +12,9 @@ use std::time::Duration;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use crate::study::runner::{run_study, RunOptions};
+use crate::study::runner::{RunOptions, run_study};
 use crate::study::store::Shard;
-use crate::study::{load_study, load_study_with, Executor, StudyError, EXIT_OK, EXIT_RUNS_FAILED};
+use crate::study::{EXIT_OK, EXIT_RUNS_FAILED, Executor, StudyError, load_study, load_study_with};
 
 /// Arguments of `run`.
 #[derive(clap::Args, Debug, Clone)]

@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use crate::study::{summary, StudyError, EXIT_OK};
+use crate::study::{EXIT_OK, StudyError, summary};
 
 /// Arguments of `summarize`.
 #[derive(clap::Args, Debug, Clone)]

@@ -9,7 +9,7 @@ use std::process::ExitCode;
 
 use crate::study::spec::Study;
 use crate::study::store::Shard;
-use crate::study::{load_study, load_study_with, Executor, StudyError, EXIT_OK};
+use crate::study::{EXIT_OK, Executor, StudyError, load_study, load_study_with};
 
 /// Arguments of `validate`.
 #[derive(clap::Args, Debug, Clone)]

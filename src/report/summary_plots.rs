@@ -15,8 +15,8 @@ use std::sync::Once;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crate::study::summary::Summary;
 use crate::study::StudyError;
+use crate::study::summary::Summary;
 
 const SIZE: (u32, u32) = (900, 560);
 const MAX_POINTS: usize = 5000;
@@ -124,13 +124,22 @@ pub fn plot_all(_results: &Path, s: &Summary, dir: &Path) -> Result<usize, Study
         }
         let mut ecdf: Series = Vec::new();
         for (ci, c) in t.controllers.iter().enumerate() {
-            let mut v: Vec<f64> = (0..t.len()).filter(|&i| t.controller[i] == ci && vals[i].is_finite()).map(|i| vals[i]).collect();
+            let mut v: Vec<f64> =
+                (0..t.len()).filter(|&i| t.controller[i] == ci && vals[i].is_finite()).map(|i| vals[i]).collect();
             v.sort_by(f64::total_cmp);
             let k = v.len() as f64;
             let pts: Vec<(f64, f64)> = v.iter().enumerate().map(|(i, &x)| (x, (i + 1) as f64 / k)).collect();
             ecdf.push((c.clone(), stride(&pts)));
         }
-        both(dir, &format!("{metric}_ecdf"), &format!("{}: distribution of {metric}", t.study_name), metric, "fraction of ok runs ≤ x", &ecdf, true)?;
+        both(
+            dir,
+            &format!("{metric}_ecdf"),
+            &format!("{}: distribution of {metric}", t.study_name),
+            metric,
+            "fraction of ok runs ≤ x",
+            &ecdf,
+            true,
+        )?;
         n += 1;
         for (fi, factor) in t.factors.iter().enumerate() {
             let mut sc: Series = Vec::new();
@@ -141,7 +150,15 @@ pub fn plot_all(_results: &Path, s: &Summary, dir: &Path) -> Result<usize, Study
                     .collect();
                 sc.push((c.clone(), stride(&pts)));
             }
-            both(dir, &format!("{metric}_vs_{factor}"), &format!("{}: {metric} against {factor}", t.study_name), factor, metric, &sc, false)?;
+            both(
+                dir,
+                &format!("{metric}_vs_{factor}"),
+                &format!("{}: {metric} against {factor}", t.study_name),
+                factor,
+                metric,
+                &sc,
+                false,
+            )?;
             n += 1;
         }
     }

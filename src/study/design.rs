@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::executor::ConfigError;
-use super::spec::{splitmix64, Factor, FactorKind};
+use super::spec::{Factor, FactorKind, splitmix64};
 
 /// Salt mixed into the master seed for the design's random stream.
 pub const DESIGN_SALT: u64 = 0x6465_7369_676e_0001;
@@ -81,15 +81,36 @@ pub struct Design {
 /// relative error < 1.2e-9; p is clamped to [1e-300, 1 − 2^-53].
 #[allow(clippy::excessive_precision)] // the published coefficients, as printed
 pub fn inverse_normal_cdf(p: f64) -> f64 {
-    const A: [f64; 6] = [-3.969683028665376e+01, 2.209460984245205e+02, -2.759285104469687e+02, 1.383577518672690e+02, -3.066479806614716e+01, 2.506628277459239e+00];
-    const B: [f64; 5] = [-5.447609879822406e+01, 1.615858368580409e+02, -1.556989798598866e+02, 6.680131188771972e+01, -1.328068155288572e+01];
-    const C: [f64; 6] = [-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e+00, -2.549732539343734e+00, 4.374664141464968e+00, 2.938163982698783e+00];
+    const A: [f64; 6] = [
+        -3.969683028665376e+01,
+        2.209460984245205e+02,
+        -2.759285104469687e+02,
+        1.383577518672690e+02,
+        -3.066479806614716e+01,
+        2.506628277459239e+00,
+    ];
+    const B: [f64; 5] = [
+        -5.447609879822406e+01,
+        1.615858368580409e+02,
+        -1.556989798598866e+02,
+        6.680131188771972e+01,
+        -1.328068155288572e+01,
+    ];
+    const C: [f64; 6] = [
+        -7.784894002430293e-03,
+        -3.223964580411365e-01,
+        -2.400758277161838e+00,
+        -2.549732539343734e+00,
+        4.374664141464968e+00,
+        2.938163982698783e+00,
+    ];
     const D: [f64; 4] = [7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e+00, 3.754408661907416e+00];
     let p = p.clamp(1e-300, 1.0 - f64::EPSILON / 2.0);
     let plow = 0.02425;
     if p < plow {
         let q = (-2.0 * p.ln()).sqrt();
-        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5]) / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
     } else if p <= 1.0 - plow {
         let q = p - 0.5;
         let r = q * q;
@@ -138,11 +159,21 @@ impl Design {
         };
         if matches!(kind, DesignKind::Sobol | DesignKind::Saltelli) {
             if n > max_sobol {
-                return Err(ConfigError::new("study.samples", format!("{} supports at most 2^16 = {max_sobol} samples, got {n}", kind.as_str())));
+                return Err(ConfigError::new(
+                    "study.samples",
+                    format!("{} supports at most 2^16 = {max_sobol} samples, got {n}", kind.as_str()),
+                ));
             }
             let dims = if kind == DesignKind::Saltelli { 2 * d } else { d };
             if dims > sobol_burley::NUM_DIMENSIONS as usize {
-                return Err(ConfigError::new("study.factors", format!("{} supports at most {} sampled dimensions, got {dims}", kind.as_str(), sobol_burley::NUM_DIMENSIONS)));
+                return Err(ConfigError::new(
+                    "study.factors",
+                    format!(
+                        "{} supports at most {} sampled dimensions, got {dims}",
+                        kind.as_str(),
+                        sobol_burley::NUM_DIMENSIONS
+                    ),
+                ));
             }
         }
         let total = n_grid.checked_mul(n_samples).filter(|t| *t <= MAX_POINTS);

@@ -230,7 +230,12 @@ impl Executor for MockExecutor {
         let w2 = (1.0 + p.plant.eps) * p.plant.omega_rad_s.powi(2);
         let kp = c.kp + c.gamma.map_or(0.0, |g| 1.0 / g);
         if kp + w2 <= 0.0 {
-            return RunOutcome::failed(RunStatus::Infeasible, Some(0.0), "no restoring stiffness: kp + (1+eps)·ω² ≤ 0", n_m);
+            return RunOutcome::failed(
+                RunStatus::Infeasible,
+                Some(0.0),
+                "no restoring stiffness: kp + (1+eps)·ω² ≤ 0",
+                n_m,
+            );
         }
         let damp = 2.0 * p.plant.zeta * p.plant.omega_rad_s;
         let dt = p.scenario.dt_s;
@@ -256,7 +261,12 @@ impl Executor for MockExecutor {
                 return RunOutcome::failed(RunStatus::NonFinite, Some(t + dt), "state is not finite", n_m);
             }
             if x.abs() > 1e3 {
-                return RunOutcome::failed(RunStatus::Diverged, Some(t + dt), format!("|x| = {:.3e} rad > 1e3 rad", x.abs()), n_m);
+                return RunOutcome::failed(
+                    RunStatus::Diverged,
+                    Some(t + dt),
+                    format!("|x| = {:.3e} rad > 1e3 rad", x.abs()),
+                    n_m,
+                );
             }
             let e = x.abs();
             sum_e2 += e * e;

@@ -55,7 +55,11 @@ pub enum StudyError {
     Folder { path: PathBuf, reason: String },
     /// File-system error.
     #[error("{path}: {source}")]
-    Io { path: PathBuf, #[source] source: std::io::Error },
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     /// Parquet/Arrow error.
     #[error("{path}: {msg}")]
     Parquet { path: PathBuf, msg: String },

@@ -12,18 +12,18 @@
 //! recorded as status `error`.
 
 use std::cell::{Cell, RefCell};
+use std::collections::BTreeMap;
 use std::panic::{self, AssertUnwindSafe};
 use std::path::Path;
-use std::collections::BTreeMap;
+use std::sync::Once;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::mpsc;
-use std::sync::Once;
 use std::time::{Duration, Instant};
 
+use super::StudyError;
 use super::executor::{Executor, RunOutcome, RunStatus};
 use super::spec::Study;
 use super::store::{ResultsFolder, RunRow, Shard};
-use super::StudyError;
 
 /// How to run a study.
 #[derive(Debug, Clone)]
@@ -42,7 +42,13 @@ pub struct RunOptions {
 
 impl Default for RunOptions {
     fn default() -> Self {
-        Self { threads: None, shard: Shard::ALL, chunk_rows: 2048, flush_interval: Duration::from_secs(30), progress: None }
+        Self {
+            threads: None,
+            shard: Shard::ALL,
+            chunk_rows: 2048,
+            flush_interval: Duration::from_secs(30),
+            progress: None,
+        }
     }
 }
 
@@ -76,7 +82,10 @@ pub fn install_panic_hook() {
         panic::set_hook(Box::new(move |info| {
             if IN_RUN.with(|f| f.get()) {
                 let msg = payload_message(info.payload());
-                let loc = info.location().map(|l| format!(" at {}:{}:{}", l.file(), l.line(), l.column())).unwrap_or_default();
+                let loc = info
+                    .location()
+                    .map(|l| format!(" at {}:{}:{}", l.file(), l.line(), l.column()))
+                    .unwrap_or_default();
                 LAST_PANIC.with(|p| *p.borrow_mut() = Some(format!("{msg}{loc}")));
             } else {
                 prev(info);
@@ -142,7 +151,8 @@ pub fn run_study(study: &Study, exec: &dyn Executor, out: &Path, opts: &RunOptio
     let (folder, state) = ResultsFolder::open(out, study, shard)?;
     let n_runs = study.n_runs();
     let runs_in_shard = shard.count(n_runs);
-    let pending: Vec<u64> = (shard.k..n_runs).step_by(shard.n as usize).filter(|&id| !state.done[id as usize]).collect();
+    let pending: Vec<u64> =
+        (shard.k..n_runs).step_by(shard.n as usize).filter(|&id| !state.done[id as usize]).collect();
     let already_done = runs_in_shard - pending.len() as u64;
     let failed_before = state.failed.iter().filter(|&&id| shard.contains(id)).count() as u64;
     drop(state);
@@ -178,7 +188,11 @@ pub fn run_study(study: &Study, exec: &dyn Executor, out: &Path, opts: &RunOptio
             let (mut written, mut failed) = (already_done, failed_before);
             let mut last_flush = Instant::now();
             let (mut bar_pending, mut last_bar) = (0u64, Instant::now());
-            let flush = |buf: &mut Vec<RunRow>, written: &mut u64, failed: &mut u64, complete: bool| -> Result<(), StudyError> {
+            let flush = |buf: &mut Vec<RunRow>,
+                         written: &mut u64,
+                         failed: &mut u64,
+                         complete: bool|
+             -> Result<(), StudyError> {
                 if !buf.is_empty() {
                     folder.write_chunk(study, buf)?;
                     *written += buf.len() as u64;
@@ -218,7 +232,10 @@ pub fn run_study(study: &Study, exec: &dyn Executor, out: &Path, opts: &RunOptio
                 }
             }
             if !reorder.is_empty() {
-                return Err(StudyError::Parquet { path: folder.root.clone(), msg: format!("{} rows lost their predecessor (a worker died)", reorder.len()) });
+                return Err(StudyError::Parquet {
+                    path: folder.root.clone(),
+                    msg: format!("{} rows lost their predecessor (a worker died)", reorder.len()),
+                });
             }
             if let Some(bar) = &progress {
                 bar.inc(bar_pending);
@@ -244,7 +261,9 @@ pub fn run_study(study: &Study, exec: &dyn Executor, out: &Path, opts: &RunOptio
             }
         });
         drop(tx);
-        writer.join().unwrap_or_else(|_| Err(StudyError::Parquet { path: out.to_path_buf(), msg: "writer thread panicked".into() }))
+        writer.join().unwrap_or_else(|_| {
+            Err(StudyError::Parquet { path: out.to_path_buf(), msg: "writer thread panicked".into() })
+        })
     });
     let (written, failed) = result?;
     if let Some(bar) = &opts.progress {

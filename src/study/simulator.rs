@@ -35,7 +35,12 @@ impl Executor for SimExecutor {
                     Ending::Diverged { t_s, reason } => (RunStatus::Diverged, Some(t_s), Some(reason)),
                     Ending::NonFinite { t_s, reason } => (RunStatus::NonFinite, Some(t_s), Some(reason)),
                 };
-                RunOutcome { status, fail_time_s, fail_reason, metrics: out.metrics.into_iter().map(|(_, v)| v).collect() }
+                RunOutcome {
+                    status,
+                    fail_time_s,
+                    fail_reason,
+                    metrics: out.metrics.into_iter().map(|(_, v)| v).collect(),
+                }
             }
         }
     }

@@ -34,9 +34,9 @@ use std::collections::BTreeSet;
 
 use serde::{Deserialize, Serialize};
 
+use super::StudyError;
 use super::design::{self, Design, DesignKind};
 use super::executor::{ConfigError, Executor};
-use super::StudyError;
 
 /// The `[study]` table as written.
 #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -259,7 +259,14 @@ fn key_at(text: &str, pos: usize) -> Option<String> {
     let rest = text.get(line_start..)?;
     let line = rest.lines().next().unwrap_or("").trim();
     let header = |l: &str| l.trim_start_matches('[').trim_end_matches(']').trim().to_string();
-    let mut table = text.get(..line_start)?.lines().rev().map(str::trim).find(|l| l.starts_with('[')).map(header).unwrap_or_default();
+    let mut table = text
+        .get(..line_start)?
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('['))
+        .map(header)
+        .unwrap_or_default();
     let mut lhs = "";
     if line.starts_with('[') {
         table = header(line.split('#').next().unwrap_or(line).trim());
@@ -290,7 +297,9 @@ fn lookup<'a>(doc: &'a toml::Table, path: &str) -> Result<&'a toml::Value, Strin
         let t = cur.as_table().ok_or_else(|| format!("`{walked}` is not a table"))?;
         walked.push('.');
         walked.push_str(p);
-        cur = t.get(p).ok_or_else(|| format!("no key `{walked}` in the study file (a factor must override an existing numeric key)"))?;
+        cur = t.get(p).ok_or_else(|| {
+            format!("no key `{walked}` in the study file (a factor must override an existing numeric key)")
+        })?;
     }
     match cur {
         toml::Value::Integer(_) | toml::Value::Float(_) => Ok(cur),
@@ -353,7 +362,10 @@ fn factor_kind(fs: &FactorSpec, key: &str) -> Result<FactorKind, StudyError> {
     if n != 1 {
         return Err(cfg(
             key,
-            format!("factor `{}` needs exactly one of values, linspace, logspace, uniform, log_uniform, normal ({n} given)", fs.path),
+            format!(
+                "factor `{}` needs exactly one of values, linspace, logspace, uniform, log_uniform, normal ({n} given)",
+                fs.path
+            ),
         ));
     }
     if let Some(values) = grid_values(fs, key)? {
@@ -367,7 +379,10 @@ fn factor_kind(fs: &FactorSpec, key: &str) -> Result<FactorKind, StudyError> {
         fin(b.low, &format!("{key}.uniform.low"))?;
         fin(b.high, &format!("{key}.uniform.high"))?;
         if b.low >= b.high {
-            return Err(cfg(format!("{key}.uniform"), format!("empty range: low = {} must be < high = {}", b.low, b.high)));
+            return Err(cfg(
+                format!("{key}.uniform"),
+                format!("empty range: low = {} must be < high = {}", b.low, b.high),
+            ));
         }
         return Ok(FactorKind::Uniform { low: b.low, high: b.high });
     }
@@ -378,7 +393,10 @@ fn factor_kind(fs: &FactorSpec, key: &str) -> Result<FactorKind, StudyError> {
             return Err(cfg(format!("{key}.log_uniform.low"), format!("must be > 0, got {}", b.low)));
         }
         if b.low >= b.high {
-            return Err(cfg(format!("{key}.log_uniform"), format!("empty range: low = {} must be < high = {}", b.low, b.high)));
+            return Err(cfg(
+                format!("{key}.log_uniform"),
+                format!("empty range: low = {} must be < high = {}", b.low, b.high),
+            ));
         }
         return Ok(FactorKind::LogUniform { low: b.low, high: b.high });
     }
@@ -438,17 +456,23 @@ impl Study {
             if !RUN_TABLES.contains(&head) || !path.contains('.') {
                 return Err(cfg(
                     path,
-                    format!("`{path}` is not a run parameter: factor paths start with plant., scenario., controllers. or metrics. ({key}.path)"),
+                    format!(
+                        "`{path}` is not a run parameter: factor paths start with plant., scenario., controllers. or metrics. ({key}.path)"
+                    ),
                 ));
             }
             if !seen_paths.insert(path.to_string()) {
                 return Err(cfg(path, format!("duplicate factor `{path}` ({key})")));
             }
-            let base_value = lookup(&base, path).map_err(|r| cfg(path, format!("unknown factor path: {r} ({key}.path)")))?;
+            let base_value =
+                lookup(&base, path).map_err(|r| cfg(path, format!("unknown factor path: {r} ({key}.path)")))?;
             let integer = matches!(base_value, toml::Value::Integer(_));
             let column = path.replace('.', "_");
             if FIXED_COLUMNS.contains(&column.as_str()) || !seen_cols.insert(column.clone()) {
-                return Err(cfg(path, format!("column name `{column}` of factor `{path}` collides with another column")));
+                return Err(cfg(
+                    path,
+                    format!("column name `{column}` of factor `{path}` collides with another column"),
+                ));
             }
             let kind = factor_kind(fs, path)?;
             if integer
@@ -462,18 +486,32 @@ impl Study {
         let any_sampled = factors.iter().any(Factor::is_sampled);
         let samples = match (section.design, any_sampled, section.samples) {
             (DesignKind::Grid, true, _) => {
-                return Err(cfg("study.design", "design = \"grid\" takes grid factors only; choose random, lhs, sobol or saltelli for sampled factors"));
+                return Err(cfg(
+                    "study.design",
+                    "design = \"grid\" takes grid factors only; choose random, lhs, sobol or saltelli for sampled factors",
+                ));
             }
-            (DesignKind::Grid, false, Some(_)) => return Err(cfg("study.samples", "only sampled designs take samples")),
+            (DesignKind::Grid, false, Some(_)) => {
+                return Err(cfg("study.samples", "only sampled designs take samples"));
+            }
             (DesignKind::Grid, false, None) => 0,
             (_, false, _) => {
-                return Err(cfg("study.design", format!("design = \"{}\" needs at least one sampled factor (uniform, log_uniform or normal)", section.design.as_str())));
+                return Err(cfg(
+                    "study.design",
+                    format!(
+                        "design = \"{}\" needs at least one sampled factor (uniform, log_uniform or normal)",
+                        section.design.as_str()
+                    ),
+                ));
             }
-            (_, true, None) => return Err(cfg("study.samples", format!("design = \"{}\" needs samples", section.design.as_str()))),
+            (_, true, None) => {
+                return Err(cfg("study.samples", format!("design = \"{}\" needs samples", section.design.as_str())));
+            }
             (_, true, Some(n)) if n < 1 => return Err(cfg("study.samples", format!("must be ≥ 1, got {n}"))),
             (_, true, Some(n)) => n as u64,
         };
-        let design = Design::expand(section.design, &factors, samples, section.seed as u64).map_err(|e| cfg(e.key, e.reason))?;
+        let design =
+            Design::expand(section.design, &factors, samples, section.seed as u64).map_err(|e| cfg(e.key, e.reason))?;
         let replicates = section.replicates as u64;
         let n_runs_est = (design.n_points() as u128) * replicates as u128;
         if n_runs_est > 1u128 << 40 {
@@ -506,9 +544,16 @@ impl Study {
         for p in 0..study.design.n_points() {
             let doc = study.resolved_doc(p as u64);
             exec.validate(&doc).map_err(|e| {
-                let vals: Vec<String> =
-                    study.factors.iter().zip(study.design.point(p as u64)).map(|(f, v)| format!("{} = {v}", f.path)).collect();
-                StudyError::Config(ConfigError::new(e.key, format!("{} (at design point {p}: {})", e.reason, vals.join(", "))))
+                let vals: Vec<String> = study
+                    .factors
+                    .iter()
+                    .zip(study.design.point(p as u64))
+                    .map(|(f, v)| format!("{} = {v}", f.path))
+                    .collect();
+                StudyError::Config(ConfigError::new(
+                    e.key,
+                    format!("{} (at design point {p}: {})", e.reason, vals.join(", ")),
+                ))
             })?;
         }
         Ok(study)

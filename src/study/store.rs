@@ -31,9 +31,9 @@ use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 use serde_json::json;
 
+use super::StudyError;
 use super::executor::RunStatus;
 use super::spec::Study;
-use super::StudyError;
 
 /// Format tag of `manifest.json`.
 pub const FORMAT: &str = "detumble-results";
@@ -149,7 +149,9 @@ pub fn write_atomic_with(path: &Path, bytes: &[u8], durable: bool) -> Result<(),
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
     let tmp = dir.join(format!(".tmp-{name}-{}-{}", std::process::id(), COUNTER.fetch_add(1, Ordering::Relaxed)));
     let mut f = File::create(&tmp).map_err(|e| StudyError::io(&tmp, e))?;
-    f.write_all(bytes).and_then(|_| if durable { f.sync_all() } else { Ok(()) }).map_err(|e| StudyError::io(&tmp, e))?;
+    f.write_all(bytes)
+        .and_then(|_| if durable { f.sync_all() } else { Ok(()) })
+        .map_err(|e| StudyError::io(&tmp, e))?;
     fs::rename(&tmp, path).map_err(|e| StudyError::io(path, e))
 }
 
@@ -190,7 +192,8 @@ fn rows_to_batch(study: &Study, schema: &SchemaRef, rows: &[RunRow]) -> Result<R
         Arc::new(StringArray::from_iter_values(rows.iter().map(|r| study.controllers[r.controller].as_str()))),
     ];
     if study.design.saltelli_n > 0 {
-        let s: Vec<(String, u32)> = rows.iter().map(|r| study.design.saltelli_of(r.design_point).unwrap_or_default()).collect();
+        let s: Vec<(String, u32)> =
+            rows.iter().map(|r| study.design.saltelli_of(r.design_point).unwrap_or_default()).collect();
         cols.push(Arc::new(StringArray::from_iter_values(s.iter().map(|x| x.0.as_str()))));
         cols.push(Arc::new(UInt32Array::from_iter_values(s.iter().map(|x| x.1))));
     }
@@ -354,7 +357,10 @@ pub fn canonical_rows(root: &Path) -> Result<Vec<(u64, String)>, StudyError> {
 pub fn read_manifest(root: &Path) -> Result<serde_json::Value, StudyError> {
     let p = root.join("manifest.json");
     let text = fs::read_to_string(&p).map_err(|e| StudyError::io(&p, e))?;
-    serde_json::from_str(&text).map_err(|e| StudyError::Folder { path: root.to_path_buf(), reason: format!("manifest.json is not valid JSON: {e}") })
+    serde_json::from_str(&text).map_err(|e| StudyError::Folder {
+        path: root.to_path_buf(),
+        reason: format!("manifest.json is not valid JSON: {e}"),
+    })
 }
 
 impl ResultsFolder {
@@ -477,7 +483,8 @@ impl ResultsFolder {
             KeyValue::new("detumble.git_rev".to_string(), git_revision().to_string()),
             KeyValue::new("detumble.shard".to_string(), format!("{}/{}", shard.k, shard.n)),
         ];
-        let folder = ResultsFolder { root: root.to_path_buf(), shard, shard_dir, schema: schema(study), meta, identity };
+        let folder =
+            ResultsFolder { root: root.to_path_buf(), shard, shard_dir, schema: schema(study), meta, identity };
         Ok((folder, state))
     }
 
@@ -502,7 +509,13 @@ impl ResultsFolder {
     }
 
     /// Record this shard's progress and refresh the manifest (both atomically).
-    pub fn write_progress(&self, runs_in_shard: u64, written: u64, failed: u64, complete: bool) -> Result<(), StudyError> {
+    pub fn write_progress(
+        &self,
+        runs_in_shard: u64,
+        written: u64,
+        failed: u64,
+        complete: bool,
+    ) -> Result<(), StudyError> {
         let p = json!({
             "shard": format!("{}/{}", self.shard.k, self.shard.n),
             "runs_in_shard": runs_in_shard,
@@ -511,7 +524,11 @@ impl ResultsFolder {
             "complete": complete,
             "updated_unix_s": now_unix_s(),
         });
-        write_atomic_with(&self.shard_dir.join("_progress.json"), serde_json::to_string_pretty(&p).expect("json").as_bytes(), false)?;
+        write_atomic_with(
+            &self.shard_dir.join("_progress.json"),
+            serde_json::to_string_pretty(&p).expect("json").as_bytes(),
+            false,
+        )?;
         self.refresh_manifest()
     }
 
@@ -520,7 +537,10 @@ impl ResultsFolder {
         let mut shards = serde_json::Map::new();
         let mut per_n: BTreeMap<u64, (u64, u64, u64)> = BTreeMap::new(); // n → (shards complete, written, failed)
         let runs = self.root.join("runs");
-        let mut dirs: Vec<PathBuf> = fs::read_dir(&runs).map_err(|e| StudyError::io(&runs, e))?.filter_map(|e| e.ok().map(|e| e.path())).collect();
+        let mut dirs: Vec<PathBuf> = fs::read_dir(&runs)
+            .map_err(|e| StudyError::io(&runs, e))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .collect();
         dirs.sort();
         for d in dirs {
             let Ok(text) = fs::read_to_string(d.join("_progress.json")) else { continue };
@@ -565,6 +585,10 @@ impl ResultsFolder {
         m["runs_failed"] = json!(best.2);
         m["complete"] = json!(complete);
         m["updated_unix_s"] = json!(now_unix_s());
-        write_atomic_with(&self.root.join("manifest.json"), serde_json::to_string_pretty(&m).expect("json").as_bytes(), false)
+        write_atomic_with(
+            &self.root.join("manifest.json"),
+            serde_json::to_string_pretty(&m).expect("json").as_bytes(),
+            false,
+        )
     }
 }

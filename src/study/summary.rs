@@ -21,8 +21,8 @@ use arrow_array::{Array, ArrayRef, Float64Array, Int64Array, RecordBatch, String
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::ArrowWriter;
 
-use super::store::{self, col};
 use super::StudyError;
+use super::store::{self, col};
 
 /// The run records of a folder, columnar, sorted by run_id.
 #[derive(Debug, Clone, Default)]
@@ -116,7 +116,11 @@ impl RunTable {
                 t.run_id.push(ids.value(i));
                 t.scenario_id.push(sc.value(i));
                 t.design_point.push(dp.value(i));
-                let c = t.controllers.iter().position(|n| n == ct.value(i)).ok_or_else(|| folder_err(root, format!("unknown controller {}", ct.value(i))))?;
+                let c = t
+                    .controllers
+                    .iter()
+                    .position(|n| n == ct.value(i))
+                    .ok_or_else(|| folder_err(root, format!("unknown controller {}", ct.value(i))))?;
                 t.controller.push(c);
                 t.ok.push(st.value(i) == "ok");
             }
@@ -125,7 +129,8 @@ impl RunTable {
             }
             for (mi, m) in t.metrics.iter().enumerate() {
                 let v = f64_column(&b, m).ok_or_else(bad)?;
-                t.metric_values[mi].extend(v.into_iter().enumerate().map(|(i, x)| if t.ok[start + i] { x } else { f64::NAN }));
+                t.metric_values[mi]
+                    .extend(v.into_iter().enumerate().map(|(i, x)| if t.ok[start + i] { x } else { f64::NAN }));
             }
         }
         // rows within and across chunks are now ordered by run_id when chunks do not
@@ -215,10 +220,21 @@ pub fn stats(v: &[f64]) -> Stats {
     let n = s.len();
     if n == 0 {
         let nan = f64::NAN;
-        return Stats { n: 0, mean: nan, ci95_low: nan, ci95_high: nan, std: nan, p50: nan, p95: nan, p99: nan, max: nan };
+        return Stats {
+            n: 0,
+            mean: nan,
+            ci95_low: nan,
+            ci95_high: nan,
+            std: nan,
+            p50: nan,
+            p95: nan,
+            p99: nan,
+            max: nan,
+        };
     }
     let mean = s.iter().sum::<f64>() / n as f64;
-    let std = if n > 1 { (s.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt() } else { f64::NAN };
+    let std =
+        if n > 1 { (s.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt() } else { f64::NAN };
     let half = if n > 1 { student_t_quantile(0.975, (n - 1) as f64) * std / (n as f64).sqrt() } else { f64::NAN };
     s.sort_by(f64::total_cmp);
     Stats {
@@ -298,7 +314,15 @@ pub fn compute(table: RunTable, status_counts: BTreeMap<String, u64>) -> Summary
         let failed = rows.iter().filter(|&&i| !table.ok[i]).count() as u64;
         for m in 0..nm {
             let v: Vec<f64> = rows.iter().map(|&i| table.metric_values[m][i]).collect();
-            groups.push(GroupStats { controller: c, design_point: None, factor_values: None, metric: m, n_runs: rows.len() as u64, n_failed: failed, stats: stats(&v) });
+            groups.push(GroupStats {
+                controller: c,
+                design_point: None,
+                factor_values: None,
+                metric: m,
+                n_runs: rows.len() as u64,
+                n_failed: failed,
+                stats: stats(&v),
+            });
         }
     }
     for ((c, p), rows) in &by_point {
@@ -306,7 +330,15 @@ pub fn compute(table: RunTable, status_counts: BTreeMap<String, u64>) -> Summary
         let fv: Vec<f64> = table.factor_values.iter().map(|f| f[rows[0]]).collect();
         for m in 0..nm {
             let v: Vec<f64> = rows.iter().map(|&i| table.metric_values[m][i]).collect();
-            groups.push(GroupStats { controller: *c, design_point: Some(*p), factor_values: Some(fv.clone()), metric: m, n_runs: rows.len() as u64, n_failed: failed, stats: stats(&v) });
+            groups.push(GroupStats {
+                controller: *c,
+                design_point: Some(*p),
+                factor_values: Some(fv.clone()),
+                metric: m,
+                n_runs: rows.len() as u64,
+                n_failed: failed,
+                stats: stats(&v),
+            });
         }
     }
     // paired: scenario → per controller row
@@ -364,7 +396,8 @@ fn stats_fields() -> Vec<Field> {
 }
 
 fn stats_columns(s: &[Stats]) -> Vec<ArrayRef> {
-    let get: [fn(&Stats) -> f64; 8] = [|s| s.mean, |s| s.ci95_low, |s| s.ci95_high, |s| s.std, |s| s.p50, |s| s.p95, |s| s.p99, |s| s.max];
+    let get: [fn(&Stats) -> f64; 8] =
+        [|s| s.mean, |s| s.ci95_low, |s| s.ci95_high, |s| s.std, |s| s.p50, |s| s.p95, |s| s.p99, |s| s.max];
     get.iter().map(|g| Arc::new(Float64Array::from_iter(s.iter().map(|x| opt(g(x))))) as ArrayRef).collect()
 }
 
@@ -393,7 +426,8 @@ pub fn summarize(root: &Path, out: &Path) -> Result<Summary, StudyError> {
     fs::create_dir_all(out).map_err(|e| StudyError::io(out, e))?;
     let t = &s.table;
     // summary.parquet
-    let mut fields = vec![Field::new("controller", DataType::Utf8, false), Field::new("design_point", DataType::UInt64, true)];
+    let mut fields =
+        vec![Field::new("controller", DataType::Utf8, false), Field::new("design_point", DataType::UInt64, true)];
     fields.extend(t.factors.iter().map(|f| Field::new(f, DataType::Float64, true)));
     fields.extend([
         Field::new("metric", DataType::Utf8, false),
@@ -417,7 +451,8 @@ pub fn summarize(root: &Path, out: &Path) -> Result<Summary, StudyError> {
     cols.push(Arc::new(Float64Array::from_iter(g.iter().map(|x| opt(x.n_failed as f64 / x.n_runs as f64)))));
     cols.push(Arc::new(UInt64Array::from_iter_values(g.iter().map(|x| x.stats.n))));
     cols.extend(stats_columns(&g.iter().map(|x| x.stats).collect::<Vec<_>>()));
-    let batch = RecordBatch::try_new(Arc::new(Schema::new(fields)), cols).map_err(|e| folder_err(out, e.to_string()))?;
+    let batch =
+        RecordBatch::try_new(Arc::new(Schema::new(fields)), cols).map_err(|e| folder_err(out, e.to_string()))?;
     write_parquet(&out.join("summary.parquet"), &batch)?;
     // paired_differences.parquet
     let p = &s.paired;
@@ -437,10 +472,16 @@ pub fn summarize(root: &Path, out: &Path) -> Result<Summary, StudyError> {
         Arc::new(UInt64Array::from_iter_values(p.iter().map(|x| x.stats.n))),
     ];
     cols.extend(stats_columns(&p.iter().map(|x| x.stats).collect::<Vec<_>>()));
-    let batch = RecordBatch::try_new(Arc::new(Schema::new(fields)), cols).map_err(|e| folder_err(out, e.to_string()))?;
+    let batch =
+        RecordBatch::try_new(Arc::new(Schema::new(fields)), cols).map_err(|e| folder_err(out, e.to_string()))?;
     write_parquet(&out.join("paired_differences.parquet"), &batch)?;
     // summary.md
-    let mut md = format!("# Summary of study \"{}\"\n\n{} runs read from `{}`.\n\n| status | runs |\n|---|---|\n", t.study_name, s.n_rows, root.display());
+    let mut md = format!(
+        "# Summary of study \"{}\"\n\n{} runs read from `{}`.\n\n| status | runs |\n|---|---|\n",
+        t.study_name,
+        s.n_rows,
+        root.display()
+    );
     for (k, v) in &s.status_counts {
         md.push_str(&format!("| {k} | {v} |\n"));
     }
@@ -452,8 +493,19 @@ pub fn summarize(root: &Path, out: &Path) -> Result<Summary, StudyError> {
         let st = &x.stats;
         md.push_str(&format!(
             "| {} | {} | {} | {:.2} % | {} | {} | [{}, {}] | {} | {} | {} | {} | {} |\n",
-            t.metrics[x.metric], t.controllers[x.controller], x.n_runs, 100.0 * x.n_failed as f64 / x.n_runs.max(1) as f64,
-            st.n, fmt(st.mean), fmt(st.ci95_low), fmt(st.ci95_high), fmt(st.std), fmt(st.p50), fmt(st.p95), fmt(st.p99), fmt(st.max)
+            t.metrics[x.metric],
+            t.controllers[x.controller],
+            x.n_runs,
+            100.0 * x.n_failed as f64 / x.n_runs.max(1) as f64,
+            st.n,
+            fmt(st.mean),
+            fmt(st.ci95_low),
+            fmt(st.ci95_high),
+            fmt(st.std),
+            fmt(st.p50),
+            fmt(st.p95),
+            fmt(st.p99),
+            fmt(st.max)
         ));
     }
     if !p.is_empty() {
@@ -462,7 +514,14 @@ pub fn summarize(root: &Path, out: &Path) -> Result<Summary, StudyError> {
             let st = &x.stats;
             md.push_str(&format!(
                 "| {} | {} | {} | {} | {} | [{}, {}] | {} |\n",
-                t.metrics[x.metric], t.controllers[x.a], t.controllers[x.b], st.n, fmt(st.mean), fmt(st.ci95_low), fmt(st.ci95_high), fmt(st.std)
+                t.metrics[x.metric],
+                t.controllers[x.a],
+                t.controllers[x.b],
+                st.n,
+                fmt(st.mean),
+                fmt(st.ci95_low),
+                fmt(st.ci95_high),
+                fmt(st.std)
             ));
         }
     }
@@ -477,16 +536,30 @@ pub fn summarize(root: &Path, out: &Path) -> Result<Summary, StudyError> {
             head.push_str(&format!(" {f} |"));
             sep.push_str("---|");
         }
-        md.push_str(&format!("{head} runs | failure rate | mean | 95 % CI | p95 | max |\n{sep}---|---|---|---|---|---|\n"));
+        md.push_str(&format!(
+            "{head} runs | failure rate | mean | 95 % CI | p95 | max |\n{sep}---|---|---|---|---|---|\n"
+        ));
         let mut rows = per_point;
         rows.sort_by_key(|x| (x.metric, x.design_point, x.controller));
         for x in rows {
             let st = &x.stats;
-            let fv: String = x.factor_values.as_ref().map(|v| v.iter().map(|f| format!(" {} |", fmt(*f))).collect()).unwrap_or_default();
+            let fv: String = x
+                .factor_values
+                .as_ref()
+                .map(|v| v.iter().map(|f| format!(" {} |", fmt(*f))).collect())
+                .unwrap_or_default();
             md.push_str(&format!(
                 "| {} | {} | {} |{fv} {} | {:.2} % | {} | [{}, {}] | {} | {} |\n",
-                t.metrics[x.metric], t.controllers[x.controller], x.design_point.unwrap_or(0), x.n_runs,
-                100.0 * x.n_failed as f64 / x.n_runs.max(1) as f64, fmt(st.mean), fmt(st.ci95_low), fmt(st.ci95_high), fmt(st.p95), fmt(st.max)
+                t.metrics[x.metric],
+                t.controllers[x.controller],
+                x.design_point.unwrap_or(0),
+                x.n_runs,
+                100.0 * x.n_failed as f64 / x.n_runs.max(1) as f64,
+                fmt(st.mean),
+                fmt(st.ci95_low),
+                fmt(st.ci95_high),
+                fmt(st.p95),
+                fmt(st.max)
             ));
         }
     }

@@ -2,6 +2,8 @@
 """Reference outputs of `detumble dynamics`, computed with Pinocchio.
 
 Usage:
+  pinocchio_reference.py --erd-path kinova_description/robots/kinova.urdf
+      # prints the absolute path of a file of the example-robot-data package
   pinocchio_reference.py --model FILE.urdf (--floating | --fixed) --ee FRAME \
       --input cases.json --output ref.json
   pinocchio_reference.py --model FILE.urdf --floating --bench   # µs per call
@@ -14,6 +16,8 @@ Conventions converted from Pinocchio's:
   * Our a = 0 corresponds to Pinocchio's a_pin = Tdot v = [-w_b x v_b; 0; 0],
     so h = T^T rnea(q, v_pin, Tdot v); qdd = T^T (aba(q, v_pin, T tau) - Tdot v).
   * Frame Jacobian in LOCAL_WORLD_ALIGNED, times T.
+  * Coriolis matrix: C = T^T C_pin T + T^T M_pin Tdot, Tdot = d/dt blockdiag(R^T, R^T, I)
+    = blockdiag(-[w_b]x R^T, -[w_b]x R^T, 0).
   * No gravity (space).
 """
 import argparse
@@ -90,6 +94,14 @@ def outputs(model, data, ee_id, inputs, floating):
     M_pin = np.triu(M_pin) + np.triu(M_pin, 1).T
     M = T.T @ M_pin @ T
     h = T.T @ pin.rnea(model, data, q, v_pin, Tdot_v)
+    # Coriolis matrix: with J_ours = J_pin T, C = T^T C_pin T + T^T M_pin Tdot
+    C_pin = pin.computeCoriolisMatrix(model, data, q, v_pin).copy()
+    Tdot = np.zeros_like(T)
+    if floating:
+        w_b = v_pin[3:6]
+        Tdot[:3, :3] = -skew(w_b) @ T[:3, :3]
+        Tdot[3:6, 3:6] = -skew(w_b) @ T[3:6, 3:6]
+    C = T.T @ C_pin @ T + T.T @ M_pin @ Tdot
     a_pin = pin.aba(model, data, q, v_pin, T @ tau)
     qdd = T.T @ (a_pin - Tdot_v)
     pin.forwardKinematics(model, data, q, v_pin)
@@ -103,6 +115,7 @@ def outputs(model, data, ee_id, inputs, floating):
         "M": M.tolist(),
         "h": h.tolist(),
         "qdd": qdd.tolist(),
+        "C": C.tolist(),
         "qdd_joints": qdd[off:].tolist(),
         "ee_position": oMf.translation.tolist(),
         "ee_rotation": oMf.rotation.tolist(),
@@ -148,7 +161,33 @@ def bench(model, n_calls=200000):
     return res
 
 
+def erd_path(rel):
+    """Absolute path of `rel` in example-robot-data (PyPI `example-robot-data`
+    installs its robots under the cmeel prefix, next to Pinocchio)."""
+    import os
+
+    candidates = []
+    try:
+        import example_robot_data  # older releases ship a Python module
+
+        candidates.append(os.path.join(os.path.dirname(example_robot_data.__file__), "robots"))
+    except ImportError:
+        pass
+    prefix = os.path.dirname(pin.__file__)
+    for _ in range(6):
+        prefix = os.path.dirname(prefix)
+        candidates.append(os.path.join(prefix, "share", "example-robot-data", "robots"))
+    for c in candidates:
+        path = os.path.join(c, rel)
+        if os.path.isfile(path):
+            return os.path.abspath(path)
+    raise SystemExit(f"example-robot-data file {rel} not found (pip install example-robot-data); looked in {candidates}")
+
+
 def main():
+    if len(sys.argv) == 3 and sys.argv[1] == "--erd-path":
+        print(erd_path(sys.argv[2]))
+        return 0
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", required=True)
     g = ap.add_mutually_exclusive_group(required=True)

@@ -45,13 +45,13 @@ fn check_joint_types(xml: &str) -> Result<(), MultibodyError> {
         let end = after.find('>').unwrap_or(after.len());
         if is_tag {
             let tag = &after[..end];
-            if let Some(kind) = attribute(tag, "type") {
-                if !KNOWN_JOINT_TYPES.contains(&kind) {
-                    return Err(MultibodyError::UnknownJointType {
-                        joint: attribute(tag, "name").unwrap_or("?").to_string(),
-                        kind: kind.to_string(),
-                    });
-                }
+            if let Some(kind) = attribute(tag, "type")
+                && !KNOWN_JOINT_TYPES.contains(&kind)
+            {
+                return Err(MultibodyError::UnknownJointType {
+                    joint: attribute(tag, "name").unwrap_or("?").to_string(),
+                    kind: kind.to_string(),
+                });
             }
         }
         rest = &after[end.min(after.len())..];
