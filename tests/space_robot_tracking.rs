@@ -136,3 +136,76 @@ fn impulse_response_of_the_three_forms() {
         );
     }
 }
+
+/// Free-floating: the H∞ design on the 7 joints through H* (GeneralizedArm), zero base
+/// force, tracking the fixed-base joint plan while the base drifts at zero momentum.
+/// (The J*-based plan of the same path meets a dynamic singularity: see
+/// `free_floating_path_plan_meets_a_singularity`.)
+#[test]
+fn free_floating_joint_space_tracking() {
+    use detumble::model::space_robot::{GeneralizedArm, JointSpace};
+    let duration_s = 15.0;
+    let dt_s = 1e-3;
+    let robot = SpaceRobot::paper(SpaceRobotMode::FreeFloating);
+    let path = PathParams::default();
+    let reference = robot.plan(&path, dt_s, duration_s).expect("plan");
+    for form in [HinfForm::Johansson, HinfForm::ComputedTorque] {
+        let params = HinfParams { form: Some(form), ..Default::default() };
+        let inner = Hinf::<7, _>::new(&params, GeneralizedArm::new(robot.clone())).expect("design");
+        let mut r0 = detumble::control::RefPoint::<13>::at_rest(vec![0.0; 14]);
+        reference.at(0.0, &mut r0);
+        let mut cl = ClosedLoop::new(
+            robot.clone(),
+            JointSpace::new(inner),
+            Arc::new(reference.clone()),
+            Disturbances::build([].iter(), Default::default(), duration_s, 0),
+            MeasurementErrors::build(None),
+            Actuator { limit: SVector::repeat(f64::INFINITY), lowpass_hz: None },
+        );
+        let mut x = cl.initial_state(&r0.q, &r0.v);
+        let numerics = Numerics {
+            dt_s,
+            n_steps: (duration_s / dt_s).round() as usize,
+            method: Method::Rk4,
+            control_every: 1,
+            max_velocity: 1e3,
+            max_error: 1e3,
+        };
+        struct Watch(Tracking, f64, f64, f64);
+        impl StepObserver<13> for Watch {
+            fn observe(&mut self, s: &Sample<13>) {
+                self.0.observe(s);
+                self.1 = self.1.max(s.momentum.unwrap().iter().map(|x| x.abs()).fold(0.0, f64::max));
+                self.2 = self.2.max(Vector3::new(s.outputs[6], s.outputs[7], s.outputs[8]).norm());
+                self.3 = self.3.max(s.error.fixed_rows::<7>(6).amax());
+            }
+        }
+        let mut obs = Watch(Tracking { path: path.clone(), ..Default::default() }, 0.0, 0.0, 0.0);
+        let end = simulate(&mut cl, &mut x, &numerics, &mut [&mut obs]);
+        eprintln!(
+            "free-floating {form:?}: {end:?}, max |joint error| {:.2e} rad, max |momentum| {:.1e}, base drift up to {:.4} m, EE off the path by up to {:.3} m",
+            obs.3, obs.1, obs.2, obs.0.max_ee_vs_path_m
+        );
+        assert_eq!(end, Ending::Completed);
+        assert!(obs.3 < 1e-6, "{:e}", obs.3);
+        assert!(obs.1 < 1e-8, "{:e}", obs.1);
+    }
+}
+
+#[test]
+fn free_floating_path_plan_meets_a_singularity() {
+    let robot = SpaceRobot::paper(SpaceRobotMode::FreeFloating);
+    let err = robot.plan_free_floating(&PathParams::default(), 1e-3, 15.0).unwrap_err();
+    eprintln!("free-floating J* plan: {err}");
+    // A short move stays regular and tracks.
+    let short = PathParams { move_s: 3.0, hold_s: 0.0, end_m: [5.7, -0.3, 0.15], ..Default::default() };
+    let table = robot.plan_free_floating(&short, 1e-3, 3.0).expect("short plan");
+    let mut r = detumble::control::RefPoint::<13>::at_rest(vec![0.0; 14]);
+    let mut rb = robot.clone();
+    for k in 0..=30 {
+        let t = 0.1 * k as f64;
+        table.at(t, &mut r);
+        let (x, _) = rb.ee_pose(&r.q);
+        assert!((x - short.ee_point(t).0).norm() < 1e-6);
+    }
+}

@@ -372,6 +372,9 @@ impl ArmKinematics<7> for SpaceRobot {
     }
 }
 
+/// A plan whose pose error exceeds this (m, rad) has met a singularity.
+const MAX_PLAN_ERROR: f64 = 1e-4;
+
 /// W_b = −H_bb⁻¹ H_bm (6 × 7): base velocity per joint rate at zero momentum, and H.
 fn base_map(h: &SMatrix<f64, NV, NV>) -> SMatrix<f64, 6, 7> {
     let hbb: SMatrix<f64, 6, 6> = h.fixed_view::<6, 6>(0, 0).into_owned();
@@ -541,6 +544,9 @@ impl SpaceRobot {
             let (x_d, xd_dot, _) = path.ee_point(t);
             let (x, r) = robot.ee_pose(q);
             let e = pose_error(&x_d, &x, &r);
+            if !(e.norm() < MAX_PLAN_ERROR) {
+                return Err(PlanError::LostTrack { t_s: t, error: e.norm() });
+            }
             let js = robot.generalized_jacobian(q);
             let (jp, _) = pseudo_inverse(&js).ok_or(PlanError::Singular { t_s: t })?;
             let ff = nalgebra::Vector6::new(xd_dot.x, xd_dot.y, xd_dot.z, 0.0, 0.0, 0.0);

@@ -231,6 +231,14 @@ pub enum PlanError {
         /// Newton steps taken.
         iterations: usize,
     },
+    /// The pose error grew beyond 1e−4 (m or rad): the CLIK met a (near-)singularity.
+    #[error("the plan lost the path at t = {t_s} s (pose error {error:e}): a kinematic singularity on the way")]
+    LostTrack {
+        /// Time (s).
+        t_s: f64,
+        /// 6-D pose error norm.
+        error: f64,
+    },
     /// J Jᵀ became singular on the way.
     #[error("kinematic singularity at t = {t_s} s")]
     Singular {
@@ -344,6 +352,9 @@ fn clik_rate<const M: usize, K: ArmKinematics<M>>(
     let (x_d, xd_dot, _) = params.ee_point(t);
     let (x, r) = kin.ee_pose(q);
     let e = pose_error(&x_d, &x, &r);
+    if !(e.norm() < 1e-4) {
+        return Err(PlanError::LostTrack { t_s: t, error: e.norm() });
+    }
     let j = kin.ee_jacobian(q);
     let (jp, manip) = pseudo_inverse(&j).ok_or(PlanError::Singular { t_s: t })?;
     let ff = Vector6::new(xd_dot.x, xd_dot.y, xd_dot.z, 0.0, 0.0, 0.0);
