@@ -12,8 +12,12 @@ use nalgebra::{SVector, Vector3};
 use detumble::control::hinf::{Hinf, HinfForm, HinfParams};
 use detumble::model::Plant;
 use detumble::model::space_robot::{SpaceRobot, SpaceRobotMode};
-use detumble::sim::disturbance::{DisturbanceConfig, Disturbances, MeasurementErrors, PulseConfig, Target};
-use detumble::sim::engine::{Actuator, ClosedLoop, Ending, Numerics, Sample, StepObserver, simulate};
+use detumble::sim::disturbance::{
+    DisturbanceConfig, Disturbances, MeasurementErrors, PulseConfig, Target,
+};
+use detumble::sim::engine::{
+    Actuator, ClosedLoop, Ending, Numerics, Sample, StepObserver, simulate,
+};
 use detumble::sim::integrator::Method;
 use detumble::sim::trajectory::{PathParams, Reference};
 
@@ -34,7 +38,11 @@ struct Tracking {
 impl StepObserver<13> for Tracking {
     fn observe(&mut self, s: &Sample<13>) {
         let ee = Vector3::new(s.outputs[0], s.outputs[1], s.outputs[2]);
-        let ee_ref = Vector3::new(s.reference_outputs[0], s.reference_outputs[1], s.reference_outputs[2]);
+        let ee_ref = Vector3::new(
+            s.reference_outputs[0],
+            s.reference_outputs[1],
+            s.reference_outputs[2],
+        );
         let (x_d, _, _) = self.path.ee_point(s.t);
         let e_path = (ee - x_d).norm();
         self.max_ee_vs_path_m = self.max_ee_vs_path_m.max(e_path);
@@ -53,7 +61,10 @@ fn run(form: HinfForm, impulse: bool, dt_s: f64) -> (Ending, Tracking) {
     let nominal = SpaceRobot::paper(SpaceRobotMode::FreeFlying);
     let path = PathParams::default();
     let reference = nominal.plan(&path, dt_s, duration_s).expect("plan");
-    let params = HinfParams { form: Some(form), ..Default::default() };
+    let params = HinfParams {
+        form: Some(form),
+        ..Default::default()
+    };
     let controller = Hinf::<13, _>::new(&params, nominal.clone()).expect("design");
     let mut q0 = vec![0.0; 14];
     let mut r0 = detumble::control::RefPoint::<13>::at_rest(vec![0.0; 14]);
@@ -80,7 +91,10 @@ fn run(form: HinfForm, impulse: bool, dt_s: f64) -> (Ending, Tracking) {
         Arc::new(reference),
         Disturbances::build(disturbances.iter(), Default::default(), duration_s, 0),
         MeasurementErrors::build(None),
-        Actuator { limit: SVector::repeat(f64::INFINITY), lowpass_hz: None },
+        Actuator {
+            limit: SVector::repeat(f64::INFINITY),
+            lowpass_hz: None,
+        },
     );
     let mut x = cl.initial_state(&q0, &r0.v);
     let numerics = Numerics {
@@ -91,7 +105,10 @@ fn run(form: HinfForm, impulse: bool, dt_s: f64) -> (Ending, Tracking) {
         max_velocity: 1e3,
         max_error: 1e3,
     };
-    let mut obs = Tracking { path, ..Default::default() };
+    let mut obs = Tracking {
+        path,
+        ..Default::default()
+    };
     let end = simulate(&mut cl, &mut x, &numerics, &mut [&mut obs]);
     // The plant's own invariants along the way are the multibody tests' business; here
     // only that the base quaternion stayed unit.
@@ -128,7 +145,11 @@ fn computed_torque_tracks_the_path_on_the_nominal_model() {
 #[test]
 #[ignore]
 fn impulse_response_of_the_three_forms() {
-    for form in [HinfForm::Johansson, HinfForm::ComputedTorque, HinfForm::PaperLiteral] {
+    for form in [
+        HinfForm::Johansson,
+        HinfForm::ComputedTorque,
+        HinfForm::PaperLiteral,
+    ] {
         let (end, t) = run(form, true, 1e-3);
         eprintln!(
             "{form:?} with 200 N × 10 ms at 1 s: {end:?}, peak |EE − path| {:.3e} m, last above 1 mm at {:.3} s, max |τ| {:.1}",
@@ -150,7 +171,10 @@ fn free_floating_joint_space_tracking() {
     let path = PathParams::default();
     let reference = robot.plan(&path, dt_s, duration_s).expect("plan");
     for form in [HinfForm::Johansson, HinfForm::ComputedTorque] {
-        let params = HinfParams { form: Some(form), ..Default::default() };
+        let params = HinfParams {
+            form: Some(form),
+            ..Default::default()
+        };
         let inner = Hinf::<7, _>::new(&params, GeneralizedArm::new(robot.clone())).expect("design");
         let mut r0 = detumble::control::RefPoint::<13>::at_rest(vec![0.0; 14]);
         reference.at(0.0, &mut r0);
@@ -160,7 +184,10 @@ fn free_floating_joint_space_tracking() {
             Arc::new(reference.clone()),
             Disturbances::build([].iter(), Default::default(), duration_s, 0),
             MeasurementErrors::build(None),
-            Actuator { limit: SVector::repeat(f64::INFINITY), lowpass_hz: None },
+            Actuator {
+                limit: SVector::repeat(f64::INFINITY),
+                lowpass_hz: None,
+            },
         );
         let mut x = cl.initial_state(&r0.q, &r0.v);
         let numerics = Numerics {
@@ -175,12 +202,28 @@ fn free_floating_joint_space_tracking() {
         impl StepObserver<13> for Watch {
             fn observe(&mut self, s: &Sample<13>) {
                 self.0.observe(s);
-                self.1 = self.1.max(s.momentum.unwrap().iter().map(|x| x.abs()).fold(0.0, f64::max));
-                self.2 = self.2.max(Vector3::new(s.outputs[6], s.outputs[7], s.outputs[8]).norm());
+                self.1 = self.1.max(
+                    s.momentum
+                        .unwrap()
+                        .iter()
+                        .map(|x| x.abs())
+                        .fold(0.0, f64::max),
+                );
+                self.2 = self
+                    .2
+                    .max(Vector3::new(s.outputs[6], s.outputs[7], s.outputs[8]).norm());
                 self.3 = self.3.max(s.error.fixed_rows::<7>(6).amax());
             }
         }
-        let mut obs = Watch(Tracking { path: path.clone(), ..Default::default() }, 0.0, 0.0, 0.0);
+        let mut obs = Watch(
+            Tracking {
+                path: path.clone(),
+                ..Default::default()
+            },
+            0.0,
+            0.0,
+            0.0,
+        );
         let end = simulate(&mut cl, &mut x, &numerics, &mut [&mut obs]);
         eprintln!(
             "free-floating {form:?}: {end:?}, max |joint error| {:.2e} rad, max |momentum| {:.1e}, base drift up to {:.4} m, EE off the path by up to {:.3} m",
@@ -195,11 +238,20 @@ fn free_floating_joint_space_tracking() {
 #[test]
 fn free_floating_path_plan_meets_a_singularity() {
     let robot = SpaceRobot::paper(SpaceRobotMode::FreeFloating);
-    let err = robot.plan_free_floating(&PathParams::default(), 1e-3, 15.0).unwrap_err();
+    let err = robot
+        .plan_free_floating(&PathParams::default(), 1e-3, 15.0)
+        .unwrap_err();
     eprintln!("free-floating J* plan: {err}");
     // A short move stays regular and tracks.
-    let short = PathParams { move_s: 3.0, hold_s: 0.0, end_m: [5.7, -0.3, 0.15], ..Default::default() };
-    let table = robot.plan_free_floating(&short, 1e-3, 3.0).expect("short plan");
+    let short = PathParams {
+        move_s: 3.0,
+        hold_s: 0.0,
+        end_m: [5.7, -0.3, 0.15],
+        ..Default::default()
+    };
+    let table = robot
+        .plan_free_floating(&short, 1e-3, 3.0)
+        .expect("short plan");
     let mut r = detumble::control::RefPoint::<13>::at_rest(vec![0.0; 14]);
     let mut rb = robot.clone();
     for k in 0..=30 {

@@ -15,6 +15,9 @@
 //!
 //! All work is on `DMatrix` and allocates: this runs once, at controller construction.
 
+// `!(x < bound)` on purpose throughout: a NaN must fail the check.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use nalgebra::DMatrix;
 
 /// Why no stabilising solution was returned.
@@ -39,7 +42,9 @@ pub enum CareError {
         reason: String,
     },
     /// The sign iteration did not converge.
-    #[error("sign iteration not converged after {iterations} iterations (relative change {change:e})")]
+    #[error(
+        "sign iteration not converged after {iterations} iterations (relative change {change:e})"
+    )]
     NotConverged {
         /// Iterations used.
         iterations: usize,
@@ -65,7 +70,11 @@ pub struct CareSolution {
 
 /// S = B R⁻¹ Bᵀ − γ⁻² B Bᵀ (the H∞ game weight); `gamma = ∞` gives the LQR weight.
 /// `None` when R is singular.
-pub fn hinf_quadratic_weight(b: &DMatrix<f64>, r: &DMatrix<f64>, gamma: f64) -> Option<DMatrix<f64>> {
+pub fn hinf_quadratic_weight(
+    b: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    gamma: f64,
+) -> Option<DMatrix<f64>> {
     let r_inv = r.clone().try_inverse()?;
     let m = r.nrows();
     let r_tilde = r_inv - DMatrix::<f64>::identity(m, m) / (gamma * gamma);
@@ -73,13 +82,22 @@ pub fn hinf_quadratic_weight(b: &DMatrix<f64>, r: &DMatrix<f64>, gamma: f64) -> 
 }
 
 /// Frobenius norm of the CARE residual Aᵀ P + P A + Q − P S P.
-pub fn care_residual(a: &DMatrix<f64>, s: &DMatrix<f64>, q: &DMatrix<f64>, p: &DMatrix<f64>) -> f64 {
+pub fn care_residual(
+    a: &DMatrix<f64>,
+    s: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    p: &DMatrix<f64>,
+) -> f64 {
     (a.transpose() * p + p * a + q - p * s * p).norm()
 }
 
 fn check_square(input: &'static str, m: &DMatrix<f64>, n: usize) -> Result<(), CareError> {
     if m.shape() != (n, n) {
-        return Err(CareError::SizeMismatch { input, got: m.shape(), required: (n, n) });
+        return Err(CareError::SizeMismatch {
+            input,
+            got: m.shape(),
+            required: (n, n),
+        });
     }
     Ok(())
 }
@@ -92,20 +110,32 @@ pub fn matrix_sign(mut z: DMatrix<f64>) -> Result<(DMatrix<f64>, usize), CareErr
     let mut change = f64::INFINITY;
     for k in 1..=MAX_ITER {
         let lu = z.clone().lu();
-        let z_inv = lu.try_inverse().ok_or_else(|| CareError::NoStabilisingSolution {
-            reason: "Hamiltonian iterate singular (eigenvalue at zero)".into(),
-        })?;
+        let z_inv = lu
+            .try_inverse()
+            .ok_or_else(|| CareError::NoStabilisingSolution {
+                reason: "Hamiltonian iterate singular (eigenvalue at zero)".into(),
+            })?;
         // log|det Z| from the LU diagonal, scaled; switch scaling off near convergence
         // so that the quadratic phase is not disturbed.
         let log_det: f64 = lu.u().diagonal().iter().map(|u| u.abs().ln()).sum();
-        let c = if change > 1e-2 { (log_det / dim).exp() } else { 1.0 };
+        let c = if change > 1e-2 {
+            (log_det / dim).exp()
+        } else {
+            1.0
+        };
         let c = if c.is_finite() && c > 0.0 { c } else { 1.0 };
         let z_new = (&z / c + &z_inv * c) * 0.5;
-        let norm1 = |m: &DMatrix<f64>| m.column_iter().map(|col| col.abs().sum()).fold(0.0, f64::max);
+        let norm1 = |m: &DMatrix<f64>| {
+            m.column_iter()
+                .map(|col| col.abs().sum())
+                .fold(0.0, f64::max)
+        };
         change = norm1(&(&z_new - &z)) / norm1(&z_new);
         z = z_new;
         if !change.is_finite() {
-            return Err(CareError::NoStabilisingSolution { reason: "sign iteration diverged".into() });
+            return Err(CareError::NoStabilisingSolution {
+                reason: "sign iteration diverged".into(),
+            });
         }
         if change < 1e-13 {
             return Ok((z, k));
@@ -115,7 +145,10 @@ pub fn matrix_sign(mut z: DMatrix<f64>) -> Result<(DMatrix<f64>, usize), CareErr
         // Stagnated at round-off level: good enough, Newton refines.
         return Ok((z, MAX_ITER));
     }
-    Err(CareError::NotConverged { iterations: MAX_ITER, change })
+    Err(CareError::NotConverged {
+        iterations: MAX_ITER,
+        change,
+    })
 }
 
 /// Solve the continuous Lyapunov equation Fᵀ X + X F + G = 0 (Kronecker form; small n).
@@ -132,7 +165,11 @@ pub fn solve_lyapunov(f: &DMatrix<f64>, g: &DMatrix<f64>) -> Option<DMatrix<f64>
 }
 
 /// The stabilising solution of Aᵀ P + P A + Q − P S P = 0 (S symmetric, indefinite allowed).
-pub fn solve_care(a: &DMatrix<f64>, s: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<CareSolution, CareError> {
+pub fn solve_care(
+    a: &DMatrix<f64>,
+    s: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+) -> Result<CareSolution, CareError> {
     let n = a.nrows();
     check_square("A", a, n)?;
     check_square("S", s, n)?;
@@ -149,28 +186,39 @@ pub fn solve_care(a: &DMatrix<f64>, s: &DMatrix<f64>, q: &DMatrix<f64>) -> Resul
     let trace = w.trace();
     if trace.abs() > 0.5 {
         return Err(CareError::NoStabilisingSolution {
-            reason: format!("Hamiltonian has unequal stable/unstable dimensions (trace of sign = {trace:.3})"),
+            reason: format!(
+                "Hamiltonian has unequal stable/unstable dimensions (trace of sign = {trace:.3})"
+            ),
         });
     }
     // [W12; W22 + I] P = −[W11 + I; W21]
     let eye = DMatrix::<f64>::identity(n, n);
     let mut lhs = DMatrix::<f64>::zeros(2 * n, n);
-    lhs.view_mut((0, 0), (n, n)).copy_from(&w.view((0, n), (n, n)));
-    lhs.view_mut((n, 0), (n, n)).copy_from(&(w.view((n, n), (n, n)) + &eye));
+    lhs.view_mut((0, 0), (n, n))
+        .copy_from(&w.view((0, n), (n, n)));
+    lhs.view_mut((n, 0), (n, n))
+        .copy_from(&(w.view((n, n), (n, n)) + &eye));
     let mut rhs = DMatrix::<f64>::zeros(2 * n, n);
-    rhs.view_mut((0, 0), (n, n)).copy_from(&(-(w.view((0, 0), (n, n)) + &eye)));
-    rhs.view_mut((n, 0), (n, n)).copy_from(&(-w.view((n, 0), (n, n))));
+    rhs.view_mut((0, 0), (n, n))
+        .copy_from(&(-(w.view((0, 0), (n, n)) + &eye)));
+    rhs.view_mut((n, 0), (n, n))
+        .copy_from(&(-w.view((n, 0), (n, n))));
     let svd = lhs.svd(true, true);
     let sv_max = svd.singular_values.max();
     let sv_min = svd.singular_values.min();
     if !(sv_min > 1e-12 * sv_max) {
         return Err(CareError::NoStabilisingSolution {
-            reason: format!("stable subspace is not a graph (condition {:.1e})", sv_max / sv_min),
+            reason: format!(
+                "stable subspace is not a graph (condition {:.1e})",
+                sv_max / sv_min
+            ),
         });
     }
     let p = svd
         .solve(&rhs, 0.0)
-        .map_err(|e| CareError::NoStabilisingSolution { reason: e.to_string() })?;
+        .map_err(|e| CareError::NoStabilisingSolution {
+            reason: e.to_string(),
+        })?;
     let mut p = (&p + p.transpose()) * 0.5;
     let mut residual = care_residual(a, s, q, &p);
 
@@ -179,7 +227,9 @@ pub fn solve_care(a: &DMatrix<f64>, s: &DMatrix<f64>, q: &DMatrix<f64>) -> Resul
     for _ in 0..4 {
         let f = a - s * &p;
         let g = q + &p * s * &p;
-        let Some(p_new) = solve_lyapunov(&f, &g) else { break };
+        let Some(p_new) = solve_lyapunov(&f, &g) else {
+            break;
+        };
         let r_new = care_residual(a, s, q, &p_new);
         if r_new.is_finite() && r_new < residual {
             p = p_new;
@@ -195,20 +245,35 @@ pub fn solve_care(a: &DMatrix<f64>, s: &DMatrix<f64>, q: &DMatrix<f64>) -> Resul
     }
 
     let closed = a - s * &p;
-    let max_closed_loop_real = closed.complex_eigenvalues().iter().map(|l| l.re).fold(f64::NEG_INFINITY, f64::max);
+    let max_closed_loop_real = closed
+        .complex_eigenvalues()
+        .iter()
+        .map(|l| l.re)
+        .fold(f64::NEG_INFINITY, f64::max);
     if !(max_closed_loop_real < 0.0) {
         return Err(CareError::NoStabilisingSolution {
             reason: format!("A − S P has an eigenvalue with real part {max_closed_loop_real:e}"),
         });
     }
-    Ok(CareSolution { p, residual, sign_iterations, newton_steps, max_closed_loop_real })
+    Ok(CareSolution {
+        p,
+        residual,
+        sign_iterations,
+        newton_steps,
+        max_closed_loop_real,
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn relative_residual(a: &DMatrix<f64>, s: &DMatrix<f64>, q: &DMatrix<f64>, p: &DMatrix<f64>) -> f64 {
+    fn relative_residual(
+        a: &DMatrix<f64>,
+        s: &DMatrix<f64>,
+        q: &DMatrix<f64>,
+        p: &DMatrix<f64>,
+    ) -> f64 {
         let scale = q.norm() + 2.0 * (a.transpose() * p).norm() + (p * s * p).norm();
         care_residual(a, s, q, p) / scale
     }
@@ -217,18 +282,36 @@ mod tests {
     fn scalar_case_matches_closed_form() {
         // 2 a p + q − s p² = 0 → p = (a + √(a² + q s)) / s.
         for &(a, q, s) in &[(1.0, 2.0, 0.5), (-3.0, 0.1, 4.0), (0.0, 9.0, 0.25)] {
-            let sol = solve_care(&DMatrix::from_element(1, 1, a), &DMatrix::from_element(1, 1, s), &DMatrix::from_element(1, 1, q))
-                .unwrap();
+            let sol = solve_care(
+                &DMatrix::from_element(1, 1, a),
+                &DMatrix::from_element(1, 1, s),
+                &DMatrix::from_element(1, 1, q),
+            )
+            .unwrap();
             let exact = (a + (a * a + q * s).sqrt()) / s;
-            assert!((sol.p[(0, 0)] - exact).abs() < 1e-12 * exact.abs().max(1.0), "{} vs {exact}", sol.p[(0, 0)]);
+            assert!(
+                (sol.p[(0, 0)] - exact).abs() < 1e-12 * exact.abs().max(1.0),
+                "{} vs {exact}",
+                sol.p[(0, 0)]
+            );
         }
     }
 
     #[test]
     fn unstabilisable_scalar_is_rejected() {
         // a > 0, s = 0: nothing can stabilise.
-        let r = solve_care(&DMatrix::from_element(1, 1, 1.0), &DMatrix::from_element(1, 1, 0.0), &DMatrix::from_element(1, 1, 1.0));
-        assert!(matches!(r, Err(CareError::NoStabilisingSolution { .. }) | Err(CareError::NotConverged { .. })), "{r:?}");
+        let r = solve_care(
+            &DMatrix::from_element(1, 1, 1.0),
+            &DMatrix::from_element(1, 1, 0.0),
+            &DMatrix::from_element(1, 1, 1.0),
+        );
+        assert!(
+            matches!(
+                r,
+                Err(CareError::NoStabilisingSolution { .. }) | Err(CareError::NotConverged { .. })
+            ),
+            "{r:?}"
+        );
     }
 
     #[test]
@@ -268,12 +351,24 @@ mod tests {
         for i in 0..n {
             for j in 0..n {
                 let d = if i == j { 1.0 } else { 0.0 };
-                assert!((sol.p[(i, j)] - d * p11).abs() < 1e-9, "P11 {} vs {}", sol.p[(i, j)], d * p11);
+                assert!(
+                    (sol.p[(i, j)] - d * p11).abs() < 1e-9,
+                    "P11 {} vs {}",
+                    sol.p[(i, j)],
+                    d * p11
+                );
                 assert!((sol.p[(i, n + j)] - d * p12).abs() < 1e-9);
             }
         }
-        assert!((p11 - 9.949).abs() < 5e-4 && (p12 - 35.282).abs() < 5e-4, "{p11} {p12}");
-        assert!(relative_residual(&a, &s, &q, &sol.p) < 1e-12, "{}", sol.residual);
+        assert!(
+            (p11 - 9.949).abs() < 5e-4 && (p12 - 35.282).abs() < 5e-4,
+            "{p11} {p12}"
+        );
+        assert!(
+            relative_residual(&a, &s, &q, &sol.p) < 1e-12,
+            "{}",
+            sol.residual
+        );
         assert!(sol.residual < 1e-9, "{}", sol.residual);
     }
 
@@ -285,7 +380,9 @@ mod tests {
     fn orthonormal(n: usize, seed: u64) -> DMatrix<f64> {
         let mut x = seed;
         let m = DMatrix::from_fn(n, n, |_, _| {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((x >> 11) as f64 / (1u64 << 53) as f64) - 0.5
         });
         m.qr().q()
@@ -310,7 +407,9 @@ mod tests {
         let sol = solve_care(&a, &s, &q).unwrap();
         let rt: Vec<f64> = re.iter().map(|r| 1.0 / r - 1.0 / (gamma * gamma)).collect();
         let p12e: Vec<f64> = (0..n).map(|i| (q2e[i] / rt[i]).sqrt()).collect();
-        let p11e: Vec<f64> = (0..n).map(|i| ((q1e[i] + 2.0 * p12e[i]) / rt[i]).sqrt()).collect();
+        let p11e: Vec<f64> = (0..n)
+            .map(|i| ((q1e[i] + 2.0 * p12e[i]) / rt[i]).sqrt())
+            .collect();
         let p11 = spd(&u, &p11e);
         let p12 = spd(&u, &p12e);
         let err11 = (sol.p.view((0, 0), (n, n)) - p11).abs().max();
@@ -326,7 +425,9 @@ mod tests {
         let m = 13;
         let mut x = 12345u64;
         let mut rnd = || {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((x >> 11) as f64 / (1u64 << 53) as f64) - 0.5
         };
         let a = DMatrix::from_fn(n, n, |_, _| rnd());
@@ -337,8 +438,15 @@ mod tests {
             let s = hinf_quadratic_weight(&b, &r, gamma).unwrap();
             let sol = solve_care(&a, &s, &q).unwrap();
             let rel = relative_residual(&a, &s, &q, &sol.p);
-            eprintln!("n = 26, γ = {gamma}: residual {:.2e}, relative {rel:.2e}, {} sign its, {} Newton", sol.residual, sol.sign_iterations, sol.newton_steps);
-            assert!(sol.residual < 1e-9 && rel < 1e-13, "γ {gamma}: {} {rel:e}", sol.residual);
+            eprintln!(
+                "n = 26, γ = {gamma}: residual {:.2e}, relative {rel:.2e}, {} sign its, {} Newton",
+                sol.residual, sol.sign_iterations, sol.newton_steps
+            );
+            assert!(
+                sol.residual < 1e-9 && rel < 1e-13,
+                "γ {gamma}: {} {rel:e}",
+                sol.residual
+            );
             assert!(sol.max_closed_loop_real < 0.0);
             assert!((&sol.p - sol.p.transpose()).norm() == 0.0);
         }

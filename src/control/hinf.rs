@@ -22,6 +22,9 @@
 //!
 //! The torque low-pass filter of the paper is the closed loop's, not this controller's.
 
+// `!(x < bound)` on purpose throughout: a NaN must fail the check.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use nalgebra::{Cholesky, DMatrix, SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
@@ -98,11 +101,17 @@ impl Weight {
         }
         let asym = (&m - m.transpose()).norm();
         if asym > 1e-12 * m.norm() {
-            return Err(ConfigError::new(key, format!("must be symmetric (‖W − Wᵀ‖ = {asym:e})")));
+            return Err(ConfigError::new(
+                key,
+                format!("must be symmetric (‖W − Wᵀ‖ = {asym:e})"),
+            ));
         }
         let min_eig = m.clone().symmetric_eigen().eigenvalues.min();
         if !(min_eig > 0.0) {
-            return Err(ConfigError::new(key, format!("must be positive definite (smallest eigenvalue {min_eig:e})")));
+            return Err(ConfigError::new(
+                key,
+                format!("must be positive definite (smallest eigenvalue {min_eig:e})"),
+            ));
         }
         Ok(m)
     }
@@ -170,7 +179,10 @@ fn sym_sqrt(m: &DMatrix<f64>) -> DMatrix<f64> {
 impl HinfParams {
     /// The paper preset.
     pub fn paper() -> Self {
-        HinfParams { preset: Some(HinfPreset::Paper), ..Default::default() }
+        HinfParams {
+            preset: Some(HinfPreset::Paper),
+            ..Default::default()
+        }
     }
 
     /// Effective torque law.
@@ -188,14 +200,32 @@ impl HinfParams {
 
     /// Resolve and check the design matrices for an n-DOF plant.
     pub fn design(&self, prefix: &str, n: usize) -> Result<HinfDesign, ConfigError> {
-        let key = |f: &str| if prefix.is_empty() { f.to_string() } else { format!("{prefix}.{f}") };
+        let key = |f: &str| {
+            if prefix.is_empty() {
+                f.to_string()
+            } else {
+                format!("{prefix}.{f}")
+            }
+        };
         let form = self.effective_form();
         let factor = self.factor.unwrap_or_default();
         let gamma = self.gamma.unwrap_or(1.9);
         check::positive(&key("gamma"), gamma)?;
-        let q1 = self.q1.clone().unwrap_or(Weight::Scalar(1.0)).to_matrix(&key("q1"), n)?;
-        let q2 = self.q2.clone().unwrap_or(Weight::Scalar(900.0)).to_matrix(&key("q2"), n)?;
-        let r = self.r.clone().unwrap_or(Weight::Scalar(1.0)).to_matrix(&key("r"), n)?;
+        let q1 = self
+            .q1
+            .clone()
+            .unwrap_or(Weight::Scalar(1.0))
+            .to_matrix(&key("q1"), n)?;
+        let q2 = self
+            .q2
+            .clone()
+            .unwrap_or(Weight::Scalar(900.0))
+            .to_matrix(&key("q2"), n)?;
+        let r = self
+            .r
+            .clone()
+            .unwrap_or(Weight::Scalar(1.0))
+            .to_matrix(&key("r"), n)?;
 
         // Feasibility: R⁻¹ − γ⁻² I ≻ 0 ⇔ γ² > λ_max(R).
         let lambda_max_r = r.clone().symmetric_eigen().eigenvalues.max();
@@ -208,7 +238,10 @@ impl HinfParams {
                 ),
             ));
         }
-        let r_inv = r.clone().try_inverse().ok_or_else(|| ConfigError::new(key("r"), "singular"))?;
+        let r_inv = r
+            .clone()
+            .try_inverse()
+            .ok_or_else(|| ConfigError::new(key("r"), "singular"))?;
         let r_tilde = &r_inv - DMatrix::<f64>::identity(n, n) / (gamma * gamma);
         let r_tilde = (&r_tilde + r_tilde.transpose()) * 0.5;
 
@@ -221,13 +254,22 @@ impl HinfParams {
             }
             HinfFactor::Cholesky => {
                 let chol = |m: &DMatrix<f64>, f: &str| {
-                    Cholesky::new(m.clone()).map(|c| c.l()).ok_or_else(|| ConfigError::new(key(f), "not positive definite"))
+                    Cholesky::new(m.clone())
+                        .map(|c| c.l())
+                        .ok_or_else(|| ConfigError::new(key(f), "not positive definite"))
                 };
                 let lr = chol(&r_tilde, "r")?;
                 let l1 = chol(&q1, "q1")?;
                 let l2 = chol(&q2, "q2")?;
-                let lr_inv_t = lr.try_inverse().expect("Cholesky factor invertible").transpose();
-                (&lr_inv_t * l1.transpose(), &lr_inv_t * l2.transpose(), &l1 * l2.transpose())
+                let lr_inv_t = lr
+                    .try_inverse()
+                    .expect("Cholesky factor invertible")
+                    .transpose();
+                (
+                    &lr_inv_t * l1.transpose(),
+                    &lr_inv_t * l2.transpose(),
+                    &l1 * l2.transpose(),
+                )
             }
         };
         if form == HinfForm::Johansson {
@@ -236,15 +278,30 @@ impl HinfParams {
             if asym > 1e-10 {
                 let why = match factor {
                     HinfFactor::Sqrt => "factor \"sqrt\" needs Q1 and Q2 to commute",
-                    HinfFactor::Cholesky => "factor \"cholesky\" needs L1 L2ᵀ symmetric (e.g. diagonal Q1, Q2)",
+                    HinfFactor::Cholesky => {
+                        "factor \"cholesky\" needs L1 L2ᵀ symmetric (e.g. diagonal Q1, Q2)"
+                    }
                 };
                 return Err(ConfigError::new(
                     key("factor"),
-                    format!("{why}: K = T11ᵀ R̃ T12 is not symmetric (relative asymmetry {asym:.1e})"),
+                    format!(
+                        "{why}: K = T11ᵀ R̃ T12 is not symmetric (relative asymmetry {asym:.1e})"
+                    ),
                 ));
             }
         }
-        Ok(HinfDesign { form, factor, gamma, q1, q2, r, r_tilde, t11, t12, k })
+        Ok(HinfDesign {
+            form,
+            factor,
+            gamma,
+            q1,
+            q2,
+            r,
+            r_tilde,
+            t11,
+            t12,
+            k,
+        })
     }
 }
 
@@ -299,7 +356,8 @@ impl HinfDesign {
         a.view_mut((0, 0), (n, n)).copy_from(&(-lambda));
         a.view_mut((n, 0), (n, n)).fill_with_identity();
         let mut b = DMatrix::<f64>::zeros(2 * n, n);
-        b.view_mut((0, 0), (n, n)).copy_from(&(t11_inv * h.clone().try_inverse().expect("H invertible")));
+        b.view_mut((0, 0), (n, n))
+            .copy_from(&(t11_inv * h.clone().try_inverse().expect("H invertible")));
         (a, b)
     }
 }
@@ -338,20 +396,37 @@ impl<const N: usize, P: Plant<N>> Hinf<N, P> {
         let t11 = to_static::<N>(&design.t11);
         let t12 = to_static::<N>(&design.t12);
         let whole = if prefix.is_empty() { "form" } else { prefix };
-        let t11_inv = t11.try_inverse().ok_or_else(|| ConfigError::new(whole, "T11 singular"))?;
+        let t11_inv = t11
+            .try_inverse()
+            .ok_or_else(|| ConfigError::new(whole, "T11 singular"))?;
         let lambda = t11_inv * t12;
-        let r_inv = to_static::<N>(&design.r).try_inverse().ok_or_else(|| ConfigError::new(whole, "R singular"))?;
+        let r_inv = to_static::<N>(&design.r)
+            .try_inverse()
+            .ok_or_else(|| ConfigError::new(whole, "R singular"))?;
         let (kv, kp) = match design.form {
             HinfForm::Johansson => (r_inv * t11, r_inv * t12),
             HinfForm::PaperLiteral => (r_inv * t11, r_inv * t12),
             HinfForm::ComputedTorque => {
-                let p = design.computed_torque_riccati().map_err(|e| ConfigError::new(whole, e.to_string()))?;
+                let p = design
+                    .computed_torque_riccati()
+                    .map_err(|e| ConfigError::new(whole, e.to_string()))?;
                 let p11 = to_static::<N>(&p.view((0, 0), (N, N)).into_owned());
                 let p12 = to_static::<N>(&p.view((0, N), (N, N)).into_owned());
                 (r_inv * p11, r_inv * p12)
             }
         };
-        Ok(Hinf { form: design.form, nominal, t11, t12, t11_inv, lambda, r_inv, kv, kp, design })
+        Ok(Hinf {
+            form: design.form,
+            nominal,
+            t11,
+            t12,
+            t11_inv,
+            lambda,
+            r_inv,
+            kv,
+            kp,
+            design,
+        })
     }
 
     /// The resolved design (weights and factors).
@@ -381,7 +456,11 @@ impl<const N: usize, P: Plant<N>> Hinf<N, P> {
     }
 
     /// Sliding variable s = T11 q̃̇ + T12 q̃.
-    pub fn sliding_variable(&self, e: &SVector<f64, N>, e_dot: &SVector<f64, N>) -> SVector<f64, N> {
+    pub fn sliding_variable(
+        &self,
+        e: &SVector<f64, N>,
+        e_dot: &SVector<f64, N>,
+    ) -> SVector<f64, N> {
         self.t11 * e_dot + self.t12 * e
     }
 }
@@ -390,7 +469,10 @@ impl<const N: usize, P: Plant<N>> Hinf<N, P> {
 fn solve_inertia<const N: usize>(h: &SMatrix<f64, N, N>, y: &SVector<f64, N>) -> SVector<f64, N> {
     match Cholesky::new(*h) {
         Some(c) => c.solve(y),
-        None => h.try_inverse().map(|hi| hi * y).unwrap_or_else(|| SVector::repeat(f64::NAN)),
+        None => h
+            .try_inverse()
+            .map(|hi| hi * y)
+            .unwrap_or_else(|| SVector::repeat(f64::NAN)),
     }
 }
 
@@ -424,7 +506,15 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Hinf<N, P> {
         }
     }
 
-    fn state_rate(&mut self, _m: &Measurement<N>, _r: &RefPoint<N>, _x: &[f64], _tau: &SVector<f64, N>, _dx: &mut [f64]) {}
+    fn state_rate(
+        &mut self,
+        _m: &Measurement<N>,
+        _r: &RefPoint<N>,
+        _x: &[f64],
+        _tau: &SVector<f64, N>,
+        _dx: &mut [f64],
+    ) {
+    }
 }
 
 #[cfg(test)]
@@ -461,12 +551,21 @@ mod tests {
             self.hc + SMatrix::<f64, N, N>::from_fn(|i, j| self.coupling * (q[i] - q[j]).cos())
         }
         fn coriolis_matrix(&mut self, q: &[f64], v: &SVector<f64, N>) -> SMatrix<f64, N, N> {
-            SMatrix::<f64, N, N>::from_fn(|i, j| self.coupling * (q[i] - q[j]).sin() * v[j] + 0.1 * (i as f64 - j as f64))
+            SMatrix::<f64, N, N>::from_fn(|i, j| {
+                self.coupling * (q[i] - q[j]).sin() * v[j] + 0.1 * (i as f64 - j as f64)
+            })
         }
-        fn acceleration(&mut self, q: &[f64], v: &SVector<f64, N>, tau: &SVector<f64, N>) -> Result<SVector<f64, N>, PlantFault> {
+        fn acceleration(
+            &mut self,
+            q: &[f64],
+            v: &SVector<f64, N>,
+            tau: &SVector<f64, N>,
+        ) -> Result<SVector<f64, N>, PlantFault> {
             let h = self.mass_matrix(q);
             let c = self.coriolis_matrix(q, v);
-            Cholesky::new(h).map(|ch| ch.solve(&(tau - c * v))).ok_or(PlantFault::MassMatrixIndefinite)
+            Cholesky::new(h)
+                .map(|ch| ch.solve(&(tau - c * v)))
+                .ok_or(PlantFault::MassMatrixIndefinite)
         }
         fn config_rate(&self, _q: &[f64], v: &SVector<f64, N>, dq: &mut [f64]) {
             dq.copy_from_slice(v.as_slice())
@@ -484,7 +583,9 @@ mod tests {
     fn lcg(seed: u64) -> impl FnMut() -> f64 {
         let mut x = seed;
         move || {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((x >> 11) as f64 / (1u64 << 53) as f64) - 0.5
         }
     }
@@ -496,7 +597,11 @@ mod tests {
     }
 
     fn as_rows(m: &DMatrix<f64>) -> Weight {
-        Weight::Matrix((0..m.nrows()).map(|i| m.row(i).iter().copied().collect()).collect())
+        Weight::Matrix(
+            (0..m.nrows())
+                .map(|i| m.row(i).iter().copied().collect())
+                .collect(),
+        )
     }
 
     /// Commuting non-diagonal Q1, Q2: same eigenvectors.
@@ -505,21 +610,36 @@ mod tests {
         let u = DMatrix::from_fn(n, n, |_, _| r()).qr().q();
         let d1 = nalgebra::DVector::from_fn(n, |i, _| 1.0 + 0.3 * i as f64);
         let d2 = nalgebra::DVector::from_fn(n, |i, _| 900.0 / (1.0 + i as f64));
-        (&u * DMatrix::from_diagonal(&d1) * u.transpose(), &u * DMatrix::from_diagonal(&d2) * u.transpose())
+        (
+            &u * DMatrix::from_diagonal(&d1) * u.transpose(),
+            &u * DMatrix::from_diagonal(&d2) * u.transpose(),
+        )
     }
 
     #[test]
     fn paper_literal_gains() {
-        let c = Hinf::<13, _>::new(&HinfParams::paper(), TestPlant::<13>::new(SMatrix::identity(), 0.0)).unwrap();
+        let c = Hinf::<13, _>::new(
+            &HinfParams::paper(),
+            TestPlant::<13>::new(SMatrix::identity(), 0.0),
+        )
+        .unwrap();
         assert_eq!(c.form(), HinfForm::PaperLiteral);
         let (kv, kp) = c.gains();
-        assert!((kv[(0, 0)] - 1.176).abs() < 5e-4 && (kp[(3, 3)] - 35.28).abs() < 5e-3, "{} {}", kv[(0, 0)], kp[(3, 3)]);
+        assert!(
+            (kv[(0, 0)] - 1.176).abs() < 5e-4 && (kp[(3, 3)] - 35.28).abs() < 5e-3,
+            "{} {}",
+            kv[(0, 0)],
+            kp[(3, 3)]
+        );
         assert!(kv[(0, 1)].abs() < 1e-14);
     }
 
     #[test]
     fn computed_torque_gains_with_paper_weights() {
-        let p = HinfParams { form: Some(HinfForm::ComputedTorque), ..HinfParams::paper() };
+        let p = HinfParams {
+            form: Some(HinfForm::ComputedTorque),
+            ..HinfParams::paper()
+        };
         let c = Hinf::<13, _>::new(&p, TestPlant::<13>::new(SMatrix::identity(), 0.0)).unwrap();
         let (kv, kp) = c.gains();
         let rt = 1.0 - 1.0 / 1.9f64.powi(2);
@@ -534,12 +654,28 @@ mod tests {
 
     #[test]
     fn infeasible_gamma_names_the_smallest_feasible() {
-        let p = HinfParams { r: Some(Weight::Scalar(30.0)), ..HinfParams::paper() };
+        let p = HinfParams {
+            r: Some(Weight::Scalar(30.0)),
+            ..HinfParams::paper()
+        };
         let err = p.validate("controllers.hinf", 13).unwrap_err();
         assert_eq!(err.key, "controllers.hinf.gamma");
-        assert!(err.reason.contains("infeasible: R⁻¹ − γ⁻²I must be positive definite"), "{}", err.reason);
-        assert!(err.reason.contains("the smallest feasible γ is 5.477 for this R"), "{}", err.reason);
-        let ok = HinfParams { gamma: Some(5.5), ..p };
+        assert!(
+            err.reason
+                .contains("infeasible: R⁻¹ − γ⁻²I must be positive definite"),
+            "{}",
+            err.reason
+        );
+        assert!(
+            err.reason
+                .contains("the smallest feasible γ is 5.477 for this R"),
+            "{}",
+            err.reason
+        );
+        let ok = HinfParams {
+            gamma: Some(5.5),
+            ..p
+        };
         assert!(ok.validate("controllers.hinf", 13).is_ok());
     }
 
@@ -554,8 +690,27 @@ mod tests {
         assert!(toml::from_str::<HinfParams>("gama = 2.0").is_err());
         let paper: HinfParams = toml::from_str("preset = \"paper\"").unwrap();
         assert_eq!(paper.effective_form(), HinfForm::PaperLiteral);
-        let not_spd = HinfParams { q1: Some(Weight::PerCoordinate(vec![1.0, -1.0])), ..Default::default() };
+        let not_spd = HinfParams {
+            q1: Some(Weight::PerCoordinate(vec![1.0, -1.0])),
+            ..Default::default()
+        };
         assert_eq!(not_spd.validate("c", 2).unwrap_err().key, "c.q1");
+    }
+
+    /// Inside an internally tagged enum (as the run config holds it), deny_unknown_fields
+    /// still lets the tag through and rejects typos.
+    #[test]
+    fn parses_inside_a_tagged_enum() {
+        #[derive(Debug, Deserialize)]
+        #[serde(tag = "design", rename_all = "kebab-case")]
+        enum Cfg {
+            Hinf(HinfParams),
+        }
+        let Cfg::Hinf(p) =
+            toml::from_str::<Cfg>("design = \"hinf\"\npreset = \"paper\"\nform = \"johansson\"")
+                .unwrap();
+        assert_eq!(p.effective_form(), HinfForm::Johansson);
+        assert!(toml::from_str::<Cfg>("design = \"hinf\"\ngamm = 2.0").is_err());
     }
 
     #[test]
@@ -586,7 +741,9 @@ mod tests {
             HinfFactor::Sqrt => commuting_pair(N, seed),
             HinfFactor::Cholesky => (
                 DMatrix::from_diagonal(&nalgebra::DVector::from_fn(N, |i, _| 1.0 + 0.5 * i as f64)),
-                DMatrix::from_diagonal(&nalgebra::DVector::from_fn(N, |i, _| 100.0 + 40.0 * i as f64)),
+                DMatrix::from_diagonal(&nalgebra::DVector::from_fn(N, |i, _| {
+                    100.0 + 40.0 * i as f64
+                })),
             ),
         };
         let lam_max = r.clone().symmetric_eigen().eigenvalues.max();
@@ -612,7 +769,10 @@ mod tests {
         let rel = (&care.p - &pj).norm() / pj.norm();
         let res = crate::control::care::care_residual(&a, &s, &design.block_q(), &pj);
         let scale = design.block_q().norm();
-        eprintln!("n = {N}, {factor:?}: ‖P_care − P_J‖/‖P_J‖ = {rel:.2e}, residual(P_J)/‖Q‖ = {:.2e}", res / scale);
+        eprintln!(
+            "n = {N}, {factor:?}: ‖P_care − P_J‖/‖P_J‖ = {rel:.2e}, residual(P_J)/‖Q‖ = {:.2e}",
+            res / scale
+        );
         assert!(rel < 1e-9, "relative ‖P_care − P_J‖ = {rel:e}");
         assert!(res < 1e-9 * scale, "Riccati residual of P_J {res:e}");
         rel
@@ -660,7 +820,11 @@ mod tests {
             let q: Vec<f64> = (0..N).map(|_| 2.0 * rnd()).collect();
             let v = SVector::<f64, N>::from_fn(|_, _| rnd());
             let rq: Vec<f64> = (0..N).map(|_| 2.0 * rnd()).collect();
-            let r = RefPoint { q: rq.clone(), v: SVector::from_fn(|_, _| rnd()), a: SVector::from_fn(|_, _| rnd()) };
+            let r = RefPoint {
+                q: rq.clone(),
+                v: SVector::from_fn(|_, _| rnd()),
+                a: SVector::from_fn(|_, _| rnd()),
+            };
             let meas = Measurement { t: 0.0, q: &q, v };
             let tau = ctrl.command(&meas, &r, &[]);
             let qdd = plant.acceleration(&q, &v, &tau).unwrap();
@@ -671,7 +835,11 @@ mod tests {
             let s_dot = ctrl.t11 * edd + ctrl.t12 * ed;
             let u = -(ctrl.r_inv * s);
             let lhs = plant.mass_matrix(&q) * s_dot + plant.coriolis_matrix(&q, &v) * s;
-            assert!((lhs - u).norm() < 1e-10 * u.norm().max(1.0), "{:e}", (lhs - u).norm());
+            assert!(
+                (lhs - u).norm() < 1e-10 * u.norm().max(1.0),
+                "{:e}",
+                (lhs - u).norm()
+            );
         }
     }
 
@@ -681,12 +849,19 @@ mod tests {
         const N: usize = 3;
         let mut plant = TestPlant::<N>::new(random_spd::<N>(3, 1.0), 0.5);
         for form in [HinfForm::ComputedTorque, HinfForm::PaperLiteral] {
-            let p = HinfParams { form: Some(form), ..Default::default() };
+            let p = HinfParams {
+                form: Some(form),
+                ..Default::default()
+            };
             let mut ctrl = Hinf::<N, _>::new(&p, plant.clone()).unwrap();
             let q = [0.3, -0.2, 0.9];
             let v = SVector::<f64, N>::new(0.1, -0.4, 0.2);
             let rq = [0.25, -0.1, 1.0];
-            let r = RefPoint { q: rq.to_vec(), v: SVector::<f64, N>::new(0.05, -0.3, 0.1), a: SVector::<f64, N>::new(0.2, 0.0, -0.1) };
+            let r = RefPoint {
+                q: rq.to_vec(),
+                v: SVector::<f64, N>::new(0.05, -0.3, 0.1),
+                a: SVector::<f64, N>::new(0.2, 0.0, -0.1),
+            };
             let tau = ctrl.command(&Measurement { t: 0.0, q: &q, v }, &r, &[]);
             let qdd = plant.acceleration(&q, &v, &tau).unwrap();
             let e = plant.config_error(&q, &rq);

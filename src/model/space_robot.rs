@@ -11,17 +11,21 @@
 //! The true plant is the nominal one with masses and inertias scaled by the
 //! uncertainty factors.
 
+// `!(x < bound)` on purpose throughout: a NaN must fail the check.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::path::PathBuf;
 
 use nalgebra::{DMatrix, Matrix3, Quaternion, SMatrix, SVector, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::control::{Controller, Measurement, RefPoint};
 use crate::model::multibody::{self as mb, FrameId, MultibodyData, MultibodyModel, RootJoint};
 use crate::model::{Plant, PlantFault};
 use crate::sim::config_error::{ConfigError, check};
-use crate::control::{Controller, Measurement, RefPoint};
 use crate::sim::trajectory::{
-    ArmKinematics, PathParams, PlanError, TabulatedReference, plan_joint_path, pose_error, pseudo_inverse, refine_initial,
+    ArmKinematics, PathParams, PlanError, TabulatedReference, plan_joint_path, pose_error,
+    pseudo_inverse, refine_initial,
 };
 
 /// Number of generalized coordinates (6 base + 7 joints).
@@ -103,11 +107,17 @@ impl SpaceRobotParams {
         if model.nv() != NV || model.nq() != NQ {
             return Err(ConfigError::new(
                 format!("{prefix}.urdf"),
-                format!("needs a floating base and 7 joints (nv = 13), got nv = {}", model.nv()),
+                format!(
+                    "needs a floating base and 7 joints (nv = 13), got nv = {}",
+                    model.nv()
+                ),
             ));
         }
         if model.frame_id("ee").is_none() {
-            return Err(ConfigError::new(format!("{prefix}.urdf"), "has no end-effector frame `ee`"));
+            return Err(ConfigError::new(
+                format!("{prefix}.urdf"),
+                "has no end-effector frame `ee`",
+            ));
         }
         Ok(model)
     }
@@ -120,7 +130,12 @@ impl SpaceRobotParams {
     /// The true plant: nominal with the uncertainty factors applied.
     pub fn build_true(&self, prefix: &str) -> Result<SpaceRobot, ConfigError> {
         self.validate(prefix)?;
-        let m = self.nominal_model(prefix)?.scaled(self.mass_factor, self.inertia_factor, self.base_mass_factor, self.base_inertia_factor);
+        let m = self.nominal_model(prefix)?.scaled(
+            self.mass_factor,
+            self.inertia_factor,
+            self.base_mass_factor,
+            self.base_inertia_factor,
+        );
         Ok(SpaceRobot::new(m, self.mode))
     }
 }
@@ -133,7 +148,11 @@ fn quat(q: &[f64]) -> UnitQuaternion<f64> {
 /// Rotation vector of a unit quaternion, accurate at small angles (atan2, not acos).
 fn quat_log(u: &UnitQuaternion<f64>) -> Vector3<f64> {
     let q = u.quaternion();
-    let (w, v) = if q.w < 0.0 { (-q.w, -q.imag()) } else { (q.w, q.imag()) };
+    let (w, v) = if q.w < 0.0 {
+        (-q.w, -q.imag())
+    } else {
+        (q.w, q.imag())
+    };
     let s = v.norm();
     if s < 1e-12 {
         return v * 2.0;
@@ -158,7 +177,10 @@ pub struct SpaceRobot {
 impl SpaceRobot {
     /// A plant over `model` (floating root, 7 joints, frame `ee`).
     pub fn new(model: MultibodyModel, mode: SpaceRobotMode) -> Self {
-        assert!(model.nv() == NV && model.nq() == NQ, "space robot needs nv = 13");
+        assert!(
+            model.nv() == NV && model.nq() == NQ,
+            "space robot needs nv = 13"
+        );
         let ee = model.frame_id("ee").expect("frame `ee`");
         let data = MultibodyData::new(&model);
         SpaceRobot {
@@ -177,7 +199,8 @@ impl SpaceRobot {
     /// # Panics
     /// If `p` does not pass [`SpaceRobotParams::validate`] (a URDF that cannot be read).
     pub fn nominal(p: &SpaceRobotParams) -> Self {
-        p.build_nominal("plant").expect("validated SpaceRobotParams")
+        p.build_nominal("plant")
+            .expect("validated SpaceRobotParams")
     }
 
     /// The true plant (uncertainty factors applied) of validated parameters.
@@ -190,7 +213,12 @@ impl SpaceRobot {
 
     /// The joint reference of the end-effector path by CLIK on this (nominal) model with
     /// the base at its desired pose, tabulated at half the step `dt_s` over `duration_s`.
-    pub fn plan(&self, path: &PathParams, dt_s: f64, duration_s: f64) -> Result<TabulatedReference<NV>, PlanError> {
+    pub fn plan(
+        &self,
+        path: &PathParams,
+        dt_s: f64,
+        duration_s: f64,
+    ) -> Result<TabulatedReference<NV>, PlanError> {
         let mut kin = self.clone();
         let plan = plan_joint_path::<7, _>(path, &mut kin, dt_s, duration_s)?;
         Ok(TabulatedReference::from_joint_plan(&plan, &self.base_ref))
@@ -256,7 +284,12 @@ impl Plant<NV> for SpaceRobot {
     }
 
     fn coordinate_names(&self) -> Vec<String> {
-        let mut n: Vec<String> = ["base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz"].iter().map(|s| s.to_string()).collect();
+        let mut n: Vec<String> = [
+            "base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
         n.extend((1..=7).map(|i| format!("q_{i}")));
         n
     }
@@ -277,10 +310,19 @@ impl Plant<NV> for SpaceRobot {
         SMatrix::<f64, NV, NV>::from_fn(|i, j| c[(i, j)])
     }
 
-    fn acceleration(&mut self, q: &[f64], v: &SVector<f64, NV>, tau: &SVector<f64, NV>) -> Result<SVector<f64, NV>, PlantFault> {
+    fn acceleration(
+        &mut self,
+        q: &[f64],
+        v: &SVector<f64, NV>,
+        tau: &SVector<f64, NV>,
+    ) -> Result<SVector<f64, NV>, PlantFault> {
         let a = mb::aba(&self.model, &mut self.data, q, v.as_slice(), tau.as_slice());
         let out = SVector::<f64, NV>::from_fn(|i, _| a[i]);
-        if out.iter().all(|x| x.is_finite()) { Ok(out) } else { Err(PlantFault::MassMatrixIndefinite) }
+        if out.iter().all(|x| x.is_finite()) {
+            Ok(out)
+        } else {
+            Err(PlantFault::MassMatrixIndefinite)
+        }
     }
 
     fn config_rate(&self, q: &[f64], v: &SVector<f64, NV>, dq: &mut [f64]) {
@@ -308,7 +350,8 @@ impl Plant<NV> for SpaceRobot {
         for k in 0..3 {
             out[k] = q[k] + delta[k];
         }
-        let r = quat(q) * UnitQuaternion::from_scaled_axis(Vector3::new(delta[3], delta[4], delta[5]));
+        let r =
+            quat(q) * UnitQuaternion::from_scaled_axis(Vector3::new(delta[3], delta[4], delta[5]));
         let r = r.into_inner();
         out[3] = r.i;
         out[4] = r.j;
@@ -319,16 +362,33 @@ impl Plant<NV> for SpaceRobot {
         }
     }
 
-    fn end_effector_force(&mut self, q: &[f64], force_n: &Vector3<f64>) -> Option<SVector<f64, NV>> {
+    fn end_effector_force(
+        &mut self,
+        q: &[f64],
+        force_n: &Vector3<f64>,
+    ) -> Option<SVector<f64, NV>> {
         let j = self.ee_jacobian(q);
         Some(j.fixed_rows::<3>(0).transpose() * force_n)
     }
 
     fn output_names(&self) -> Vec<String> {
-        ["ee_x_m", "ee_y_m", "ee_z_m", "ee_vx_m_s", "ee_vy_m_s", "ee_vz_m_s", "base_x_m", "base_y_m", "base_z_m", "base_rx_rad", "base_ry_rad", "base_rz_rad"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect()
+        [
+            "ee_x_m",
+            "ee_y_m",
+            "ee_z_m",
+            "ee_vx_m_s",
+            "ee_vy_m_s",
+            "ee_vz_m_s",
+            "base_x_m",
+            "base_y_m",
+            "base_z_m",
+            "base_rx_rad",
+            "base_ry_rad",
+            "base_rz_rad",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
     }
 
     fn outputs(&mut self, q: &[f64], v: &SVector<f64, NV>, out: &mut [f64]) {
@@ -368,7 +428,9 @@ impl ArmKinematics<7> for SpaceRobot {
         self.q_scratch[..7].copy_from_slice(&self.base_ref);
         self.q_scratch[7..].copy_from_slice(q.as_slice());
         let qs = self.q_scratch;
-        SpaceRobot::ee_jacobian(self, &qs).fixed_columns::<7>(6).into_owned()
+        SpaceRobot::ee_jacobian(self, &qs)
+            .fixed_columns::<7>(6)
+            .into_owned()
     }
 }
 
@@ -389,7 +451,8 @@ fn base_map(h: &SMatrix<f64, NV, NV>) -> SMatrix<f64, 6, 7> {
 fn full_map(wb: &SMatrix<f64, 6, 7>) -> SMatrix<f64, NV, 7> {
     let mut w = SMatrix::<f64, NV, 7>::zeros();
     w.fixed_view_mut::<6, 7>(0, 0).copy_from(wb);
-    w.fixed_view_mut::<7, 7>(6, 0).copy_from(&SMatrix::<f64, 7, 7>::identity());
+    w.fixed_view_mut::<7, 7>(6, 0)
+        .copy_from(&SMatrix::<f64, 7, 7>::identity());
     w
 }
 
@@ -439,10 +502,17 @@ impl Plant<7> for GeneralizedArm {
         let c = self.robot.coriolis_matrix(q, &(w * v));
         w.transpose() * c * w
     }
-    fn acceleration(&mut self, q: &[f64], v: &SVector<f64, 7>, tau: &SVector<f64, 7>) -> Result<SVector<f64, 7>, PlantFault> {
+    fn acceleration(
+        &mut self,
+        q: &[f64],
+        v: &SVector<f64, 7>,
+        tau: &SVector<f64, 7>,
+    ) -> Result<SVector<f64, 7>, PlantFault> {
         let hs = self.mass_matrix(q);
         let cs = self.coriolis_matrix(q, v);
-        hs.cholesky().map(|c| c.solve(&(tau - cs * v))).ok_or(PlantFault::MassMatrixIndefinite)
+        hs.cholesky()
+            .map(|c| c.solve(&(tau - cs * v)))
+            .ok_or(PlantFault::MassMatrixIndefinite)
     }
     fn config_rate(&self, q: &[f64], v: &SVector<f64, 7>, dq: &mut [f64]) {
         let mut data = MultibodyData::new(&self.robot.model);
@@ -481,7 +551,10 @@ pub struct JointSpace<C: Controller<7>> {
 impl<C: Controller<7>> JointSpace<C> {
     /// Wrap a 7-joint controller (e.g. `Hinf<7, GeneralizedArm>`).
     pub fn new(inner: C) -> Self {
-        JointSpace { inner, r7: RefPoint::at_rest(Vec::with_capacity(NQ)) }
+        JointSpace {
+            inner,
+            r7: RefPoint::at_rest(Vec::with_capacity(NQ)),
+        }
     }
 
     /// The wrapped controller.
@@ -498,7 +571,11 @@ impl<C: Controller<7>> JointSpace<C> {
 }
 
 fn joints_of<'a>(m: &Measurement<'a, NV>) -> Measurement<'a, 7> {
-    Measurement { t: m.t, q: m.q, v: m.v.fixed_rows::<7>(6).into_owned() }
+    Measurement {
+        t: m.t,
+        q: m.q,
+        v: m.v.fixed_rows::<7>(6).into_owned(),
+    }
 }
 
 fn embed(tau: &SVector<f64, 7>) -> SVector<f64, NV> {
@@ -519,10 +596,18 @@ impl<C: Controller<7>> Controller<NV> for JointSpace<C> {
         self.split(r);
         embed(&self.inner.command(&joints_of(meas), &self.r7, x))
     }
-    fn state_rate(&mut self, meas: &Measurement<NV>, r: &RefPoint<NV>, x: &[f64], tau: &SVector<f64, NV>, dx: &mut [f64]) {
+    fn state_rate(
+        &mut self,
+        meas: &Measurement<NV>,
+        r: &RefPoint<NV>,
+        x: &[f64],
+        tau: &SVector<f64, NV>,
+        dx: &mut [f64],
+    ) {
         self.split(r);
         let t7 = tau.fixed_rows::<7>(6).into_owned();
-        self.inner.state_rate(&joints_of(meas), &self.r7, x, &t7, dx)
+        self.inner
+            .state_rate(&joints_of(meas), &self.r7, x, &t7, dx)
     }
     fn disturbance_estimate(&self, x: &[f64]) -> Option<SVector<f64, NV>> {
         self.inner.disturbance_estimate(x).map(|d| embed(&d))
@@ -534,18 +619,29 @@ impl SpaceRobot {
     /// at zero momentum, q̇_m = J*⁺ (ẋ_d + K_e e) + (I − J*⁺J*) k0 (q0 − q_m), base rates
     /// W_b q̇_m; the whole configuration is integrated (RK4 at `dt_s / 2`) and tabulated,
     /// so the reference's base part is the base motion the arm's plan induces.
-    pub fn plan_free_floating(&self, path: &PathParams, dt_s: f64, duration_s: f64) -> Result<TabulatedReference<NV>, PlanError> {
+    pub fn plan_free_floating(
+        &self,
+        path: &PathParams,
+        dt_s: f64,
+        duration_s: f64,
+    ) -> Result<TabulatedReference<NV>, PlanError> {
         let mut robot = self.clone();
         let q0_m = refine_initial::<7, _>(path, &mut robot)?;
         let mut q = robot.config_with_joints(q0_m.as_slice());
         let h = 0.5 * dt_s;
         let n = (duration_s.max(path.duration_s()) / h).round() as usize;
-        let rate = |robot: &mut SpaceRobot, t: f64, q: &[f64; NQ]| -> Result<(SVector<f64, NV>, [f64; NQ]), PlanError> {
+        let rate = |robot: &mut SpaceRobot,
+                    t: f64,
+                    q: &[f64; NQ]|
+         -> Result<(SVector<f64, NV>, [f64; NQ]), PlanError> {
             let (x_d, xd_dot, _) = path.ee_point(t);
             let (x, r) = robot.ee_pose(q);
             let e = pose_error(&x_d, &x, &r);
             if !(e.norm() < MAX_PLAN_ERROR) {
-                return Err(PlanError::LostTrack { t_s: t, error: e.norm() });
+                return Err(PlanError::LostTrack {
+                    t_s: t,
+                    error: e.norm(),
+                });
             }
             let js = robot.generalized_jacobian(q);
             let (jp, _) = pseudo_inverse(&js).ok_or(PlanError::Singular { t_s: t })?;
@@ -559,8 +655,14 @@ impl SpaceRobot {
             robot.config_rate(q, &v, &mut dq);
             Ok((v, dq))
         };
-        let add = |q: &[f64; NQ], dq: &[f64; NQ], s: f64| -> [f64; NQ] { std::array::from_fn(|i| q[i] + s * dq[i]) };
-        let (mut qs, mut vs, mut acc) = (Vec::with_capacity(NQ * (n + 1)), Vec::with_capacity(n + 1), Vec::with_capacity(n + 1));
+        let add = |q: &[f64; NQ], dq: &[f64; NQ], s: f64| -> [f64; NQ] {
+            std::array::from_fn(|i| q[i] + s * dq[i])
+        };
+        let (mut qs, mut vs, mut acc) = (
+            Vec::with_capacity(NQ * (n + 1)),
+            Vec::with_capacity(n + 1),
+            Vec::with_capacity(n + 1),
+        );
         let delta = 1e-5;
         for k in 0..=n {
             let t = k as f64 * h;
@@ -581,7 +683,9 @@ impl SpaceRobot {
             let k2 = rate(&mut robot, t + 0.5 * h, &add(&q, &k1, 0.5 * h))?.1;
             let k3 = rate(&mut robot, t + 0.5 * h, &add(&q, &k2, 0.5 * h))?.1;
             let k4 = rate(&mut robot, t + h, &add(&q, &k3, h))?.1;
-            q = std::array::from_fn(|i| q[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
+            q = std::array::from_fn(|i| {
+                q[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            });
             robot.normalize(&mut q);
         }
         Ok(TabulatedReference::new(h, NQ, qs, vs, acc))
@@ -596,7 +700,9 @@ mod tests {
     fn sample_state() -> ([f64; NQ], SVector<f64, NV>) {
         let axis = Vector3::new(0.3, -0.5, 0.8).normalize();
         let r = UnitQuaternion::from_scaled_axis(axis * 0.4).into_inner();
-        let mut q = [0.1, -0.2, 0.05, r.i, r.j, r.k, r.w, 1.9, -1.3, 2.0, -1.1, 2.2, 1.4, 1.1];
+        let mut q = [
+            0.1, -0.2, 0.05, r.i, r.j, r.k, r.w, 1.9, -1.3, 2.0, -1.1, 2.2, 1.4, 1.1,
+        ];
         q[0] += 0.0;
         let v = SVector::<f64, NV>::from_fn(|i, _| 0.05 * ((i as f64) * 1.3).sin() + 0.02);
         (q, v)
@@ -604,14 +710,24 @@ mod tests {
 
     #[test]
     fn params_parse_and_validate() {
-        let p: SpaceRobotParams = toml::from_str("mode = \"free-floating\"\nmass_factor = 1.2").unwrap();
+        let p: SpaceRobotParams =
+            toml::from_str("mode = \"free-floating\"\nmass_factor = 1.2").unwrap();
         assert_eq!(p.mode, SpaceRobotMode::FreeFloating);
         assert_eq!(p.base_mass_factor, 1.0);
         p.validate("plant").unwrap();
         assert!(toml::from_str::<SpaceRobotParams>("kind = \"space-robot\"").is_err());
-        let bad = SpaceRobotParams { inertia_factor: 0.0, ..Default::default() };
-        assert_eq!(bad.validate("plant").unwrap_err().key, "plant.inertia_factor");
-        let missing = SpaceRobotParams { urdf: Some("/nonexistent.urdf".into()), ..Default::default() };
+        let bad = SpaceRobotParams {
+            inertia_factor: 0.0,
+            ..Default::default()
+        };
+        assert_eq!(
+            bad.validate("plant").unwrap_err().key,
+            "plant.inertia_factor"
+        );
+        let missing = SpaceRobotParams {
+            urdf: Some("/nonexistent.urdf".into()),
+            ..Default::default()
+        };
         assert_eq!(missing.validate("plant").unwrap_err().key, "plant.urdf");
     }
 
@@ -622,7 +738,10 @@ mod tests {
         let q = SVector::<f64, 7>::from_column_slice(&PathParams::default().q0_rad);
         let (p1, r1) = ArmKinematics::ee_pose(&mut robot, &q);
         let (p2, r2) = dh.ee_pose(&q);
-        assert!((p1 - p2).norm() < 1e-12 && (r1 - r2).norm() < 1e-12, "{p1:?} vs {p2:?}");
+        assert!(
+            (p1 - p2).norm() < 1e-12 && (r1 - r2).norm() < 1e-12,
+            "{p1:?} vs {p2:?}"
+        );
         let j1 = ArmKinematics::ee_jacobian(&mut robot, &q);
         let j2 = dh.ee_jacobian(&q);
         assert!((j1 - j2).norm() < 1e-12);
@@ -632,7 +751,9 @@ mod tests {
     fn config_error_and_retract_are_inverse() {
         let robot = SpaceRobot::paper(SpaceRobotMode::FreeFlying);
         let (q, _) = sample_state();
-        let delta = SVector::<f64, NV>::from_fn(|i, _| 1e-3 * (i as f64 + 1.0) * if i % 2 == 0 { 1.0 } else { -1.0 });
+        let delta = SVector::<f64, NV>::from_fn(|i, _| {
+            1e-3 * (i as f64 + 1.0) * if i % 2 == 0 { 1.0 } else { -1.0 }
+        });
         let mut out = [0.0; NQ];
         robot.retract(&q, &delta, &mut out);
         let back = robot.config_error(&out, &q);
@@ -668,7 +789,11 @@ mod tests {
         robot.normalize(&mut qm);
         let hdot = (robot.mass_matrix(&qp) - robot.mass_matrix(&qm)) / (2.0 * dt);
         let n = hdot - c * 2.0;
-        assert!((n + n.transpose()).norm() < 1e-6 * hdot.norm().max(1.0), "{:e}", (n + n.transpose()).norm());
+        assert!(
+            (n + n.transpose()).norm() < 1e-6 * hdot.norm().max(1.0),
+            "{:e}",
+            (n + n.transpose()).norm()
+        );
     }
 
     #[test]
@@ -687,7 +812,11 @@ mod tests {
         assert_eq!(robot.output_names().len(), 12);
         assert!((out[0] - p.x).abs() < 1e-12 && out[6] == q[0]);
         assert!(robot.momentum(&q, &v).is_some());
-        assert!(SpaceRobot::paper(SpaceRobotMode::FreeFlying).momentum(&q, &v).is_none());
+        assert!(
+            SpaceRobot::paper(SpaceRobotMode::FreeFlying)
+                .momentum(&q, &v)
+                .is_none()
+        );
     }
 
     #[test]
@@ -706,14 +835,22 @@ mod tests {
         let (q, _) = sample_state();
         let hs = arm.mass_matrix(&q);
         let h_engine = robot.generalized_inertia(&q);
-        assert!((hs - h_engine).norm() < 1e-10 * hs.norm(), "{:e}", (hs - h_engine).norm());
+        assert!(
+            (hs - h_engine).norm() < 1e-10 * hs.norm(),
+            "{:e}",
+            (hs - h_engine).norm()
+        );
         // Reduced dynamics agree with the full ABA at zero momentum and zero base force.
         let vm = SVector::<f64, 7>::from_fn(|i, _| 0.1 * (i as f64 - 3.0));
         let v = full_map(&base_map(&robot.mass_matrix(&q))) * vm;
         let tau_m = SVector::<f64, 7>::from_fn(|i, _| (i as f64).cos());
         let a_full = robot.acceleration(&q, &v, &embed(&tau_m)).unwrap();
         let a_red = arm.acceleration(&q, &vm, &tau_m).unwrap();
-        assert!((a_full.fixed_rows::<7>(6) - a_red).norm() < 1e-9, "{:e}", (a_full.fixed_rows::<7>(6) - a_red).norm());
+        assert!(
+            (a_full.fixed_rows::<7>(6) - a_red).norm() < 1e-9,
+            "{:e}",
+            (a_full.fixed_rows::<7>(6) - a_red).norm()
+        );
         let l = robot.momentum(&q, &v).unwrap();
         assert!(l.iter().map(|x| x.abs()).fold(0.0, f64::max) < 1e-10);
         // Ḣ* − 2C* skew along the zero-momentum motion.
@@ -728,6 +865,10 @@ mod tests {
         }
         let hdot = (arm.mass_matrix(&qp) - arm.mass_matrix(&qm)) / (2.0 * dt);
         let n = hdot - cs * 2.0;
-        assert!((n + n.transpose()).norm() < 1e-6 * hdot.norm().max(1.0), "{:e}", (n + n.transpose()).norm());
+        assert!(
+            (n + n.transpose()).norm() < 1e-6 * hdot.norm().max(1.0),
+            "{:e}",
+            (n + n.transpose()).norm()
+        );
     }
 }

@@ -15,6 +15,9 @@
 //! CLIK law along the solution, d/dt f(t, q_d) = ∂f/∂t + ∂f/∂q q̇_d, by a central
 //! difference of f in the direction (1, q̇_d).
 
+// `!(x < bound)` on purpose throughout: a NaN must fail the check.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
@@ -57,8 +60,17 @@ pub struct TabulatedReference<const N: usize> {
 
 impl<const N: usize> TabulatedReference<N> {
     /// From node values: `q` is `nq` values per node, flattened.
-    pub fn new(dt: f64, nq: usize, q: Vec<f64>, v: Vec<SVector<f64, N>>, a: Vec<SVector<f64, N>>) -> Self {
-        assert!(dt > 0.0 && !v.is_empty() && v.len() == a.len() && q.len() == nq * v.len(), "inconsistent table");
+    pub fn new(
+        dt: f64,
+        nq: usize,
+        q: Vec<f64>,
+        v: Vec<SVector<f64, N>>,
+        a: Vec<SVector<f64, N>>,
+    ) -> Self {
+        assert!(
+            dt > 0.0 && !v.is_empty() && v.len() == a.len() && q.len() == nq * v.len(),
+            "inconsistent table"
+        );
         TabulatedReference { dt, nq, q, v, a }
     }
 
@@ -127,17 +139,24 @@ impl<const N: usize> Reference<N> for TabulatedReference<N> {
         let h10 = s.powi(3) - 2.0 * s * s + s;
         let h01 = -2.0 * s.powi(3) + 3.0 * s * s;
         let h11 = s.powi(3) - s * s;
-        let (q0, q1) = (&self.q[k * nq..(k + 1) * nq], &self.q[(k + 1) * nq..(k + 2) * nq]);
+        let (q0, q1) = (
+            &self.q[k * nq..(k + 1) * nq],
+            &self.q[(k + 1) * nq..(k + 2) * nq],
+        );
         if nq == N {
             for i in 0..nq {
-                out.q[i] = h00 * q0[i] + h10 * h * self.v[k][i] + h01 * q1[i] + h11 * h * self.v[k + 1][i];
+                out.q[i] =
+                    h00 * q0[i] + h10 * h * self.v[k][i] + h01 * q1[i] + h11 * h * self.v[k + 1][i];
             }
         } else {
             for i in 0..nq {
                 out.q[i] = (1.0 - s) * q0[i] + s * q1[i];
             }
         }
-        out.v = self.v[k] * h00 + self.a[k] * (h10 * h) + self.v[k + 1] * h01 + self.a[k + 1] * (h11 * h);
+        out.v = self.v[k] * h00
+            + self.a[k] * (h10 * h)
+            + self.v[k + 1] * h01
+            + self.a[k + 1] * (h11 * h);
         out.a = self.a[k] * (1.0 - s) + self.a[k + 1] * s;
     }
 }
@@ -214,8 +233,16 @@ impl PathParams {
         let tau = (t / self.move_s).clamp(0.0, 1.0);
         let inside = t > 0.0 && t < self.move_s;
         let s = tau.powi(3) * (10.0 - 15.0 * tau + 6.0 * tau * tau);
-        let ds = if inside { 30.0 * tau * tau * (1.0 - tau).powi(2) / self.move_s } else { 0.0 };
-        let dds = if inside { 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (self.move_s * self.move_s) } else { 0.0 };
+        let ds = if inside {
+            30.0 * tau * tau * (1.0 - tau).powi(2) / self.move_s
+        } else {
+            0.0
+        };
+        let dds = if inside {
+            60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (self.move_s * self.move_s)
+        } else {
+            0.0
+        };
         (ra + d * s, d * ds, d * dds)
     }
 }
@@ -224,7 +251,9 @@ impl PathParams {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlanError {
     /// Newton on the initial pose did not reach 1e−12.
-    #[error("initial configuration does not reach the start pose (pose error {error:e} after {iterations} Newton steps)")]
+    #[error(
+        "initial configuration does not reach the start pose (pose error {error:e} after {iterations} Newton steps)"
+    )]
     InitialPose {
         /// Remaining 6-D pose error norm.
         error: f64,
@@ -232,7 +261,9 @@ pub enum PlanError {
         iterations: usize,
     },
     /// The pose error grew beyond 1e−4 (m or rad): the CLIK met a (near-)singularity.
-    #[error("the plan lost the path at t = {t_s} s (pose error {error:e}): a kinematic singularity on the way")]
+    #[error(
+        "the plan lost the path at t = {t_s} s (pose error {error:e}): a kinematic singularity on the way"
+    )]
     LostTrack {
         /// Time (s).
         t_s: f64,
@@ -280,7 +311,12 @@ impl<const M: usize> JointPlan<M> {
 /// Rotation vector log(R) ∈ ℝ³ (rad), accurate for small angles (atan2, not acos) and
 /// near π.
 pub fn rotation_log(r: &Matrix3<f64>) -> Vector3<f64> {
-    let w = 0.5 * Vector3::new(r[(2, 1)] - r[(1, 2)], r[(0, 2)] - r[(2, 0)], r[(1, 0)] - r[(0, 1)]);
+    let w = 0.5
+        * Vector3::new(
+            r[(2, 1)] - r[(1, 2)],
+            r[(0, 2)] - r[(2, 0)],
+            r[(1, 0)] - r[(0, 1)],
+        );
     let sin = w.norm();
     let cos = 0.5 * (r.trace() - 1.0);
     let theta = sin.atan2(cos);
@@ -293,7 +329,9 @@ pub fn rotation_log(r: &Matrix3<f64>) -> Vector3<f64> {
     }
     // Near π: the axis from the symmetric part, n nᵀ = (R + Rᵀ − 2 cos I) / (2 (1 − cos)).
     let m = (r + r.transpose() - Matrix3::identity() * (2.0 * cos)) / (2.0 * (1.0 - cos));
-    let i = (0..3).max_by(|&a, &b| m[(a, a)].total_cmp(&m[(b, b)])).unwrap_or(0);
+    let i = (0..3)
+        .max_by(|&a, &b| m[(a, a)].total_cmp(&m[(b, b)]))
+        .unwrap_or(0);
     let mut n = m.column(i).into_owned() / m[(i, i)].max(f64::MIN_POSITIVE).sqrt();
     if n.dot(&w) < 0.0 {
         n = -n;
@@ -321,7 +359,10 @@ pub fn pseudo_inverse<const M: usize>(j: &SMatrix<f64, 6, M>) -> Option<(SMatrix
 }
 
 /// Newton on the 6-D pose error at r_A with identity orientation, to 1e−12.
-pub fn refine_initial<const M: usize, K: ArmKinematics<M>>(params: &PathParams, kin: &mut K) -> Result<SVector<f64, M>, PlanError> {
+pub fn refine_initial<const M: usize, K: ArmKinematics<M>>(
+    params: &PathParams,
+    kin: &mut K,
+) -> Result<SVector<f64, M>, PlanError> {
     let mut q = SVector::<f64, M>::from_fn(|i, _| params.q0_rad[i]);
     let x_d = Vector3::from(params.start_m);
     let mut err = f64::INFINITY;
@@ -332,13 +373,17 @@ pub fn refine_initial<const M: usize, K: ArmKinematics<M>>(params: &PathParams, 
         if err < 1e-12 {
             return Ok(q);
         }
-        let (jp, _) = pseudo_inverse(&kin.ee_jacobian(&q)).ok_or(PlanError::Singular { t_s: 0.0 })?;
+        let (jp, _) =
+            pseudo_inverse(&kin.ee_jacobian(&q)).ok_or(PlanError::Singular { t_s: 0.0 })?;
         q += jp * e;
         if it > 40 {
             break;
         }
     }
-    Err(PlanError::InitialPose { error: err, iterations: 50 })
+    Err(PlanError::InitialPose {
+        error: err,
+        iterations: 50,
+    })
 }
 
 /// The CLIK right-hand side f(t, q) and the pose error at (t, q).
@@ -353,13 +398,20 @@ fn clik_rate<const M: usize, K: ArmKinematics<M>>(
     let (x, r) = kin.ee_pose(q);
     let e = pose_error(&x_d, &x, &r);
     if !(e.norm() < 1e-4) {
-        return Err(PlanError::LostTrack { t_s: t, error: e.norm() });
+        return Err(PlanError::LostTrack {
+            t_s: t,
+            error: e.norm(),
+        });
     }
     let j = kin.ee_jacobian(q);
     let (jp, manip) = pseudo_inverse(&j).ok_or(PlanError::Singular { t_s: t })?;
     let ff = Vector6::new(xd_dot.x, xd_dot.y, xd_dot.z, 0.0, 0.0, 0.0);
     let null = SMatrix::<f64, M, M>::identity() - jp * j;
-    Ok((jp * (ff + e * params.k_e) + null * ((q0 - q) * params.k0), e, manip))
+    Ok((
+        jp * (ff + e * params.k_e) + null * ((q0 - q) * params.k0),
+        e,
+        manip,
+    ))
 }
 
 /// Plan the joint path by CLIK, tabulated at `step_s / 2` over `duration_s` (at least
@@ -391,7 +443,9 @@ pub fn plan_joint_path<const M: usize, K: ArmKinematics<M>>(
         let (fp, _, _) = clik_rate(params, kin, &q0, t + delta, &(q + v * delta))?;
         let (fm, _, _) = clik_rate(params, kin, &q0, t - delta, &(q - v * delta))?;
         plan.max_position_error_m = plan.max_position_error_m.max(e.fixed_rows::<3>(0).norm());
-        plan.max_orientation_error_rad = plan.max_orientation_error_rad.max(e.fixed_rows::<3>(3).norm());
+        plan.max_orientation_error_rad = plan
+            .max_orientation_error_rad
+            .max(e.fixed_rows::<3>(3).norm());
         plan.min_manipulability = plan.min_manipulability.min(manip);
         plan.q.push(q);
         plan.v.push(v);
@@ -430,16 +484,32 @@ impl DhChain<7> {
         let deg = std::f64::consts::PI / 180.0;
         DhChain {
             a: [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0],
-            alpha: [90.0 * deg, 90.0 * deg, 0.0, 0.0, 90.0 * deg, 90.0 * deg, 0.0],
+            alpha: [
+                90.0 * deg,
+                90.0 * deg,
+                0.0,
+                0.0,
+                90.0 * deg,
+                90.0 * deg,
+                0.0,
+            ],
             d: [0.0, 0.1, 0.0, 0.0, 0.3, 0.1, 0.0],
             mount_m: Vector3::new(4.0, -0.5, 0.25),
         }
     }
 }
 
+/// Joint axes, joint origins, end-effector position and rotation of a chain.
+type ChainFrames<const M: usize> = (
+    [Vector3<f64>; M],
+    [Vector3<f64>; M],
+    Vector3<f64>,
+    Matrix3<f64>,
+);
+
 impl<const M: usize> DhChain<M> {
     /// Joint axes z_{i−1}, joint origins o_{i−1}, end-effector position and rotation.
-    fn chain(&self, q: &SVector<f64, M>) -> ([Vector3<f64>; M], [Vector3<f64>; M], Vector3<f64>, Matrix3<f64>) {
+    fn chain(&self, q: &SVector<f64, M>) -> ChainFrames<M> {
         let mut r = Matrix3::identity();
         let mut p = self.mount_m;
         let mut z = [Vector3::zeros(); M];
@@ -466,7 +536,8 @@ impl<const M: usize> ArmKinematics<M> for DhChain<M> {
         let (z, o, p, _) = self.chain(q);
         let mut j = SMatrix::<f64, 6, M>::zeros();
         for i in 0..M {
-            j.fixed_view_mut::<3, 1>(0, i).copy_from(&z[i].cross(&(p - o[i])));
+            j.fixed_view_mut::<3, 1>(0, i)
+                .copy_from(&z[i].cross(&(p - o[i])));
             j.fixed_view_mut::<3, 1>(3, i).copy_from(&z[i]);
         }
         j
@@ -479,10 +550,18 @@ mod tests {
 
     #[test]
     fn rotation_log_inverts_exp() {
-        for w in [Vector3::new(1e-9, -2e-9, 3e-10), Vector3::new(0.3, -0.2, 0.9), Vector3::new(0.0, 3.1, 0.02), Vector3::new(-1.0, 1.0, 1.0).normalize() * 3.14159]
-        {
+        for w in [
+            Vector3::new(1e-9, -2e-9, 3e-10),
+            Vector3::new(0.3, -0.2, 0.9),
+            Vector3::new(0.0, 3.1, 0.02),
+            Vector3::new(-1.0, 1.0, 1.0).normalize() * (std::f64::consts::PI - 1e-5),
+        ] {
             let back = rotation_log(&rotation_exp(&w));
-            assert!((back - w).norm() < 1e-12 * w.norm().max(1.0) + 1e-7 * (w.norm() > 3.0) as u8 as f64, "{w:?} → {back:?}");
+            assert!(
+                (back - w).norm()
+                    < 1e-12 * w.norm().max(1.0) + 1e-7 * (w.norm() > 3.0) as u8 as f64,
+                "{w:?} → {back:?}"
+            );
         }
     }
 
@@ -557,19 +636,29 @@ mod tests {
             vmax = vmax.max(plan.v[k].amax());
             amax = amax.max(plan.a[k].amax());
         }
-        eprintln!("max |q̇| {vmax:.3} rad/s, |FD − q̇| {ev:.2e}; max |q̈| {amax:.3} rad/s², |FD − q̈| {ea:.2e}");
+        eprintln!(
+            "max |q̇| {vmax:.3} rad/s, |FD − q̇| {ev:.2e}; max |q̈| {amax:.3} rad/s², |FD − q̈| {ea:.2e}"
+        );
         assert!(ev < 1e-6 * vmax.max(1.0) && ea < 1e-4 * amax.max(1.0));
         // The hold: the end effector is at rest; the joints still drift in the null space
         // (k0 pulls towards q0 with a 1 s time constant).
         let q_end = plan.q.last().unwrap();
         let ee_rate = arm.ee_jacobian(q_end) * plan.v.last().unwrap();
-        eprintln!("at t = 15 s: |J q̇| {:.2e}, max |q̇| {:.2e} rad/s (null-space drift)", ee_rate.norm(), plan.v.last().unwrap().amax());
+        eprintln!(
+            "at t = 15 s: |J q̇| {:.2e}, max |q̇| {:.2e} rad/s (null-space drift)",
+            ee_rate.norm(),
+            plan.v.last().unwrap().amax()
+        );
         assert!(ee_rate.norm() < 1e-9);
     }
 
     #[test]
     fn tabulated_reference_hits_nodes_and_interpolates() {
-        let p = PathParams { move_s: 2.0, hold_s: 0.5, ..Default::default() };
+        let p = PathParams {
+            move_s: 2.0,
+            hold_s: 0.5,
+            ..Default::default()
+        };
         let mut arm = DhChain::paper_arm();
         let plan = plan_joint_path::<7, _>(&p, &mut arm, 1e-3, 0.0).unwrap();
         let base = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
@@ -580,10 +669,14 @@ mod tests {
         assert_eq!(out.q.len(), 14);
         assert_eq!(&out.q[7..], plan.q[601].as_slice());
         assert_eq!(out.v.fixed_rows::<7>(6).into_owned(), plan.v[601]);
-        assert_eq!(out.v.fixed_rows::<6>(0).into_owned(), SVector::<f64, 6>::zeros());
+        assert_eq!(
+            out.v.fixed_rows::<6>(0).into_owned(),
+            SVector::<f64, 6>::zeros()
+        );
         // Between nodes: close to the neighbours' average.
         table.at(601.25 * 5e-4, &mut out);
-        let mid = (plan.q[601] * 0.75 + plan.q[602] * 0.25) - SVector::<f64, 7>::from_column_slice(&out.q[7..]);
+        let mid = (plan.q[601] * 0.75 + plan.q[602] * 0.25)
+            - SVector::<f64, 7>::from_column_slice(&out.q[7..]);
         assert!(mid.amax() < 1e-6);
         // Beyond the end: held.
         table.at(100.0, &mut out);
