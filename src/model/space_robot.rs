@@ -4,7 +4,7 @@
 //! Configuration q = [p (3, m, world) | base quaternion (i, j, k, w) | 7 joints (rad)],
 //! velocity v = [base linear velocity (world) | base angular velocity (world) | joint
 //! rates]; generalized forces are their power duals. Tangent error
-//! q ⊖ q_ref = [p − p_ref; log(R_refᵀ R); joint differences], [`Plant::retract`] its
+//! q ⊖ q_ref = [p − p_ref; log(R R_refᵀ); joint differences], [`Plant::retract`] its
 //! inverse. Modes: `free-flying` (the paper: all 13 coordinates actuated, base wrench
 //! from thrusters and wheels) and `free-floating` (base unactuated, the controller acts
 //! on the joints only; total momentum conserved, reported by [`Plant::momentum`]).
@@ -338,7 +338,10 @@ impl Plant<NV> for SpaceRobot {
         for k in 0..3 {
             e[k] = q[k] - q_ref[k];
         }
-        let w = quat_log(&(quat(q_ref).inverse() * quat(q)));
+        // World-frame attitude error log(R R_refᵀ): its rate is ω − ω_ref to first order
+        // for any R_ref, matching the world-frame angular velocity in v. (The body-frame
+        // log(R_refᵀ R) has rate R_refᵀ(ω − ω_ref): the same only while R_ref = I.)
+        let w = quat_log(&(quat(q) * quat(q_ref).inverse()));
         e.fixed_rows_mut::<3>(3).copy_from(&w);
         for k in 6..NV {
             e[k] = q[k + 1] - q_ref[k + 1];
@@ -351,7 +354,7 @@ impl Plant<NV> for SpaceRobot {
             out[k] = q[k] + delta[k];
         }
         let r =
-            quat(q) * UnitQuaternion::from_scaled_axis(Vector3::new(delta[3], delta[4], delta[5]));
+            UnitQuaternion::from_scaled_axis(Vector3::new(delta[3], delta[4], delta[5])) * quat(q);
         let r = r.into_inner();
         out[3] = r.i;
         out[4] = r.j;
@@ -762,6 +765,23 @@ mod tests {
         let tiny = SVector::<f64, NV>::from_fn(|i, _| if i == 4 { 1e-10 } else { 0.0 });
         robot.retract(&q, &tiny, &mut out);
         assert!((robot.config_error(&out, &q) - tiny).norm() < 1e-16);
+    }
+
+    /// d/dt (q ⊖ q_ref) = v − v_ref at q = q_ref, for a base far from identity.
+    #[test]
+    fn config_error_rate_is_the_velocity_difference() {
+        let robot = SpaceRobot::paper(SpaceRobotMode::FreeFlying);
+        let (q, v) = sample_state();
+        let dt = 1e-6;
+        let mut dq = [0.0; NQ];
+        robot.config_rate(&q, &v, &mut dq);
+        let mut qp = q;
+        for k in 0..NQ {
+            qp[k] += dt * dq[k];
+        }
+        robot.normalize(&mut qp);
+        let rate = robot.config_error(&qp, &q) / dt;
+        assert!((rate - v).norm() < 1e-6, "{:e}", (rate - v).norm());
     }
 
     #[test]
