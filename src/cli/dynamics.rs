@@ -60,9 +60,13 @@ fn mat3_field(inputs: &Map<String, Value>, ctx: &str, name: &str) -> Result<Matr
     let rows = v.as_array().filter(|r| r.len() == 3).ok_or_else(|| anyhow!("{ctx}.{name}: expected 3 rows"))?;
     let mut m = Matrix3::zeros();
     for (r, row) in rows.iter().enumerate() {
-        let row = row.as_array().filter(|c| c.len() == 3).ok_or_else(|| anyhow!("{ctx}.{name}[{r}]: expected 3 numbers"))?;
+        let row =
+            row.as_array().filter(|c| c.len() == 3).ok_or_else(|| anyhow!("{ctx}.{name}[{r}]: expected 3 numbers"))?;
         for (c, x) in row.iter().enumerate() {
-            m[(r, c)] = x.as_f64().filter(|f| f.is_finite()).ok_or_else(|| anyhow!("{ctx}.{name}[{r}][{c}]: not a finite number"))?;
+            m[(r, c)] = x
+                .as_f64()
+                .filter(|f| f.is_finite())
+                .ok_or_else(|| anyhow!("{ctx}.{name}[{r}][{c}]: not a finite number"))?;
         }
     }
     let err = (m.transpose() * m - Matrix3::identity()).norm();
@@ -103,7 +107,8 @@ pub fn run(args: &DynamicsArgs) -> Result<()> {
     let mut out_cases = Vec::with_capacity(cases.len());
     for (k, case) in cases.iter().enumerate() {
         let ctx = format!("cases[{k}].inputs");
-        let inputs = case.get("inputs").and_then(Value::as_object).ok_or_else(|| anyhow!("{ctx}: missing or not an object"))?;
+        let inputs =
+            case.get("inputs").and_then(Value::as_object).ok_or_else(|| anyhow!("{ctx}: missing or not an object"))?;
         let qj = vec_field(inputs, &ctx, "q_joints", n)?;
         let qdj = vec_field(inputs, &ctx, "qd_joints", n)?;
         let tauj = vec_field(inputs, &ctx, "tau_joints", n)?;

@@ -9,7 +9,7 @@ use crate::cli::input::study_text;
 use crate::report::figures::write_figures;
 use crate::sim::config::RunConfig;
 use crate::sim::engine::Ending;
-use crate::sim::run::{RunOutput, run};
+use crate::sim::run::RunOutput;
 
 /// Arguments of `detumble simulate`.
 #[derive(Debug, clap::Args)]
@@ -31,18 +31,22 @@ pub struct SimulateArgs {
 }
 
 /// Run the command.
-pub fn run_cmd(args: &SimulateArgs) -> anyhow::Result<ExitCode> {
+pub fn run(args: &SimulateArgs) -> anyhow::Result<ExitCode> {
     let text = study_text(&args.study)?;
     let cfg = RunConfig::from_toml_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", args.study))?;
     let names: Vec<String> = match &args.controller {
         Some(c) if cfg.controllers.contains_key(c) => vec![c.clone()],
-        Some(c) => anyhow::bail!("--controller {c}: not in the study (it has {:?})", cfg.controllers.keys().collect::<Vec<_>>()),
+        Some(c) => anyhow::bail!(
+            "--controller {c}: not in the study (it has {:?})",
+            cfg.controllers.keys().collect::<Vec<_>>()
+        ),
         None => cfg.controllers.keys().cloned().collect(),
     };
     let mut outputs = Vec::new();
     for name in &names {
         let started = std::time::Instant::now();
-        let out = run(&cfg, name, args.seed, true).map_err(|e| anyhow::anyhow!("{}: {e}", args.study))?;
+        let out =
+            crate::sim::run::run(&cfg, name, args.seed, true).map_err(|e| anyhow::anyhow!("{}: {e}", args.study))?;
         eprintln!("{name}: {} in {:.2} s", describe(&out.ending), started.elapsed().as_secs_f64());
         outputs.push((name, out));
     }
@@ -54,8 +58,6 @@ pub fn run_cmd(args: &SimulateArgs) -> anyhow::Result<ExitCode> {
     }
     Ok(ExitCode::SUCCESS)
 }
-
-pub use run_cmd as run;
 
 fn describe(e: &Ending) -> String {
     match e {

@@ -21,7 +21,9 @@ impl<const N: usize, P: Plant<N>> Design<N, P> {
     /// Build from its configuration; `key` (`controllers.<name>`) names errors.
     pub fn new(cfg: &ControllerConfig, nominal: P, key: &str) -> Result<Self, ConfigError> {
         Ok(match cfg {
-            ControllerConfig::Backstepping(p) => Design::Backstepping(Backstepping::new(p, nominal).map_err(|e| prefixed(e, key))?),
+            ControllerConfig::Backstepping(p) => {
+                Design::Backstepping(Backstepping::new(p, nominal).map_err(|e| prefixed(e, key))?)
+            }
             ControllerConfig::Hinf(p) => Design::Hinf(Hinf::new(p, nominal).map_err(|e| prefixed(e, key))?),
         })
     }

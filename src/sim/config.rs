@@ -212,9 +212,9 @@ impl RunConfig {
 
     /// Parse and check TOML text (a `[study]` table, if present, is ignored here).
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
-        let mut doc: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-            ConfigError::new("(file)", format!("not valid TOML: {}", e.message()))
-        })?;
+        let mut doc: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| ConfigError::new("(file)", format!("not valid TOML: {}", e.message())))?;
         doc.remove("study");
         Self::from_table(&doc)
     }

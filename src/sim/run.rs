@@ -42,13 +42,24 @@ pub fn run(cfg: &RunConfig, controller: &str, scenario_seed: u64, with_trace: bo
     match &cfg.plant {
         PlantConfig::TwoLink(p) => {
             let reference = rest_reference::<2, _>(&cfg.scenario.reference, &TwoLink::nominal(p));
-            run_plant(TwoLink::true_plant(p), TwoLink::nominal(p), reference, cfg, ctrl, &key, scenario_seed, with_trace)
+            run_plant(
+                TwoLink::true_plant(p),
+                TwoLink::nominal(p),
+                reference,
+                cfg,
+                ctrl,
+                &key,
+                scenario_seed,
+                with_trace,
+            )
         }
         PlantConfig::SpaceRobot(p) => {
             let nominal = SpaceRobot::nominal(p);
             let reference: Arc<dyn Reference<13>> = match &cfg.scenario.reference {
                 ReferenceConfig::EePath(path) => Arc::new(
-                    nominal.plan(path, cfg.scenario.dt_s, cfg.scenario.duration_s).map_err(|e| ConfigError::new("scenario.reference", e.to_string()))?,
+                    nominal
+                        .plan(path, cfg.scenario.dt_s, cfg.scenario.duration_s)
+                        .map_err(|e| ConfigError::new("scenario.reference", e.to_string()))?,
                 ),
                 other => rest_reference::<13, _>(other, &nominal),
             };
@@ -67,7 +78,7 @@ pub fn metric_names(cfg: &RunConfig) -> Vec<String> {
 
 fn names_for<const N: usize, P: Plant<N>>(plant: &P, cfg: &RunConfig) -> Vec<String> {
     MetricsAccumulator::<N>::new(
-        &cfg.metrics,
+        cfg.metrics.clone(),
         &plant.coordinate_names(),
         &plant.output_names(),
         &[],
@@ -103,8 +114,10 @@ fn run_plant<const N: usize, P: Plant<N>>(
     let sc = &cfg.scenario;
     let coordinate_names = true_plant.coordinate_names();
     let output_names = true_plant.output_names();
+    let nq = true_plant.nq();
     let controller = Design::new(ctrl, nominal, key)?;
-    let disturbances = Disturbances::<N>::build(sc.disturbances.values(), sc.disturbance_channel, sc.duration_s, scenario_seed);
+    let disturbances =
+        Disturbances::<N>::build(sc.disturbances.values(), sc.disturbance_channel, sc.duration_s, scenario_seed);
     let actuator = Actuator {
         limit: SVector::repeat(sc.torque_limit_nm.unwrap_or(f64::INFINITY)),
         lowpass_hz: sc.torque_filter_hz,
@@ -122,8 +135,17 @@ fn run_plant<const N: usize, P: Plant<N>>(
         actuator,
     );
     let onsets = cl.pulse_onsets_s();
-    let mut metrics = MetricsAccumulator::<N>::new(&cfg.metrics, &coordinate_names, &output_names, &onsets, sc.dt_s, sc.duration_s);
-    let mut recorder = with_trace.then(|| TraceRecorder::<N>::new(&coordinate_names, &output_names, sc.record_every(), sc.n_steps()));
+    let mut metrics = MetricsAccumulator::<N>::new(
+        cfg.metrics.clone(),
+        &coordinate_names,
+        &output_names,
+        &onsets,
+        sc.dt_s,
+        sc.duration_s,
+    );
+    let mut recorder = with_trace.then(|| {
+        TraceRecorder::<N>::new(&coordinate_names, &output_names, nq, sc.dt_s, sc.duration_s, sc.record_every())
+    });
     let numerics = Numerics {
         dt_s: sc.dt_s,
         n_steps: sc.n_steps(),

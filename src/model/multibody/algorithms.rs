@@ -19,9 +19,11 @@
 //! * frame Jacobian (world-aligned, `[linear; angular]`, linear = velocity of the
 //!   frame origin), centre of mass, momentum, kinetic energy.
 
-use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Matrix6, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{
+    DMatrix, DVector, Isometry3, Matrix3, Matrix6, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6,
+};
 
-use super::spatial::{Force, Inertia, Motion, Se3, SymInertia6, skew};
+use super::spatial::{Force, Inertia, InertiaOrigin, Motion, Se3, SymInertia6, skew};
 use super::tree::{FrameId, JointKind, MultibodyModel};
 
 /// Preallocated workspace for the algorithms of one model.
@@ -37,8 +39,10 @@ pub struct MultibodyData {
     pub a: Vec<Motion>,
     /// Body force (RNEA), body coordinates.
     pub f: Vec<Force>,
-    /// Composite inertias (CRBA), body coordinates.
-    pub ycrb: Vec<Inertia>,
+    /// Composite inertias (CRBA), world frame at the world origin.
+    pub ycrb: Vec<InertiaOrigin>,
+    /// Joint motion subspace (1-DOF joints), world frame at the world origin.
+    s_w: Vec<Motion>,
     /// Joint-space inertia matrix M (nv × nv).
     pub mass_matrix: DMatrix<f64>,
     /// Output of `rnea` / `bias_forces` (nv).
@@ -83,7 +87,8 @@ impl MultibodyData {
             v: vec![Motion::ZERO; nb],
             a: vec![Motion::ZERO; nb],
             f: vec![Force::ZERO; nb],
-            ycrb: vec![Inertia::ZERO; nb],
+            ycrb: vec![InertiaOrigin::from_inertia(&Inertia::ZERO); nb],
+            s_w: vec![Motion::ZERO; nb],
             mass_matrix: DMatrix::zeros(nv, nv),
             tau: DVector::zeros(nv),
             ddq: DVector::zeros(nv),
@@ -113,8 +118,20 @@ fn joint_transform(model: &MultibodyModel, i: usize, q: &[f64]) -> Se3 {
     let b = &model.bodies[i];
     match b.joint {
         JointKind::Revolute { axis } => {
-            let r = super::spatial::axis_angle(&axis, q[b.iq]);
-            Se3 { rot: b.placement.rot * r, trans: b.placement.trans }
+            if axis.x == 0.0 && axis.y == 0.0 && axis.z == 1.0 {
+                // R · Rz(θ): only the first two columns mix
+                let (s, c) = q[b.iq].sin_cos();
+                let r = &b.placement.rot;
+                let c0 = r.column(0);
+                let c1 = r.column(1);
+                let n0 = c0 * c + c1 * s;
+                let n1 = c1 * c - c0 * s;
+                let rot = Matrix3::from_columns(&[n0, n1, r.column(2).into_owned()]);
+                Se3 { rot, trans: b.placement.trans }
+            } else {
+                let r = super::spatial::axis_angle(&axis, q[b.iq]);
+                Se3 { rot: b.placement.rot * r, trans: b.placement.trans }
+            }
         }
         JointKind::Prismatic { axis } => {
             Se3 { rot: b.placement.rot, trans: b.placement.trans + b.placement.rot * (axis * q[b.iq]) }
@@ -166,7 +183,13 @@ pub fn frame_se3(model: &MultibodyModel, data: &MultibodyData, frame: FrameId) -
 
 /// Frame Jacobian (6 × nv) into `out`: world-aligned axes, rows
 /// `[linear; angular]`, linear = velocity of the frame origin.
-pub fn frame_jacobian(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], frame: FrameId, out: &mut DMatrix<f64>) {
+pub fn frame_jacobian(
+    model: &MultibodyModel,
+    data: &mut MultibodyData,
+    q: &[f64],
+    frame: FrameId,
+    out: &mut DMatrix<f64>,
+) {
     forward_kinematics(model, data, q);
     assert_eq!(out.shape(), (6, model.nv), "Jacobian output must be 6 × nv");
     out.fill(0.0);
@@ -217,7 +240,13 @@ fn free_root_velocity(rot: &Matrix3<f64>, v: &[f64]) -> (Motion, Motion) {
 }
 
 /// Inverse dynamics (RNEA): `τ = M(q) a + h(q, v)` into `data.tau` (no gravity).
-pub fn rnea<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], v: &[f64], a: &[f64]) -> &'a DVector<f64> {
+pub fn rnea<'a>(
+    model: &MultibodyModel,
+    data: &'a mut MultibodyData,
+    q: &[f64],
+    v: &[f64],
+    a: &[f64],
+) -> &'a DVector<f64> {
     check_sizes(model, q, &[v, a]);
     rnea_impl(model, data, q, v, Some(a));
     &data.tau
@@ -300,12 +329,30 @@ fn rnea_impl(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v: &[f
 }
 
 /// Joint-space inertia matrix `M(q)` (CRBA) into `data.mass_matrix`.
+///
+/// Composite inertias and motion subspaces in the world frame (as Pinocchio):
+/// `M[j, i] = s_jᵀ I^c_i s_i` for `j` an ancestor of `i`.
 pub fn crba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64]) -> &'a DMatrix<f64> {
     check_sizes(model, q, &[]);
     let nb = model.bodies.len();
     for i in 0..nb {
-        data.li_m[i] = joint_transform(model, i, q);
-        data.ycrb[i] = model.bodies[i].inertia;
+        let b = &model.bodies[i];
+        let x = joint_transform(model, i, q);
+        data.li_m[i] = x;
+        let om = match b.parent {
+            Some(p) => data.o_m[p].compose(&x),
+            None => x,
+        };
+        data.o_m[i] = om;
+        data.ycrb[i] = InertiaOrigin::from_inertia(&b.inertia).transformed(&om);
+        data.s_w[i] = match b.joint {
+            JointKind::Revolute { axis } => {
+                let aw = om.rot * axis;
+                Motion { lin: om.trans.cross(&aw), ang: aw }
+            }
+            JointKind::Prismatic { axis } => Motion { lin: om.rot * axis, ang: Vector3::zeros() },
+            JointKind::Free => Motion::ZERO,
+        };
     }
     let m = &mut data.mass_matrix;
     if !model.chain {
@@ -316,46 +363,39 @@ pub fn crba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64]) 
         let b = &model.bodies[i];
         let y = data.ycrb[i];
         match b.joint {
-            JointKind::Revolute { axis } | JointKind::Prismatic { axis } => {
-                let revolute = matches!(b.joint, JointKind::Revolute { .. });
-                let s = if revolute { Motion { lin: Vector3::zeros(), ang: axis } } else { Motion { lin: axis, ang: Vector3::zeros() } };
-                let mut f = y.act(&s);
+            JointKind::Revolute { .. } | JointKind::Prismatic { .. } => {
+                let s = data.s_w[i];
+                let f = y.act(&s);
                 m[(b.iv, b.iv)] = s.dot(&f);
-                let mut j = i;
-                while let Some(p) = model.bodies[j].parent {
-                    f = data.li_m[j].act_force(&f);
+                let mut j = b.parent;
+                while let Some(p) = j {
                     let bp = &model.bodies[p];
                     match bp.joint {
-                        JointKind::Revolute { axis } => {
-                            let val = axis.dot(&f.ang);
-                            m[(bp.iv, b.iv)] = val;
-                            m[(b.iv, bp.iv)] = val;
-                        }
-                        JointKind::Prismatic { axis } => {
-                            let val = axis.dot(&f.lin);
+                        JointKind::Revolute { .. } | JointKind::Prismatic { .. } => {
+                            let val = data.s_w[p].dot(&f);
                             m[(bp.iv, b.iv)] = val;
                             m[(b.iv, bp.iv)] = val;
                         }
                         JointKind::Free => {
-                            let r = &data.li_m[p].rot;
-                            let fl = r * f.lin;
-                            let fa = r * f.ang;
+                            // base columns S_b = [[I, [p]×], [0, I]]: (f, n − p × f)
+                            let pb = data.o_m[p].trans;
+                            let n = f.ang - pb.cross(&f.lin);
                             for k in 0..3 {
-                                m[(bp.iv + k, b.iv)] = fl[k];
-                                m[(bp.iv + 3 + k, b.iv)] = fa[k];
-                                m[(b.iv, bp.iv + k)] = fl[k];
-                                m[(b.iv, bp.iv + 3 + k)] = fa[k];
+                                m[(bp.iv + k, b.iv)] = f.lin[k];
+                                m[(bp.iv + 3 + k, b.iv)] = n[k];
+                                m[(b.iv, bp.iv + k)] = f.lin[k];
+                                m[(b.iv, bp.iv + 3 + k)] = n[k];
                             }
                         }
                     }
-                    j = p;
+                    j = bp.parent;
                 }
             }
             JointKind::Free => {
-                // composite inertia of the whole system in world-aligned axes at the base origin
-                let r = data.li_m[i].rot;
-                let yw = Inertia { mass: y.mass, com: r * y.com, inertia_com: r * y.inertia_com * r.transpose() };
-                let mat = yw.to_matrix();
+                // composite inertia of the whole system, world axes, at the base origin
+                let pb = data.o_m[i].trans;
+                let yb = y.transformed(&Se3 { rot: Matrix3::identity(), trans: -pb });
+                let mat = yb.to_matrix();
                 for c in 0..6 {
                     for rr in 0..6 {
                         m[(b.iv + rr, b.iv + c)] = mat[(rr, c)];
@@ -364,15 +404,20 @@ pub fn crba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64]) 
             }
         }
         if let Some(p) = b.parent {
-            let add = y.transformed(&data.li_m[i]);
-            data.ycrb[p] = data.ycrb[p].add(&add);
+            data.ycrb[p].add_assign(&y);
         }
     }
     &data.mass_matrix
 }
 
 /// Forward dynamics (ABA): `v̇ = M⁻¹ (τ − h)` into `data.ddq`.
-pub fn aba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], v: &[f64], tau: &[f64]) -> &'a DVector<f64> {
+pub fn aba<'a>(
+    model: &MultibodyModel,
+    data: &'a mut MultibodyData,
+    q: &[f64],
+    v: &[f64],
+    tau: &[f64],
+) -> &'a DVector<f64> {
     check_sizes(model, q, &[v, tau]);
     let nb = model.bodies.len();
     let mut root_bias = Motion::ZERO;
@@ -413,7 +458,11 @@ pub fn aba<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], v
         match b.joint {
             JointKind::Revolute { axis } | JointKind::Prismatic { axis } => {
                 let revolute = matches!(b.joint, JointKind::Revolute { .. });
-                let s = if revolute { Motion { lin: Vector3::zeros(), ang: axis } } else { Motion { lin: axis, ang: Vector3::zeros() } };
+                let s = if revolute {
+                    Motion { lin: Vector3::zeros(), ang: axis }
+                } else {
+                    Motion { lin: axis, ang: Vector3::zeros() }
+                };
                 let ia = data.ia[i];
                 let uf = ia.act(&s);
                 let d_inv = 1.0 / s.dot(&uf);
@@ -505,7 +554,12 @@ fn force_cross_bar_matrix(f: &Force) -> Matrix6<f64> {
 
 /// Coriolis matrix `C(q, v)` with `C v = h` and `Ṁ − 2C` skew-symmetric, in
 /// our coordinates, into `data.coriolis`. Also computes `o_m`.
-pub fn coriolis_matrix<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], v: &[f64]) -> &'a DMatrix<f64> {
+pub fn coriolis_matrix<'a>(
+    model: &MultibodyModel,
+    data: &'a mut MultibodyData,
+    q: &[f64],
+    v: &[f64],
+) -> &'a DMatrix<f64> {
     check_sizes(model, q, &[v]);
     let nb = model.bodies.len();
     data.s_world.fill(0.0);
@@ -624,7 +678,12 @@ pub fn center_of_mass(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64
 
 /// Total linear momentum (kg·m/s) and angular momentum about the centre of
 /// mass (kg·m²/s), world axes. Computes `o_m` and body twists.
-pub fn momentum(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v: &[f64]) -> (Vector3<f64>, Vector3<f64>) {
+pub fn momentum(
+    model: &MultibodyModel,
+    data: &mut MultibodyData,
+    q: &[f64],
+    v: &[f64],
+) -> (Vector3<f64>, Vector3<f64>) {
     let com = center_of_mass(model, data, q);
     let total = world_momentum(model, data, q, v);
     (total.lin, total.ang - com.cross(&total.lin))

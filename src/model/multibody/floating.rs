@@ -47,7 +47,12 @@ pub fn generalized_inertia<'a>(model: &MultibodyModel, data: &'a mut MultibodyDa
 /// Generalized Jacobian `J*` (6 × n_joints, world-aligned `[linear; angular]`)
 /// of `frame` into `data.generalized_jacobian`. For a fixed root it is the
 /// frame Jacobian.
-pub fn generalized_jacobian<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], frame: FrameId) -> &'a DMatrix<f64> {
+pub fn generalized_jacobian<'a>(
+    model: &MultibodyModel,
+    data: &'a mut MultibodyData,
+    q: &[f64],
+    frame: FrameId,
+) -> &'a DMatrix<f64> {
     let mut jac = std::mem::take(&mut data.jac);
     frame_jacobian(model, data, q, frame, &mut jac);
     let n = model.n_joints();

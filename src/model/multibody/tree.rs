@@ -163,7 +163,11 @@ impl MultibodyModel {
     /// link does not exist, a link with two parent joints or on a cycle
     /// (kinematic loop), several roots, bad inertias, a zero axis, a moving
     /// body without mass.
-    pub fn from_links_joints(links: &[LinkSpec], joints: &[JointSpec], root: RootJoint) -> Result<Self, MultibodyError> {
+    pub fn from_links_joints(
+        links: &[LinkSpec],
+        joints: &[JointSpec],
+        root: RootJoint,
+    ) -> Result<Self, MultibodyError> {
         let mut link_index: HashMap<&str, usize> = HashMap::new();
         for (k, l) in links.iter().enumerate() {
             if link_index.insert(l.name.as_str(), k).is_some() {
@@ -248,7 +252,11 @@ impl MultibodyModel {
                 link_body[root_link] = Some(Some(0));
             }
         }
-        frames.push(Frame { name: links[root_link].name.clone(), body: link_body[root_link].unwrap(), placement: Se3::IDENTITY });
+        frames.push(Frame {
+            name: links[root_link].name.clone(),
+            body: link_body[root_link].unwrap(),
+            placement: Se3::IDENTITY,
+        });
         let mut joint_order_names = Vec::new();
         let mut stack: Vec<usize> = children[root_link].iter().rev().copied().collect();
         let mut visited = 1usize;
@@ -300,7 +308,10 @@ impl MultibodyModel {
         }
         if visited < links.len() {
             let k = (0..links.len()).find(|&k| link_body[k].is_none()).unwrap();
-            return Err(MultibodyError::Loop { link: links[k].name.clone(), detail: "lies on a closed kinematic loop".into() });
+            return Err(MultibodyError::Loop {
+                link: links[k].name.clone(),
+                detail: "lies on a closed kinematic loop".into(),
+            });
         }
         for b in &bodies {
             if !(b.inertia.mass > 0.0) {
@@ -364,10 +375,17 @@ impl MultibodyModel {
     /// Model with arm-link masses and inertias scaled by `mass_factor`,
     /// `inertia_factor` (rotational inertia about each body's centre of mass)
     /// and the base's by `base_mass_factor`, `base_inertia_factor`.
-    pub fn scaled(&self, mass_factor: f64, inertia_factor: f64, base_mass_factor: f64, base_inertia_factor: f64) -> Self {
+    pub fn scaled(
+        &self,
+        mass_factor: f64,
+        inertia_factor: f64,
+        base_mass_factor: f64,
+        base_inertia_factor: f64,
+    ) -> Self {
         let mut out = self.clone();
         for b in &mut out.bodies {
-            let (fm, fi) = if b.is_base { (base_mass_factor, base_inertia_factor) } else { (mass_factor, inertia_factor) };
+            let (fm, fi) =
+                if b.is_base { (base_mass_factor, base_inertia_factor) } else { (mass_factor, inertia_factor) };
             b.inertia.mass *= fm;
             b.inertia.inertia_com *= fi;
         }

@@ -12,7 +12,8 @@ use super::MultibodyError;
 use super::spatial::{Inertia, Se3, rpy_to_matrix};
 use super::tree::{JointSpec, JointSpecKind, LinkSpec, MultibodyModel, RootJoint};
 
-const KNOWN_JOINT_TYPES: [&str; 7] = ["revolute", "continuous", "prismatic", "fixed", "floating", "planar", "spherical"];
+const KNOWN_JOINT_TYPES: [&str; 7] =
+    ["revolute", "continuous", "prismatic", "fixed", "floating", "planar", "spherical"];
 
 /// Value of attribute `name` inside the tag text `tag` (`<joint name="a" type="b">`).
 fn attribute<'a>(tag: &'a str, name: &str) -> Option<&'a str> {
