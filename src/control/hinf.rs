@@ -125,13 +125,16 @@ pub struct HinfParams {
     /// Factorisation of T11, T12, K: `"sqrt"` | `"cholesky"`. Default `"sqrt"`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub factor: Option<HinfFactor>,
-    /// Velocity-error weight Q1 (s²·[q]⁻² … as 1/[q̇]²). Default 1 (× I).
+    /// Velocity-error weight Q1 on q̃̇ (per (rad/s)² or (m/s)²): scalar, per-coordinate
+    /// list or full SPD matrix. Default 1 (× I).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub q1: Option<Weight>,
-    /// Position-error weight Q2 (1/[q]²); Q2^{1/2} is the paper's R1. Default 900 (× I).
+    /// Position-error weight Q2 on q̃ (per rad² or m²); Q2^{1/2} is the paper's R1 (eq. 59).
+    /// Default 900 (× I).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub q2: Option<Weight>,
-    /// Control weight R (1/[u]²). Default 1 (× I).
+    /// Control weight R on u (per (rad/s²)² for the computed-torque forms, per (N·m)² for
+    /// `johansson`); needs γ > √λ_max(R). Default 1 (× I).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub r: Option<Weight>,
     /// Attenuation level γ (dimensionless, > √λ_max(R)). Default 1.9.
