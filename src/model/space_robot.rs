@@ -198,10 +198,14 @@ impl SpaceRobot {
     }
 
     /// The joint reference of the end-effector path by CLIK on this (nominal) model with
-    /// the base at its desired pose, tabulated at half the step `dt_s` over `duration_s`.
+    /// the base at its desired pose over `duration_s`. Nodes every m·dt_s/2, the largest
+    /// such spacing not above [`MAX_NODE_SPACING_S`] (quintic Hermite between nodes), so
+    /// that a fine scenario step does not multiply the table's size.
     pub fn plan(&self, path: &PathParams, dt_s: f64, duration_s: f64) -> Result<TabulatedReference<NV>, PlanError> {
         let mut kin = self.clone();
-        let plan = plan_joint_path::<7, _>(path, &mut kin, dt_s, duration_s)?;
+        let half = 0.5 * dt_s;
+        let m = ((MAX_NODE_SPACING_S / half * (1.0 + 1e-9)).floor() as usize).max(1);
+        let plan = plan_joint_path::<7, _>(path, &mut kin, 2.0 * half * m as f64, duration_s)?;
         Ok(TabulatedReference::from_joint_plan(&plan, &self.base_ref))
     }
 
@@ -402,6 +406,9 @@ impl ArmKinematics<7> for SpaceRobot {
         SpaceRobot::ee_jacobian(self, &qs).fixed_columns::<7>(6).into_owned()
     }
 }
+
+/// Largest node spacing of a planned reference table (s).
+pub const MAX_NODE_SPACING_S: f64 = 1e-3;
 
 /// A plan whose pose error exceeds this (m, rad) has met a singularity.
 const MAX_PLAN_ERROR: f64 = 1e-4;
@@ -634,7 +641,7 @@ impl SpaceRobot {
             q = std::array::from_fn(|i| q[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
             robot.normalize(&mut q);
         }
-        Ok(TabulatedReference::new(h, NQ, qs, vs, acc))
+        Ok(TabulatedReference::new(h, NQ, NQ, qs, vs, acc))
     }
 }
 

@@ -46,23 +46,67 @@ impl<const N: usize> Reference<N> for Rest {
     }
 }
 
-/// A reference sampled on a uniform grid t_k = k·dt; between nodes q is cubic-Hermite
-/// (from q, q̇) where nq = N, else linear, q̇ cubic-Hermite (from q̇, q̈), q̈ linear; held
-/// after the last node and before the first.
+/// A reference sampled on a uniform grid t_k = k·dt, held before the first and after
+/// the last node. Between nodes, the configuration entries from `aligned_from` on (those
+/// whose velocity is entry i − (nq − N): joints) follow the quintic Hermite polynomial of
+/// (q, q̇, q̈) at both nodes, and q̇, q̈ are its derivatives (so the three stay consistent);
+/// the other entries (a floating base's pose) are linear in q and cubic-Hermite in q̇.
+/// On a node (to 1e−7 of the spacing) the node values are returned exactly.
 #[derive(Debug, Clone)]
 pub struct TabulatedReference<const N: usize> {
     dt: f64,
     nq: usize,
+    aligned_from: usize,
     q: Vec<f64>,
     v: Vec<SVector<f64, N>>,
     a: Vec<SVector<f64, N>>,
 }
 
+/// Quintic Hermite basis and its first two derivatives at s ∈ [0, 1], in the order
+/// (q0, h v0, h² a0, q1, h v1, h² a1).
+fn quintic_basis(s: f64) -> ([f64; 6], [f64; 6], [f64; 6]) {
+    let (s2, s3, s4, s5) = (s * s, s * s * s, s * s * s * s, s * s * s * s * s);
+    let p = [
+        1.0 - 10.0 * s3 + 15.0 * s4 - 6.0 * s5,
+        s - 6.0 * s3 + 8.0 * s4 - 3.0 * s5,
+        0.5 * s2 - 1.5 * s3 + 1.5 * s4 - 0.5 * s5,
+        10.0 * s3 - 15.0 * s4 + 6.0 * s5,
+        -4.0 * s3 + 7.0 * s4 - 3.0 * s5,
+        0.5 * s3 - s4 + 0.5 * s5,
+    ];
+    let d = [
+        -30.0 * s2 + 60.0 * s3 - 30.0 * s4,
+        1.0 - 18.0 * s2 + 32.0 * s3 - 15.0 * s4,
+        s - 4.5 * s2 + 6.0 * s3 - 2.5 * s4,
+        30.0 * s2 - 60.0 * s3 + 30.0 * s4,
+        -12.0 * s2 + 28.0 * s3 - 15.0 * s4,
+        1.5 * s2 - 4.0 * s3 + 2.5 * s4,
+    ];
+    let dd = [
+        -60.0 * s + 180.0 * s2 - 120.0 * s3,
+        -36.0 * s + 96.0 * s2 - 60.0 * s3,
+        1.0 - 9.0 * s + 18.0 * s2 - 10.0 * s3,
+        60.0 * s - 180.0 * s2 + 120.0 * s3,
+        -24.0 * s + 84.0 * s2 - 60.0 * s3,
+        3.0 * s - 12.0 * s2 + 10.0 * s3,
+    ];
+    (p, d, dd)
+}
+
 impl<const N: usize> TabulatedReference<N> {
-    /// From node values: `q` is `nq` values per node, flattened.
-    pub fn new(dt: f64, nq: usize, q: Vec<f64>, v: Vec<SVector<f64, N>>, a: Vec<SVector<f64, N>>) -> Self {
+    /// From node values: `q` is `nq` values per node, flattened; configuration entries
+    /// `aligned_from..nq` have velocity entries `i − (nq − N)` (see the type's doc).
+    pub fn new(
+        dt: f64,
+        nq: usize,
+        aligned_from: usize,
+        q: Vec<f64>,
+        v: Vec<SVector<f64, N>>,
+        a: Vec<SVector<f64, N>>,
+    ) -> Self {
         assert!(dt > 0.0 && !v.is_empty() && v.len() == a.len() && q.len() == nq * v.len(), "inconsistent table");
-        TabulatedReference { dt, nq, q, v, a }
+        assert!(nq >= N && aligned_from >= nq - N && aligned_from <= nq, "inconsistent alignment");
+        TabulatedReference { dt, nq, aligned_from, q, v, a }
     }
 
     /// Embed an M-joint plan into N coordinates: configuration `prefix_q` ++ q_joints,
@@ -83,7 +127,7 @@ impl<const N: usize> TabulatedReference<N> {
             v.push(vk);
             a.push(ak);
         }
-        Self::new(plan.dt, nq, q, v, a)
+        Self::new(plan.dt, nq, prefix_q.len(), q, v, a)
     }
 
     /// Node spacing (s).
@@ -125,23 +169,33 @@ impl<const N: usize> Reference<N> for TabulatedReference<N> {
         let k = x.floor() as usize;
         let s = x - k as f64;
         let h = self.dt;
-        // Cubic Hermite basis.
-        let h00 = 2.0 * s.powi(3) - 3.0 * s * s + 1.0;
-        let h10 = s.powi(3) - 2.0 * s * s + s;
-        let h01 = -2.0 * s.powi(3) + 3.0 * s * s;
-        let h11 = s.powi(3) - s * s;
         let (q0, q1) = (&self.q[k * nq..(k + 1) * nq], &self.q[(k + 1) * nq..(k + 2) * nq]);
-        if nq == N {
-            for i in 0..nq {
-                out.q[i] = h00 * q0[i] + h10 * h * self.v[k][i] + h01 * q1[i] + h11 * h * self.v[k + 1][i];
-            }
-        } else {
-            for i in 0..nq {
-                out.q[i] = (1.0 - s) * q0[i] + s * q1[i];
-            }
+        let (v0, v1, a0, a1) = (&self.v[k], &self.v[k + 1], &self.a[k], &self.a[k + 1]);
+        // Unaligned head: q linear, q̇ cubic Hermite from (q̇, q̈), q̈ linear.
+        let c = [
+            2.0 * s.powi(3) - 3.0 * s * s + 1.0,
+            s.powi(3) - 2.0 * s * s + s,
+            -2.0 * s.powi(3) + 3.0 * s * s,
+            s.powi(3) - s * s,
+        ];
+        for i in 0..self.aligned_from {
+            out.q[i] = q0[i] + s * (q1[i] - q0[i]);
         }
-        out.v = self.v[k] * h00 + self.a[k] * (h10 * h) + self.v[k + 1] * h01 + self.a[k + 1] * (h11 * h);
-        out.a = self.a[k] * (1.0 - s) + self.a[k + 1] * s;
+        let off = nq - N;
+        for j in 0..self.aligned_from.saturating_sub(off) {
+            out.v[j] = c[0] * v0[j] + c[1] * h * a0[j] + c[2] * v1[j] + c[3] * h * a1[j];
+            out.a[j] = a0[j] + s * (a1[j] - a0[j]);
+        }
+        // Aligned entries: quintic Hermite and its derivatives.
+        let (p, d, dd) = quintic_basis(s);
+        for i in self.aligned_from..nq {
+            let j = i - off;
+            let w = [q0[i], h * v0[j], h * h * a0[j], q1[i], h * v1[j], h * h * a1[j]];
+            let dot = |b: &[f64; 6]| b.iter().zip(&w).map(|(x, y)| x * y).sum::<f64>();
+            out.q[i] = dot(&p);
+            out.v[j] = dot(&d) / h;
+            out.a[j] = dot(&dd) / (h * h);
+        }
     }
 }
 
@@ -587,6 +641,30 @@ mod tests {
             plan.v.last().unwrap().amax()
         );
         assert!(ee_rate.norm() < 1e-9);
+    }
+
+    /// Quintic Hermite reproduces a smooth signal between coarse nodes, with consistent
+    /// derivatives.
+    #[test]
+    fn quintic_interpolation_of_a_sine() {
+        let dt = 1e-2;
+        let n = 200;
+        let q: Vec<f64> = (0..n).flat_map(|k| [0.3, (k as f64 * dt).sin()]).collect();
+        let v: Vec<SVector<f64, 1>> = (0..n).map(|k| SVector::<f64, 1>::new((k as f64 * dt).cos())).collect();
+        let a: Vec<SVector<f64, 1>> = (0..n).map(|k| SVector::<f64, 1>::new(-(k as f64 * dt).sin())).collect();
+        let table = TabulatedReference::<1>::new(dt, 2, 1, q, v, a);
+        let mut out = RefPoint::<1>::at_rest(vec![]);
+        let (mut eq, mut ev, mut ea) = (0.0f64, 0.0f64, 0.0f64);
+        for m in 0..1000 {
+            let t = 0.0013 + m as f64 * 0.00191;
+            table.at(t, &mut out);
+            assert_eq!(out.q[0], 0.3);
+            eq = eq.max((out.q[1] - t.sin()).abs());
+            ev = ev.max((out.v[0] - t.cos()).abs());
+            ea = ea.max((out.a[0] + t.sin()).abs());
+        }
+        eprintln!("quintic Hermite at dt = 1e-2: |q| {eq:.1e}, |q̇| {ev:.1e}, |q̈| {ea:.1e}");
+        assert!(eq < 1e-14 && ev < 1e-12 && ea < 1e-9, "{eq:e} {ev:e} {ea:e}");
     }
 
     #[test]
