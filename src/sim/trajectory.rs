@@ -10,9 +10,11 @@
 //! q̇_d = J⁺ (ẋ_d + K_e e) + (I − J⁺J) k0 (q0 − q_d), e = [x_d − x; log(R_d Rᵀ)]
 //! (world frame, matching the world-aligned Jacobian), J⁺ = Jᵀ(JJᵀ)⁻¹. The initial q0 is
 //! refined by Newton's method on the 6-D pose error. The CLIK ODE is integrated by RK4
-//! at half the scenario step (the closed loop's RK4 evaluates the reference at t + h/2,
-//! so every evaluation hits a table node exactly); q̈_d is the time derivative of the
-//! CLIK law along the solution, d/dt f(t, q_d) = ∂f/∂t + ∂f/∂q q̇_d, by a central
+//! and tabulated at half the step it is given ([`plan_joint_path`]; the closed loop's
+//! RK4 evaluates the reference at t + h/2, so with the scenario step every evaluation
+//! hits a node; `SpaceRobot::plan` coarsens the nodes to at most 1 ms and relies on the
+//! quintic Hermite interpolation of [`TabulatedReference`]); q̈_d is the time derivative
+//! of the CLIK law along the solution, d/dt f(t, q_d) = ∂f/∂t + ∂f/∂q q̇_d, by a central
 //! difference of f in the direction (1, q̇_d).
 
 // `!(x < bound)` on purpose throughout: a NaN must fail the check.
@@ -556,6 +558,19 @@ mod tests {
                 "{w:?} → {back:?}"
             );
         }
+    }
+
+    #[test]
+    fn path_params_defaults_and_validation() {
+        let p: PathParams = toml::from_str("k_e = 20.0").unwrap();
+        assert_eq!(p.k_e, 20.0);
+        assert_eq!(p.q0_rad.len(), 7);
+        assert_eq!(p.duration_s(), 15.0);
+        p.validate("scenario.reference", 7).unwrap();
+        assert!(toml::from_str::<PathParams>("ke = 20.0").is_err());
+        let bad = PathParams { move_s: 0.0, ..Default::default() };
+        assert_eq!(bad.validate("r", 7).unwrap_err().key, "r.move_s");
+        assert_eq!(PathParams::default().validate("r", 6).unwrap_err().key, "r.q0_rad");
     }
 
     #[test]
