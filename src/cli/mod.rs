@@ -1,10 +1,15 @@
 //! Commands of the `detumble` binary; the only place that prints or uses `anyhow`.
 //!
-//! Exit codes: 0 success; 1 a study finished with failed runs; 2 bad input or I/O error.
+//! Exit codes (see [`crate::study`]): 0 success; 1 I/O or internal error; 2 bad input (the
+//! message names the key; nothing is written); 3 a study finished with failed runs; 4 a
+//! results folder refused (another study's).
 
 pub mod dynamics;
 pub mod input;
+pub mod run;
 pub mod simulate;
+pub mod summarize;
+pub mod validate;
 
 use std::process::ExitCode;
 
@@ -22,6 +27,12 @@ pub struct Cli {
 enum Command {
     /// One closed-loop run per controller: time history (Parquet), metrics (JSON), figures.
     Simulate(simulate::SimulateArgs),
+    /// A Monte Carlo / sweep study into a results folder (resumes an unfinished one).
+    Run(run::RunArgs),
+    /// Check a study and print its design table.
+    Validate(validate::ValidateArgs),
+    /// Statistics per controller and design point of a results folder.
+    Summarize(summarize::SummarizeArgs),
     /// Model inspection (mass matrix, Jacobians, momentum) as JSON, for checking against other tools.
     Dynamics(dynamics::DynamicsArgs),
 }
@@ -30,6 +41,9 @@ enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Simulate(a) => simulate::run(&a),
+        Command::Run(a) => run::run(&a),
+        Command::Validate(a) => validate::run(&a),
+        Command::Summarize(a) => summarize::run(&a),
         Command::Dynamics(a) => dynamics::run(&a).map(|()| ExitCode::SUCCESS),
     }
 }

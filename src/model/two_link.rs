@@ -82,7 +82,9 @@ impl Default for TwoLinkParams {
 impl TwoLinkParams {
     /// Check every field; keys are `{prefix}.field` (e.g. `plant.eps`).
     pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
-        let key = |f: &str| format!("{prefix}.{f}");
+        let key = |f: &str| {
+            if prefix.is_empty() { f.to_string() } else { format!("{prefix}.{f}") }
+        };
         check::positive(&key("j1"), self.j1)?;
         check::positive(&key("j2"), self.j2)?;
         check::positive(&key("m1"), self.m1)?;
@@ -283,12 +285,14 @@ mod tests {
                 let e = sys.0.kinetic_energy(&x[..2], &Vector2::new(x[2], x[3]));
                 drift = drift.max(((e - e0) / e0).abs());
             }
+            eprintln!("ε = {eps}: max relative energy drift over 10 s = {drift:.2e}");
             assert!(drift < 1e-9, "ε = {eps}: relative energy drift {drift:e}");
         }
     }
 
     #[test]
     fn mass_matrix_is_spd_for_every_eps_with_corrected_coupling() {
+        let mut lowest = f64::INFINITY;
         for ie in 0..=10 {
             let eps = ie as f64 / 10.0;
             let mut plant = TwoLink::true_plant(&params(eps, Coupling::Corrected));
@@ -299,9 +303,11 @@ mod tests {
                     assert_eq!(m, m.transpose());
                     let min_eig = m.symmetric_eigenvalues().min();
                     assert!(min_eig > 1e-3, "ε = {eps}, q = {q:?}: λ_min = {min_eig}");
+                    lowest = lowest.min(min_eig);
                 }
             }
         }
+        eprintln!("smallest eigenvalue of M over the grid: {lowest:.4e} kg·m²");
     }
 
     #[test]

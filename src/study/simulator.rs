@@ -1,0 +1,42 @@
+//! The real [`Executor`]: runs a resolved study document through the closed-loop simulator.
+
+use super::executor::{ConfigError, Executor, RunOutcome, RunStatus};
+use crate::sim::config::RunConfig;
+use crate::sim::engine::Ending;
+use crate::sim::run::{metric_names, run};
+
+/// Runs `plant.kind = "two-link"` and `"space-robot"` documents.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SimExecutor;
+
+impl Executor for SimExecutor {
+    fn validate(&self, doc: &toml::Table) -> Result<(), ConfigError> {
+        RunConfig::from_table(doc).map(|_| ())
+    }
+
+    fn controllers(&self, doc: &toml::Table) -> Result<Vec<String>, ConfigError> {
+        Ok(RunConfig::from_table(doc)?.controllers.keys().cloned().collect())
+    }
+
+    fn metric_names(&self, doc: &toml::Table) -> Result<Vec<String>, ConfigError> {
+        Ok(metric_names(&RunConfig::from_table(doc)?))
+    }
+
+    fn run(&self, doc: &toml::Table, controller: &str, scenario_seed: u64) -> RunOutcome {
+        let cfg = match RunConfig::from_table(doc) {
+            Ok(cfg) => cfg,
+            Err(e) => return RunOutcome::failed(RunStatus::Error, None, e.to_string(), 0),
+        };
+        match run(&cfg, controller, scenario_seed, false) {
+            Err(e) => RunOutcome::failed(RunStatus::Error, None, e.to_string(), metric_names(&cfg).len()),
+            Ok(out) => {
+                let (status, fail_time_s, fail_reason) = match out.ending {
+                    Ending::Completed => (RunStatus::Ok, None, None),
+                    Ending::Diverged { t_s, reason } => (RunStatus::Diverged, Some(t_s), Some(reason)),
+                    Ending::NonFinite { t_s, reason } => (RunStatus::NonFinite, Some(t_s), Some(reason)),
+                };
+                RunOutcome { status, fail_time_s, fail_reason, metrics: out.metrics.into_iter().map(|(_, v)| v).collect() }
+            }
+        }
+    }
+}
