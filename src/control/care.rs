@@ -15,6 +15,9 @@
 //!
 //! All work is on `DMatrix` and allocates: this runs once, at controller construction.
 
+// `!(x < bound)` on purpose throughout: a NaN must fail the check.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use nalgebra::DMatrix;
 
 /// Why no stabilising solution was returned.

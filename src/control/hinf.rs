@@ -22,6 +22,9 @@
 //!
 //! The torque low-pass filter of the paper is the closed loop's, not this controller's.
 
+// `!(x < bound)` on purpose throughout: a NaN must fail the check.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use nalgebra::{Cholesky, DMatrix, SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
@@ -122,13 +125,16 @@ pub struct HinfParams {
     /// Factorisation of T11, T12, K: `"sqrt"` | `"cholesky"`. Default `"sqrt"`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub factor: Option<HinfFactor>,
-    /// Velocity-error weight Q1 (s²·[q]⁻² … as 1/[q̇]²). Default 1 (× I).
+    /// Velocity-error weight Q1 on q̃̇ (per (rad/s)² or (m/s)²): scalar, per-coordinate
+    /// list or full SPD matrix. Default 1 (× I).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub q1: Option<Weight>,
-    /// Position-error weight Q2 (1/[q]²); Q2^{1/2} is the paper's R1. Default 900 (× I).
+    /// Position-error weight Q2 on q̃ (per rad² or m²); Q2^{1/2} is the paper's R1 (eq. 59).
+    /// Default 900 (× I).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub q2: Option<Weight>,
-    /// Control weight R (1/[u]²). Default 1 (× I).
+    /// Control weight R on u (per (rad/s²)² for the computed-torque forms, per (N·m)² for
+    /// `johansson`); needs γ > √λ_max(R). Default 1 (× I).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub r: Option<Weight>,
     /// Attenuation level γ (dimensionless, > √λ_max(R)). Default 1.9.
@@ -580,6 +586,21 @@ mod tests {
         assert_eq!(paper.effective_form(), HinfForm::PaperLiteral);
         let not_spd = HinfParams { q1: Some(Weight::PerCoordinate(vec![1.0, -1.0])), ..Default::default() };
         assert_eq!(not_spd.validate("c", 2).unwrap_err().key, "c.q1");
+    }
+
+    /// Inside an internally tagged enum (as the run config holds it), deny_unknown_fields
+    /// still lets the tag through and rejects typos.
+    #[test]
+    fn parses_inside_a_tagged_enum() {
+        #[derive(Debug, Deserialize)]
+        #[serde(tag = "design", rename_all = "kebab-case")]
+        enum Cfg {
+            Hinf(HinfParams),
+        }
+        let Cfg::Hinf(p) =
+            toml::from_str::<Cfg>("design = \"hinf\"\npreset = \"paper\"\nform = \"johansson\"").unwrap();
+        assert_eq!(p.effective_form(), HinfForm::Johansson);
+        assert!(toml::from_str::<Cfg>("design = \"hinf\"\ngamm = 2.0").is_err());
     }
 
     #[test]

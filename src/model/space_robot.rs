@@ -4,12 +4,15 @@
 //! Configuration q = [p (3, m, world) | base quaternion (i, j, k, w) | 7 joints (rad)],
 //! velocity v = [base linear velocity (world) | base angular velocity (world) | joint
 //! rates]; generalized forces are their power duals. Tangent error
-//! q ⊖ q_ref = [p − p_ref; log(R_refᵀ R); joint differences], [`Plant::retract`] its
+//! q ⊖ q_ref = [p − p_ref; log(R R_refᵀ); joint differences], [`Plant::retract`] its
 //! inverse. Modes: `free-flying` (the paper: all 13 coordinates actuated, base wrench
 //! from thrusters and wheels) and `free-floating` (base unactuated, the controller acts
 //! on the joints only; total momentum conserved, reported by [`Plant::momentum`]).
 //! The true plant is the nominal one with masses and inertias scaled by the
 //! uncertainty factors.
+
+// `!(x < bound)` on purpose throughout: a NaN must fail the check.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 use std::path::PathBuf;
 
@@ -195,10 +198,14 @@ impl SpaceRobot {
     }
 
     /// The joint reference of the end-effector path by CLIK on this (nominal) model with
-    /// the base at its desired pose, tabulated at half the step `dt_s` over `duration_s`.
+    /// the base at its desired pose over `duration_s`. Nodes every m·dt_s/2, the largest
+    /// such spacing not above [`MAX_NODE_SPACING_S`] (quintic Hermite between nodes), so
+    /// that a fine scenario step does not multiply the table's size.
     pub fn plan(&self, path: &PathParams, dt_s: f64, duration_s: f64) -> Result<TabulatedReference<NV>, PlanError> {
         let mut kin = self.clone();
-        let plan = plan_joint_path::<7, _>(path, &mut kin, dt_s, duration_s)?;
+        let half = 0.5 * dt_s;
+        let m = ((MAX_NODE_SPACING_S / half * (1.0 + 1e-9)).floor() as usize).max(1);
+        let plan = plan_joint_path::<7, _>(path, &mut kin, 2.0 * half * m as f64, duration_s)?;
         Ok(TabulatedReference::from_joint_plan(&plan, &self.base_ref))
     }
 
@@ -308,7 +315,10 @@ impl Plant<NV> for SpaceRobot {
         for k in 0..3 {
             e[k] = q[k] - q_ref[k];
         }
-        let w = quat_log(&(quat(q_ref).inverse() * quat(q)));
+        // World-frame attitude error log(R R_refᵀ): its rate is ω − ω_ref to first order
+        // for any R_ref, matching the world-frame angular velocity in v. (The body-frame
+        // log(R_refᵀ R) has rate R_refᵀ(ω − ω_ref): the same only while R_ref = I.)
+        let w = quat_log(&(quat(q) * quat(q_ref).inverse()));
         e.fixed_rows_mut::<3>(3).copy_from(&w);
         for k in 6..NV {
             e[k] = q[k + 1] - q_ref[k + 1];
@@ -320,7 +330,7 @@ impl Plant<NV> for SpaceRobot {
         for k in 0..3 {
             out[k] = q[k] + delta[k];
         }
-        let r = quat(q) * UnitQuaternion::from_scaled_axis(Vector3::new(delta[3], delta[4], delta[5]));
+        let r = UnitQuaternion::from_scaled_axis(Vector3::new(delta[3], delta[4], delta[5])) * quat(q);
         let r = r.into_inner();
         out[3] = r.i;
         out[4] = r.j;
@@ -396,6 +406,12 @@ impl ArmKinematics<7> for SpaceRobot {
         SpaceRobot::ee_jacobian(self, &qs).fixed_columns::<7>(6).into_owned()
     }
 }
+
+/// Largest node spacing of a planned reference table (s).
+pub const MAX_NODE_SPACING_S: f64 = 1e-3;
+
+/// A plan whose pose error exceeds this (m, rad) has met a singularity.
+const MAX_PLAN_ERROR: f64 = 1e-4;
 
 /// W_b = −H_bb⁻¹ H_bm (6 × 7): base velocity per joint rate at zero momentum, and H.
 fn base_map(h: &SMatrix<f64, NV, NV>) -> SMatrix<f64, 6, 7> {
@@ -584,6 +600,9 @@ impl SpaceRobot {
                 let (x_d, xd_dot, _) = path.ee_point(t);
                 let (x, r) = robot.ee_pose(q);
                 let e = pose_error(&x_d, &x, &r);
+                if !(e.norm() < MAX_PLAN_ERROR) {
+                    return Err(PlanError::LostTrack { t_s: t, error: e.norm() });
+                }
                 let js = robot.generalized_jacobian(q);
                 let (jp, _) = pseudo_inverse(&js).ok_or(PlanError::Singular { t_s: t })?;
                 let ff = nalgebra::Vector6::new(xd_dot.x, xd_dot.y, xd_dot.z, 0.0, 0.0, 0.0);
@@ -622,7 +641,7 @@ impl SpaceRobot {
             q = std::array::from_fn(|i| q[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
             robot.normalize(&mut q);
         }
-        Ok(TabulatedReference::new(h, NQ, qs, vs, acc))
+        Ok(TabulatedReference::new(h, NQ, NQ, qs, vs, acc))
     }
 }
 
@@ -679,6 +698,23 @@ mod tests {
         let tiny = SVector::<f64, NV>::from_fn(|i, _| if i == 4 { 1e-10 } else { 0.0 });
         robot.retract(&q, &tiny, &mut out);
         assert!((robot.config_error(&out, &q) - tiny).norm() < 1e-16);
+    }
+
+    /// d/dt (q ⊖ q_ref) = v − v_ref at q = q_ref, for a base far from identity.
+    #[test]
+    fn config_error_rate_is_the_velocity_difference() {
+        let robot = SpaceRobot::paper(SpaceRobotMode::FreeFlying);
+        let (q, v) = sample_state();
+        let dt = 1e-6;
+        let mut dq = [0.0; NQ];
+        robot.config_rate(&q, &v, &mut dq);
+        let mut qp = q;
+        for k in 0..NQ {
+            qp[k] += dt * dq[k];
+        }
+        robot.normalize(&mut qp);
+        let rate = robot.config_error(&qp, &q) / dt;
+        assert!((rate - v).norm() < 1e-6, "{:e}", (rate - v).norm());
     }
 
     #[test]
