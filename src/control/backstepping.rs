@@ -364,8 +364,8 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
         let g = self.gains;
         let z1 = self.nominal.config_error(meas.q, &r.q);
         let e_v = meas.v - r.v;
-        let m0 = self.nominal.mass_matrix(meas.q);
-        let h = self.nominal.coriolis_matrix(meas.q, &meas.v) * meas.v;
+        let (m0, c0) = self.nominal.mass_and_coriolis(meas.q, &meas.v);
+        let h = c0 * meas.v;
         let (m0_inv, inv_norm) = inverse_and_inv_norm(&m0);
 
         // observer outputs: (φ̂, dφ̂/dt) in the law, and the matched compensation
@@ -424,9 +424,8 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
         let (m0_inv, h) = if hit {
             (self.cache.m0_inv, self.cache.h)
         } else {
-            let m0 = self.nominal.mass_matrix(meas.q);
-            let h = self.nominal.coriolis_matrix(meas.q, &meas.v) * meas.v;
-            (inverse_and_inv_norm(&m0).0, h)
+            let (m0, c0) = self.nominal.mass_and_coriolis(meas.q, &meas.v);
+            (inverse_and_inv_norm(&m0).0, c0 * meas.v)
         };
         // nominal acceleration of the applied force
         let a = m0_inv * (tau_applied - h);

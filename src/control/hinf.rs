@@ -414,8 +414,7 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Hinf<N, P> {
     fn command(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, _x: &[f64]) -> SVector<f64, N> {
         let e = self.nominal.config_error(meas.q, &r.q);
         let e_dot = meas.v - r.v;
-        let h = self.nominal.mass_matrix(meas.q);
-        let c = self.nominal.coriolis_matrix(meas.q, &meas.v);
+        let (h, c) = self.nominal.mass_and_coriolis(meas.q, &meas.v);
         match self.form {
             HinfForm::Johansson => {
                 let s = self.t11 * e_dot + self.t12 * e;

@@ -35,6 +35,10 @@ pub trait Plant<const N: usize>: Send {
     fn mass_matrix(&mut self, q: &[f64]) -> SMatrix<f64, N, N>;
     /// Coriolis matrix C(q, v) with C v = h and Ḣ − 2C skew-symmetric.
     fn coriolis_matrix(&mut self, q: &[f64], v: &SVector<f64, N>) -> SMatrix<f64, N, N>;
+    /// H(q) and C(q, v) together; plants that share work between them override this.
+    fn mass_and_coriolis(&mut self, q: &[f64], v: &SVector<f64, N>) -> (SMatrix<f64, N, N>, SMatrix<f64, N, N>) {
+        (self.mass_matrix(q), self.coriolis_matrix(q, v))
+    }
     /// Forward dynamics v̇ = H⁻¹(τ − C v).
     fn acceleration(
         &mut self,

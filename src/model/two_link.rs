@@ -207,6 +207,12 @@ impl Plant<2> for TwoLink {
         to_n(self.coriolis((q[1] - q[0]).sin(), v))
     }
 
+    /// One `sin_cos` of q2 − q1 for both matrices.
+    fn mass_and_coriolis(&mut self, q: &[f64], v: &SVector<f64, 2>) -> (SMatrix<f64, 2, 2>, SMatrix<f64, 2, 2>) {
+        let (s, c) = (q[1] - q[0]).sin_cos();
+        (to_n(self.mass(c)), to_n(self.coriolis(s, v)))
+    }
+
     /// v̇ = M⁻¹(τ − C v) by the closed-form 2×2 inverse; `MassMatrixIndefinite` when M
     /// fails Sylvester's criterion (M11 > 0, det M > 0).
     fn acceleration(

@@ -310,6 +310,8 @@ pub struct Disturbances<const N: usize> {
     noise: Vec<Noise<N>>,
     /// The joint part at the last step midpoint asked for (it is constant over a step).
     joint_cache: (f64, SVector<f64, N>),
+    /// Whether any pulse acts on the end effector (evaluated at every stage, through J_ee).
+    has_end_effector: bool,
 }
 
 impl<const N: usize> Disturbances<N> {
@@ -333,7 +335,8 @@ impl<const N: usize> Disturbances<N> {
                 }
             }
         }
-        Disturbances { channel, pulses, noise, joint_cache: (f64::NAN, SVector::zeros()) }
+        let has_end_effector = pulses.iter().any(|p| matches!(p.force, PulseForce::EndEffector(_)));
+        Disturbances { channel, pulses, noise, joint_cache: (f64::NAN, SVector::zeros()), has_end_effector }
     }
 
     /// Sorted, de-duplicated onsets of every pulse (s), for recovery metrics.
@@ -367,7 +370,7 @@ impl<const N: usize> Disturbances<N> {
         }
         let joint = self.joint_cache.1;
         let mut force = SVector::<f64, N>::zeros();
-        for p in self.pulses.iter().filter(|p| p.active(t_mid_s)) {
+        for p in self.pulses.iter().filter(|p| self.has_end_effector && p.active(t_mid_s)) {
             if let PulseForce::EndEffector(f) = &p.force
                 && let Some(g) = plant.end_effector_force(q, f)
             {
