@@ -20,6 +20,7 @@
 //! The differentiator is an ODE whose state (k + 1 values) lives in a caller slice, so
 //! that the closed loop integrates it with the plant.
 
+use super::observer::sgn;
 use serde::{Deserialize, Serialize};
 
 use crate::sim::config_error::{ConfigError, check};
@@ -86,16 +87,6 @@ pub struct Differentiator {
     last_gain: f64,
 }
 
-#[inline]
-fn sgn(x: f64) -> f64 {
-    if x > 0.0 {
-        1.0
-    } else if x < 0.0 {
-        -1.0
-    } else {
-        0.0
-    }
-}
 
 impl Differentiator {
     /// A channel from validated parameters.
