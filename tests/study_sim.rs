@@ -1,0 +1,317 @@
+//! Integration tests of the study engine and `simulate` on the REAL simulator
+//! (`plant.kind = "two-link"`), driving the `detumble` binary. The mock-plant engine
+//! tests are in `study_engine.rs`; the malformed real-plant studies
+//! (`tests/data/bad_studies/sim_*.toml`) are checked there too, by
+//! `bad_studies_fail_naming_the_key_and_leave_the_folder_untouched`.
+//!
+//! Budget: a few seconds of CPU in all (2 s runs for the study, one 50 s run for S1).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+
+use arrow_array::{StringArray, UInt64Array};
+use detumble::study::spec::scenario_seed;
+use detumble::study::store::{canonical_rows, col, read_batches, read_manifest};
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_detumble")
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// A scratch folder, removed when the test passes (kept for inspection when it fails).
+struct Tmp(PathBuf);
+
+impl std::ops::Deref for Tmp {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for Tmp {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+fn tmp(name: &str) -> Tmp {
+    let d = std::env::temp_dir().join(format!("detumble-sim-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    Tmp(d)
+}
+
+fn detumble(args: &[&str]) -> Output {
+    Command::new(bin()).args(args).stdin(Stdio::null()).output().expect("run detumble")
+}
+
+fn code(o: &Output) -> i32 {
+    o.status.code().expect("exit code")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn python(script: &str, args: &[&str]) -> Output {
+    Command::new("python3").arg("-c").arg(script).args(args).output().expect("python3")
+}
+
+/// A short paired study on the real 2-link arm: ε × pulse amplitude × 2 noise replicates
+/// × {backstepping (paper), H∞ computed-torque (paper weights)} = 5 × 2 × 2 × 2 = 40 runs
+/// of 2 s, one pulse on both joints at 0.5 s, noise ±1e−2 N·m (large enough that the
+/// replicates differ).
+const PAIRED: &str = r#"
+[study]
+name = "sim_paired_short"
+seed = 314159
+replicates = 2
+design = "grid"
+
+[[study.factors]]
+path = "plant.eps"
+values = [0.0, 0.25, 0.5, 0.75, 1.0]
+
+[[study.factors]]
+path = "scenario.disturbances.pulse.amplitude_nm"
+values = [5.0, 15.0]
+
+[plant]
+kind = "two-link"
+eps = 0.5
+
+[scenario]
+duration_s = 2.0
+dt_s = 1e-4
+method = "rk4"
+torque_limit_nm = 2.0
+initial_q = [1.0471975511965976, -0.5235987755982988]
+
+[scenario.measurement_errors]
+position_amplitude = [1e-4, 8e-5]
+velocity_amplitude = [3e-5, 2e-5]
+phase_rad = [5.0, 3.0]
+frequency_rad_s = [0.5, 0.7]
+
+[scenario.disturbances.pulse]
+kind = "pulse"
+amplitude_nm = 15.0
+width_s = 0.02
+times_s = [0.5]
+
+[scenario.disturbances.noise]
+kind = "uniform_noise"
+amplitude_nm = 1e-2
+hold_s = 1e-3
+
+[controllers.backstepping]
+design = "backstepping"
+preset = "paper"
+
+[controllers.hinf]
+design = "hinf"
+form = "computed-torque"
+q1 = 1.0
+q2 = 900.0
+r = 1.0
+gamma = 1.9
+"#;
+
+const N_PAIRED: u64 = 40;
+
+fn run(study: &Path, out: &Path, extra: &[&str]) -> Output {
+    let mut a = vec!["run", study.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    a.extend_from_slice(extra);
+    detumble(&a)
+}
+
+#[test]
+fn paired_real_study_rows_are_identical_for_threads_and_shards_and_pairs_share_seeds() {
+    let d = tmp("paired");
+    let s = d.join("paired.toml");
+    std::fs::write(&s, PAIRED).unwrap();
+    let (t1, t2, sh) = (d.join("t1"), d.join("t2"), d.join("shards"));
+    let o = run(&s, &t1, &["--threads", "1"]);
+    assert_eq!(code(&o), 0, "every run ok → exit 0: {}", stderr(&o));
+    let o = run(&s, &t2, &["--threads", "2", "--chunk-rows", "7"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    for k in 0..3 {
+        let o = run(&s, &sh, &["--threads", "1", "--shard", &format!("{k}/3")]);
+        assert_eq!(code(&o), 0, "shard {k}/3: {}", stderr(&o));
+    }
+    let r1 = canonical_rows(&t1).unwrap();
+    assert_eq!(r1.iter().map(|r| r.0).collect::<Vec<_>>(), (0..N_PAIRED).collect::<Vec<_>>(), "every run_id once");
+    assert!(r1 == canonical_rows(&t2).unwrap(), "1 vs 2 threads: rows differ");
+    assert!(r1 == canonical_rows(&sh).unwrap(), "1 thread vs 3 shards: rows differ");
+    for dir in [&t1, &t2, &sh] {
+        let m = read_manifest(dir).unwrap();
+        assert_eq!(m["complete"], serde_json::json!(true), "{}: {m}", dir.display());
+        assert_eq!(m["runs_written"].as_u64(), Some(N_PAIRED));
+    }
+
+    // status, pairing and seeds
+    let mut by_scenario: BTreeMap<u64, Vec<(String, u64)>> = BTreeMap::new();
+    let mut rms: BTreeMap<(u64, String), f64> = BTreeMap::new();
+    for b in read_batches(&t1, None).unwrap() {
+        let id = col::<UInt64Array>(&b, "run_id").unwrap();
+        let sid = col::<UInt64Array>(&b, "scenario_id").unwrap();
+        let seed = col::<UInt64Array>(&b, "seed").unwrap();
+        let ctrl = col::<StringArray>(&b, "controller").unwrap();
+        let st = col::<StringArray>(&b, "status").unwrap();
+        let why = col::<StringArray>(&b, "fail_reason").unwrap();
+        let e = col::<arrow_array::Float64Array>(&b, "rms_error").expect("rms_error column");
+        for i in 0..b.num_rows() {
+            assert_eq!(st.value(i), "ok", "run {}: {} ({})", id.value(i), st.value(i), why.value(i));
+            assert_eq!(sid.value(i), id.value(i) / 2, "run_id = scenario_id · 2 + controller");
+            assert_eq!(seed.value(i), scenario_seed(314_159, sid.value(i)), "seed of scenario {}", sid.value(i));
+            assert!(e.value(i).is_finite() && e.value(i) > 0.0);
+            by_scenario.entry(sid.value(i)).or_default().push((ctrl.value(i).to_string(), seed.value(i)));
+            rms.insert((sid.value(i), ctrl.value(i).to_string()), e.value(i));
+        }
+    }
+    assert_eq!(by_scenario.len() as u64, N_PAIRED / 2);
+    let mut seeds = std::collections::BTreeSet::new();
+    for (sid, runs) in &by_scenario {
+        let names: Vec<&str> = runs.iter().map(|r| r.0.as_str()).collect();
+        assert_eq!(names, ["backstepping", "hinf"], "scenario {sid}: both controllers, sorted by name");
+        assert_eq!(runs[0].1, runs[1].1, "scenario {sid}: paired runs share the scenario seed");
+        assert!(seeds.insert(runs[0].1), "scenario {sid}: seed reused by another scenario");
+    }
+    // The seed reaches the simulator: the two noise replicates of a design point differ.
+    for dp in 0..N_PAIRED / 4 {
+        for c in ["backstepping", "hinf"] {
+            let (a, b) = (rms[&(2 * dp, c.to_string())], rms[&(2 * dp + 1, c.to_string())]);
+            assert_ne!(a.to_bits(), b.to_bits(), "design point {dp}, {c}: replicates identical (noise not drawn from the seed?)");
+        }
+    }
+
+    // The folder reads as one table from Python (pyarrow), with the expected types.
+    let py = Command::new("python3")
+        .args([root().join("scripts/read_results.py").to_str().unwrap(), sh.to_str().unwrap(), "--engine", "pyarrow", "--expect-rows", &N_PAIRED.to_string()])
+        .output()
+        .expect("python3");
+    assert!(py.status.success(), "{}\n{}", String::from_utf8_lossy(&py.stdout), stderr(&py));
+}
+
+const TRAJECTORY_CHECK: &str = r#"
+import sys, json, pyarrow.parquet as pq
+d = sys.argv[1]
+t = pq.read_table(d + "/trajectory.parquet")
+cols = set(t.column_names)
+want = ["t_s", "q_1_rad", "q_2_rad", "dq_1_rad_s", "dq_2_rad_s", "tau_cmd_1_nm", "tau_cmd_2_nm",
+        "tau_1_nm", "tau_2_nm", "dist_1_nm", "dist_2_nm", "phi_1", "phi_2", "phi_hat_1", "phi_hat_2"]
+missing = [c for c in want if c not in cols]
+assert not missing, f"missing columns {missing} in {sorted(cols)}"
+ts = t.column("t_s").to_pylist()
+assert ts[0] == 0.0 and abs(ts[-1] - 50.0) < 1e-9, (ts[0], ts[-1])
+assert t.num_rows == 50001, t.num_rows  # record_every_s = 1e-3 over 50 s
+q1 = t.column("q_1_rad").to_pylist()
+assert abs(q1[0] - 1.0471975511965976) < 1e-12, q1[0]
+tau = t.column("tau_1_nm").to_pylist() + t.column("tau_2_nm").to_pylist()
+assert max(abs(x) for x in tau) <= 2.0 + 1e-12, "the 2 N·m clip"
+cmd = t.column("tau_cmd_1_nm").to_pylist()
+assert max(abs(x) for x in cmd) > 2.0, "S1 demands more than the clip at the start"
+dist = t.column("dist_1_nm").to_pylist() + t.column("dist_2_nm").to_pylist()
+assert all(x == 0.0 for x in dist), "S1 has no pulses and no noise"
+meta = pq.read_metadata(d + "/trajectory.parquet").metadata
+assert b"detumble.study" in meta and b"detumble.controller" in meta, meta.keys()
+m = json.load(open(d + "/metrics.json"))
+assert m["status"] == "ok" and m["controller"] == "backstepping", m
+print(json.dumps({k: m[k] for k in ["settling_time_q_1_s", "settling_time_q_2_s", "final_error", "peak_torque_nm"]}))
+"#;
+
+#[test]
+fn simulate_paper_s1_writes_the_trajectory_metrics_and_figures() {
+    let d = tmp("simulate");
+    let out = d.join("s1");
+    let study = root().join("studies/paper_2link_s1.toml");
+    let o = detumble(&["simulate", study.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let py = python(TRAJECTORY_CHECK, &[out.to_str().unwrap()]);
+    assert!(py.status.success(), "{}\n{}", String::from_utf8_lossy(&py.stdout), stderr(&py));
+    let m: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&py.stdout).trim()).unwrap();
+    eprintln!("S1: {m}");
+    // The spec's independent implementation: |q_j| < 1e−2 rad after ≈ 6.0 s (q1), 5.5 s (q2);
+    // |q(50 s)| ≈ 1.0e−4 rad; peak applied torque 2 N·m.
+    let get = |k: &str| m[k].as_f64().unwrap_or(f64::NAN);
+    assert!((5.5..6.5).contains(&get("settling_time_q_1_s")), "{m}");
+    assert!((5.0..6.0).contains(&get("settling_time_q_2_s")), "{m}");
+    assert!(get("final_error") < 3e-4, "{m}");
+    assert!((get("peak_torque_nm") - 2.0).abs() < 1e-12, "{m}");
+    for fig in ["joint_angles", "joint_velocities", "control_torque", "observer_error"] {
+        let png = std::fs::read(out.join(format!("{fig}.png"))).unwrap_or_else(|e| panic!("{fig}.png: {e}"));
+        assert!(png.starts_with(b"\x89PNG\r\n\x1a\n") && png.len() > 1000, "{fig}.png");
+        let svg = std::fs::read_to_string(out.join(format!("{fig}.svg"))).unwrap_or_else(|e| panic!("{fig}.svg: {e}"));
+        assert!(svg.contains("<svg") && svg.trim_end().ends_with("</svg>"), "{fig}.svg");
+    }
+}
+
+#[test]
+fn simulate_of_a_paired_study_writes_one_folder_per_controller() {
+    let d = tmp("simulate-paired");
+    let s = d.join("paired.toml");
+    std::fs::write(&s, PAIRED).unwrap();
+    let out = d.join("out");
+    let o = detumble(&["simulate", s.to_str().unwrap(), "--out", out.to_str().unwrap(), "--no-figures", "--seed", "7"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    for c in ["backstepping", "hinf"] {
+        assert!(out.join(c).join("trajectory.parquet").is_file(), "{c}/trajectory.parquet");
+        let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join(c).join("metrics.json")).unwrap()).unwrap();
+        assert_eq!(m["status"], "ok", "{c}: {m}");
+        assert_eq!(m["controller"], c);
+        assert!(!out.join(c).join("joint_angles.png").exists(), "--no-figures");
+    }
+}
+
+#[test]
+fn malformed_simulate_input_exits_non_zero_naming_the_key_and_writes_nothing() {
+    let d = tmp("simulate-bad");
+    let s1 = std::fs::read_to_string(root().join("studies/paper_2link_s1.toml")).unwrap();
+    let cases = [
+        ("eps", s1.replace("eps = 0.5", "eps = 2.0"), "plant.eps"),
+        ("dt", s1.replace("dt_s = 1e-4", "dt_s = -1e-4"), "scenario.dt_s"),
+        ("a1", format!("{s1}\n[controllers.backstepping.observer]\na1 = 1.2\n"), "controllers.backstepping.observer.a1"),
+        ("gamma", format!("{s1}\n[controllers.hinf]\ndesign = \"hinf\"\nr = 30.0\ngamma = 1.9\n"), "controllers.hinf.gamma"),
+    ];
+    for (name, text, key) in &cases {
+        assert_ne!(text, &s1, "{name}: the replacement did not apply");
+        let f = d.join(format!("{name}.toml"));
+        std::fs::write(&f, text).unwrap();
+        // a folder that does not exist stays absent, an existing empty one stays empty
+        let absent = d.join(format!("{name}-absent"));
+        let empty = d.join(format!("{name}-empty"));
+        std::fs::create_dir_all(&empty).unwrap();
+        for out in [&absent, &empty] {
+            let o = detumble(&["simulate", f.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+            assert_ne!(code(&o), 0, "{name}: exit code");
+            assert!(stderr(&o).contains(key), "{name}: message does not name `{key}`: {}", stderr(&o));
+        }
+        assert!(!absent.exists(), "{name}: --out created");
+        assert_eq!(std::fs::read_dir(&empty).unwrap().count(), 0, "{name}: --out written to");
+    }
+    // the H∞ feasibility message gives the bound √30
+    let o = detumble(&["simulate", d.join("gamma.toml").to_str().unwrap(), "--out", d.join("g").to_str().unwrap()]);
+    assert!(stderr(&o).contains("5.477"), "{}", stderr(&o));
+}
+
+#[test]
+fn shipped_two_link_studies_validate_with_their_design_tables() {
+    for (file, runs) in [("eps_pulse_sweep_2link.toml", 2112usize), ("gain_sweep_2link.toml", 512), ("default.toml", 320)] {
+        let path = root().join("studies").join(file);
+        let o = detumble(&["validate", path.to_str().unwrap()]);
+        assert_eq!(code(&o), 0, "{file}: {}", stderr(&o));
+        let out = String::from_utf8(o.stdout).unwrap();
+        assert_eq!(out.lines().count(), runs + 1, "{file}: header + one line per run");
+        // paired: consecutive runs (same scenario) share the seed; the next scenario does not
+        let rows: Vec<Vec<&str>> = out.lines().skip(1).take(4).map(|l| l.split('\t').collect()).collect();
+        assert_eq!((rows[0][4], rows[1][4]), ("backstepping", "hinf"), "{file}");
+        assert_eq!(rows[0][5], rows[1][5], "{file}: paired seed");
+        assert_ne!(rows[0][5], rows[2][5], "{file}: next scenario, new seed");
+    }
+}
