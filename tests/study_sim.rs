@@ -125,6 +125,21 @@ gamma = 1.9
 
 const N_PAIRED: u64 = 40;
 
+/// The numeric (and null) members of a flat, pretty-printed JSON object, parsed from their
+/// text with `str::parse::<f64>` (exact). serde_json as built here (without its
+/// `float_roundtrip` feature) may parse a float 1 ulp off, which a bit-for-bit comparison
+/// cannot afford.
+fn json_numbers(text: &str) -> BTreeMap<String, Option<f64>> {
+    let mut m = BTreeMap::new();
+    for line in text.lines() {
+        let Some((k, v)) = line.trim().split_once("\": ") else { continue };
+        let v = v.trim_end_matches(',');
+        let value = if v == "null" { None } else if let Ok(x) = v.parse::<f64>() { Some(x) } else { continue };
+        m.insert(k.trim_start_matches('"').to_string(), value);
+    }
+    m
+}
+
 fn run(study: &Path, out: &Path, extra: &[&str]) -> Output {
     let mut a = vec!["run", study.to_str().unwrap(), "--out", out.to_str().unwrap()];
     a.extend_from_slice(extra);
@@ -190,6 +205,35 @@ fn paired_real_study_rows_are_identical_for_threads_and_shards_and_pairs_share_s
             assert_ne!(a.to_bits(), b.to_bits(), "design point {dp}, {c}: replicates identical (noise not drawn from the seed?)");
         }
     }
+
+    // `simulate --seed <row's seed>` on the file's base point (ε = 0.5, 15 N·m = design
+    // point 5; scenario 11 = its replicate 1) reproduces the study's rows bit for bit.
+    let sim = d.join("simulate");
+    let mut compared = 0;
+    for b in read_batches(&t1, None).unwrap() {
+        let sid = col::<UInt64Array>(&b, "scenario_id").unwrap();
+        let seed = col::<UInt64Array>(&b, "seed").unwrap();
+        let ctrl = col::<StringArray>(&b, "controller").unwrap();
+        for i in (0..b.num_rows()).filter(|&i| sid.value(i) == 11) {
+            let f = |name: &str| col::<arrow_array::Float64Array>(&b, name).unwrap().value(i);
+            assert_eq!((f("plant_eps"), f("scenario_disturbances_pulse_amplitude_nm")), (0.5, 15.0), "scenario 11 is the base point");
+            let c = ctrl.value(i);
+            let out = sim.join(c);
+            let o = detumble(&["simulate", s.to_str().unwrap(), "--controller", c, "--seed", &seed.value(i).to_string(), "--out", out.to_str().unwrap(), "--no-figures"]);
+            assert_eq!(code(&o), 0, "{}", stderr(&o));
+            let text = std::fs::read_to_string(out.join("metrics.json")).unwrap();
+            assert!(text.contains("\"status\": \"ok\""), "{c}: {text}");
+            let m = json_numbers(&text);
+            for (field, column) in b.schema().fields().iter().zip(b.columns()) {
+                let Some(&json) = m.get(field.name().as_str()) else { continue };
+                let Some(a) = column.as_any().downcast_ref::<arrow_array::Float64Array>() else { continue };
+                let row = (!arrow_array::Array::is_null(a, i)).then(|| a.value(i)).filter(|x| x.is_finite());
+                assert_eq!(row.map(f64::to_bits), json.map(f64::to_bits), "{c}: {} run row {row:?} vs simulate {json:?}", field.name());
+                compared += 1;
+            }
+        }
+    }
+    assert!(compared > 2 * 40, "compared {compared} metric values");
 
     // The folder reads as one table from Python (pyarrow), with the expected types.
     let py = Command::new("python3")
