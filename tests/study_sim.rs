@@ -134,7 +134,13 @@ fn json_numbers(text: &str) -> BTreeMap<String, Option<f64>> {
     for line in text.lines() {
         let Some((k, v)) = line.trim().split_once("\": ") else { continue };
         let v = v.trim_end_matches(',');
-        let value = if v == "null" { None } else if let Ok(x) = v.parse::<f64>() { Some(x) } else { continue };
+        let value = if v == "null" {
+            None
+        } else if let Ok(x) = v.parse::<f64>() {
+            Some(x)
+        } else {
+            continue;
+        };
         m.insert(k.trim_start_matches('"').to_string(), value);
     }
     m
@@ -202,7 +208,11 @@ fn paired_real_study_rows_are_identical_for_threads_and_shards_and_pairs_share_s
     for dp in 0..N_PAIRED / 4 {
         for c in ["backstepping", "hinf"] {
             let (a, b) = (rms[&(2 * dp, c.to_string())], rms[&(2 * dp + 1, c.to_string())]);
-            assert_ne!(a.to_bits(), b.to_bits(), "design point {dp}, {c}: replicates identical (noise not drawn from the seed?)");
+            assert_ne!(
+                a.to_bits(),
+                b.to_bits(),
+                "design point {dp}, {c}: replicates identical (noise not drawn from the seed?)"
+            );
         }
     }
 
@@ -216,10 +226,24 @@ fn paired_real_study_rows_are_identical_for_threads_and_shards_and_pairs_share_s
         let ctrl = col::<StringArray>(&b, "controller").unwrap();
         for i in (0..b.num_rows()).filter(|&i| sid.value(i) == 11) {
             let f = |name: &str| col::<arrow_array::Float64Array>(&b, name).unwrap().value(i);
-            assert_eq!((f("plant_eps"), f("scenario_disturbances_pulse_amplitude_nm")), (0.5, 15.0), "scenario 11 is the base point");
+            assert_eq!(
+                (f("plant_eps"), f("scenario_disturbances_pulse_amplitude_nm")),
+                (0.5, 15.0),
+                "scenario 11 is the base point"
+            );
             let c = ctrl.value(i);
             let out = sim.join(c);
-            let o = detumble(&["simulate", s.to_str().unwrap(), "--controller", c, "--seed", &seed.value(i).to_string(), "--out", out.to_str().unwrap(), "--no-figures"]);
+            let o = detumble(&[
+                "simulate",
+                s.to_str().unwrap(),
+                "--controller",
+                c,
+                "--seed",
+                &seed.value(i).to_string(),
+                "--out",
+                out.to_str().unwrap(),
+                "--no-figures",
+            ]);
             assert_eq!(code(&o), 0, "{}", stderr(&o));
             let text = std::fs::read_to_string(out.join("metrics.json")).unwrap();
             assert!(text.contains("\"status\": \"ok\""), "{c}: {text}");
@@ -228,7 +252,12 @@ fn paired_real_study_rows_are_identical_for_threads_and_shards_and_pairs_share_s
                 let Some(&json) = m.get(field.name().as_str()) else { continue };
                 let Some(a) = column.as_any().downcast_ref::<arrow_array::Float64Array>() else { continue };
                 let row = (!arrow_array::Array::is_null(a, i)).then(|| a.value(i)).filter(|x| x.is_finite());
-                assert_eq!(row.map(f64::to_bits), json.map(f64::to_bits), "{c}: {} run row {row:?} vs simulate {json:?}", field.name());
+                assert_eq!(
+                    row.map(f64::to_bits),
+                    json.map(f64::to_bits),
+                    "{c}: {} run row {row:?} vs simulate {json:?}",
+                    field.name()
+                );
                 compared += 1;
             }
         }
@@ -237,7 +266,14 @@ fn paired_real_study_rows_are_identical_for_threads_and_shards_and_pairs_share_s
 
     // The folder reads as one table from Python (pyarrow), with the expected types.
     let py = Command::new("python3")
-        .args([root().join("scripts/read_results.py").to_str().unwrap(), sh.to_str().unwrap(), "--engine", "pyarrow", "--expect-rows", &N_PAIRED.to_string()])
+        .args([
+            root().join("scripts/read_results.py").to_str().unwrap(),
+            sh.to_str().unwrap(),
+            "--engine",
+            "pyarrow",
+            "--expect-rows",
+            &N_PAIRED.to_string(),
+        ])
         .output()
         .expect("python3");
     assert!(py.status.success(), "{}\n{}", String::from_utf8_lossy(&py.stdout), stderr(&py));
@@ -306,7 +342,8 @@ fn simulate_of_a_paired_study_writes_one_folder_per_controller() {
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     for c in ["backstepping", "hinf"] {
         assert!(out.join(c).join("trajectory.parquet").is_file(), "{c}/trajectory.parquet");
-        let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join(c).join("metrics.json")).unwrap()).unwrap();
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join(c).join("metrics.json")).unwrap()).unwrap();
         assert_eq!(m["status"], "ok", "{c}: {m}");
         assert_eq!(m["controller"], c);
         assert!(!out.join(c).join("joint_angles.png").exists(), "--no-figures");
@@ -320,8 +357,16 @@ fn malformed_simulate_input_exits_non_zero_naming_the_key_and_writes_nothing() {
     let cases = [
         ("eps", s1.replace("eps = 0.5", "eps = 2.0"), "plant.eps"),
         ("dt", s1.replace("dt_s = 1e-4", "dt_s = -1e-4"), "scenario.dt_s"),
-        ("a1", format!("{s1}\n[controllers.backstepping.observer]\na1 = 1.2\n"), "controllers.backstepping.observer.a1"),
-        ("gamma", format!("{s1}\n[controllers.hinf]\ndesign = \"hinf\"\nr = 30.0\ngamma = 1.9\n"), "controllers.hinf.gamma"),
+        (
+            "a1",
+            format!("{s1}\n[controllers.backstepping.observer]\na1 = 1.2\n"),
+            "controllers.backstepping.observer.a1",
+        ),
+        (
+            "gamma",
+            format!("{s1}\n[controllers.hinf]\ndesign = \"hinf\"\nr = 30.0\ngamma = 1.9\n"),
+            "controllers.hinf.gamma",
+        ),
     ];
     for (name, text, key) in &cases {
         assert_ne!(text, &s1, "{name}: the replacement did not apply");
@@ -346,7 +391,9 @@ fn malformed_simulate_input_exits_non_zero_naming_the_key_and_writes_nothing() {
 
 #[test]
 fn shipped_two_link_studies_validate_with_their_design_tables() {
-    for (file, runs) in [("eps_pulse_sweep_2link.toml", 2112usize), ("gain_sweep_2link.toml", 512), ("default.toml", 320)] {
+    for (file, runs) in
+        [("eps_pulse_sweep_2link.toml", 2112usize), ("gain_sweep_2link.toml", 512), ("default.toml", 320)]
+    {
         let path = root().join("studies").join(file);
         let o = detumble(&["validate", path.to_str().unwrap()]);
         assert_eq!(code(&o), 0, "{file}: {}", stderr(&o));

@@ -5,7 +5,6 @@
 //! results folder refused (another study's).
 
 pub mod dynamics;
-pub mod input;
 pub mod run;
 pub mod simulate;
 pub mod summarize;

@@ -5,11 +5,12 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 
-use crate::cli::input::study_text;
 use crate::report::figures::write_figures;
 use crate::sim::config::RunConfig;
 use crate::sim::engine::Ending;
 use crate::sim::run::RunOutput;
+use crate::study::builtin::study_text;
+use crate::study::spec::scenario_seed;
 
 /// Arguments of `detumble simulate`.
 #[derive(Debug, clap::Args)]
@@ -22,9 +23,10 @@ pub struct SimulateArgs {
     /// Run only this controller.
     #[arg(long)]
     pub controller: Option<String>,
-    /// Scenario seed for the random disturbances.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    /// Scenario seed of the random disturbances (a `seed` column of a results folder).
+    /// Default: the seed of the study's first scenario, from its `[study] seed` (0 if none).
+    #[arg(long)]
+    pub seed: Option<u64>,
     /// Skip the PNG/SVG figures.
     #[arg(long)]
     pub no_figures: bool,
@@ -32,8 +34,9 @@ pub struct SimulateArgs {
 
 /// Run the command.
 pub fn run(args: &SimulateArgs) -> anyhow::Result<ExitCode> {
-    let text = study_text(&args.study)?;
+    let text = study_text(Path::new(&args.study))?;
     let cfg = RunConfig::from_toml_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", args.study))?;
+    let seed = args.seed.unwrap_or_else(|| scenario_seed(master_seed(&text), 0));
     let names: Vec<String> = match &args.controller {
         Some(c) if cfg.controllers.contains_key(c) => vec![c.clone()],
         Some(c) => anyhow::bail!(
@@ -45,8 +48,7 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<ExitCode> {
     let mut outputs = Vec::new();
     for name in &names {
         let started = std::time::Instant::now();
-        let out =
-            crate::sim::run::run(&cfg, name, args.seed, true).map_err(|e| anyhow::anyhow!("{}: {e}", args.study))?;
+        let out = crate::sim::run::run(&cfg, name, seed, true).map_err(|e| anyhow::anyhow!("{}: {e}", args.study))?;
         eprintln!("{name}: {} in {:.2} s", describe(&out.ending), started.elapsed().as_secs_f64());
         outputs.push((name, out));
     }
@@ -57,6 +59,12 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<ExitCode> {
         eprintln!("wrote {}", dir.display());
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `[study] seed` of a study text, 0 when absent (the text has been parsed already).
+fn master_seed(text: &str) -> u64 {
+    let doc: toml::Table = text.parse().unwrap_or_default();
+    doc.get("study").and_then(|s| s.get("seed")).and_then(toml::Value::as_integer).map_or(0, |s| s as u64)
 }
 
 fn describe(e: &Ending) -> String {

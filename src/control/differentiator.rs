@@ -87,7 +87,6 @@ pub struct Differentiator {
     last_gain: f64,
 }
 
-
 impl Differentiator {
     /// A channel from validated parameters.
     pub fn new(p: &DifferentiatorParams) -> Result<Self, ConfigError> {

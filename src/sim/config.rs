@@ -204,7 +204,10 @@ impl RunConfig {
     pub fn from_table(doc: &toml::Table) -> Result<Self, ConfigError> {
         let cfg: RunConfig = serde_path_to_error::deserialize(toml::Value::Table(doc.clone())).map_err(|e| {
             let path = e.path().to_string();
-            ConfigError::new(if path == "." { "(document)".to_string() } else { path }, e.into_inner().message().trim().to_string())
+            ConfigError::new(
+                if path == "." { "(document)".to_string() } else { path },
+                e.into_inner().message().trim().to_string(),
+            )
         })?;
         cfg.validate()?;
         Ok(cfg)

@@ -14,6 +14,7 @@
 //! command line; 3 = done, but at least one run of the shard has a status other than `ok`;
 //! 4 = results folder refused (another study's folder, or not a results folder).
 
+pub mod builtin;
 pub mod design;
 pub mod executor;
 pub mod mock;
@@ -100,15 +101,15 @@ pub fn executor_for(doc: &toml::Table) -> Result<Box<dyn Executor>, ConfigError>
     }
 }
 
-/// Read a study file and validate it fully against a given executor.
+/// Read a study file (or a built-in study by name) and validate it fully against a given executor.
 pub fn load_study_with(path: &std::path::Path, exec: &dyn Executor) -> Result<spec::Study, StudyError> {
-    let text = std::fs::read_to_string(path).map_err(|e| StudyError::io(path, e))?;
+    let text = builtin::study_text(path)?;
     spec::Study::load(&text, exec)
 }
 
-/// Read a study file, pick its executor by `plant.kind` and validate it fully.
+/// Read a study file (or a built-in study by name), pick its executor by `plant.kind` and validate it fully.
 pub fn load_study(path: &std::path::Path) -> Result<(spec::Study, Box<dyn Executor>), StudyError> {
-    let text = std::fs::read_to_string(path).map_err(|e| StudyError::io(path, e))?;
+    let text = builtin::study_text(path)?;
     let doc: toml::Table = toml::from_str(&text).map_err(|e| spec::toml_error(&text, &e))?;
     let exec = executor_for(&doc).map_err(StudyError::Config)?;
     let study = spec::Study::load(&text, exec.as_ref())?;

@@ -65,6 +65,21 @@ fn default_replicates() -> i64 {
     1
 }
 
+impl StudySection {
+    /// The `[study]` of a file that has none: one run per controller, seed 0.
+    pub fn single_run() -> Self {
+        StudySection {
+            name: "single run".into(),
+            description: None,
+            seed: 0,
+            replicates: 1,
+            design: DesignKind::default(),
+            samples: None,
+            factors: Vec::new(),
+        }
+    }
+}
+
 /// `{ from, to, steps }` of a linspace/logspace grid factor.
 #[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
@@ -235,7 +250,7 @@ pub fn fnv1a_hex(bytes: &[u8]) -> String {
 #[serde(deny_unknown_fields)]
 #[allow(dead_code)]
 struct FileShape {
-    study: StudySection,
+    study: Option<StudySection>,
     plant: toml::Table,
     scenario: Option<toml::Table>,
     controllers: toml::Table,
@@ -433,7 +448,7 @@ impl Study {
         let hash = fnv1a_hex(serde_json::to_string(&doc).expect("toml is JSON-serialisable").as_bytes());
         doc.remove("study");
         let base = doc;
-        let section = shape.study;
+        let section = shape.study.unwrap_or_else(StudySection::single_run);
         if section.name.trim().is_empty() {
             return Err(cfg("study.name", "must not be empty"));
         }

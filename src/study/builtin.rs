@@ -1,0 +1,30 @@
+//! Studies shipped in `studies/` and compiled into the binary, so that a name works
+//! wherever a study file does (`detumble simulate paper_2link_s2`, `detumble run default`).
+
+use std::path::Path;
+
+use super::StudyError;
+
+/// Built-in studies by name.
+pub const BUILTIN: &[(&str, &str)] = &[
+    ("default", include_str!("../../studies/default.toml")),
+    ("paper_2link_s1", include_str!("../../studies/paper_2link_s1.toml")),
+    ("paper_2link_s2", include_str!("../../studies/paper_2link_s2.toml")),
+    ("eps_pulse_sweep_2link", include_str!("../../studies/eps_pulse_sweep_2link.toml")),
+    ("gain_sweep_2link", include_str!("../../studies/gain_sweep_2link.toml")),
+];
+
+/// The text of a study: the file at `spec`, else the built-in study of that name.
+pub fn study_text(spec: &Path) -> Result<String, StudyError> {
+    if spec.exists() {
+        return std::fs::read_to_string(spec).map_err(|e| StudyError::io(spec, e));
+    }
+    let name = spec.to_string_lossy();
+    BUILTIN.iter().find(|(n, _)| *n == name).map(|(_, text)| text.to_string()).ok_or_else(|| {
+        let names: Vec<_> = BUILTIN.iter().map(|(n, _)| *n).collect();
+        StudyError::Arg {
+            arg: name.to_string(),
+            reason: format!("no such file, nor a built-in study (built-in: {})", names.join(", ")),
+        }
+    })
+}
