@@ -3,7 +3,19 @@
 //! metrics and, on request, the time history.
 //!
 //! Plants have their size in their type (`Plant<2>`, `Plant<13>`): this is the one place
-//! that dispatches from the configuration to a monomorphised loop.
+//! that dispatches from the configuration to a monomorphised loop. The controller is
+//! always a [`Design`] built over a nominal plant; the one twist is the free-floating
+//! space robot, where the design is built over the 7-joint reduced model
+//! ([`GeneralizedArm`]: H*, C*) and wrapped by [`JointSpace`] (zero base force), so the
+//! loop is `run_plant::<13, SpaceRobot, JointSpace<Design<7, GeneralizedArm>>>`.
+//!
+//! Free-floating runs start at zero total momentum: the base rows of the initial
+//! velocity are replaced by W_b q̇_m (W_b = −H_bb⁻¹ H_bm of the true plant). They track
+//! the fixed-base joint plan ([`SpaceRobot::plan`]) on the joints; the base is not
+//! controlled and drifts, so the end effector leaves the Cartesian path by the base's
+//! motion (reported by `base_drift_*`, `ee_*`, and the base coordinates' errors).
+//! The J*-path plan ([`SpaceRobot::plan_free_floating`]) is not used by default: on the
+//! paper path it meets a dynamic singularity at ≈ 5.45 s.
 
 use std::sync::Arc;
 
@@ -11,9 +23,10 @@ use nalgebra::SVector;
 
 use crate::control::design::Design;
 use crate::model::Plant;
-use crate::model::space_robot::SpaceRobot;
+use crate::control::Controller;
+use crate::model::space_robot::{GeneralizedArm, JointSpace, SpaceRobot, SpaceRobotMode};
 use crate::model::two_link::TwoLink;
-use crate::sim::config::{ControllerConfig, PlantConfig, ReferenceConfig, RunConfig};
+use crate::sim::config::{PlantConfig, ReferenceConfig, RunConfig};
 use crate::sim::config_error::ConfigError;
 use crate::sim::disturbance::{Disturbances, MeasurementErrors};
 use crate::sim::engine::{Actuator, ClosedLoop, Ending, Numerics, StepObserver, simulate};
@@ -42,16 +55,8 @@ pub fn run(cfg: &RunConfig, controller: &str, scenario_seed: u64, with_trace: bo
     match &cfg.plant {
         PlantConfig::TwoLink(p) => {
             let reference = rest_reference::<2, _>(&cfg.scenario.reference, &TwoLink::nominal(p));
-            run_plant(
-                TwoLink::true_plant(p),
-                TwoLink::nominal(p),
-                reference,
-                cfg,
-                ctrl,
-                &key,
-                scenario_seed,
-                with_trace,
-            )
+            let controller = Design::new(ctrl, TwoLink::nominal(p), &key)?;
+            run_plant(TwoLink::true_plant(p), controller, reference, cfg, scenario_seed, with_trace, |_, _, _| {})
         }
         PlantConfig::SpaceRobot(p) => {
             let nominal = SpaceRobot::nominal(p);
@@ -63,7 +68,17 @@ pub fn run(cfg: &RunConfig, controller: &str, scenario_seed: u64, with_trace: bo
                 ),
                 other => rest_reference::<13, _>(other, &nominal),
             };
-            run_plant(SpaceRobot::true_plant(p), nominal, reference, cfg, ctrl, &key, scenario_seed, with_trace)
+            let true_plant = SpaceRobot::true_plant(p);
+            match p.mode {
+                SpaceRobotMode::FreeFlying => {
+                    let controller = Design::new(ctrl, nominal, &key)?;
+                    run_plant(true_plant, controller, reference, cfg, scenario_seed, with_trace, |_, _, _| {})
+                }
+                SpaceRobotMode::FreeFloating => {
+                    let controller = JointSpace::new(Design::<7, _>::new(ctrl, GeneralizedArm::new(nominal), &key)?);
+                    run_plant(true_plant, controller, reference, cfg, scenario_seed, with_trace, zero_momentum)
+                }
+            }
         }
     }
 }
@@ -100,22 +115,28 @@ fn rest_reference<const N: usize, P: Plant<N>>(r: &ReferenceConfig, plant: &P) -
     Arc::new(Rest { q })
 }
 
-#[allow(clippy::too_many_arguments)]
-fn run_plant<const N: usize, P: Plant<N>>(
+/// Free-floating initial velocity: base rows W_b q̇_m, so the total momentum is zero.
+fn zero_momentum(plant: &SpaceRobot, q0: &[f64], v0: &mut SVector<f64, 13>) {
+    let vm = v0.fixed_rows::<7>(6).into_owned();
+    let vb = GeneralizedArm::new(plant.clone()).base_velocity(q0, &vm);
+    v0.fixed_rows_mut::<6>(0).copy_from(&vb);
+}
+
+/// One closed loop of `controller` on `true_plant`; `adjust_v0` may amend the initial
+/// velocity (given the true plant and q0) after the configuration's defaults.
+fn run_plant<const N: usize, P: Plant<N>, C: Controller<N>>(
     true_plant: P,
-    nominal: P,
+    controller: C,
     reference: Arc<dyn Reference<N>>,
     cfg: &RunConfig,
-    ctrl: &ControllerConfig,
-    key: &str,
     scenario_seed: u64,
     with_trace: bool,
+    adjust_v0: impl Fn(&P, &[f64], &mut SVector<f64, N>),
 ) -> Result<RunOutput, ConfigError> {
     let sc = &cfg.scenario;
     let coordinate_names = true_plant.coordinate_names();
     let output_names = true_plant.output_names();
     let nq = true_plant.nq();
-    let controller = Design::new(ctrl, nominal, key)?;
     let disturbances =
         Disturbances::<N>::build(sc.disturbances.values(), sc.disturbance_channel, sc.duration_s, scenario_seed);
     let actuator = Actuator {
@@ -125,7 +146,8 @@ fn run_plant<const N: usize, P: Plant<N>>(
     let mut r0 = crate::control::RefPoint::<N>::at_rest(vec![0.0; true_plant.nq()]);
     reference.at(0.0, &mut r0);
     let q0 = sc.initial_q.clone().unwrap_or_else(|| r0.q.clone());
-    let v0 = sc.initial_v.as_deref().map_or(r0.v, SVector::from_column_slice);
+    let mut v0 = sc.initial_v.as_deref().map_or(r0.v, SVector::from_column_slice);
+    adjust_v0(&true_plant, &q0, &mut v0);
     let mut cl = ClosedLoop::new(
         true_plant,
         controller,
