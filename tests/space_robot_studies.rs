@@ -146,9 +146,8 @@ fn free_floating_momentum_is_conserved_between_impulses() {
             .map(|c| tr.column(&format!("momentum_{c}")).unwrap_or_else(|| panic!("momentum_{c}")))
             .collect();
         let h = |k: usize| -> [f64; 6] { std::array::from_fn(|i| cols[i][k]) };
-        let dist = |a: [f64; 6], b: [f64; 6], r: std::ops::Range<usize>| {
-            r.map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt()
-        };
+        let dist =
+            |a: [f64; 6], b: [f64; 6], r: std::ops::Range<usize>| r.map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt();
         let before: Vec<usize> = (0..t.len()).filter(|&k| t[k] <= 1.0 + 1e-9).collect();
         let after: Vec<usize> = (0..t.len()).filter(|&k| t[k] >= 1.02 - 1e-9).collect();
         let h0 = h(before[0]);

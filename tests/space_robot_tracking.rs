@@ -4,6 +4,11 @@
 //!
 //! Also, informationally (printed with `--nocapture`), the 200 N, 10 ms end-effector
 //! impulse at t = 1 s of Figs 8–9 for the three forms.
+//!
+//! The acceptance figures of the §3.1 studies (filter cost, recovery after the impulse
+//! with mass uncertainty, free-floating momentum conservation, backstepping on this
+//! plant) are asserted through the product's run path, on the study files themselves,
+//! in `tests/space_robot_studies.rs`.
 
 use std::sync::Arc;
 

@@ -21,9 +21,9 @@ use std::sync::Arc;
 
 use nalgebra::SVector;
 
+use crate::control::Controller;
 use crate::control::design::Design;
 use crate::model::Plant;
-use crate::control::Controller;
 use crate::model::space_robot::{GeneralizedArm, JointSpace, SpaceRobot, SpaceRobotMode};
 use crate::model::two_link::TwoLink;
 use crate::sim::config::{PlantConfig, ReferenceConfig, RunConfig};
