@@ -145,6 +145,12 @@ fn free_floating_momentum_is_conserved_between_impulses() {
             .iter()
             .map(|c| tr.column(&format!("momentum_{c}")).unwrap_or_else(|| panic!("momentum_{c}")))
             .collect();
+        // Unactuated base: the applied base force is zero throughout.
+        let base_tau: Vec<&String> = tr.names().iter().filter(|n| n.starts_with("tau_base_")).collect();
+        assert_eq!(base_tau.len(), 6, "{:?}", tr.names());
+        for n in base_tau {
+            assert!(tr.column(n).unwrap().iter().all(|&x| x == 0.0), "{name}: {n}");
+        }
         let h = |k: usize| -> [f64; 6] { std::array::from_fn(|i| cols[i][k]) };
         let dist =
             |a: [f64; 6], b: [f64; 6], r: std::ops::Range<usize>| r.map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt();
