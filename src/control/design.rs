@@ -9,7 +9,9 @@ use crate::model::Plant;
 use crate::sim::config::ControllerConfig;
 use crate::sim::config_error::ConfigError;
 
-/// A configured controller of either design, owning its nominal plant.
+/// A configured controller of either design, owning its nominal plant. Generic over the
+/// plant it is designed on: `Design<13, SpaceRobot>` for the free-flying robot,
+/// `Design<7, GeneralizedArm>` (wrapped by `JointSpace`) for the free-floating one.
 pub enum Design<const N: usize, P: Plant<N>> {
     /// Backstepping + FTISMDO.
     Backstepping(Backstepping<N, P>),
