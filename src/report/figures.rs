@@ -529,6 +529,33 @@ fn figures(trace: &Trace) -> Vec<Figure> {
                 markers: true,
             });
         }
+        // The base pose: the drift and rotation the arm's motion and the kick cause.
+        let base_panel = |names: [&str; 3], y_label: &str| {
+            let series: Vec<Series> = names
+                .iter()
+                .enumerate()
+                .filter_map(|(i, n)| {
+                    let y = trace.column(n)?.to_vec();
+                    Some(Series {
+                        label: n.split('_').nth(1).unwrap_or(n).into(),
+                        y,
+                        color: PALETTE[i],
+                        stroke: Stroke::Solid,
+                    })
+                })
+                .collect();
+            (!series.is_empty()).then(|| Panel { title: None, y_label: y_label.into(), series })
+        };
+        let base: Vec<Panel> = [
+            base_panel(["base_x_m", "base_y_m", "base_z_m"], "position (m)"),
+            base_panel(["base_rx_rad", "base_ry_rad", "base_rz_rad"], "rotation vector (rad)"),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        if !base.is_empty() {
+            out.push(Figure { stem: "base_pose".into(), title: "Base pose".into(), panels: base, markers: true });
+        }
         // Figs 5–7: the plan in joint space.
         out.extend(joint_figure(
             "plan_joint_angles",

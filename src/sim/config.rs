@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::control::backstepping::BacksteppingParams;
 use crate::control::hinf::HinfParams;
-use crate::model::space_robot::SpaceRobotParams;
+use crate::model::space_robot::{SpaceRobotMode, SpaceRobotParams};
 use crate::model::two_link::TwoLinkParams;
 use crate::sim::config_error::{ConfigError, check};
 use crate::sim::disturbance::{Channel, DisturbanceConfig, MeasurementErrorConfig};
@@ -45,6 +45,15 @@ pub enum PlantConfig {
 }
 
 impl PlantConfig {
+    /// Number of coordinates the controllers act on: all of them, but for a free-floating
+    /// space robot only the 7 joints (its base is unactuated).
+    pub fn controlled_dof(&self) -> usize {
+        match self {
+            PlantConfig::SpaceRobot(p) if p.mode == SpaceRobotMode::FreeFloating => 7,
+            other => other.dof(),
+        }
+    }
+
     /// Number of generalised coordinates.
     pub fn dof(&self) -> usize {
         match self {
@@ -248,7 +257,7 @@ impl RunConfig {
             let prefix = format!("controllers.{name}");
             match c {
                 ControllerConfig::Backstepping(b) => b.validate(&prefix)?,
-                ControllerConfig::Hinf(h) => h.validate(&prefix, n)?,
+                ControllerConfig::Hinf(h) => h.validate(&prefix, self.plant.controlled_dof())?,
             }
         }
         self.metrics.validate("metrics")

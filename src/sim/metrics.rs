@@ -203,9 +203,9 @@ pub struct MetricsAccumulator<const N: usize> {
     // Momentum drift over conserved segments (no external disturbance).
     mom_missing: bool,
     mom_ref: [f64; 6],
-    mom_ref_norm: f64,
     mom_segment_open: bool,
-    mom_rel: f64,
+    mom_drift: f64,
+    mom_scale: f64,
     mom_lin: f64,
     mom_ang: f64,
 }
@@ -293,9 +293,9 @@ impl<const N: usize> MetricsAccumulator<N> {
             base_final: f64::NAN,
             mom_missing: false,
             mom_ref: [0.0; 6],
-            mom_ref_norm: 0.0,
             mom_segment_open: false,
-            mom_rel: f64::NAN,
+            mom_drift: 0.0,
+            mom_scale: 0.0,
             mom_lin: 0.0,
             mom_ang: 0.0,
         }
@@ -336,9 +336,11 @@ impl<const N: usize> MetricsAccumulator<N> {
     ///   their `_censored` flags. NaN without those outputs.
     /// - `base_drift_max_m`, `base_drift_final_m`: max and final distance of outputs
     ///   `base_{x,y,z}_m` from their initial value. NaN without them.
-    /// - `momentum_drift_rel`: max |‖h_k‖ − ‖h_ref‖| / ‖h_ref‖ over conserved segments
-    ///   (maximal runs of samples with zero disturbance force; h_ref = the segment's first
-    ///   sample, i.e. just after an external impulse); NaN if ‖h_ref‖ = 0 in every segment.
+    /// - `momentum_drift_rel`: max ‖h_k − h_ref‖ over conserved segments (maximal runs of
+    ///   samples with zero disturbance force; h_ref = the segment's first sample, i.e. just
+    ///   after an external impulse), divided by the largest ‖h_k‖ of the run, so that a
+    ///   segment at zero momentum (a free-floating robot at rest) is measured on the scale
+    ///   of the momentum the run does carry; NaN if the momentum is zero throughout.
     ///   `linear_momentum_drift_ns`, `angular_momentum_drift_nms`: max ‖Δp‖, ‖ΔL‖ from
     ///   h_ref over the same segments. All NaN when the plant reports no momentum.
     pub fn names(&self) -> Vec<String> {
@@ -526,7 +528,8 @@ impl<const N: usize> MetricsAccumulator<N> {
 
         // Momentum drift.
         let no_mom = self.mom_missing || self.k == 0;
-        vals.push(nan_if(no_mom, self.mom_rel));
+        let rel = if self.mom_scale > 0.0 { self.mom_drift / self.mom_scale } else { f64::NAN };
+        vals.push(nan_if(no_mom, rel));
         vals.push(nan_if(no_mom, self.mom_lin));
         vals.push(nan_if(no_mom, self.mom_ang));
 
@@ -680,24 +683,21 @@ impl<const N: usize> StepObserver<N> for MetricsAccumulator<N> {
         match &s.momentum {
             None => self.mom_missing = true,
             Some(h) => {
+                self.mom_scale = self.mom_scale.max(h.iter().map(|x| x * x).sum::<f64>().sqrt());
                 let disturbed = s.disturbance.iter().any(|&d| d != 0.0);
                 if disturbed {
                     self.mom_segment_open = false;
                 } else if !self.mom_segment_open {
                     self.mom_ref = *h;
-                    self.mom_ref_norm = h.iter().map(|x| x * x).sum::<f64>().sqrt();
                     self.mom_segment_open = true;
                 } else {
-                    let hn = h.iter().map(|x| x * x).sum::<f64>().sqrt();
                     let r = &self.mom_ref;
+                    let drift = h.iter().zip(r).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+                    self.mom_drift = self.mom_drift.max(drift);
                     let lin = norm3(&[h[0] - r[0], h[1] - r[1], h[2] - r[2]]);
                     let ang = norm3(&[h[3] - r[3], h[4] - r[4], h[5] - r[5]]);
                     self.mom_lin = self.mom_lin.max(lin);
                     self.mom_ang = self.mom_ang.max(ang);
-                    if self.mom_ref_norm > 0.0 {
-                        let rel = (hn - self.mom_ref_norm).abs() / self.mom_ref_norm;
-                        self.mom_rel = if self.mom_rel.is_nan() { rel } else { self.mom_rel.max(rel) };
-                    }
                 }
             }
         }
@@ -944,7 +944,8 @@ mod tests {
                 ..Default::default()
             }
         });
-        assert!(close(get(&m, "momentum_drift_rel"), 0.02, 1e-9), "{}", get(&m, "momentum_drift_rel"));
+        // Largest drift 0.4 N·s (second segment) over the largest momentum 20.4 N·s.
+        assert!(close(get(&m, "momentum_drift_rel"), 0.4 / 20.4, 1e-9), "{}", get(&m, "momentum_drift_rel"));
         assert!(close(get(&m, "linear_momentum_drift_ns"), 0.4, 1e-9));
         assert_eq!(get(&m, "angular_momentum_drift_nms"), 0.0);
     }
