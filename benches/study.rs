@@ -4,7 +4,9 @@
 //!    steps per run), run in-process with 1 and 2 rayon threads, alternating, best of
 //!    3 each; prints runs/s and the ratio (target ≥ 1.9 on an idle 2-core machine —
 //!    the machine is shared, so only the ratio within one call means something).
-//! 2. Peak memory: 10 000 and 100 000 runs, each in a child process (this binary with
+//! 2. Throughput of the real simulator: the default study (2-link arm, both designs,
+//!    320 runs) cut to a 2 s horizon, 1 and 2 threads, best of 2 each.
+//! 3. Peak memory: 10 000 and 100 000 runs, each in a child process (this binary with
 //!    `--child-mem N`) that reads its VmHWM from /proc/self/status at the end
 //!    (target: flat, ≤ 200 MB; rows are streamed in chunks, never all held).
 //!
@@ -154,6 +156,19 @@ fn main() {
         "  CPU time per run: 1 thread {:.2} µs, 2 threads {:.2} µs (equal: no parallel overhead, the speed-up is bounded by the free cores)",
         cpu1 * 1e6,
         cpu2 * 1e6
+    );
+    let real = dir.join("real.toml");
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/studies/default.toml")).unwrap();
+    std::fs::write(&real, text.replace("duration_s = 20.0", "duration_s = 2.0")).unwrap();
+    let (mut real1, mut real2) = (0.0f64, 0.0f64);
+    for _ in 0..2 {
+        real1 = real1.max(one_run(&real, 1, &dir.join("r1")).0);
+        real2 = real2.max(one_run(&real, 2, &dir.join("r2")).0);
+    }
+    println!(
+        "real simulator (default study at a 2 s horizon, 320 runs, best of 2): 1 thread {real1:.1} runs/s, \
+         2 threads {real2:.1} runs/s, ratio {:.2}",
+        real2 / real1
     );
     let _ = std::fs::remove_dir_all(&dir);
     let me = std::env::current_exe().unwrap();
