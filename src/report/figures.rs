@@ -287,7 +287,7 @@ fn y_range(panel: &Panel) -> (f64, f64, i32) {
         return (-1.0, 1.0, 0);
     }
     let amax = lo.abs().max(hi.abs());
-    let exp = if amax > 0.0 && (amax < 1e-2 || amax >= 1e4) { amax.log10().floor() as i32 } else { 0 };
+    let exp = if amax > 0.0 && !(1e-2..1e4).contains(&amax) { amax.log10().floor() as i32 } else { 0 };
     let scale = 10f64.powi(-exp);
     let (mut lo, mut hi) = (lo * scale, hi * scale);
     if hi - lo < 1e-12 * (1.0 + amax * scale) {
@@ -513,7 +513,7 @@ fn figures(trace: &Trace) -> Vec<Figure> {
             for (n, x) in norm2.iter_mut().zip(&e) {
                 *n += x * x;
             }
-            err.push(Series { label: format!("{axis}"), y: e, color: PALETTE[i], stroke: Stroke::Solid });
+            err.push(Series { label: axis.to_string(), y: e, color: PALETTE[i], stroke: Stroke::Solid });
         }
         if !err.is_empty() {
             err.push(Series {
@@ -793,9 +793,9 @@ mod tests {
                 t.iter().map(|&t| if (1.0..1.01).contains(&t) { 200.0 } else { 0.0 }).collect(),
             ));
         }
-        for j in 0..7 {
+        for (j, &q0j) in q0.iter().enumerate().take(7) {
             let l = format!("joint_{}", j + 1);
-            let qr: Vec<f64> = t.iter().map(|&t| q0[j] + 0.3 * (j as f64 - 3.0) * s(t)).collect();
+            let qr: Vec<f64> = t.iter().map(|&t| q0j + 0.3 * (j as f64 - 3.0) * s(t)).collect();
             let e: Vec<f64> = t.iter().map(|&t| kick(t) * (1.0 + j as f64 * 0.2)).collect();
             cols.push((format!("q_{l}_rad"), qr.iter().zip(&e).map(|(a, b)| a + b).collect()));
             cols.push((format!("dq_{l}_rad_s"), derivative(&t, &qr)));

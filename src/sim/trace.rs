@@ -73,8 +73,8 @@ impl Trace {
         if names.len() != data.len() {
             return Err(TraceError::Shape(format!("{} names for {} columns", names.len(), data.len())));
         }
-        if let Some(first) = data.first() {
-            if let Some((i, c)) = data.iter().enumerate().find(|(_, c)| c.len() != first.len()) {
+        if let Some(first) = data.first()
+            && let Some((i, c)) = data.iter().enumerate().find(|(_, c)| c.len() != first.len()) {
                 return Err(TraceError::Shape(format!(
                     "column {} has {} rows, expected {}",
                     names[i],
@@ -82,7 +82,6 @@ impl Trace {
                     first.len()
                 )));
             }
-        }
         let mut sorted: Vec<&String> = names.iter().collect();
         sorted.sort();
         if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
@@ -317,7 +316,7 @@ impl<const N: usize> StepObserver<N> for TraceRecorder<N> {
     fn observe(&mut self, s: &Sample<N>) {
         let k = self.k;
         self.k += 1;
-        if k % self.decimation != 0 && k != self.n_steps {
+        if !k.is_multiple_of(self.decimation) && k != self.n_steps {
             return;
         }
         let nan = f64::NAN;
