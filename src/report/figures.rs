@@ -907,6 +907,7 @@ mod tests {
                 "ee_position",
                 "ee_velocity",
                 "ee_error",
+                "base_pose",
                 "plan_joint_angles",
                 "plan_joint_rates",
                 "joint_torques",

@@ -74,14 +74,15 @@ impl Trace {
             return Err(TraceError::Shape(format!("{} names for {} columns", names.len(), data.len())));
         }
         if let Some(first) = data.first()
-            && let Some((i, c)) = data.iter().enumerate().find(|(_, c)| c.len() != first.len()) {
-                return Err(TraceError::Shape(format!(
-                    "column {} has {} rows, expected {}",
-                    names[i],
-                    c.len(),
-                    first.len()
-                )));
-            }
+            && let Some((i, c)) = data.iter().enumerate().find(|(_, c)| c.len() != first.len())
+        {
+            return Err(TraceError::Shape(format!(
+                "column {} has {} rows, expected {}",
+                names[i],
+                c.len(),
+                first.len()
+            )));
+        }
         let mut sorted: Vec<&String> = names.iter().collect();
         sorted.sort();
         if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
