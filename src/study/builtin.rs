@@ -12,6 +12,11 @@ pub const BUILTIN: &[(&str, &str)] = &[
     ("paper_2link_s2", include_str!("../../studies/paper_2link_s2.toml")),
     ("eps_pulse_sweep_2link", include_str!("../../studies/eps_pulse_sweep_2link.toml")),
     ("gain_sweep_2link", include_str!("../../studies/gain_sweep_2link.toml")),
+    ("hinf_2link", include_str!("../../studies/hinf_2link.toml")),
+    ("paper_space_robot_hinf", include_str!("../../studies/paper_space_robot_hinf.toml")),
+    ("paper_space_robot_forms", include_str!("../../studies/paper_space_robot_forms.toml")),
+    ("backstepping_space_robot", include_str!("../../studies/backstepping_space_robot.toml")),
+    ("space_robot_free_floating", include_str!("../../studies/space_robot_free_floating.toml")),
 ];
 
 /// The text of a study: the file at `spec`, else the built-in study of that name.
