@@ -7,6 +7,9 @@
 //! Needs `python3` with `pin` (Pinocchio) and `numpy`; it FAILS if they are
 //! missing (`PYTHON` overrides the interpreter).
 
+mod common;
+use common::Rng;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -14,16 +17,7 @@ use serde_json::{Value, json};
 
 const TOL: f64 = 1e-8;
 
-struct Rng(u64);
 impl Rng {
-    fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-    }
     fn vec(&mut self, n: usize, scale: f64) -> Vec<f64> {
         (0..n).map(|_| self.next() * scale).collect()
     }

@@ -1,22 +1,15 @@
 //! Physics and consistency tests of the rigid-body dynamics engine
 //! (`detumble::model::multibody`).
 
+mod common;
+use common::Rng;
+
 use std::path::PathBuf;
 
 use detumble::model::multibody::*;
 use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
 
-/// Deterministic generator (splitmix64), uniform in [−1, 1).
-struct Rng(u64);
 impl Rng {
-    fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-    }
     fn vec(&mut self, n: usize, scale: f64) -> DVector<f64> {
         DVector::from_fn(n, |_, _| self.next() * scale)
     }

@@ -1,6 +1,9 @@
 //! Integration tests of the study engine, driving the `detumble` binary on the
 //! mock executor (`plant.kind = "mock"`). One test binary (fast linking).
 
+mod common;
+use common::{bin, detumble, root, tmp};
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -8,45 +11,8 @@ use std::time::{Duration, Instant};
 
 use detumble::study::store::{canonical_rows, chunk_files, read_batches, read_manifest};
 
-fn bin() -> &'static str {
-    env!("CARGO_BIN_EXE_detumble")
-}
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
 fn study(name: &str) -> PathBuf {
     root().join("studies").join(name)
-}
-
-/// A scratch folder, removed when the test passes (kept for inspection when it fails).
-struct Tmp(PathBuf);
-
-impl std::ops::Deref for Tmp {
-    type Target = Path;
-    fn deref(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for Tmp {
-    fn drop(&mut self) {
-        if !std::thread::panicking() {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-}
-
-fn tmp(name: &str) -> Tmp {
-    let d = std::env::temp_dir().join(format!("detumble-study-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    Tmp(d)
-}
-
-fn detumble(args: &[&str]) -> Output {
-    Command::new(bin()).args(args).stdin(Stdio::null()).output().expect("run detumble")
 }
 
 fn run(study: &Path, out: &Path, extra: &[&str]) -> Output {
@@ -130,7 +96,7 @@ fn validate_and_dry_run_print_the_design_table() {
 #[test]
 fn study_of_2400_runs_is_read_as_one_table_by_duckdb_polars_and_pyarrow_and_summarized() {
     let t0 = Instant::now();
-    let scratch = tmp("python");
+    let scratch = tmp("study-test", "python");
     let out = scratch.join("res");
     let o = run(&study("mock_paired.toml"), &out, &["--threads", "2", "--chunk-rows", "500"]);
     assert_eq!(code(&o), 3, "weak controller diverges sometimes → exit 3: {}", stderr(&o));
@@ -185,7 +151,7 @@ fn study_of_2400_runs_is_read_as_one_table_by_duckdb_polars_and_pyarrow_and_summ
 
 #[test]
 fn rows_are_identical_for_1_and_2_threads_and_1_or_3_shards() {
-    let d = tmp("determinism");
+    let d = tmp("study-test", "determinism");
     let s = study("mock_paired.toml");
     let (a, b, c, p) = (d.join("t1"), d.join("t2"), d.join("shards"), d.join("parallel_shards"));
     assert_eq!(code(&run(&s, &a, &["--threads", "1"])), 3);
@@ -246,7 +212,7 @@ fn rows_are_identical_for_1_and_2_threads_and_1_or_3_shards() {
 
 #[test]
 fn resume_after_sigkill_gives_the_same_rows() {
-    let d = tmp("resume");
+    let d = tmp("study-test", "resume");
     let s = study("mock_resume.toml");
     let reference = d.join("reference");
     let o = run(&s, &reference, &["--threads", "2", "--chunk-rows", "200"]);
@@ -298,7 +264,7 @@ fn resume_after_sigkill_gives_the_same_rows() {
 
 #[test]
 fn panics_and_divergence_are_isolated_rows() {
-    let scratch = tmp("isolation");
+    let scratch = tmp("study-test", "isolation");
     let out = scratch.join("res");
     let o = run(&study("mock_grid.toml"), &out, &[]);
     assert_eq!(code(&o), 3, "{}", stderr(&o));
@@ -325,7 +291,7 @@ fn panics_and_divergence_are_isolated_rows() {
 
 #[test]
 fn saltelli_matrices_are_laid_out_by_block() {
-    let scratch = tmp("saltelli");
+    let scratch = tmp("study-test", "saltelli");
     let out = scratch.join("res");
     let o = run(&study("mock_saltelli.toml"), &out, &[]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
@@ -346,7 +312,7 @@ fn saltelli_matrices_are_laid_out_by_block() {
 
 #[test]
 fn bad_studies_fail_naming_the_key_and_leave_the_folder_untouched() {
-    let scratch = tmp("bad");
+    let scratch = tmp("study-test", "bad");
     let out = scratch.join("res");
     assert_eq!(code(&run(&study("mock_grid.toml"), &out, &[])), 3);
     let before = snapshot(&out);
@@ -378,7 +344,7 @@ fn bad_studies_fail_naming_the_key_and_leave_the_folder_untouched() {
 
 #[test]
 fn a_folder_of_another_study_is_refused() {
-    let d = tmp("refuse");
+    let d = tmp("study-test", "refuse");
     let out = d.join("res");
     assert_eq!(code(&run(&study("mock_grid.toml"), &out, &[])), 3);
     let before = snapshot(&out);

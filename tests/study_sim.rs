@@ -6,50 +6,16 @@
 //!
 //! Budget: a few seconds of CPU in all (2 s runs for the study, one 50 s run for S1).
 
+mod common;
+use common::{detumble, root, tmp};
+
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::path::Path;
+use std::process::{Command, Output};
 
 use arrow_array::{StringArray, UInt64Array};
 use detumble::study::spec::scenario_seed;
 use detumble::study::store::{canonical_rows, col, read_batches, read_manifest};
-
-fn bin() -> &'static str {
-    env!("CARGO_BIN_EXE_detumble")
-}
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// A scratch folder, removed when the test passes (kept for inspection when it fails).
-struct Tmp(PathBuf);
-
-impl std::ops::Deref for Tmp {
-    type Target = Path;
-    fn deref(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for Tmp {
-    fn drop(&mut self) {
-        if !std::thread::panicking() {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-}
-
-fn tmp(name: &str) -> Tmp {
-    let d = std::env::temp_dir().join(format!("detumble-sim-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    Tmp(d)
-}
-
-fn detumble(args: &[&str]) -> Output {
-    Command::new(bin()).args(args).stdin(Stdio::null()).output().expect("run detumble")
-}
 
 fn code(o: &Output) -> i32 {
     o.status.code().expect("exit code")
@@ -154,7 +120,7 @@ fn run(study: &Path, out: &Path, extra: &[&str]) -> Output {
 
 #[test]
 fn paired_real_study_rows_are_identical_for_threads_and_shards_and_pairs_share_seeds() {
-    let d = tmp("paired");
+    let d = tmp("sim-test", "paired");
     let s = d.join("paired.toml");
     std::fs::write(&s, PAIRED).unwrap();
     let (t1, t2, sh) = (d.join("t1"), d.join("t2"), d.join("shards"));
@@ -308,7 +274,7 @@ print(json.dumps({k: m[k] for k in ["settling_time_q_1_s", "settling_time_q_2_s"
 
 #[test]
 fn simulate_paper_s1_writes_the_trajectory_metrics_and_figures() {
-    let d = tmp("simulate");
+    let d = tmp("sim-test", "simulate");
     let out = d.join("s1");
     let study = root().join("studies/paper_2link_s1.toml");
     let o = detumble(&["simulate", study.to_str().unwrap(), "--out", out.to_str().unwrap()]);
@@ -334,7 +300,7 @@ fn simulate_paper_s1_writes_the_trajectory_metrics_and_figures() {
 
 #[test]
 fn simulate_of_a_paired_study_writes_one_folder_per_controller() {
-    let d = tmp("simulate-paired");
+    let d = tmp("sim-test", "simulate-paired");
     let s = d.join("paired.toml");
     std::fs::write(&s, PAIRED).unwrap();
     let out = d.join("out");
@@ -352,7 +318,7 @@ fn simulate_of_a_paired_study_writes_one_folder_per_controller() {
 
 #[test]
 fn malformed_simulate_input_exits_non_zero_naming_the_key_and_writes_nothing() {
-    let d = tmp("simulate-bad");
+    let d = tmp("sim-test", "simulate-bad");
     let s1 = std::fs::read_to_string(root().join("studies/paper_2link_s1.toml")).unwrap();
     let cases = [
         ("eps", s1.replace("eps = 0.5", "eps = 2.0"), "plant.eps"),
