@@ -93,13 +93,7 @@ fn compare(
     std::fs::write(&input, cases(n_joints, floating, prismatic, seed).to_string()).unwrap();
     let mode = if floating { "--floating" } else { "--fixed" };
 
-    let st = Command::new(env!("CARGO_BIN_EXE_detumble"))
-        .args(["dynamics", "--model", ours_model, mode, "--ee", ee, "--input"])
-        .arg(&input)
-        .arg("--output")
-        .arg(&ours)
-        .output()
-        .expect("run detumble");
+    let st = dynamics(&["--model", ours_model, mode, "--ee", ee], &input, &ours);
     assert!(st.status.success(), "{label}: detumble dynamics failed: {}", String::from_utf8_lossy(&st.stderr));
 
     let script = root().join("tests/reference/pinocchio_reference.py");
@@ -209,6 +203,18 @@ fn kinova_from_example_robot_data_matches_pinocchio() {
     compare("kinova_floating", p, &urdf, true, "j2s6s200_end_effector", 6, &[], 9);
 }
 
+/// `detumble dynamics <args> --input <input> --output <output>`.
+fn dynamics(args: &[&str], input: &Path, output: &Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_detumble"))
+        .args(["dynamics"].iter().chain(args))
+        .arg("--input")
+        .arg(input)
+        .arg("--output")
+        .arg(output)
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn bad_input_names_the_field() {
     let dir = std::env::temp_dir().join(format!("detumble_dynref_{}_bad", std::process::id()));
@@ -217,35 +223,17 @@ fn bad_input_names_the_field() {
     let mut c = cases(7, true, &[], 10);
     c["cases"][1]["inputs"]["qd_joints"] = json!([1.0, 2.0]);
     std::fs::write(&input, c.to_string()).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_detumble"))
-        .args(["dynamics", "--model", "space-robot", "--floating", "--ee", "ee", "--input"])
-        .arg(&input)
-        .arg("--output")
-        .arg(dir.join("o.json"))
-        .output()
-        .unwrap();
+    let out = dynamics(&["--model", "space-robot", "--floating", "--ee", "ee"], &input, &dir.join("o.json"));
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("cases[1].inputs.qd_joints"), "{err}");
     let mut c = cases(7, true, &[], 11);
     c["cases"][0]["inputs"]["base_R"] = json!([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 1.0]]);
     std::fs::write(&input, c.to_string()).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_detumble"))
-        .args(["dynamics", "--model", "space-robot", "--floating", "--ee", "ee", "--input"])
-        .arg(&input)
-        .arg("--output")
-        .arg(dir.join("o.json"))
-        .output()
-        .unwrap();
+    let out = dynamics(&["--model", "space-robot", "--floating", "--ee", "ee"], &input, &dir.join("o.json"));
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("cases[0].inputs.base_R"));
-    let out = Command::new(env!("CARGO_BIN_EXE_detumble"))
-        .args(["dynamics", "--model", "space-robot", "--fixed", "--ee", "hand", "--input"])
-        .arg(&input)
-        .arg("--output")
-        .arg(dir.join("o.json"))
-        .output()
-        .unwrap();
+    let out = dynamics(&["--model", "space-robot", "--fixed", "--ee", "hand"], &input, &dir.join("o.json"));
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--ee"));
     let _ = std::fs::remove_dir_all(&dir);
 }
