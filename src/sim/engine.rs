@@ -493,6 +493,31 @@ mod tests {
     }
 
     #[test]
+    fn a_control_period_holds_the_command_between_updates() {
+        struct Commands(Vec<f64>);
+        impl StepObserver<1> for Commands {
+            fn observe(&mut self, s: &Sample<1>) {
+                self.0.push(s.tau_cmd[0]);
+            }
+        }
+        let mut cl = closed_loop(f64::INFINITY);
+        let mut x = cl.initial_state(&[1.0], &Vector1::new(0.0));
+        let mut seen = Commands(Vec::new());
+        let n = Numerics { control_every: 10, ..numerics(100) };
+        simulate(&mut cl, &mut x, &n, &mut [&mut seen]);
+        // Updated at steps 0, 10, 20, …: constant within each period, changing across.
+        for (k, w) in seen.0.windows(2).enumerate() {
+            if (k + 1) % 10 == 0 {
+                assert_ne!(w[0], w[1], "no update at step {}", k + 1);
+            } else {
+                assert_eq!(w[0], w[1], "command changed inside a period at step {}", k + 1);
+            }
+        }
+        // The held command is the one computed from the state at the update.
+        assert_eq!(seen.0[0], -1.0);
+    }
+
+    #[test]
     fn a_runaway_is_reported_as_divergence() {
         let mut cl = closed_loop(f64::INFINITY);
         cl.controller.kp = -100.0; // unstable
