@@ -22,7 +22,7 @@ use std::sync::OnceLock;
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use plotters::style::{register_font, FontStyle};
+use plotters::style::{FontStyle, register_font};
 
 use crate::sim::trace::Trace;
 
@@ -258,7 +258,7 @@ fn superscript(n: i32) -> String {
 
 /// A tick formatter with as many decimals as ticks spaced ~range/6 need.
 fn tick_decimals(range: f64) -> usize {
-    if !(range > 0.0) {
+    if range.is_nan() || range <= 0.0 {
         return 2;
     }
     let step = range / 6.0;
@@ -287,7 +287,7 @@ fn y_range(panel: &Panel) -> (f64, f64, i32) {
         return (-1.0, 1.0, 0);
     }
     let amax = lo.abs().max(hi.abs());
-    let exp = if amax > 0.0 && (amax < 1e-2 || amax >= 1e4) { amax.log10().floor() as i32 } else { 0 };
+    let exp = if amax > 0.0 && !(1e-2..1e4).contains(&amax) { amax.log10().floor() as i32 } else { 0 };
     let scale = 10f64.powi(-exp);
     let (mut lo, mut hi) = (lo * scale, hi * scale);
     if hi - lo < 1e-12 * (1.0 + amax * scale) {
@@ -313,12 +313,15 @@ fn draw_err<E: std::fmt::Debug>(e: E) -> String {
 }
 
 /// Draw `fig` on `root` (any backend).
-fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, t: &[f64], pulses: &[f64], fig: &Figure) -> Result<(), String> {
+fn draw<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    t: &[f64],
+    pulses: &[f64],
+    fig: &Figure,
+) -> Result<(), String> {
     root.fill(&WHITE).map_err(draw_err)?;
     let (title_area, body) = root.split_vertically(TITLE_HEIGHT);
-    title_area
-        .titled(&fig.title, FontDesc::new(FontFamily::SansSerif, 24.0, FontStyle::Bold))
-        .map_err(draw_err)?;
+    title_area.titled(&fig.title, FontDesc::new(FontFamily::SansSerif, 24.0, FontStyle::Bold)).map_err(draw_err)?;
     let n = fig.panels.len().max(1);
     let areas = body.split_evenly((n, 1));
     let (t0, t1) = (t[0], *t.last().unwrap());
@@ -388,9 +391,7 @@ fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, t: &[f64], pulses: &[f
                     chart.draw_series(LineSeries::new(pts, s.color.mix(0.55).stroke_width(1))).map_err(draw_err)?;
                 }
                 Stroke::Dashed => {
-                    chart
-                        .draw_series(DashedLineSeries::new(pts, 9, 6, s.color.stroke_width(2)))
-                        .map_err(draw_err)?;
+                    chart.draw_series(DashedLineSeries::new(pts, 9, 6, s.color.stroke_width(2))).map_err(draw_err)?;
                 }
             }
         }
@@ -429,7 +430,13 @@ fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, t: &[f64], pulses: &[f
 }
 
 /// Per-joint panels (≤ 3 joints) or one overlaid panel (more), one series per column.
-fn joint_figure(stem: &str, title: &str, y_label: &str, cols: Vec<(Coord, Vec<f64>)>, stroke: Stroke) -> Option<Figure> {
+fn joint_figure(
+    stem: &str,
+    title: &str,
+    y_label: &str,
+    cols: Vec<(Coord, Vec<f64>)>,
+    stroke: Stroke,
+) -> Option<Figure> {
     if cols.is_empty() || cols.iter().all(|(_, y)| y.iter().all(|v| !v.is_finite())) {
         return None;
     }
@@ -470,12 +477,15 @@ fn figures(trace: &Trace) -> Vec<Figure> {
 
     if space {
         // Figs 3–4: end-effector position and velocity, plan vs actual.
-        for (stem, title, unit, diff) in
-            [("ee_position", "End-effector position: plan and actual", "m", false), ("ee_velocity", "End-effector velocity: plan and actual", "m/s", true)]
-        {
+        for (stem, title, unit, diff) in [
+            ("ee_position", "End-effector position: plan and actual", "m", false),
+            ("ee_velocity", "End-effector velocity: plan and actual", "m/s", true),
+        ] {
             let mut panels = Vec::new();
             for (i, axis) in ["x", "y", "z"].iter().enumerate() {
-                let (Some(a), Some(r)) = (col(format!("ee_{axis}_m")), col(format!("ref_ee_{axis}_m"))) else { continue };
+                let (Some(a), Some(r)) = (col(format!("ee_{axis}_m")), col(format!("ref_ee_{axis}_m"))) else {
+                    continue;
+                };
                 let (a, r) = if diff { (derivative(t, &a), derivative(t, &r)) } else { (a, r) };
                 let q = if diff { format!("v_{axis}") } else { axis.to_string() };
                 panels.push(Panel {
@@ -495,15 +505,23 @@ fn figures(trace: &Trace) -> Vec<Figure> {
         let mut err = Vec::new();
         let mut norm2 = vec![0.0; t.len()];
         for (i, axis) in ["x", "y", "z"].iter().enumerate() {
-            let (Some(a), Some(r)) = (trace.column(&format!("ee_{axis}_m")), trace.column(&format!("ref_ee_{axis}_m"))) else { continue };
+            let (Some(a), Some(r)) = (trace.column(&format!("ee_{axis}_m")), trace.column(&format!("ref_ee_{axis}_m")))
+            else {
+                continue;
+            };
             let e: Vec<f64> = a.iter().zip(r).map(|(a, r)| a - r).collect();
             for (n, x) in norm2.iter_mut().zip(&e) {
                 *n += x * x;
             }
-            err.push(Series { label: format!("{axis}"), y: e, color: PALETTE[i], stroke: Stroke::Solid });
+            err.push(Series { label: axis.to_string(), y: e, color: PALETTE[i], stroke: Stroke::Solid });
         }
         if !err.is_empty() {
-            err.push(Series { label: "norm".into(), y: norm2.iter().map(|x| x.sqrt()).collect(), color: RGBColor(30, 30, 30), stroke: Stroke::Dashed });
+            err.push(Series {
+                label: "norm".into(),
+                y: norm2.iter().map(|x| x.sqrt()).collect(),
+                color: RGBColor(30, 30, 30),
+                stroke: Stroke::Dashed,
+            });
             out.push(Figure {
                 stem: "ee_error".into(),
                 title: "End-effector position error p − p_d".into(),
@@ -512,26 +530,70 @@ fn figures(trace: &Trace) -> Vec<Figure> {
             });
         }
         // Figs 5–7: the plan in joint space.
-        out.extend(joint_figure("plan_joint_angles", "Joint angles of the plan", "angle (rad)", gather(&|c| format!("ref_q_{}_rad", c.label)), Stroke::Solid));
-        out.extend(joint_figure("plan_joint_rates", "Joint rates of the plan", "rate (rad/s)", gather(&|c| format!("ref_dq_{}_rad_s", c.label)), Stroke::Solid));
+        out.extend(joint_figure(
+            "plan_joint_angles",
+            "Joint angles of the plan",
+            "angle (rad)",
+            gather(&|c| format!("ref_q_{}_rad", c.label)),
+            Stroke::Solid,
+        ));
+        out.extend(joint_figure(
+            "plan_joint_rates",
+            "Joint rates of the plan",
+            "rate (rad/s)",
+            gather(&|c| format!("ref_dq_{}_rad_s", c.label)),
+            Stroke::Solid,
+        ));
         let acc: Vec<(Coord, Vec<f64>)> = joints
             .iter()
             .filter_map(|c| {
-                let name = trace
-                    .names()
-                    .iter()
-                    .find(|n| n.starts_with(&format!("qdd_ref_{}_", c.label)) || **n == format!("qdd_ref_{}", c.label))?;
+                let name = trace.names().iter().find(|n| {
+                    n.starts_with(&format!("qdd_ref_{}_", c.label)) || **n == format!("qdd_ref_{}", c.label)
+                })?;
                 Some((c.clone(), col(name.clone())?))
             })
             .collect();
-        out.extend(joint_figure("plan_joint_accelerations", "Joint accelerations of the plan", "acceleration (rad/s²)", acc, Stroke::Solid));
+        out.extend(joint_figure(
+            "plan_joint_accelerations",
+            "Joint accelerations of the plan",
+            "acceleration (rad/s²)",
+            acc,
+            Stroke::Solid,
+        ));
         // Fig 8: joint torques; Fig 9: joint angle errors.
-        out.extend(joint_figure("joint_torques", "Joint torques (applied)", "torque (N·m)", gather(&|c| format!("tau_{}_{}", c.label, c.force_suffix)), Stroke::Solid));
-        out.extend(joint_figure("joint_errors", "Joint angle errors q − q_d", "error (rad)", gather(&|c| format!("e_q_{0}_rad", c.label)).into_iter().chain(gather(&|c| format!("e_{0}_rad", c.label))).collect(), Stroke::Solid));
+        out.extend(joint_figure(
+            "joint_torques",
+            "Joint torques (applied)",
+            "torque (N·m)",
+            gather(&|c| format!("tau_{}_{}", c.label, c.force_suffix)),
+            Stroke::Solid,
+        ));
+        out.extend(joint_figure(
+            "joint_errors",
+            "Joint angle errors q − q_d",
+            "error (rad)",
+            gather(&|c| format!("e_q_{0}_rad", c.label))
+                .into_iter()
+                .chain(gather(&|c| format!("e_{0}_rad", c.label)))
+                .collect(),
+            Stroke::Solid,
+        ));
     } else {
         // 2-link Figs 11–13 / 15–17.
-        out.extend(joint_figure("joint_angles", "Joint angles", "angle (rad)", gather(&|c| format!("q_{}_rad", c.label)), Stroke::Solid));
-        out.extend(joint_figure("joint_velocities", "Joint angular velocities", "angular velocity (rad/s)", gather(&|c| format!("dq_{}_rad_s", c.label)), Stroke::Solid));
+        out.extend(joint_figure(
+            "joint_angles",
+            "Joint angles",
+            "angle (rad)",
+            gather(&|c| format!("q_{}_rad", c.label)),
+            Stroke::Solid,
+        ));
+        out.extend(joint_figure(
+            "joint_velocities",
+            "Joint angular velocities",
+            "angular velocity (rad/s)",
+            gather(&|c| format!("dq_{}_rad_s", c.label)),
+            Stroke::Solid,
+        ));
         // Control torque: applied over commanded.
         let panels: Vec<Panel> = joints
             .iter()
@@ -544,7 +606,12 @@ fn figures(trace: &Trace) -> Vec<Figure> {
                     y_label: "torque (N·m)".into(),
                     series: vec![
                         Series { label: "applied".into(), y: applied, color: PALETTE[i % 10], stroke: Stroke::Solid },
-                        Series { label: "commanded".into(), y: cmd, color: RGBColor(120, 120, 120), stroke: Stroke::Faint },
+                        Series {
+                            label: "commanded".into(),
+                            y: cmd,
+                            color: RGBColor(120, 120, 120),
+                            stroke: Stroke::Faint,
+                        },
                     ],
                 })
             })
@@ -552,7 +619,13 @@ fn figures(trace: &Trace) -> Vec<Figure> {
         if !panels.is_empty() && panels.len() <= 3 {
             out.push(Figure { stem: "control_torque".into(), title: "Control torque".into(), panels, markers: true });
         } else if !panels.is_empty() {
-            out.extend(joint_figure("control_torque", "Control torque (applied)", "torque (N·m)", gather(&|c| format!("tau_{}_{}", c.label, c.force_suffix)), Stroke::Solid));
+            out.extend(joint_figure(
+                "control_torque",
+                "Control torque (applied)",
+                "torque (N·m)",
+                gather(&|c| format!("tau_{}_{}", c.label, c.force_suffix)),
+                Stroke::Solid,
+            ));
         }
         // Fig 14 / 18: observer estimation error φ − φ̂.
         let obs: Vec<(Coord, Vec<f64>)> = joints
@@ -564,7 +637,13 @@ fn figures(trace: &Trace) -> Vec<Figure> {
             })
             .collect();
         // (ab_glyph does not place combining accents: no φ̂ in the text.)
-        out.extend(joint_figure("observer_error", "Observer estimation error", "φ − φ_hat (rad/s)", obs, Stroke::Solid));
+        out.extend(joint_figure(
+            "observer_error",
+            "Observer estimation error",
+            "φ − φ_hat (rad/s)",
+            obs,
+            Stroke::Solid,
+        ));
     }
     out
 }
@@ -603,16 +682,35 @@ mod tests {
         let t: Vec<f64> = (0..n).map(|k| k as f64 * 1e-3).collect();
         let pulses = [0.0, 10.0, 20.0, 30.0, 40.0];
         let since = |t: f64| pulses.iter().filter(|&&p| p <= t).map(|&p| t - p).fold(f64::INFINITY, f64::min);
-        let q1: Vec<f64> = t.iter().map(|&t| 1.047 * (-0.8 * t).exp() * (1.5 * t).cos() + 0.3 * (-2.0 * since(t)).exp() * (since(t) * 6.0).sin()).collect();
-        let q2: Vec<f64> = t.iter().map(|&t| -0.524 * (-0.9 * t).exp() + 0.8 * (-1.5 * since(t)).exp() * (since(t) * 5.0).sin()).collect();
+        let q1: Vec<f64> = t
+            .iter()
+            .map(|&t| {
+                1.047 * (-0.8 * t).exp() * (1.5 * t).cos() + 0.3 * (-2.0 * since(t)).exp() * (since(t) * 6.0).sin()
+            })
+            .collect();
+        let q2: Vec<f64> = t
+            .iter()
+            .map(|&t| -0.524 * (-0.9 * t).exp() + 0.8 * (-1.5 * since(t)).exp() * (since(t) * 5.0).sin())
+            .collect();
         let d = |y: &[f64]| derivative(&t, y);
         let dq1 = d(&q1);
         let dq2 = d(&q2);
-        let cmd1: Vec<f64> = t.iter().enumerate().map(|(k, &t)| -3.5 * (-3.0 * t).exp() + 0.07 * if k % 2 == 0 { 1.0 } else { -1.0 } + if t > 5.0 { 1.5 * (-3.0 * since(t)).exp() } else { 0.0 }).collect();
+        let cmd1: Vec<f64> = t
+            .iter()
+            .enumerate()
+            .map(|(k, &t)| {
+                -3.5 * (-3.0 * t).exp()
+                    + 0.07 * if k % 2 == 0 { 1.0 } else { -1.0 }
+                    + if t > 5.0 { 1.5 * (-3.0 * since(t)).exp() } else { 0.0 }
+            })
+            .collect();
         let cmd2: Vec<f64> = cmd1.iter().map(|x| 0.6 * x).collect();
         let sat = |x: &f64| x.clamp(-2.0, 2.0);
         let dist = |amp: f64, w: f64| -> Vec<f64> {
-            t.iter().enumerate().map(|(k, &t)| if since(t) < w { amp } else { 4e-6 * ((k * 7919 % 1000) as f64 / 500.0 - 1.0) }).collect()
+            t.iter()
+                .enumerate()
+                .map(|(k, &t)| if since(t) < w { amp } else { 4e-6 * ((k * 7919 % 1000) as f64 / 500.0 - 1.0) })
+                .collect()
         };
         cols.push(("t_s".into(), t.clone()));
         cols.push(("q_1_rad".into(), q1.clone()));
@@ -630,7 +728,10 @@ mod tests {
         cols.push(("phi_1".into(), t.iter().map(|&t| 3e-5 * (5.0 + 0.5 * t).cos()).collect()));
         cols.push(("phi_2".into(), t.iter().map(|&t| 2e-5 * (3.0 + 0.7 * t).cos()).collect()));
         cols.push(("phi_hat_1".into(), t.iter().map(|&t| 3e-5 * (5.0 + 0.5 * t).cos() * (1.0 - (-t).exp())).collect()));
-        cols.push(("phi_hat_2".into(), t.iter().map(|&t| 2e-5 * (3.0 + 0.7 * t).cos() * (1.0 - (-2.0 * t).exp())).collect()));
+        cols.push((
+            "phi_hat_2".into(),
+            t.iter().map(|&t| 2e-5 * (3.0 + 0.7 * t).cos() * (1.0 - (-2.0 * t).exp())).collect(),
+        ));
         let (names, data) = cols.into_iter().unzip();
         Trace::new(names, data).unwrap()
     }
@@ -648,18 +749,24 @@ mod tests {
         let (a, b) = ([5.83, 0.0, 0.0], [5.0, -2.0, 1.0]);
         for (i, ax) in ["x", "y", "z"].iter().enumerate() {
             let r: Vec<f64> = t.iter().map(|&t| a[i] + (b[i] - a[i]) * s(t)).collect();
-            cols.push((format!("ee_{ax}_m"), r.iter().zip(&t).map(|(r, &t)| r + kick(t) * (i as f64 + 1.0) / 3.0).collect()));
+            cols.push((
+                format!("ee_{ax}_m"),
+                r.iter().zip(&t).map(|(r, &t)| r + kick(t) * (i as f64 + 1.0) / 3.0).collect(),
+            ));
             cols.push((format!("ref_ee_{ax}_m"), r));
         }
         let q0 = [1.9739, -1.3833, 2.0170, -1.1265, 2.2512, 1.3833, 1.1677];
         for c in ["base_x", "base_y", "base_z"] {
             cols.push((format!("tau_cmd_{c}_n"), vec![0.0; n]));
             cols.push((format!("tau_{c}_n"), t.iter().map(|&t| 5.0 * kick(t)).collect()));
-            cols.push((format!("dist_{c}_n"), t.iter().map(|&t| if (1.0..1.01).contains(&t) { 200.0 } else { 0.0 }).collect()));
+            cols.push((
+                format!("dist_{c}_n"),
+                t.iter().map(|&t| if (1.0..1.01).contains(&t) { 200.0 } else { 0.0 }).collect(),
+            ));
         }
-        for j in 0..7 {
+        for (j, q0j) in q0.iter().enumerate() {
             let l = format!("joint_{}", j + 1);
-            let qr: Vec<f64> = t.iter().map(|&t| q0[j] + 0.3 * (j as f64 - 3.0) * s(t)).collect();
+            let qr: Vec<f64> = t.iter().map(|&t| q0j + 0.3 * (j as f64 - 3.0) * s(t)).collect();
             let e: Vec<f64> = t.iter().map(|&t| kick(t) * (1.0 + j as f64 * 0.2)).collect();
             cols.push((format!("q_{l}_rad"), qr.iter().zip(&e).map(|(a, b)| a + b).collect()));
             cols.push((format!("dq_{l}_rad_s"), derivative(&t, &qr)));
@@ -669,7 +776,10 @@ mod tests {
             cols.push((format!("e_{l}_rad"), e.clone()));
             cols.push((format!("tau_cmd_{l}_nm"), e.iter().map(|x| -400.0 * x).collect()));
             cols.push((format!("tau_{l}_nm"), e.iter().map(|x| -400.0 * x).collect()));
-            cols.push((format!("dist_{l}_nm"), t.iter().map(|&t| if (1.0..1.01).contains(&t) { 20.0 } else { 0.0 }).collect()));
+            cols.push((
+                format!("dist_{l}_nm"),
+                t.iter().map(|&t| if (1.0..1.01).contains(&t) { 20.0 } else { 0.0 }).collect(),
+            ));
         }
         let (names, data) = cols.into_iter().unzip();
         Trace::new(names, data).unwrap()
@@ -704,7 +814,16 @@ mod tests {
         check(
             &space_trace(),
             "space",
-            &["ee_position", "ee_velocity", "ee_error", "plan_joint_angles", "plan_joint_rates", "plan_joint_accelerations", "joint_torques", "joint_errors"],
+            &[
+                "ee_position",
+                "ee_velocity",
+                "ee_error",
+                "plan_joint_angles",
+                "plan_joint_rates",
+                "plan_joint_accelerations",
+                "joint_torques",
+                "joint_errors",
+            ],
         );
     }
 
@@ -714,9 +833,11 @@ mod tests {
         use crate::sim::engine::{Sample, StepObserver};
         use crate::sim::trace::TraceRecorder;
         use nalgebra::SVector;
-        let mut coords: Vec<String> = ["base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz"].map(String::from).to_vec();
+        let mut coords: Vec<String> =
+            ["base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz"].map(String::from).to_vec();
         coords.extend((1..=7).map(|j| format!("joint_{j}")));
-        let outs: Vec<String> = ["ee_x_m", "ee_y_m", "ee_z_m", "base_x_m", "base_y_m", "base_z_m"].map(String::from).to_vec();
+        let outs: Vec<String> =
+            ["ee_x_m", "ee_y_m", "ee_z_m", "base_x_m", "base_y_m", "base_z_m"].map(String::from).to_vec();
         let (dt, tt) = (1e-3, 3.0);
         let mut rec = TraceRecorder::<13>::new(&coords, &outs, 14, dt, tt, 1);
         for k in 0..=3000 {
@@ -750,7 +871,19 @@ mod tests {
         }
         let trace = rec.finish();
         assert_eq!(pulse_onsets(&trace, trace.column("t_s").unwrap()), vec![1.0]);
-        check(&trace, "recorded_space", &["ee_position", "ee_velocity", "ee_error", "plan_joint_angles", "plan_joint_rates", "joint_torques", "joint_errors"]);
+        check(
+            &trace,
+            "recorded_space",
+            &[
+                "ee_position",
+                "ee_velocity",
+                "ee_error",
+                "plan_joint_angles",
+                "plan_joint_rates",
+                "joint_torques",
+                "joint_errors",
+            ],
+        );
     }
 
     #[test]

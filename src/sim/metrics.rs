@@ -25,7 +25,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::config_error::{check, ConfigError};
+use super::config_error::{ConfigError, check};
 use super::engine::{Sample, StepObserver};
 
 /// Thresholds of the band-based metrics (the study's `metrics` table).
@@ -57,6 +57,11 @@ impl MetricsConfig {
     }
 }
 
+/// |x| = `a` is inside the band (a NaN is outside).
+fn inside(a: f64, band: f64) -> bool {
+    a <= band
+}
+
 /// Online tracker of "the first time after which |x| stays inside the band".
 #[derive(Debug, Clone, Copy)]
 struct BandTracker {
@@ -75,7 +80,7 @@ impl BandTracker {
 
     /// Start a window at sample (t, a): no interpolation with earlier samples.
     fn start(&mut self, t: f64, a: f64, band: f64) {
-        self.outside = !(a <= band);
+        self.outside = !inside(a, band);
         self.enter_t = t;
         self.prev_abs = a;
         self.prev_t = t;
@@ -83,7 +88,7 @@ impl BandTracker {
 
     /// Add the next sample (t, a = |x(t)|).
     fn update(&mut self, t: f64, a: f64, band: f64) {
-        if !(a <= band) {
+        if !inside(a, band) {
             self.outside = true;
         } else if self.outside {
             // Entered between prev_t and t: linear interpolation of |x|.
@@ -479,7 +484,7 @@ impl<const N: usize> MetricsAccumulator<N> {
         vals.push(nan_if(empty, self.n_saturated as f64 / nw));
         // Chattering: Σ_{k=1}^{n} |τ_j(t_k) − τ_j(t_{k−1})| / (t_n − t_0), overall the sum over j.
         let span = self.t_last - self.t_first;
-        let no_span = !(span > 0.0);
+        let no_span = span.is_nan() || span <= 0.0;
         let mut tv_all = 0.0;
         for j in 0..N {
             tv_all += self.tv[j];
@@ -776,7 +781,11 @@ mod tests {
     #[test]
     fn exponential_decay_settling_rms_and_integrals() {
         let (dt, tt) = (1e-3, 10.0);
-        let m = run(&[], &[], dt, tt, |_, t| Sig { e: [(-t).exp(), 0.5 * (-t).exp()], obs_err: None, ..Default::default() });
+        let m = run(&[], &[], dt, tt, |_, t| Sig {
+            e: [(-t).exp(), 0.5 * (-t).exp()],
+            obs_err: None,
+            ..Default::default()
+        });
         // Settling of e^{-t} into 1e-2: ln(100); of 0.5 e^{-t}: ln(50) (linear interpolation, O(dt²)).
         assert!(close(get(&m, "settling_time_q_1_s"), 100f64.ln(), 1e-6), "{}", get(&m, "settling_time_q_1_s"));
         assert!(close(get(&m, "settling_time_q_2_s"), 50f64.ln(), 1e-6));
@@ -799,14 +808,22 @@ mod tests {
         assert!(close(get(&m, "max_error"), s, 1e-15));
         assert!(close(get(&m, "final_error_q_1"), (-10f64).exp(), 1e-15));
         // Not applicable here.
-        for n in ["recovery_time_s", "recovery_censored", "observer_rms_error", "ee_rms_error_m", "base_drift_max_m", "momentum_drift_rel"] {
+        for n in [
+            "recovery_time_s",
+            "recovery_censored",
+            "observer_rms_error",
+            "ee_rms_error_m",
+            "base_drift_max_m",
+            "momentum_drift_rel",
+        ] {
             assert!(get(&m, n).is_nan(), "{n} should be NaN");
         }
     }
 
     #[test]
     fn never_settling_is_censored_at_the_end() {
-        let m = run(&[], &[], 1e-2, 5.0, |_, t| Sig { e: [1.0, if t < 2.0 { 1.0 } else { 0.0 }], ..Default::default() });
+        let m =
+            run(&[], &[], 1e-2, 5.0, |_, t| Sig { e: [1.0, if t < 2.0 { 1.0 } else { 0.0 }], ..Default::default() });
         assert_eq!(get(&m, "settling_time_q_1_s"), 5.0);
         // Entry between t = 1.99 (|e| = 1) and 2.00 (0): 1.99 + 0.99·0.01.
         assert!(close(get(&m, "settling_time_q_2_s"), 1.99 + 0.0099, 1e-12));
@@ -820,7 +837,9 @@ mod tests {
         // half as long on q_2; the worst recovery is 1.5 s (up to the interpolation, ≤ dt).
         let dt = 1e-3;
         let m = run(&[], &[8.0, 2.0, 5.0, 5.0], dt, 10.0, |_, t| {
-            let out = |w: f64| [(2.0, 0.5), (5.0, 1.5), (8.0, 0.2)].iter().any(|&(p, d)| t >= p - 1e-9 && t < p + w * d - 1e-9);
+            let out = |w: f64| {
+                [(2.0, 0.5), (5.0, 1.5), (8.0, 0.2)].iter().any(|&(p, d)| t >= p - 1e-9 && t < p + w * d - 1e-9)
+            };
             Sig { e: [if out(1.0) { 1.0 } else { 1e-3 }, if out(0.5) { -1.0 } else { 0.0 }], ..Default::default() }
         });
         assert!(close(get(&m, "recovery_time_q_1_s"), 1.5, dt), "{}", get(&m, "recovery_time_q_1_s"));
@@ -843,7 +862,10 @@ mod tests {
         assert_eq!(get(&m, "recovery_time_q_2_s"), 0.0);
         assert_eq!(get(&m, "recovery_censored"), 1.0);
         // Only the last pulse, never recovered: T − 8.
-        let m = run(&[], &[8.0], 1e-3, 10.0, |_, t| Sig { e: [if t >= 8.0 - 1e-9 { 1.0 } else { 0.0 }, 0.0], ..Default::default() });
+        let m = run(&[], &[8.0], 1e-3, 10.0, |_, t| Sig {
+            e: [if t >= 8.0 - 1e-9 { 1.0 } else { 0.0 }, 0.0],
+            ..Default::default()
+        });
         assert_eq!(get(&m, "recovery_time_s"), 2.0);
         assert_eq!(get(&m, "recovery_censored"), 1.0);
     }
@@ -912,8 +934,18 @@ mod tests {
         // t ∈ [1, 1.01) resets it to 20, then drifts to 20.4 at the end (t = 2).
         let m = run(&[], &[1.0], 1e-3, 2.0, |_, t| {
             let disturbed = (1.0 - 1e-9..1.01 - 1e-9).contains(&t);
-            let h = if t < 1.0 - 1e-9 { 10.0 + 0.1 * t } else if disturbed { 15.0 } else { 20.0 + 0.4 * (t - 1.01) / 0.99 };
-            Sig { dist: [if disturbed { 5.0 } else { 0.0 }, 0.0], momentum: Some([h, 0.0, 0.0, 0.0, 0.0, 0.0]), ..Default::default() }
+            let h = if t < 1.0 - 1e-9 {
+                10.0 + 0.1 * t
+            } else if disturbed {
+                15.0
+            } else {
+                20.0 + 0.4 * (t - 1.01) / 0.99
+            };
+            Sig {
+                dist: [if disturbed { 5.0 } else { 0.0 }, 0.0],
+                momentum: Some([h, 0.0, 0.0, 0.0, 0.0, 0.0]),
+                ..Default::default()
+            }
         });
         assert!(close(get(&m, "momentum_drift_rel"), 0.02, 1e-9), "{}", get(&m, "momentum_drift_rel"));
         assert!(close(get(&m, "linear_momentum_drift_ns"), 0.4, 1e-9));
@@ -931,7 +963,8 @@ mod tests {
         assert_eq!(&n[..4], &["rms_error_q_1", "rms_error_q_2", "rms_error", "max_error_q_1"]);
         assert!(n.contains(&"settling_time_q_1_s".to_string()) && n.contains(&"peak_torque_q_1_nm".to_string()));
         // Same names whatever the pulses or outputs.
-        let acc2 = MetricsAccumulator::<2>::new(MetricsConfig::default(), &names2(), &["ee_x_m".into()], &[1.0], 1e-3, 2.0);
+        let acc2 =
+            MetricsAccumulator::<2>::new(MetricsConfig::default(), &names2(), &["ee_x_m".into()], &[1.0], 1e-3, 2.0);
         assert_eq!(acc2.names(), n);
     }
 

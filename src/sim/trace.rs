@@ -73,10 +73,15 @@ impl Trace {
         if names.len() != data.len() {
             return Err(TraceError::Shape(format!("{} names for {} columns", names.len(), data.len())));
         }
-        if let Some(first) = data.first() {
-            if let Some((i, c)) = data.iter().enumerate().find(|(_, c)| c.len() != first.len()) {
-                return Err(TraceError::Shape(format!("column {} has {} rows, expected {}", names[i], c.len(), first.len())));
-            }
+        if let Some(first) = data.first()
+            && let Some((i, c)) = data.iter().enumerate().find(|(_, c)| c.len() != first.len())
+        {
+            return Err(TraceError::Shape(format!(
+                "column {} has {} rows, expected {}",
+                names[i],
+                c.len(),
+                first.len()
+            )));
         }
         let mut sorted: Vec<&String> = names.iter().collect();
         sorted.sort();
@@ -312,7 +317,7 @@ impl<const N: usize> StepObserver<N> for TraceRecorder<N> {
     fn observe(&mut self, s: &Sample<N>) {
         let k = self.k;
         self.k += 1;
-        if k % self.decimation != 0 && k != self.n_steps {
+        if !k.is_multiple_of(self.decimation) && k != self.n_steps {
             return;
         }
         let nan = f64::NAN;
@@ -392,8 +397,21 @@ mod tests {
         let t = tr.column("t_s").unwrap();
         assert!((t[1] - 1e-3).abs() < 1e-15 && (t[1000] - 1.0).abs() < 1e-12);
         for name in [
-            "q_1_rad", "q_2_rad", "ref_q_1_rad", "dq_1_rad_s", "ref_dq_2_rad_s", "e_q_1_rad", "tau_cmd_1_nm",
-            "tau_1_nm", "dist_2_nm", "sat_1", "phi_1", "phi_hat_2", "ee_x_m", "ref_ee_x_m", "momentum_x_ns",
+            "q_1_rad",
+            "q_2_rad",
+            "ref_q_1_rad",
+            "dq_1_rad_s",
+            "ref_dq_2_rad_s",
+            "e_q_1_rad",
+            "tau_cmd_1_nm",
+            "tau_1_nm",
+            "dist_2_nm",
+            "sat_1",
+            "phi_1",
+            "phi_hat_2",
+            "ee_x_m",
+            "ref_ee_x_m",
+            "momentum_x_ns",
         ] {
             assert!(tr.column(name).is_some(), "missing {name}");
         }
