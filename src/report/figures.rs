@@ -7,8 +7,8 @@
 //!   estimation error φ − φ̂ — the 2-link paper's Figs 11–14 (S1) and 15–18 (S2);
 //! - with an end effector (`ee_x_m` and `ref_ee_x_m` …): end-effector position and
 //!   velocity of the plan against the actual motion and its error, joint angles and rates of the plan
-//!   (`ref_q_*`, `ref_dq_*`), joint accelerations of the plan if `qdd_ref_*` columns
-//!   exist, joint torques and joint angle errors — the space robot's Figs 3–9.
+//!   (`ref_q_*`, `ref_dq_*`), joint accelerations of the plan (`qdd_ref_*` columns if the
+//!   trace has them, else central differences of `ref_dq_*`), joint torques and joint angle errors — the space robot's Figs 3–9.
 //!
 //! With at most three joints each joint gets its own panel; with more, the joints of a
 //! quantity share one panel with a legend. Disturbance pulses (rising edges of the
@@ -553,13 +553,17 @@ fn figures(trace: &Trace) -> Vec<Figure> {
                 Some((c.clone(), col(name.clone())?))
             })
             .collect();
-        out.extend(joint_figure(
-            "plan_joint_accelerations",
-            "Joint accelerations of the plan",
-            "acceleration (rad/s²)",
-            acc,
-            Stroke::Solid,
-        ));
+        // Without recorded reference accelerations, differentiate the (smooth) plan rates.
+        let (acc, acc_title) = if acc.is_empty() {
+            let fd: Vec<(Coord, Vec<f64>)> = gather(&|c| format!("ref_dq_{}_rad_s", c.label))
+                .into_iter()
+                .map(|(c, v)| (c, derivative(t, &v)))
+                .collect();
+            (fd, "Joint accelerations of the plan (differentiated plan rates)")
+        } else {
+            (acc, "Joint accelerations of the plan")
+        };
+        out.extend(joint_figure("plan_joint_accelerations", acc_title, "acceleration (rad/s²)", acc, Stroke::Solid));
         // Fig 8: joint torques; Fig 9: joint angle errors.
         out.extend(joint_figure(
             "joint_torques",
@@ -880,10 +884,17 @@ mod tests {
                 "ee_error",
                 "plan_joint_angles",
                 "plan_joint_rates",
+                "plan_joint_accelerations",
                 "joint_torques",
                 "joint_errors",
             ],
         );
+    }
+
+    #[test]
+    fn an_empty_trace_is_an_error() {
+        let tr = Trace::new(vec!["t_s".into()], vec![vec![]]).unwrap();
+        assert!(matches!(write_figures(&tr, &std::env::temp_dir()), Err(FigureError::EmptyTrace)));
     }
 
     #[test]

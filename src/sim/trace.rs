@@ -36,6 +36,9 @@ use parquet::basic::Compression;
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 
+use serde::{Deserialize, Serialize};
+
+use super::config_error::{ConfigError, check};
 use super::engine::{Sample, StepObserver};
 
 /// Why a trace could not be built, written or read.
@@ -168,10 +171,38 @@ impl Trace {
     }
 }
 
+/// How densely a run's time history is recorded (the scenario's `trace` table).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TraceConfig {
+    /// Recording interval (s), rounded to a whole number of integration steps (at least
+    /// one); default 1e-3.
+    pub interval_s: f64,
+}
+
+impl Default for TraceConfig {
+    fn default() -> Self {
+        TraceConfig { interval_s: 1e-3 }
+    }
+}
+
+impl TraceConfig {
+    /// Check every field; `prefix` is the dotted path of this table (e.g. `trace`).
+    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        let key = if prefix.is_empty() { "interval_s".to_string() } else { format!("{prefix}.interval_s") };
+        check::positive(&key, self.interval_s)
+    }
+
+    /// Steps between recorded samples at integration step `dt_s`.
+    pub fn decimation(&self, dt_s: f64) -> usize {
+        if dt_s > 0.0 && self.interval_s > 0.0 { ((self.interval_s / dt_s).round() as usize).max(1) } else { 1 }
+    }
+}
+
 /// The decimation that records one sample per millisecond of simulated time at step
 /// `dt_s` (at least 1: every step when dt ≥ 1 ms).
 pub fn default_decimation(dt_s: f64) -> usize {
-    if dt_s > 0.0 { ((1e-3 / dt_s).round() as usize).max(1) } else { 1 }
+    TraceConfig::default().decimation(dt_s)
 }
 
 /// Where a column's value comes from in a [`Sample`].
@@ -467,6 +498,17 @@ mod tests {
             assert_eq!(a, b);
         }
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn trace_config() {
+        let c: TraceConfig = serde_json::from_str("{}").unwrap();
+        assert_eq!(c.decimation(1e-4), 10);
+        assert_eq!(c.decimation(5e-3), 1);
+        let c: TraceConfig = serde_json::from_str(r#"{"interval_s": 0.01}"#).unwrap();
+        assert_eq!(c.decimation(1e-4), 100);
+        assert!(serde_json::from_str::<TraceConfig>(r#"{"every": 1}"#).is_err());
+        assert_eq!(TraceConfig { interval_s: 0.0 }.validate("trace").unwrap_err().key, "trace.interval_s");
     }
 
     #[test]
