@@ -57,6 +57,11 @@ impl MetricsConfig {
     }
 }
 
+/// max(acc, x), NaN once either is NaN (f64::max would drop it).
+fn nan_max(acc: f64, x: f64) -> f64 {
+    if acc.is_nan() || x.is_nan() { f64::NAN } else { acc.max(x) }
+}
+
 /// |x| = `a` is inside the band (a NaN is outside).
 fn inside(a: f64, band: f64) -> bool {
     a <= band
@@ -469,7 +474,7 @@ impl<const N: usize> MetricsAccumulator<N> {
         // max_k |τ_j(t_k)| of the applied force; overall the max over coordinates.
         let mut peak = 0.0f64;
         for j in 0..N {
-            peak = peak.max(self.peak_tau[j]);
+            peak = nan_max(peak, self.peak_tau[j]);
             vals.push(nan_if(self.k == 0, self.peak_tau[j]));
         }
         vals.push(nan_if(self.k == 0, peak));
@@ -569,7 +574,7 @@ impl<const N: usize> StepObserver<N> for MetricsAccumulator<N> {
             if weighted {
                 self.sum_e2[j] += e * e;
             }
-            self.max_e[j] = if a.is_nan() { f64::NAN } else { self.max_e[j].max(a) };
+            self.max_e[j] = nan_max(self.max_e[j], a);
             self.final_e[j] = a;
             if first {
                 self.settle[j].start(t, a, band);
@@ -585,7 +590,7 @@ impl<const N: usize> StepObserver<N> for MetricsAccumulator<N> {
         if weighted {
             self.sum_norm2 += norm * norm;
         }
-        self.max_norm = if norm.is_nan() { f64::NAN } else { self.max_norm.max(norm) };
+        self.max_norm = nan_max(self.max_norm, norm);
         self.final_norm = norm;
         self.iae += w * norm;
         self.ise += w * norm * norm;
@@ -595,7 +600,7 @@ impl<const N: usize> StepObserver<N> for MetricsAccumulator<N> {
         let mut tau2 = 0.0;
         for j in 0..N {
             let tau = s.tau_applied[j];
-            self.peak_tau[j] = if tau.is_nan() { f64::NAN } else { self.peak_tau[j].max(tau.abs()) };
+            self.peak_tau[j] = nan_max(self.peak_tau[j], tau.abs());
             if weighted {
                 self.sum_tau2[j] += tau * tau;
             }
@@ -627,7 +632,7 @@ impl<const N: usize> StepObserver<N> for MetricsAccumulator<N> {
                     }
                     n2 += d * d;
                     let a = d.abs();
-                    amax = if a.is_nan() { f64::NAN } else { amax.max(a) };
+                    amax = nan_max(amax, a);
                     if first {
                         self.obs_conv[j].start(t, a, ob);
                     } else {
@@ -653,7 +658,7 @@ impl<const N: usize> StepObserver<N> for MetricsAccumulator<N> {
             if weighted {
                 self.ee_sum2 += d * d;
             }
-            self.ee_max = if d.is_nan() { f64::NAN } else { self.ee_max.max(d) };
+            self.ee_max = nan_max(self.ee_max, d);
             self.ee_final = d;
             if first {
                 self.ee_settle.start(t, d, eb);
@@ -674,7 +679,7 @@ impl<const N: usize> StepObserver<N> for MetricsAccumulator<N> {
                 self.base0 = p;
             }
             let d = norm3(&[p[0] - self.base0[0], p[1] - self.base0[1], p[2] - self.base0[2]]);
-            self.base_max = if d.is_nan() { f64::NAN } else { self.base_max.max(d) };
+            self.base_max = nan_max(self.base_max, d);
             self.base_final = d;
         }
 
@@ -695,8 +700,8 @@ impl<const N: usize> StepObserver<N> for MetricsAccumulator<N> {
                     let r = &self.mom_ref;
                     let lin = norm3(&[h[0] - r[0], h[1] - r[1], h[2] - r[2]]);
                     let ang = norm3(&[h[3] - r[3], h[4] - r[4], h[5] - r[5]]);
-                    self.mom_lin = self.mom_lin.max(lin);
-                    self.mom_ang = self.mom_ang.max(ang);
+                    self.mom_lin = nan_max(self.mom_lin, lin);
+                    self.mom_ang = nan_max(self.mom_ang, ang);
                     if self.mom_ref_norm > 0.0 {
                         let rel = (hn - self.mom_ref_norm).abs() / self.mom_ref_norm;
                         self.mom_rel = if self.mom_rel.is_nan() { rel } else { self.mom_rel.max(rel) };
@@ -966,6 +971,37 @@ mod tests {
         let acc2 =
             MetricsAccumulator::<2>::new(MetricsConfig::default(), &names2(), &["ee_x_m".into()], &[1.0], 1e-3, 2.0);
         assert_eq!(acc2.names(), n);
+    }
+
+    #[test]
+    fn the_two_link_metric_names() {
+        let acc = MetricsAccumulator::<2>::new(MetricsConfig::default(), &names2(), &[], &[], 1e-3, 1.0);
+        let expected = "rms_error_q_1 rms_error_q_2 rms_error max_error_q_1 max_error_q_2 max_error \
+            final_error_q_1 final_error_q_2 final_error iae ise itae \
+            settling_time_q_1_s settling_time_q_2_s settling_time_s settling_censored \
+            recovery_time_q_1_s recovery_time_q_2_s recovery_time_s recovery_censored \
+            peak_torque_q_1_nm peak_torque_q_2_nm peak_torque_nm rms_torque_q_1_nm rms_torque_q_2_nm rms_torque_nm \
+            control_effort_nm2_s saturated_fraction \
+            chattering_q_1_nm_per_s chattering_q_2_nm_per_s chattering_nm_per_s \
+            observer_rms_error_q_1 observer_rms_error_q_2 observer_rms_error \
+            observer_converge_time_q_1_s observer_converge_time_q_2_s observer_converge_time_s observer_converge_censored \
+            ee_rms_error_m ee_max_error_m ee_final_error_m ee_settling_time_s ee_settling_censored \
+            ee_recovery_time_s ee_recovery_censored base_drift_max_m base_drift_final_m \
+            momentum_drift_rel linear_momentum_drift_ns angular_momentum_drift_nms";
+        assert_eq!(acc.names(), expected.split_whitespace().collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_nan_sample_poisons_maxima_and_sums() {
+        let m = run(&[], &[], 1e-2, 1.0, |k, _| Sig {
+            e: [if k == 50 { f64::NAN } else { 0.0 }, 0.0],
+            ..Default::default()
+        });
+        assert!(get(&m, "max_error_q_1").is_nan() && get(&m, "max_error").is_nan());
+        assert!(get(&m, "rms_error_q_1").is_nan() && get(&m, "ise").is_nan());
+        assert_eq!(get(&m, "max_error_q_2"), 0.0);
+        // NaN counts as outside the band: settling after it.
+        assert!(close(get(&m, "settling_time_q_1_s"), 0.51, 1e-12));
     }
 
     #[test]
