@@ -168,12 +168,6 @@ impl Trace {
     }
 }
 
-/// The decimation that records one sample per millisecond of simulated time at step
-/// `dt_s` (at least 1: every step when dt ≥ 1 ms).
-pub fn default_decimation(dt_s: f64) -> usize {
-    if dt_s > 0.0 { ((1e-3 / dt_s).round() as usize).max(1) } else { 1 }
-}
-
 /// Where a column's value comes from in a [`Sample`].
 #[derive(Debug, Clone, Copy)]
 enum Slot {
@@ -390,8 +384,7 @@ mod tests {
 
     #[test]
     fn columns_decimation_and_values() {
-        let tr = record(1e-4, 1.0, default_decimation(1e-4));
-        assert_eq!(default_decimation(1e-4), 10);
+        let tr = record(1e-4, 1.0, 10);
         // Every 10th step of 10 000, end sample included once.
         assert_eq!(tr.len(), 1001);
         let t = tr.column("t_s").unwrap();
