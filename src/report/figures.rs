@@ -7,8 +7,8 @@
 //!   estimation error φ − φ̂ — the 2-link paper's Figs 11–14 (S1) and 15–18 (S2);
 //! - with an end effector (`ee_x_m` and `ref_ee_x_m` …): end-effector position and
 //!   velocity of the plan against the actual motion and its error, joint angles and rates of the plan
-//!   (`ref_q_*`, `ref_dq_*`), joint accelerations of the plan (`qdd_ref_*` columns if the
-//!   trace has them, else central differences of `ref_dq_*`), joint torques and joint angle errors — the space robot's Figs 3–9.
+//!   (`ref_q_*`, `ref_dq_*`), joint accelerations of the plan (`qdd_ref_*`),
+//!   joint torques and joint angle errors — the space robot's Figs 3–9.
 //!
 //! With at most three joints each joint gets its own panel; with more, the joints of a
 //! quantity share one panel with a legend. Disturbance pulses (rising edges of the
@@ -571,26 +571,13 @@ fn figures(trace: &Trace) -> Vec<Figure> {
             gather(&|c| format!("ref_dq_{}_rad_s", c.label)),
             Stroke::Solid,
         ));
-        let acc: Vec<(Coord, Vec<f64>)> = joints
-            .iter()
-            .filter_map(|c| {
-                let name = trace.names().iter().find(|n| {
-                    n.starts_with(&format!("qdd_ref_{}_", c.label)) || **n == format!("qdd_ref_{}", c.label)
-                })?;
-                Some((c.clone(), col(name.clone())?))
-            })
-            .collect();
-        // Without recorded reference accelerations, differentiate the (smooth) plan rates.
-        let (acc, acc_title) = if acc.is_empty() {
-            let fd: Vec<(Coord, Vec<f64>)> = gather(&|c| format!("ref_dq_{}_rad_s", c.label))
-                .into_iter()
-                .map(|(c, v)| (c, derivative(t, &v)))
-                .collect();
-            (fd, "Joint accelerations of the plan (differentiated plan rates)")
-        } else {
-            (acc, "Joint accelerations of the plan")
-        };
-        out.extend(joint_figure("plan_joint_accelerations", acc_title, "acceleration (rad/s²)", acc, Stroke::Solid));
+        out.extend(joint_figure(
+            "plan_joint_accelerations",
+            "Joint accelerations of the plan",
+            "acceleration (rad/s²)",
+            gather(&|c| format!("qdd_ref_{}_rad_s2", c.label)),
+            Stroke::Solid,
+        ));
         // Fig 8: joint torques; Fig 9: joint angle errors.
         out.extend(joint_figure(
             "joint_torques",
@@ -890,6 +877,7 @@ mod tests {
                 v: SVector::from_fn(|i, _| (t + i as f64).cos()),
                 error: e,
                 error_rate: -e,
+                reference_acceleration: SVector::zeros(),
                 tau_cmd: e * -300.0,
                 tau_applied: e * -300.0,
                 disturbance: SVector::from_element(if pulse { 50.0 } else { 0.0 }),

@@ -34,6 +34,8 @@ pub struct Sample<'a, const N: usize> {
     pub error: SVector<f64, N>,
     /// Velocity error v − v_d.
     pub error_rate: SVector<f64, N>,
+    /// Reference acceleration q̈_d.
+    pub reference_acceleration: SVector<f64, N>,
     /// Commanded force before saturation (N·m / N).
     pub tau_cmd: SVector<f64, N>,
     /// Applied force after filter and saturation.
@@ -327,6 +329,7 @@ pub fn simulate<const N: usize, P: Plant<N>, C: Controller<N>>(
             v,
             error: cl.plant.config_error(q, &p.reference.q),
             error_rate: v - p.reference.v,
+            reference_acceleration: p.reference.a,
             tau_cmd: p.tau_cmd,
             tau_applied: p.tau_applied,
             disturbance: p.disturbance,

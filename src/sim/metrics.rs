@@ -759,6 +759,7 @@ mod tests {
                 v: SVector::zeros(),
                 error: SVector::from(s.e),
                 error_rate: SVector::zeros(),
+                reference_acceleration: SVector::zeros(),
                 tau_cmd: SVector::from(s.tau),
                 tau_applied: SVector::from(s.tau),
                 disturbance: SVector::from(s.dist),

@@ -176,6 +176,7 @@ enum Slot {
     QRef(usize, usize),
     V(usize),
     VRef(usize),
+    ARef(usize),
     E(usize),
     TauCmd(usize),
     Tau(usize),
@@ -188,9 +189,13 @@ enum Slot {
     Momentum(usize),
 }
 
-/// Units (position, velocity, force) of a coordinate, by name.
-fn units(coord: &str) -> (&'static str, &'static str, &'static str) {
-    if matches!(coord, "base_x" | "base_y" | "base_z") { ("m", "m_s", "n") } else { ("rad", "rad_s", "nm") }
+/// Units (position, velocity, force, acceleration) of a coordinate, by name.
+fn units(coord: &str) -> (&'static str, &'static str, &'static str, &'static str) {
+    if matches!(coord, "base_x" | "base_y" | "base_z") {
+        ("m", "m_s", "n", "m_s2")
+    } else {
+        ("rad", "rad_s", "nm", "rad_s2")
+    }
 }
 
 /// Records the samples of a run into columns (see the module docs for the columns).
@@ -259,6 +264,7 @@ impl<const N: usize> TraceRecorder<N> {
         }
         for (j, c) in cs.iter().enumerate() {
             add(format!("ref_dq_{}_{}", label(c), units(c).1), Slot::VRef(j));
+            add(format!("qdd_ref_{}_{}", label(c), units(c).3), Slot::ARef(j));
         }
         for (j, c) in cs.iter().enumerate() {
             add(format!("e_{}_{}", c, units(c).0), Slot::E(j));
@@ -322,6 +328,7 @@ impl<const N: usize> StepObserver<N> for TraceRecorder<N> {
                 Slot::QRef(i, j) => s.q.get(i).map_or(nan, |q| q - s.error[j]),
                 Slot::V(j) => s.v[j],
                 Slot::VRef(j) => s.v[j] - s.error_rate[j],
+                Slot::ARef(j) => s.reference_acceleration[j],
                 Slot::E(j) => s.error[j],
                 Slot::TauCmd(j) => s.tau_cmd[j],
                 Slot::Tau(j) => s.tau_applied[j],
@@ -366,6 +373,7 @@ mod tests {
                 v: SVector::from([t.cos(), -t.sin()]),
                 error: SVector::from([0.1 * t, -0.2]),
                 error_rate: SVector::from([0.1, 0.0]),
+                reference_acceleration: SVector::zeros(),
                 tau_cmd: SVector::from([3.0 * t, -1.0]),
                 tau_applied: SVector::from([(3.0 * t).min(2.0), -1.0]),
                 disturbance: SVector::from([if k == 5 { 15.0 } else { 0.0 }, 0.0]),
