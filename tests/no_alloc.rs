@@ -33,6 +33,15 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+/// The default study's 2-link scenario (both designs, measurement errors, a pulse, noise),
+/// with the torque filter on and the pulse inside the short horizon.
+fn two_link() -> String {
+    std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/studies/default.toml"))
+        .unwrap()
+        .replace("torque_limit_nm = 2.0", "torque_limit_nm = 2.0\ntorque_filter_hz = 20.0")
+        .replace("times_s = [10.0]", "times_s = [0.1]")
+}
+
 fn allocations(text: &str, controller: &str, duration_s: f64) -> u64 {
     let mut cfg = RunConfig::from_toml_str(text).expect("valid study");
     cfg.scenario.duration_s = duration_s;
@@ -42,37 +51,6 @@ fn allocations(text: &str, controller: &str, duration_s: f64) -> u64 {
     assert!(out.metrics.iter().any(|(_, v)| v.is_finite()), "{controller}: the run produced no metrics");
     after - before
 }
-
-const TWO_LINK: &str = r#"
-[plant]
-kind = "two-link"
-[scenario]
-duration_s = 1.0
-dt_s = 1e-4
-torque_limit_nm = 2.0
-torque_filter_hz = 20.0
-initial_q = [1.0, -0.5]
-[scenario.measurement_errors]
-position_amplitude = [1e-4, 8e-5]
-velocity_amplitude = [3e-5, 2e-5]
-phase_rad = [5.0, 3.0]
-frequency_rad_s = [0.5, 0.7]
-[scenario.disturbances.pulses]
-kind = "pulse"
-amplitude_nm = 15.0
-width_s = 0.02
-period_s = 0.5
-[scenario.disturbances.noise]
-kind = "uniform_noise"
-amplitude_nm = 4e-6
-hold_s = 1e-3
-[controllers.backstepping]
-design = "backstepping"
-preset = "paper"
-[controllers.hinf]
-design = "hinf"
-form = "johansson"
-"#;
 
 const SPACE_ROBOT: &str = r#"
 [plant]
@@ -99,9 +77,10 @@ channel = "kinematic"
 
 #[test]
 fn the_step_loop_does_not_allocate() {
+    let two_link = two_link();
     for (text, controller, short) in [
-        (TWO_LINK, "backstepping", 0.5),
-        (TWO_LINK, "hinf", 0.5),
+        (two_link.as_str(), "backstepping", 0.5),
+        (two_link.as_str(), "hinf", 0.5),
         (SPACE_ROBOT, "hinf", 0.05),
         (SPACE_ROBOT, "backstepping", 0.05),
     ] {

@@ -107,26 +107,26 @@ fn run(form: HinfForm, impulse: bool, dt_s: f64) -> (Ending, Tracking) {
     (end, obs)
 }
 
-#[test]
-fn johansson_tracks_the_path_on_the_nominal_model() {
-    let (end, t) = run(HinfForm::Johansson, false, 1e-3);
+/// Nominal model, no impulse, filter off, starting on the plan: the end effector stays on
+/// the path to < 1e−6 m.
+fn assert_tracks_the_path(form: HinfForm, name: &str) {
+    let (end, t) = run(form, false, 1e-3);
     eprintln!(
-        "johansson: {end:?}, max |EE − path| {:.2e} m, max |EE − EE(q_d)| {:.2e} m, max |q ⊖ q_d| {:.2e}, max |τ| {:.1}",
+        "{name}: {end:?}, max |EE − path| {:.2e} m, max |EE − EE(q_d)| {:.2e} m, max |q ⊖ q_d| {:.2e}, max |τ| {:.1}",
         t.max_ee_vs_path_m, t.max_ee_vs_ref_m, t.max_error, t.max_tau
     );
     assert_eq!(end, Ending::Completed);
-    assert!(t.max_ee_vs_path_m < 1e-6, "{:e}", t.max_ee_vs_path_m);
+    assert!(t.max_ee_vs_path_m < 1e-6, "{name}: {:e}", t.max_ee_vs_path_m);
+}
+
+#[test]
+fn johansson_tracks_the_path_on_the_nominal_model() {
+    assert_tracks_the_path(HinfForm::Johansson, "johansson");
 }
 
 #[test]
 fn computed_torque_tracks_the_path_on_the_nominal_model() {
-    let (end, t) = run(HinfForm::ComputedTorque, false, 1e-3);
-    eprintln!(
-        "computed-torque: {end:?}, max |EE − path| {:.2e} m, max |EE − EE(q_d)| {:.2e} m, max |q ⊖ q_d| {:.2e}, max |τ| {:.1}",
-        t.max_ee_vs_path_m, t.max_ee_vs_ref_m, t.max_error, t.max_tau
-    );
-    assert_eq!(end, Ending::Completed);
-    assert!(t.max_ee_vs_path_m < 1e-6, "{:e}", t.max_ee_vs_path_m);
+    assert_tracks_the_path(HinfForm::ComputedTorque, "computed-torque");
 }
 
 /// Figs 8–9 scenario, reported not asserted (slow: run with `--ignored --nocapture`).
