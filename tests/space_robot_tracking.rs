@@ -88,14 +88,7 @@ fn run(form: HinfForm, impulse: bool, dt_s: f64) -> (Ending, Tracking) {
         Actuator { limit: SVector::repeat(f64::INFINITY), lowpass_hz: None },
     );
     let mut x = cl.initial_state(&q0, &r0.v);
-    let numerics = Numerics {
-        dt_s,
-        n_steps: (duration_s / dt_s).round() as usize,
-        method: Method::Rk4,
-        control_every: 1,
-        max_velocity: 1e3,
-        max_error: 1e3,
-    };
+    let numerics = rk4(dt_s, duration_s);
     let mut obs = Tracking { path, ..Default::default() };
     let end = simulate(&mut cl, &mut x, &numerics, &mut [&mut obs]);
     // The plant's own invariants along the way are the multibody tests' business; here
@@ -117,6 +110,18 @@ fn assert_tracks_the_path(form: HinfForm, name: &str) {
     );
     assert_eq!(end, Ending::Completed);
     assert!(t.max_ee_vs_path_m < 1e-6, "{name}: {:e}", t.max_ee_vs_path_m);
+}
+
+/// RK4 at `dt_s` for `duration_s`, continuous control, loose divergence bounds.
+fn rk4(dt_s: f64, duration_s: f64) -> Numerics {
+    Numerics {
+        dt_s,
+        n_steps: (duration_s / dt_s).round() as usize,
+        method: Method::Rk4,
+        control_every: 1,
+        max_velocity: 1e3,
+        max_error: 1e3,
+    }
 }
 
 #[test]
@@ -168,14 +173,7 @@ fn free_floating_joint_space_tracking() {
             Actuator { limit: SVector::repeat(f64::INFINITY), lowpass_hz: None },
         );
         let mut x = cl.initial_state(&r0.q, &r0.v);
-        let numerics = Numerics {
-            dt_s,
-            n_steps: (duration_s / dt_s).round() as usize,
-            method: Method::Rk4,
-            control_every: 1,
-            max_velocity: 1e3,
-            max_error: 1e3,
-        };
+        let numerics = rk4(dt_s, duration_s);
         struct Watch(Tracking, f64, f64, f64);
         impl StepObserver<13> for Watch {
             fn observe(&mut self, s: &Sample<13>) {

@@ -36,6 +36,18 @@ enum Command {
     Dynamics(dynamics::DynamicsArgs),
 }
 
+/// The exit code of a study command: its own code on success; on error, the message on
+/// stderr and the error's code (see [`crate::study::StudyError::exit_code`]).
+fn exit_code(r: Result<u8, crate::study::StudyError>) -> ExitCode {
+    match r {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
+
 /// Run a parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {

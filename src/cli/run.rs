@@ -49,13 +49,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
 
 /// [`run`] with a given executor (`None`: chosen by `plant.kind`).
 pub fn run_with(args: &RunArgs, exec: Option<&dyn Executor>) -> anyhow::Result<ExitCode> {
-    match inner(args, exec) {
-        Ok(code) => Ok(ExitCode::from(code)),
-        Err(e) => {
-            eprintln!("error: {e}");
-            Ok(ExitCode::from(e.exit_code()))
-        }
-    }
+    Ok(super::exit_code(inner(args, exec)))
 }
 
 fn inner(args: &RunArgs, given: Option<&dyn Executor>) -> Result<u8, StudyError> {

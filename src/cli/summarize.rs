@@ -33,11 +33,5 @@ pub fn run(args: &SummarizeArgs) -> anyhow::Result<ExitCode> {
         eprintln!("summary of {} rows → {}", s.n_rows, out.display());
         Ok(())
     })();
-    match r {
-        Ok(()) => Ok(ExitCode::from(EXIT_OK)),
-        Err(e) => {
-            eprintln!("error: {e}");
-            Ok(ExitCode::from(e.exit_code()))
-        }
-    }
+    Ok(super::exit_code(r.map(|()| EXIT_OK)))
 }

@@ -51,13 +51,7 @@ pub fn run_with(args: &ValidateArgs, exec: Option<&dyn Executor>) -> anyhow::Res
         }
         Ok(())
     });
-    match r {
-        Ok(()) => Ok(ExitCode::from(EXIT_OK)),
-        Err(e) => {
-            eprintln!("error: {e}");
-            Ok(ExitCode::from(e.exit_code()))
-        }
-    }
+    Ok(super::exit_code(r.map(|()| EXIT_OK)))
 }
 
 /// Print the design table of a shard as TSV on stdout (a closed pipe ends it quietly).
