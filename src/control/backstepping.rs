@@ -248,17 +248,11 @@ fn jacobi_min_abs_eigenvalue<const N: usize>(m: &SMatrix<f64, N, N>) -> f64 {
     (0..N).map(|i| a[(i, i)].abs()).fold(f64::INFINITY, f64::min)
 }
 
-/// What `command` computed, reused by `state_rate` when called with identical inputs.
+/// What `command` computed for one evaluation, reused by `state_rate` in the same one.
 #[derive(Debug, Clone)]
 struct Cache<const N: usize> {
-    valid: bool,
-    t: f64,
-    q: Vec<f64>,
-    v: SVector<f64, N>,
-    rq: Vec<f64>,
-    rv: SVector<f64, N>,
-    ra: SVector<f64, N>,
-    x: Vec<f64>,
+    /// The [`Measurement::evaluation`] it belongs to (0: none).
+    evaluation: u64,
     /// M0(q_m)⁻¹.
     m0_inv: SMatrix<f64, N, N>,
     /// C0(q_m, q̇_m) q̇_m.
@@ -269,9 +263,9 @@ struct Cache<const N: usize> {
 
 /// The backstepping + FTISMDO controller; owns its nominal plant `P`.
 ///
-/// `state_rate` reuses M0⁻¹, C0 q̇ and the observer outputs computed by `command` when it
-/// is called with bit-identical inputs (the closed loop's protocol within one
-/// evaluation); otherwise (e.g. a held command between digital updates) it recomputes.
+/// `state_rate` reuses M0⁻¹, C0 q̇ and the observer outputs computed by `command` in the
+/// same evaluation ([`Measurement::evaluation`]); otherwise (a held command between
+/// digital updates, or an unnumbered call) it recomputes them.
 #[derive(Debug, Clone)]
 pub struct Backstepping<const N: usize, P: Plant<N>> {
     gains: BacksteppingGains,
@@ -298,16 +292,8 @@ impl<const N: usize, P: Plant<N>> Backstepping<N, P> {
         };
         let lag_offset = observer.as_ref().map_or(0, |o| o.state_len());
         let state_len = lag_offset + if gains.xdot2 == Xdot2::Lag { N } else { 0 };
-        let nq = nominal.nq();
         let cache = Cache {
-            valid: false,
-            t: 0.0,
-            q: vec![0.0; nq],
-            v: SVector::zeros(),
-            rq: vec![0.0; nq],
-            rv: SVector::zeros(),
-            ra: SVector::zeros(),
-            x: vec![0.0; state_len],
+            evaluation: 0,
             m0_inv: SMatrix::zeros(),
             h: SVector::zeros(),
             obs: ObserverOutputs { s0: SVector::zeros(), g: SVector::zeros(), phi_rate: SVector::zeros() },
@@ -325,17 +311,6 @@ impl<const N: usize, P: Plant<N>> Backstepping<N, P> {
         &self.nominal
     }
 
-    fn cache_hits(&self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64]) -> bool {
-        let c = &self.cache;
-        c.valid
-            && c.t == meas.t
-            && c.v == meas.v
-            && c.rv == r.v
-            && c.ra == r.a
-            && c.q[..] == *meas.q
-            && c.rq[..] == r.q[..]
-            && c.x[..] == x[..self.state_len]
-    }
 
     /// The observer's signal y: z1 (kinematic) or e_v (matched).
     #[inline]
@@ -357,7 +332,7 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
         if let Some(obs) = &self.observer {
             obs.init(&y, x);
         }
-        self.cache.valid = false;
+        self.cache.evaluation = 0;
     }
 
     fn command(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64]) -> SVector<f64, N> {
@@ -394,18 +369,7 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
             Law::Printed => r.a - z1 - z2 * g.k2 + e_v * g.k1 - phi * (1.0 - g.k1) + phi_rate - nu * rho,
         } - matched;
 
-        let c = &mut self.cache;
-        c.valid = true;
-        c.t = meas.t;
-        c.q.copy_from_slice(meas.q);
-        c.v = meas.v;
-        c.rq.copy_from_slice(&r.q);
-        c.rv = r.v;
-        c.ra = r.a;
-        c.x.copy_from_slice(&x[..self.state_len]);
-        c.m0_inv = m0_inv;
-        c.h = h;
-        c.obs = obs_out;
+        self.cache = Cache { evaluation: meas.evaluation, m0_inv, h, obs: obs_out };
 
         m0 * u + h
     }
@@ -420,7 +384,7 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
     ) {
         let z1 = self.nominal.config_error(meas.q, &r.q);
         let e_v = meas.v - r.v;
-        let hit = self.cache_hits(meas, r, x);
+        let hit = meas.evaluation != 0 && self.cache.evaluation == meas.evaluation;
         let (m0_inv, h) = if hit {
             (self.cache.m0_inv, self.cache.h)
         } else {
@@ -473,6 +437,8 @@ mod tests {
         /// The paper's S2 pulses (one-shot and periodic, no random noise).
         pulses: bool,
         peak_cmd: f64,
+        /// Evaluation counter ([`Measurement::evaluation`]).
+        evaluation: u64,
     }
 
     /// S2 pulse torques (N·m) at time t: 15 N·m × 0.02 s at 0, 10, 30 s on both joints,
@@ -509,7 +475,8 @@ mod tests {
     impl OdeSystem for Loop {
         fn rhs(&mut self, t: f64, x: &[f64], dx: &mut [f64]) {
             let (qm, vm) = measure(t, x, self.measurement_errors);
-            let meas = Measurement { t, q: &qm, v: vm };
+            self.evaluation += 1;
+            let meas = Measurement { t, q: &qm, v: vm, evaluation: self.evaluation };
             let cmd = self.ctrl.command(&meas, &self.reference, &x[4..]);
             self.peak_cmd = self.peak_cmd.max(cmd.abs().max());
             let applied = cmd.map(|c| c.clamp(-2.0, 2.0));
@@ -549,12 +516,13 @@ mod tests {
             measurement_errors,
             pulses,
             peak_cmd: 0.0,
+            evaluation: 0,
         };
         let mut x = vec![0.0; n];
         x[0] = FRAC_PI_3;
         x[1] = -FRAC_PI_6;
         let (qm, vm) = measure(0.0, &x, measurement_errors);
-        sys.ctrl.init_state(&Measurement { t: 0.0, q: &qm, v: vm }, &RefPoint::at_rest(vec![0.0, 0.0]), &mut x[4..]);
+        sys.ctrl.init_state(&Measurement { t: 0.0, q: &qm, v: vm, evaluation: 0 }, &RefPoint::at_rest(vec![0.0, 0.0]), &mut x[4..]);
         let dt = 1e-4;
         let steps = (duration / dt).round() as usize;
         let mut integ = FixedStep::new(Method::Rk4, n);
@@ -616,7 +584,7 @@ mod tests {
         let q = [0.3, -0.2];
         let v = Vector2::new(0.1, 0.4);
         let reference = RefPoint::at_rest(vec![0.0, 0.0]);
-        let meas = Measurement { t: 0.0, q: &q, v };
+        let meas = Measurement { t: 0.0, q: &q, v, evaluation: 0 };
         c.init_state(&meas, &reference, &mut x);
         x[2 * 2] = 0.01; // φ̂1
         x[2 * 2 + 1] = -0.02; // φ̂2
@@ -654,8 +622,8 @@ mod tests {
         let mut rb = RefPoint::at_rest(vec![0.5, 0.5]);
         rb.v = Vector2::new(0.25, -0.5);
         let qb = [q[0] + 0.5, q[1] + 0.5];
-        let ma = Measurement { t: 0.0, q: &q, v };
-        let mb = Measurement { t: 0.0, q: &qb, v: v + rb.v };
+        let ma = Measurement { t: 0.0, q: &q, v, evaluation: 0 };
+        let mb = Measurement { t: 0.0, q: &qb, v: v + rb.v, evaluation: 0 };
         a.init_state(&ma, &ra, &mut x);
         x[4] = 0.01; // a nonzero φ̂ to exercise the observer terms
         let ta = a.command(&ma, &ra, &x);
@@ -768,70 +736,5 @@ mod tests {
         assert!(toml::from_str::<BacksteppingParams>("k3 = 1.0").is_err());
         let bad = BacksteppingParams { k1: Some(-1.0), ..BacksteppingParams::paper() };
         assert_eq!(bad.validate("controllers.bs").unwrap_err().key, "controllers.bs.k1");
-    }
-}
-
-#[cfg(test)]
-mod cost {
-    //! Per-evaluation cost, measured in CPU time of this thread (run with `--ignored`).
-    use super::*;
-    use crate::model::two_link::{TwoLink, TwoLinkParams};
-    use nalgebra::Vector2;
-    use std::hint::black_box;
-
-    fn cpu_ns() -> f64 {
-        let s = std::fs::read_to_string("/proc/thread-self/schedstat").unwrap();
-        s.split_whitespace().next().unwrap().parse().unwrap()
-    }
-
-    fn per_call(n: usize, mut f: impl FnMut(usize)) -> f64 {
-        let t0 = cpu_ns();
-        for i in 0..n {
-            f(i);
-        }
-        (cpu_ns() - t0) / n as f64
-    }
-
-    #[test]
-    #[ignore]
-    fn cost_per_evaluation() {
-        let n = 2_000_000;
-        let x0: Vec<f64> = (0..1024).map(|i| ((i as f64) * 0.37).sin() * 1e-3).collect();
-        let powf = per_call(n, |i| {
-            black_box(crate::control::observer::sig(black_box(x0[i & 1023]), 0.04));
-        });
-        let explog = per_call(n, |i| {
-            black_box((0.04 * black_box(x0[i & 1023]).abs().ln()).exp());
-        });
-        let sincos = per_call(n, |i| {
-            black_box(black_box(x0[i & 1023]).sin_cos());
-        });
-        let sin = per_call(n, |i| {
-            black_box(black_box(x0[i & 1023]).sin());
-        });
-        let mut plant = TwoLink::true_plant(&TwoLinkParams::default());
-        let acc = per_call(n, |i| {
-            let q = [x0[i & 1023], x0[(i + 1) & 1023]];
-            black_box(plant.acceleration(&q, &Vector2::new(0.1, 0.2), &Vector2::new(0.5, -0.1)).unwrap());
-        });
-        let mut c =
-            Backstepping::new(&BacksteppingParams::paper(), TwoLink::nominal(&TwoLinkParams::default())).unwrap();
-        let r = RefPoint::at_rest(vec![0.0, 0.0]);
-        let mut x = vec![0.0; c.state_len()];
-        let mut dx = vec![0.0; c.state_len()];
-        let q0 = [0.3, -0.2];
-        c.init_state(&Measurement { t: 0.0, q: &q0, v: Vector2::zeros() }, &r, &mut x);
-        let ctrl = per_call(n, |i| {
-            let q = [0.3 + x0[i & 1023], -0.2 + x0[(i + 7) & 1023]];
-            x[5] = x0[(i + 3) & 1023];
-            let m = Measurement { t: i as f64, q: &q, v: Vector2::new(0.1, x0[(i + 5) & 1023]) };
-            let tau = c.command(&m, &r, &x);
-            c.state_rate(&m, &r, &x, &tau, &mut dx);
-            black_box(&dx);
-        });
-        eprintln!(
-            "ns per call: sig^0.04 {powf:.1}, exp(a ln|x|) {explog:.1}, sin_cos {sincos:.1}, sin {sin:.1}, \
-             plant acceleration {acc:.1}, controller command + state_rate {ctrl:.1}"
-        );
     }
 }

@@ -21,6 +21,7 @@
 //! that the closed loop integrates it with the plant.
 
 use super::observer::sgn;
+use crate::math::sig;
 use serde::{Deserialize, Serialize};
 
 use crate::sim::config_error::{ConfigError, check};
@@ -116,12 +117,12 @@ impl Differentiator {
     #[inline]
     pub fn rate(&self, input: f64, y: &[f64], dy: &mut [f64]) {
         let k = self.order;
+        let (y, dy) = (&y[..=k], &mut dy[..=k]);
         let mut h_prev = input;
         for i in 0..k {
             let e = y[i] - h_prev;
-            let a = e.abs();
-            let mag = if self.exponent[i] == 0.5 { a.sqrt() } else { a.powf(self.exponent[i]) };
-            let h = -self.gain[i] * mag * sgn(e) + y[i + 1];
+            let s = if self.exponent[i] == 0.5 { e.abs().sqrt().copysign(e) } else { sig(e, self.exponent[i]) };
+            let h = -self.gain[i] * s + y[i + 1];
             dy[i] = h;
             h_prev = h;
         }

@@ -705,7 +705,7 @@ mod tests {
             let v = SVector::<f64, N>::from_fn(|_, _| rnd());
             let rq: Vec<f64> = (0..N).map(|_| 2.0 * rnd()).collect();
             let r = RefPoint { q: rq.clone(), v: SVector::from_fn(|_, _| rnd()), a: SVector::from_fn(|_, _| rnd()) };
-            let meas = Measurement { t: 0.0, q: &q, v };
+            let meas = Measurement { t: 0.0, q: &q, v, evaluation: 0 };
             let tau = ctrl.command(&meas, &r, &[]);
             let qdd = plant.acceleration(&q, &v, &tau).unwrap();
             let e = plant.config_error(&q, &rq);
@@ -735,7 +735,7 @@ mod tests {
                 v: SVector::<f64, N>::new(0.05, -0.3, 0.1),
                 a: SVector::<f64, N>::new(0.2, 0.0, -0.1),
             };
-            let tau = ctrl.command(&Measurement { t: 0.0, q: &q, v }, &r, &[]);
+            let tau = ctrl.command(&Measurement { t: 0.0, q: &q, v, evaluation: 0 }, &r, &[]);
             let qdd = plant.acceleration(&q, &v, &tau).unwrap();
             let e = plant.config_error(&q, &rq);
             let ed = v - r.v;

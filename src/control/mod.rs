@@ -23,6 +23,10 @@ pub struct Measurement<'a, const N: usize> {
     pub q: &'a [f64],
     /// Measured generalised velocity q̇_m.
     pub v: SVector<f64, N>,
+    /// Which evaluation of the closed loop this is: calls with the same nonzero value see
+    /// the same measurement, reference and controller state, so a controller may reuse
+    /// what it computed for it; 0 means "unknown", never reused.
+    pub evaluation: u64,
 }
 
 /// The reference at one time: configuration q_d, velocity q̇_d, acceleration q̈_d.
@@ -47,7 +51,9 @@ impl<const N: usize> RefPoint<N> {
 ///
 /// Per evaluation the closed loop calls [`Controller::command`], saturates and filters
 /// the result into the applied force, then calls [`Controller::state_rate`] with it
-/// (observers see the applied, not the commanded, force).
+/// (observers see the applied, not the commanded, force). Both calls carry the same
+/// [`Measurement::evaluation`]; under a zero-order hold `command` is skipped between
+/// updates.
 pub trait Controller<const N: usize>: Send {
     /// Length of the controller's continuous state.
     fn state_len(&self) -> usize;

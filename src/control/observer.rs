@@ -28,6 +28,7 @@ use nalgebra::SVector;
 use serde::{Deserialize, Serialize};
 
 use super::differentiator::{Differentiator, DifferentiatorParams};
+use crate::math::sig_lanes;
 use crate::sim::config_error::{ConfigError, check};
 
 /// Which disturbance the observer estimates (and the controller compensates).
@@ -104,28 +105,11 @@ impl ObserverParams {
     }
 }
 
-/// sig^a(x) = |x|^a sgn(x), 0 at 0.
-#[inline]
-pub fn sig(x: f64, a: f64) -> f64 {
-    if x > 0.0 {
-        x.powf(a)
-    } else if x < 0.0 {
-        -(-x).powf(a)
-    } else {
-        0.0
-    }
-}
-
 /// sgn with sgn(0) = 0.
 #[inline]
 pub fn sgn(x: f64) -> f64 {
-    if x > 0.0 {
-        1.0
-    } else if x < 0.0 {
-        -1.0
-    } else {
-        0.0
-    }
+    // branch-free: the sign of a sliding variable flips at random
+    f64::from(u8::from(x > 0.0)) - f64::from(u8::from(x < 0.0))
 }
 
 /// The FTISMDO on N coordinates; its state lives in a caller slice.
@@ -201,11 +185,13 @@ impl<const N: usize> Ftismdo<N> {
         for j in 0..N {
             let s0 = y[j] - x[j];
             let ds0 = self.diff.derivative(self.diff_state(x, j));
-            let g = self.l1 * sig(s0, self.a1) + self.l2 * sig(ds0, self.a2);
             let s1 = ds0 + x[N + j];
+            // one vector of four lanes (the fourth a copy) for the three powers
+            let [p0, p1, p2, _] = sig_lanes([s0, ds0, s1, s1], [self.a1, self.a2, self.c1, self.c1]);
+            let g = self.l1 * p0 + self.l2 * p1;
             out.s0[j] = s0;
             out.g[j] = g;
-            out.phi_rate[j] = g + self.b1 * sig(s1, self.c1) + self.b2 * s1 + self.big_l1 * sgn(s1);
+            out.phi_rate[j] = g + self.b1 * p2 + self.b2 * s1 + self.big_l1 * sgn(s1);
         }
         out
     }

@@ -541,7 +541,7 @@ impl<C: Controller<7>> JointSpace<C> {
 }
 
 fn joints_of<'a>(m: &Measurement<'a, NV>) -> Measurement<'a, 7> {
-    Measurement { t: m.t, q: m.q, v: m.v.fixed_rows::<7>(6).into_owned() }
+    Measurement { t: m.t, q: m.q, v: m.v.fixed_rows::<7>(6).into_owned(), evaluation: m.evaluation }
 }
 
 fn embed(tau: &SVector<f64, 7>) -> SVector<f64, NV> {

@@ -21,6 +21,7 @@
 //! physically consistent values above; [`Coupling::Printed`] keeps every printed value
 //! literally, to show why it fails ([`PlantFault::MassMatrixIndefinite`]).
 
+use crate::math::sin_cos;
 use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
 use serde::{Deserialize, Serialize};
 
@@ -200,16 +201,16 @@ impl Plant<2> for TwoLink {
     }
 
     fn mass_matrix(&mut self, q: &[f64]) -> SMatrix<f64, 2, 2> {
-        to_n(self.mass((q[1] - q[0]).cos()))
+        to_n(self.mass(sin_cos(q[1] - q[0]).1))
     }
 
     fn coriolis_matrix(&mut self, q: &[f64], v: &SVector<f64, 2>) -> SMatrix<f64, 2, 2> {
-        to_n(self.coriolis((q[1] - q[0]).sin(), v))
+        to_n(self.coriolis(sin_cos(q[1] - q[0]).0, v))
     }
 
     /// One `sin_cos` of q2 − q1 for both matrices.
     fn mass_and_coriolis(&mut self, q: &[f64], v: &SVector<f64, 2>) -> (SMatrix<f64, 2, 2>, SMatrix<f64, 2, 2>) {
-        let (s, c) = (q[1] - q[0]).sin_cos();
+        let (s, c) = sin_cos(q[1] - q[0]);
         (to_n(self.mass(c)), to_n(self.coriolis(s, v)))
     }
 
@@ -221,7 +222,7 @@ impl Plant<2> for TwoLink {
         v: &SVector<f64, 2>,
         tau: &SVector<f64, 2>,
     ) -> Result<SVector<f64, 2>, PlantFault> {
-        let (s, c) = (q[1] - q[0]).sin_cos();
+        let (s, c) = sin_cos(q[1] - q[0]);
         let m12 = self.m12_coeff * c;
         let det = self.m11 * self.m22 - m12 * m12;
         if !(self.m11 > 0.0 && det > 0.0) {
@@ -250,7 +251,7 @@ impl Plant<2> for TwoLink {
     }
 
     fn kinetic_energy(&mut self, q: &[f64], v: &SVector<f64, 2>) -> f64 {
-        let m = self.mass((q[1] - q[0]).cos());
+        let m = self.mass(sin_cos(q[1] - q[0]).1);
         0.5 * v.dot(&(m * v))
     }
 }

@@ -8,6 +8,7 @@
 //! integration step (evaluated at the step's midpoint, with edges on the step grid), so
 //! a realisation does not depend on the integration method.
 
+use crate::math::sin_cos;
 use nalgebra::{SVector, Vector3};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -450,7 +451,7 @@ impl<const N: usize> MeasurementErrors<N> {
         let mut c = SVector::<f64, N>::zeros();
         for j in 0..N {
             if self.a[j] != 0.0 || self.b[j] != 0.0 {
-                (s[j], c[j]) = (self.phase[j] + self.omega[j] * t_s).sin_cos();
+                (s[j], c[j]) = sin_cos(self.phase[j] + self.omega[j] * t_s);
             }
         }
         MeasurementErrorValue {

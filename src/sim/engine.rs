@@ -143,6 +143,8 @@ pub struct ClosedLoop<const N: usize, P: Plant<N>, C: Controller<N>> {
     continuous: bool,
     held_command: SVector<f64, N>,
     fault: Option<PlantFault>,
+    /// Number of right-hand-side evaluations so far ([`Measurement::evaluation`]).
+    evaluation: u64,
 }
 
 impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
@@ -188,6 +190,7 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
             continuous: true,
             held_command: SVector::zeros(),
             fault: None,
+            evaluation: 0,
         }
     }
 
@@ -214,7 +217,7 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
         x[self.nq..self.nq + N].copy_from_slice(v0.as_slice());
         let e = self.errors.at(0.0);
         self.plant.retract(q0, &e.position, &mut self.q_m);
-        let meas = Measurement { t: 0.0, q: &self.q_m, v: v0 + e.velocity };
+        let meas = Measurement { t: 0.0, q: &self.q_m, v: v0 + e.velocity, evaluation: 0 };
         self.reference.at(0.0, &mut self.r);
         let (head, ctrl) = x.split_at_mut(self.ctrl_at);
         self.controller.init_state(&meas, &self.r, ctrl);
@@ -239,7 +242,8 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> OdeSystem for ClosedLoop<N, 
 
         let e = self.errors.at(t);
         self.plant.retract(q, &e.position, &mut self.q_m);
-        let meas = Measurement { t, q: &self.q_m, v: v + e.velocity };
+        self.evaluation += 1;
+        let meas = Measurement { t, q: &self.q_m, v: v + e.velocity, evaluation: self.evaluation };
         self.reference.at(t, &mut self.r);
 
         if self.update_command {

@@ -26,12 +26,16 @@ pub enum Method {
     Euler,
 }
 
-/// An explicit Butcher tableau: stage i uses x + h Σ_j a[i][j] k_j at t + c[i] h.
-#[derive(Debug, Clone)]
+/// Most stages of a supported method.
+const MAX_STAGES: usize = 4;
+
+/// An explicit Butcher tableau: stage i uses x + h Σ_{j<i} a[i][j] k_j at t + c[i] h.
+#[derive(Debug, Clone, Copy)]
 pub struct Tableau {
-    a: Vec<Vec<f64>>,
-    b: Vec<f64>,
-    c: Vec<f64>,
+    stages: usize,
+    a: [[f64; MAX_STAGES]; MAX_STAGES],
+    b: [f64; MAX_STAGES],
+    c: [f64; MAX_STAGES],
 }
 
 impl Tableau {
@@ -39,17 +43,18 @@ impl Tableau {
     pub fn of(method: Method) -> Self {
         match method {
             Method::Rk4 => Tableau {
-                a: vec![vec![], vec![0.5], vec![0.0, 0.5], vec![0.0, 0.0, 1.0]],
-                b: vec![1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0],
-                c: vec![0.0, 0.5, 0.5, 1.0],
+                stages: 4,
+                a: [[0.0; 4], [0.5, 0.0, 0.0, 0.0], [0.0, 0.5, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]],
+                b: [1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0],
+                c: [0.0, 0.5, 0.5, 1.0],
             },
-            Method::Euler => Tableau { a: vec![vec![]], b: vec![1.0], c: vec![0.0] },
+            Method::Euler => Tableau { stages: 1, a: [[0.0; 4]; 4], b: [1.0, 0.0, 0.0, 0.0], c: [0.0; 4] },
         }
     }
 
     /// Number of stages (right-hand-side evaluations per step).
     pub fn stages(&self) -> usize {
-        self.b.len()
+        self.stages
     }
 }
 
@@ -57,36 +62,42 @@ impl Tableau {
 #[derive(Debug, Clone)]
 pub struct FixedStep {
     tableau: Tableau,
-    k: Vec<Vec<f64>>,
+    /// Stage derivatives k_0 … k_{s−1}, each of length `dim`, back to back.
+    k: Vec<f64>,
     stage_x: Vec<f64>,
+}
+
+/// y += f · x, element by element.
+#[inline(always)]
+fn axpy(y: &mut [f64], f: f64, x: &[f64]) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi += f * xi;
+    }
 }
 
 impl FixedStep {
     /// Buffers for a state of length `dim`.
     pub fn new(method: Method, dim: usize) -> Self {
         let tableau = Tableau::of(method);
-        let k = vec![vec![0.0; dim]; tableau.stages()];
-        FixedStep { tableau, k, stage_x: vec![0.0; dim] }
+        FixedStep { tableau, k: vec![0.0; dim * tableau.stages], stage_x: vec![0.0; dim] }
     }
 
     /// Advance `x` from t to t + h in place. Allocation-free.
     pub fn step<S: OdeSystem>(&mut self, sys: &mut S, t: f64, h: f64, x: &mut [f64]) {
-        let stages = self.tableau.stages();
+        let Tableau { stages, a, b, c } = self.tableau;
+        let dim = x.len();
         for i in 0..stages {
+            let (done, rest) = self.k.split_at_mut(i * dim);
             self.stage_x.copy_from_slice(x);
-            for (j, &aij) in self.tableau.a[i].iter().enumerate() {
+            for (j, &aij) in a[i][..i].iter().enumerate() {
                 if aij != 0.0 {
-                    for (xs, kj) in self.stage_x.iter_mut().zip(&self.k[j]) {
-                        *xs += h * aij * kj;
-                    }
+                    axpy(&mut self.stage_x, h * aij, &done[j * dim..(j + 1) * dim]);
                 }
             }
-            sys.rhs(t + self.tableau.c[i] * h, &self.stage_x, &mut self.k[i]);
+            sys.rhs(t + c[i] * h, &self.stage_x, &mut rest[..dim]);
         }
-        for (i, &bi) in self.tableau.b.iter().enumerate() {
-            for (xv, ki) in x.iter_mut().zip(&self.k[i]) {
-                *xv += h * bi * ki;
-            }
+        for (i, &bi) in b[..stages].iter().enumerate() {
+            axpy(x, h * bi, &self.k[i * dim..(i + 1) * dim]);
         }
         sys.project(x);
     }

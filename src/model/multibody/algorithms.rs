@@ -19,6 +19,7 @@
 //! * frame Jacobian (world-aligned, `[linear; angular]`, linear = velocity of the
 //!   frame origin), centre of mass, momentum, kinetic energy.
 
+use crate::math::sin_cos;
 use nalgebra::{
     DMatrix, DVector, Isometry3, Matrix3, Matrix6, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6,
 };
@@ -120,7 +121,7 @@ fn joint_transform(model: &MultibodyModel, i: usize, q: &[f64]) -> Se3 {
         JointKind::Revolute { axis } => {
             if axis.x == 0.0 && axis.y == 0.0 && axis.z == 1.0 {
                 // R · Rz(θ): only the first two columns mix
-                let (s, c) = q[b.iq].sin_cos();
+                let (s, c) = sin_cos(q[b.iq]);
                 let r = &b.placement.rot;
                 let c0 = r.column(0);
                 let c1 = r.column(1);

@@ -13,6 +13,7 @@
 //! * a rigid-body inertia is (mass m, centre of mass c, rotational inertia
 //!   `I_c` about the centre of mass): `I·(v, ω) = (m (v − c × ω), I_c ω + c × f)`.
 
+use crate::math::sin_cos;
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 
 /// Skew-symmetric matrix `[x]×` with `[x]× y = x × y`.
@@ -24,7 +25,7 @@ pub fn skew(x: &Vector3<f64>) -> Matrix3<f64> {
 /// Rotation by `angle` (rad) about the unit vector `axis` (Rodrigues).
 #[inline(always)]
 pub fn axis_angle(axis: &Vector3<f64>, angle: f64) -> Matrix3<f64> {
-    let (s, c) = angle.sin_cos();
+    let (s, c) = sin_cos(angle);
     let t = 1.0 - c;
     let (x, y, z) = (axis.x, axis.y, axis.z);
     Matrix3::new(

@@ -1,0 +1,252 @@
+//! Elementary functions of the inner loop: |x|^a and (sin x, cos x).
+//!
+//! The closed loop of the FTISMDO spends most of its time in sig^a(x) = |x|^a sgn(x)
+//! (six per evaluation on the 2-link arm) and in the plants' sin/cos. These kernels are
+//! straight-line code over `mul_add` (exactly rounded fused multiply–add, so the result
+//! does not depend on the instruction set), branch-free on the normal path so that
+//! [`sig_lanes`] vectorises across its lanes, and inlined into the caller.
+//!
+//! Algorithms (fdlibm, Sun Microsystems 1993, as in musl and the `libm` crate): ln by
+//! reduction to m ∈ [√½, √2) and the Lg1…Lg7 series of s = f/(2 + f) (e_log.c); exp by
+//! reduction modulo ln 2 and the rational P1…P5 form (e_exp.c); sin and cos by
+//! Cody–Waite reduction modulo π/2 in three 33-bit pieces (e_rem_pio2.c, medium case) and
+//! the S1…S6, C1…C6 kernels (k_sin.c, k_cos.c). Here ln x is carried in double-double and
+//! a·ln x is formed exactly (FMA), so that x^a keeps its accuracy for tiny or huge x.
+//!
+//! Accuracy, measured against glibc on 3·10⁶ log-uniform samples (tests below): x^a
+//! within 1.5 ulp for a ∈ (0, 1] over [1e−307, 1e307]; sin and cos within 1 ulp on
+//! [−20, 20] and at the multiples of π/2. Outside the fast path (x not a normal positive
+//! number, |a ln x| ≥ 700, |x| ≥ 1e5 for sin/cos) the standard library is called.
+
+const SHIFT: f64 = 6755399441055744.0; // 1.5·2^52: adding it rounds to an integer
+const TWO_52_PLUS_BIAS: f64 = 4503599627370496.0 + 1023.0;
+
+const LN2_HI: f64 = 6.93147180369123816490e-01;
+const LN2_LO: f64 = 1.90821492927058770002e-10;
+const INV_LN2: f64 = 1.44269504088896338700e+00;
+const LG1: f64 = 6.666666666666735130e-01;
+const LG2: f64 = 3.999999999940941908e-01;
+const LG3: f64 = 2.857142874366239149e-01;
+const LG4: f64 = 2.222219843214978396e-01;
+const LG5: f64 = 1.818357216161805012e-01;
+const LG6: f64 = 1.531383769920937332e-01;
+const LG7: f64 = 1.479819860511658591e-01;
+const P1: f64 = 1.66666666666666019037e-01;
+const P2: f64 = -2.77777777770155933842e-03;
+const P3: f64 = 6.61375632143793436117e-05;
+const P4: f64 = -1.65339022054652515390e-06;
+const P5: f64 = 4.13813679705723846039e-08;
+
+const INV_PIO2: f64 = 6.36619772367581382433e-01;
+const PIO2_1: f64 = 1.57079632673412561417e+00;
+const PIO2_2: f64 = 6.07710050630396597660e-11;
+const PIO2_3: f64 = 2.02226624871116645580e-21;
+const PIO2_3T: f64 = 8.47842766036889956997e-32;
+const S1: f64 = -1.66666666666666324348e-01;
+const S2: f64 = 8.33333333332248946124e-03;
+const S3: f64 = -1.98412698298579493134e-04;
+const S4: f64 = 2.75573137070700676789e-06;
+const S5: f64 = -2.50507602534068634195e-08;
+const S6: f64 = 1.58969099521155010221e-10;
+const C1: f64 = 4.16666666666666019037e-02;
+const C2: f64 = -1.38888888888741095749e-03;
+const C3: f64 = 2.48015872894767294178e-05;
+const C4: f64 = -2.75573143513906633035e-07;
+const C5: f64 = 2.08757232129817482790e-09;
+const C6: f64 = -1.13596475577881948265e-11;
+
+/// Knuth's TwoSum: a + b = s + e exactly.
+#[inline(always)]
+fn two_sum(a: f64, b: f64) -> (f64, f64) {
+    let s = a + b;
+    let bb = s - a;
+    (s, (a - (s - bb)) + (b - bb))
+}
+
+/// ln x = hi + lo for a normal x > 0.
+#[inline(always)]
+fn ln_double_double(x: f64) -> (f64, f64) {
+    // x = 2^k m, m ∈ [√½, √2); k as a double without an integer conversion
+    let ix = x.to_bits().wrapping_add(0x3ff0_0000_0000_0000 - 0x3fe6_a09e_0000_0000);
+    let k = f64::from_bits((ix >> 52) | 0x4330_0000_0000_0000) - TWO_52_PLUS_BIAS;
+    let m = f64::from_bits((ix & 0x000f_ffff_ffff_ffff).wrapping_add(0x3fe6_a09e_0000_0000));
+    let f = m - 1.0;
+    let s = f / (2.0 + f);
+    let z = s * s;
+    let w = z * z;
+    let t1 = w * LG6.mul_add(w, LG4).mul_add(w, LG2);
+    let t2 = z * LG7.mul_add(w, LG5).mul_add(w, LG3).mul_add(w, LG1);
+    let hfsq = 0.5 * f * f;
+    // ln m = f + (s (hfsq + R) − hfsq)
+    let tail = s.mul_add(hfsq + (t1 + t2), -hfsq);
+    let (hi, e) = two_sum(k * LN2_HI, f);
+    (hi, e + tail + k * LN2_LO)
+}
+
+/// e^(hi + lo) for |hi| < 700 and |lo| ≪ |hi|.
+#[inline(always)]
+fn exp_double_double(hi: f64, lo: f64) -> f64 {
+    let shifted = hi.mul_add(INV_LN2, SHIFT);
+    let k = shifted - SHIFT;
+    let r_hi = k.mul_add(-LN2_HI, hi);
+    let r_lo = k.mul_add(LN2_LO, -lo);
+    let r = r_hi - r_lo;
+    let t = r * r;
+    let c = t.mul_add(-P5.mul_add(t, P4).mul_add(t, P3).mul_add(t, P2).mul_add(t, P1), r);
+    let y = 1.0 - ((r_lo - (r * c) / (2.0 - c)) - r_hi);
+    // 2^k: the low bits of `shifted` hold k in two's complement
+    y * f64::from_bits(shifted.to_bits().wrapping_add(0x3ff) << 52)
+}
+
+/// x^a for a normal x > 0, and whether |a ln x| < 700 (the fast path's domain).
+#[inline(always)]
+fn pow_fast_path(x: f64, a: f64) -> (f64, bool) {
+    let (hi, lo) = ln_double_double(x);
+    let p = a * hi;
+    let p_err = a.mul_add(hi, -p);
+    (exp_double_double(p, p_err + a * lo), p.abs() < 700.0)
+}
+
+/// sig^a(x) = |x|^a sgn(x) lane by lane, sgn(0) = 0 (paper's notation, eq. 36 ff.).
+#[inline(always)]
+pub fn sig_lanes<const M: usize>(x: [f64; M], a: [f64; M]) -> [f64; M] {
+    let mut out = [0.0; M];
+    let mut fast = true;
+    for i in 0..M {
+        let ax = x[i].abs();
+        let (v, in_range) = pow_fast_path(ax.max(f64::MIN_POSITIVE), a[i]);
+        fast &= in_range && ax >= f64::MIN_POSITIVE && ax < f64::INFINITY;
+        out[i] = if x[i] == 0.0 { 0.0 } else { v.copysign(x[i]) };
+    }
+    if !fast {
+        for i in 0..M {
+            out[i] = if x[i] == 0.0 { 0.0 } else { x[i].abs().powf(a[i]).copysign(x[i]) };
+        }
+    }
+    out
+}
+
+/// sig^a(x) = |x|^a sgn(x), sgn(0) = 0.
+#[inline(always)]
+pub fn sig(x: f64, a: f64) -> f64 {
+    sig_lanes([x], [a])[0]
+}
+
+/// sin(y + yl) for |y| ≤ π/4, |yl| ≤ ulp(y)/2 (fdlibm k_sin.c).
+#[inline(always)]
+fn sin_kernel(y: f64, yl: f64) -> f64 {
+    let z = y * y;
+    let w = z * z;
+    let v = z * y;
+    let r = S3.mul_add(z, S2) + z * w * S6.mul_add(z, S5) + S4 * w;
+    y - ((z * (0.5 * yl - v * r) - yl) - v * S1)
+}
+
+/// cos(y + yl) for |y| ≤ π/4, |yl| ≤ ulp(y)/2 (fdlibm k_cos.c).
+#[inline(always)]
+fn cos_kernel(y: f64, yl: f64) -> f64 {
+    let z = y * y;
+    let w = z * z;
+    let r = z * C3.mul_add(z, C2).mul_add(z, C1) + w * w * C6.mul_add(z, C5).mul_add(z, C4);
+    let hz = 0.5 * z;
+    let wc = 1.0 - hz;
+    wc + (((1.0 - wc) - hz) + z.mul_add(r, -y * yl))
+}
+
+/// (sin x, cos x).
+#[inline(always)]
+pub fn sin_cos(x: f64) -> (f64, f64) {
+    if x.abs() <= std::f64::consts::FRAC_PI_4 {
+        return (sin_kernel(x, 0.0), cos_kernel(x, 0.0));
+    }
+    if !(x.abs() < 1e5) {
+        return x.sin_cos();
+    }
+    let shifted = x.mul_add(INV_PIO2, SHIFT);
+    let n = shifted - SHIFT;
+    // y + yl = x − n π/2, π/2 = P1 + P2 + P3 + P3T with n·Pi exact for |n| < 2^20
+    let r1 = n.mul_add(-PIO2_1, x);
+    let (r2, e2) = two_sum(r1, -n * PIO2_2);
+    let (r3, e3) = two_sum(r2, -n * PIO2_3);
+    let tail = n.mul_add(-PIO2_3T, e2 + e3);
+    let y = r3 + tail;
+    let yl = (r3 - y) + tail;
+    let (s, c) = (sin_kernel(y, yl), cos_kernel(y, yl));
+    match shifted.to_bits() & 3 {
+        0 => (s, c),
+        1 => (c, -s),
+        2 => (-s, -c),
+        _ => (-c, s),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Relative difference in units of f64::EPSILON.
+    fn ulps(got: f64, want: f64) -> f64 {
+        if got == want { 0.0 } else { (got - want).abs() / (want.abs() * f64::EPSILON) }
+    }
+
+    /// Log-uniform samples on [10^lo, 10^hi] from a fixed LCG.
+    fn log_uniform(n: usize, lo: f64, hi: f64) -> impl Iterator<Item = f64> {
+        let mut s: u64 = 0x2545_f491_4f6c_dd1d;
+        (0..n).map(move |_| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            10f64.powf(lo + (hi - lo) * (s >> 11) as f64 / (1u64 << 53) as f64)
+        })
+    }
+
+    #[test]
+    fn sig_matches_the_standard_library_within_one_and_a_half_ulp() {
+        for a in [0.001, 0.04, 0.5, 2.0 / 3.0, 0.8, 0.96, 1.0] {
+            let worst = log_uniform(300_000, -307.0, 307.0)
+                .map(|x| ulps(sig(-x, a), -x.powf(a)).max(ulps(sig(x, a), x.powf(a))))
+                .fold(0.0, f64::max);
+            assert!(worst <= 1.5, "a = {a}: {worst} ulp");
+        }
+    }
+
+    #[test]
+    fn sig_handles_zero_and_values_off_the_fast_path() {
+        assert_eq!(sig(0.0, 0.04), 0.0);
+        assert_eq!(sig(-0.0, 0.5), 0.0);
+        let tiny = 1e-310; // subnormal
+        assert_eq!(sig(tiny, 0.5), tiny.powf(0.5));
+        assert_eq!(sig(-tiny, 0.5), -tiny.powf(0.5));
+        assert_eq!(sig(f64::INFINITY, 0.5), f64::INFINITY);
+        assert!(sig(f64::NAN, 0.5).is_nan());
+        // one lane off the fast path sends every lane to the standard library
+        let out = sig_lanes([1e-310, 0.3, -2.0, 0.0], [0.5, 0.04, 0.7, 0.3]);
+        assert_eq!(out, [1e-310f64.powf(0.5), 0.3f64.powf(0.04), -(2.0f64.powf(0.7)), 0.0]);
+    }
+
+    #[test]
+    fn sin_cos_matches_the_standard_library_within_one_ulp() {
+        let mut worst: f64 = 0.0;
+        for x in log_uniform(300_000, -8.0, 4.9) {
+            for x in [x, -x] {
+                let ((s, c), (gs, gc)) = (sin_cos(x), x.sin_cos());
+                worst = worst.max(ulps(s, gs)).max(ulps(c, gc));
+            }
+        }
+        assert!(worst <= 1.0, "{worst} ulp");
+    }
+
+    #[test]
+    fn sin_cos_keeps_full_accuracy_next_to_multiples_of_half_pi() {
+        // worst cancellation of the argument reduction: x within an ulp of k π/2
+        let mut worst: f64 = 0.0;
+        for k in 1..60_000 {
+            let x0 = k as f64 * std::f64::consts::FRAC_PI_2;
+            for x in [x0.next_down(), x0, x0.next_up()] {
+                let ((s, c), (gs, gc)) = (sin_cos(x), x.sin_cos());
+                worst = worst.max(ulps(s, gs)).max(ulps(c, gc));
+            }
+        }
+        assert!(worst <= 1.0, "{worst} ulp");
+        assert_eq!(sin_cos(1e6), 1e6f64.sin_cos());
+        assert!(sin_cos(f64::NAN).0.is_nan());
+    }
+}
