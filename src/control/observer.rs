@@ -181,17 +181,22 @@ impl<const N: usize> Ftismdo<N> {
     /// The algebraic outputs (s0, integrand, dφ̂/dt) at state `x` for signal value `y`.
     #[inline]
     pub fn outputs(&self, y: &SVector<f64, N>, x: &[f64]) -> ObserverOutputs<N> {
-        let mut out = ObserverOutputs { s0: SVector::zeros(), g: SVector::zeros(), phi_rate: SVector::zeros() };
-        for j in 0..N {
-            let s0 = y[j] - x[j];
-            let ds0 = self.diff.derivative(self.diff_state(x, j));
-            let s1 = ds0 + x[N + j];
-            // one vector of four lanes (the fourth a copy) for the three powers
-            let [p0, p1, p2, _] = sig_lanes([s0, ds0, s1, s1], [self.a1, self.a2, self.c1, self.c1]);
-            let g = self.l1 * p0 + self.l2 * p1;
-            out.s0[j] = s0;
-            out.g[j] = g;
-            out.phi_rate[j] = g + self.b1 * p2 + self.b2 * s1 + self.big_l1 * sgn(s1);
+        let s0 = SVector::<f64, N>::from_fn(|j, _| y[j] - x[j]);
+        let ds0 = SVector::<f64, N>::from_fn(|j, _| self.diff.derivative(self.diff_state(x, j)));
+        let s1 = SVector::<f64, N>::from_fn(|j, _| ds0[j] + x[N + j]);
+        let mut out = ObserverOutputs { s0, g: SVector::zeros(), phi_rate: SVector::zeros() };
+        // the three powers of two coordinates in one call of eight lanes (the last two,
+        // and the second coordinate for an odd N, are copies)
+        for j in (0..N).step_by(2) {
+            let k = (j + 1).min(N - 1);
+            let p = sig_lanes(
+                [s0[j], ds0[j], s1[j], s0[k], ds0[k], s1[k], s1[k], s1[k]],
+                [self.a1, self.a2, self.c1, self.a1, self.a2, self.c1, self.c1, self.c1],
+            );
+            for (i, lane) in [(j, 0), (k, 3)] {
+                out.g[i] = self.l1 * p[lane] + self.l2 * p[lane + 1];
+                out.phi_rate[i] = out.g[i] + self.b1 * p[lane + 2] + self.b2 * s1[i] + self.big_l1 * sgn(s1[i]);
+            }
         }
         out
     }

@@ -135,6 +135,8 @@ pub struct ClosedLoop<const N: usize, P: Plant<N>, C: Controller<N>> {
     // Scratch, preallocated.
     q_m: Vec<f64>,
     r: RefPoint<N>,
+    /// Time of `r` (s).
+    r_t_s: f64,
     probe: Probe<N>,
     // Per-step flags.
     t_mid_s: f64,
@@ -183,6 +185,7 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
             len,
             q_m: vec![0.0; nq],
             r,
+            r_t_s: f64::NAN,
             probe,
             t_mid_s: 0.0,
             capture: false,
@@ -219,6 +222,7 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
         self.plant.retract(q0, &e.position, &mut self.q_m);
         let meas = Measurement { t: 0.0, q: &self.q_m, v: v0 + e.velocity, evaluation: 0 };
         self.reference.at(0.0, &mut self.r);
+        self.r_t_s = 0.0;
         let (head, ctrl) = x.split_at_mut(self.ctrl_at);
         self.controller.init_state(&meas, &self.r, ctrl);
         if let Some(at) = self.filter_at {
@@ -244,7 +248,11 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> OdeSystem for ClosedLoop<N, 
         self.plant.retract(q, &e.position, &mut self.q_m);
         self.evaluation += 1;
         let meas = Measurement { t, q: &self.q_m, v: v + e.velocity, evaluation: self.evaluation };
-        self.reference.at(t, &mut self.r);
+        if t != self.r_t_s {
+            // stages 2 and 3 share t + h/2, stage 4 and the next step's stage 1 share t + h
+            self.reference.at(t, &mut self.r);
+            self.r_t_s = t;
+        }
 
         if self.update_command {
             self.held_command = self.controller.command(&meas, &self.r, xc);
@@ -354,7 +362,9 @@ pub fn simulate<const N: usize, P: Plant<N>, C: Controller<N>>(
         if let Some(f) = cl.fault.take() {
             return Ending::Diverged { t_s: t_next, reason: f.to_string() };
         }
-        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+        // 0·v is NaN exactly for a non-finite v; the sum vectorises
+        if x.iter().map(|v| 0.0 * v).sum::<f64>().is_nan() {
+            let i = x.iter().position(|v| !v.is_finite()).unwrap_or(0);
             return Ending::NonFinite { t_s: t_next, reason: format!("state entry {i} is {}", x[i]) };
         }
         let v_next = SVector::<f64, N>::from_column_slice(&x[nq..nq + N]);

@@ -70,6 +70,7 @@ pub struct FixedStep {
 /// y += f · x, element by element.
 #[inline(always)]
 fn axpy(y: &mut [f64], f: f64, x: &[f64]) {
+    assert_eq!(y.len(), x.len());
     for (yi, xi) in y.iter_mut().zip(x) {
         *yi += f * xi;
     }
