@@ -159,25 +159,39 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     if x.abs() <= std::f64::consts::FRAC_PI_4 {
         return (sin_kernel(x, 0.0), cos_kernel(x, 0.0));
     }
-    if !(x.abs() < 1e5) {
-        return x.sin_cos();
+    let ([s], [c]) = sin_cos_lanes([x]);
+    (s, c)
+}
+
+/// (sin x_i, cos x_i) lane by lane, branch-free for |x_i| < 1e5.
+#[inline(always)]
+pub fn sin_cos_lanes<const M: usize>(x: [f64; M]) -> ([f64; M], [f64; M]) {
+    let (mut sin, mut cos) = ([0.0; M], [0.0; M]);
+    let mut fast = true;
+    for i in 0..M {
+        fast &= x[i].abs() < 1e5;
+        let shifted = x[i].mul_add(INV_PIO2, SHIFT);
+        let n = shifted - SHIFT;
+        // y + yl = x − n π/2, π/2 = P1 + P2 + P3 + P3T with n·Pi exact for |n| < 2^20
+        let r1 = n.mul_add(-PIO2_1, x[i]);
+        let (r2, e2) = two_sum(r1, -n * PIO2_2);
+        let (r3, e3) = two_sum(r2, -n * PIO2_3);
+        let tail = n.mul_add(-PIO2_3T, e2 + e3);
+        let y = r3 + tail;
+        let yl = (r3 - y) + tail;
+        let (s, c) = (sin_kernel(y, yl), cos_kernel(y, yl));
+        // quadrant n mod 4 from the low bits of `shifted`
+        let quadrant = shifted.to_bits() & 3;
+        let (s, c) = if quadrant & 1 == 1 { (c, s) } else { (s, c) };
+        sin[i] = if quadrant >= 2 { -s } else { s };
+        cos[i] = if quadrant == 1 || quadrant == 2 { -c } else { c };
     }
-    let shifted = x.mul_add(INV_PIO2, SHIFT);
-    let n = shifted - SHIFT;
-    // y + yl = x − n π/2, π/2 = P1 + P2 + P3 + P3T with n·Pi exact for |n| < 2^20
-    let r1 = n.mul_add(-PIO2_1, x);
-    let (r2, e2) = two_sum(r1, -n * PIO2_2);
-    let (r3, e3) = two_sum(r2, -n * PIO2_3);
-    let tail = n.mul_add(-PIO2_3T, e2 + e3);
-    let y = r3 + tail;
-    let yl = (r3 - y) + tail;
-    let (s, c) = (sin_kernel(y, yl), cos_kernel(y, yl));
-    match shifted.to_bits() & 3 {
-        0 => (s, c),
-        1 => (c, -s),
-        2 => (-s, -c),
-        _ => (-c, s),
+    if !fast {
+        for i in 0..M {
+            (sin[i], cos[i]) = x[i].sin_cos();
+        }
     }
+    (sin, cos)
 }
 
 #[cfg(test)]

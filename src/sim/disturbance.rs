@@ -8,7 +8,7 @@
 //! integration step (evaluated at the step's midpoint, with edges on the step grid), so
 //! a realisation does not depend on the integration method.
 
-use crate::math::sin_cos;
+use crate::math::sin_cos_lanes;
 use nalgebra::{SVector, Vector3};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -371,11 +371,13 @@ impl<const N: usize> Disturbances<N> {
         }
         let joint = self.joint_cache.1;
         let mut force = SVector::<f64, N>::zeros();
-        for p in self.pulses.iter().filter(|p| self.has_end_effector && p.active(t_mid_s)) {
-            if let PulseForce::EndEffector(f) = &p.force
-                && let Some(g) = plant.end_effector_force(q, f)
-            {
-                force += g;
+        if self.has_end_effector {
+            for p in self.pulses.iter().filter(|p| p.active(t_mid_s)) {
+                if let PulseForce::EndEffector(f) = &p.force
+                    && let Some(g) = plant.end_effector_force(q, f)
+                {
+                    force += g;
+                }
             }
         }
         match self.channel {
@@ -447,13 +449,8 @@ impl<const N: usize> MeasurementErrors<N> {
     }
 
     fn evaluate(&self, t_s: f64) -> MeasurementErrorValue<N> {
-        let mut s = SVector::<f64, N>::zeros();
-        let mut c = SVector::<f64, N>::zeros();
-        for j in 0..N {
-            if self.a[j] != 0.0 || self.b[j] != 0.0 {
-                (s[j], c[j]) = sin_cos(self.phase[j] + self.omega[j] * t_s);
-            }
-        }
+        let (s, c) = sin_cos_lanes(std::array::from_fn::<_, N, _>(|j| self.phase[j] + self.omega[j] * t_s));
+        let (s, c) = (SVector::<f64, N>::from(s), SVector::<f64, N>::from(c));
         MeasurementErrorValue {
             position: self.a.component_mul(&s),
             velocity: self.b.component_mul(&s),

@@ -89,13 +89,22 @@ impl FixedStep {
         let dim = x.len();
         for i in 0..stages {
             let (done, rest) = self.k.split_at_mut(i * dim);
-            self.stage_x.copy_from_slice(x);
-            for (j, &aij) in a[i][..i].iter().enumerate() {
-                if aij != 0.0 {
-                    axpy(&mut self.stage_x, h * aij, &done[j * dim..(j + 1) * dim]);
-                }
+            let k_i = &mut rest[..dim];
+            let mut terms = a[i][..i].iter().enumerate().filter(|(_, aij)| **aij != 0.0);
+            // stage state x + h Σ a_ij k_j: the first term fused with the copy of x, and a
+            // stage without terms (the first) evaluated at x itself
+            let Some((j0, &a0)) = terms.next() else {
+                sys.rhs(t + c[i] * h, x, k_i);
+                continue;
+            };
+            let f0 = h * a0;
+            for ((xs, xv), kv) in self.stage_x.iter_mut().zip(x.iter()).zip(&done[j0 * dim..(j0 + 1) * dim]) {
+                *xs = xv + f0 * kv;
             }
-            sys.rhs(t + c[i] * h, &self.stage_x, &mut rest[..dim]);
+            for (j, &aij) in terms {
+                axpy(&mut self.stage_x, h * aij, &done[j * dim..(j + 1) * dim]);
+            }
+            sys.rhs(t + c[i] * h, &self.stage_x, k_i);
         }
         for (i, &bi) in b[..stages].iter().enumerate() {
             axpy(x, h * bi, &self.k[i * dim..(i + 1) * dim]);
