@@ -45,7 +45,7 @@ fn bench(name: &str, path: &str, reps: usize) {
 fn main() {
     let filter = std::env::args().skip(1).find(|a| !a.starts_with('-')).unwrap_or_default();
     let runs = [
-        ("2-link S2 (50 s)", "studies/paper_2link_s2.toml", 3),
+        ("2-link S2 (50 s)", "studies/paper_2link_s2.toml", 5),
         ("space robot §3.1 (15 s)", "studies/paper_space_robot_hinf.toml", 1),
     ];
     for (name, path, reps) in runs.into_iter().filter(|r| r.0.contains(filter.as_str())) {

@@ -189,12 +189,13 @@ fn inverse_and_inv_norm<const N: usize>(m: &SMatrix<f64, N, N>) -> (SMatrix<f64,
         inv[(0, 1)] = -b * id;
         inv[(1, 0)] = -b * id;
         inv[(1, 1)] = a * id;
-        // eigenvalues hs ± rad, smallest magnitude ||hs| − rad|
+        // eigenvalues hs ± rad: the smallest magnitude is |det| / (|hs| + rad), so
+        // ‖M⁻¹‖₂ = (|hs| + rad) / |det| needs no second division (nor the cancellation
+        // of |hs| − rad)
         let hs = 0.5 * (a + c);
         let hd = 0.5 * (a - c);
         let rad = (hd * hd + b * b).sqrt();
-        let min_abs = (hs.abs() - rad).abs();
-        (inv, if min_abs > 0.0 { 1.0 / min_abs } else { 0.0 })
+        (inv, (hs.abs() + rad) * id.abs())
     } else {
         match m.try_inverse() {
             Some(inv) => {
@@ -363,7 +364,7 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
             Xdot2::None => 0.0,
         };
         let rho = g.beta1 * inv_norm * (g.k1 * z1.norm() + phi.norm() + xdot2_norm);
-        let nu = z2 / (z2.norm() + g.boundary_layer);
+        let nu = z2 * (1.0 / (z2.norm() + g.boundary_layer));
         let u = match g.law {
             Law::SignConsistent => r.a - z1 - z2 * g.k2 - e_v * g.k1 - phi * g.k1 - phi_rate - nu * rho,
             Law::Printed => r.a - z1 - z2 * g.k2 + e_v * g.k1 - phi * (1.0 - g.k1) + phi_rate - nu * rho,
