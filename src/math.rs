@@ -116,7 +116,7 @@ pub fn sig_lanes<const M: usize>(x: [f64; M], a: [f64; M]) -> [f64; M] {
         let ax = x[i].abs();
         let (v, in_range) = pow_fast_path(ax.max(f64::MIN_POSITIVE), a[i]);
         // zero lanes are masked below and never need the slow path
-        fast &= x[i] == 0.0 || (in_range && ax >= f64::MIN_POSITIVE && ax < f64::INFINITY);
+        fast &= (x[i] == 0.0) | (in_range & (ax >= f64::MIN_POSITIVE) & (ax < f64::INFINITY));
         out[i] = if x[i] == 0.0 { 0.0 } else { v.copysign(x[i]) };
     }
     if !fast {
