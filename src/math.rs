@@ -8,7 +8,8 @@
 //!
 //! Algorithms (fdlibm, Sun Microsystems 1993, as in musl and the `libm` crate): ln by
 //! reduction to m ∈ [√½, √2) and the Lg1…Lg7 series of s = f/(2 + f) (e_log.c); exp by
-//! reduction modulo ln 2 and the rational P1…P5 form (e_exp.c); sin and cos by
+//! reduction modulo ln 2 (e_exp.c) and the Taylor series to degree 13 in Estrin's scheme
+//! (no division, short dependency chains); sin and cos by
 //! Cody–Waite reduction modulo π/2 in three 33-bit pieces (e_rem_pio2.c, medium case) and
 //! the S1…S6, C1…C6 kernels (k_sin.c, k_cos.c). Here ln x is carried in double-double and
 //! a·ln x is formed exactly (FMA), so that x^a keeps its accuracy for tiny or huge x.
@@ -31,11 +32,6 @@ const LG4: f64 = 2.222219843214978396e-01;
 const LG5: f64 = 1.818357216161805012e-01;
 const LG6: f64 = 1.531383769920937332e-01;
 const LG7: f64 = 1.479819860511658591e-01;
-const P1: f64 = 1.66666666666666019037e-01;
-const P2: f64 = -2.77777777770155933842e-03;
-const P3: f64 = 6.61375632143793436117e-05;
-const P4: f64 = -1.65339022054652515390e-06;
-const P5: f64 = 4.13813679705723846039e-08;
 
 const INV_PIO2: f64 = 6.36619772367581382433e-01;
 const PIO2_1: f64 = 1.57079632673412561417e+00;
@@ -91,9 +87,19 @@ fn exp_double_double(hi: f64, lo: f64) -> f64 {
     let r_hi = k.mul_add(-LN2_HI, hi);
     let r_lo = k.mul_add(LN2_LO, -lo);
     let r = r_hi - r_lo;
-    let t = r * r;
-    let c = t.mul_add(-P5.mul_add(t, P4).mul_add(t, P3).mul_add(t, P2).mul_add(t, P1), r);
-    let y = 1.0 - ((r_lo - (r * c) / (2.0 - c)) - r_hi);
+    // e^r = 1 + r + r² Q(r), Q the Taylor series to r^13/13! (truncation < 5e−18 for
+    // |r| ≤ ln2/2), by Estrin's scheme: no division, short dependency chains
+    let r2 = r * r;
+    let r4 = r2 * r2;
+    let r8 = r4 * r4;
+    let q0 = (1.0 / 6.0f64).mul_add(r, 0.5);
+    let q1 = (1.0 / 120.0f64).mul_add(r, 1.0 / 24.0);
+    let q2 = (1.0 / 5040.0f64).mul_add(r, 1.0 / 720.0);
+    let q3 = (1.0 / 362880.0f64).mul_add(r, 1.0 / 40320.0);
+    let q4 = (1.0 / 39916800.0f64).mul_add(r, 1.0 / 3628800.0);
+    let q5 = (1.0 / 6227020800.0f64).mul_add(r, 1.0 / 479001600.0);
+    let q = q5.mul_add(r2, q4).mul_add(r8, q3.mul_add(r2, q2).mul_add(r4, q1.mul_add(r2, q0)));
+    let y = 1.0 + r2.mul_add(q, r);
     // 2^k: the low bits of `shifted` hold k in two's complement
     y * f64::from_bits(shifted.to_bits().wrapping_add(0x3ff) << 52)
 }
