@@ -19,12 +19,15 @@
 //! [−20, 20] and at the multiples of π/2. Outside the fast path (x not a normal positive
 //! number, |a ln x| ≥ 700, |x| ≥ 1e5 for sin/cos) the standard library is called.
 
+// The coefficients as fdlibm publishes them, with digits beyond an f64's.
+#![allow(clippy::excessive_precision)]
+
 const SHIFT: f64 = 6755399441055744.0; // 1.5·2^52: adding it rounds to an integer
 const TWO_52_PLUS_BIAS: f64 = 4503599627370496.0 + 1023.0;
 
 const LN2_HI: f64 = 6.93147180369123816490e-01;
 const LN2_LO: f64 = 1.90821492927058770002e-10;
-const INV_LN2: f64 = 1.44269504088896338700e+00;
+const INV_LN2: f64 = std::f64::consts::LOG2_E;
 const LG1: f64 = 6.666666666666735130e-01;
 const LG2: f64 = 3.999999999940941908e-01;
 const LG3: f64 = 2.857142874366239149e-01;
@@ -33,7 +36,7 @@ const LG5: f64 = 1.818357216161805012e-01;
 const LG6: f64 = 1.531383769920937332e-01;
 const LG7: f64 = 1.479819860511658591e-01;
 
-const INV_PIO2: f64 = 6.36619772367581382433e-01;
+const INV_PIO2: f64 = std::f64::consts::FRAC_2_PI;
 const PIO2_1: f64 = 1.57079632673412561417e+00;
 const PIO2_2: f64 = 6.07710050630396597660e-11;
 const PIO2_3: f64 = 2.02226624871116645580e-21;
@@ -121,8 +124,11 @@ pub fn sig_lanes<const M: usize>(x: [f64; M], a: [f64; M]) -> [f64; M] {
     for i in 0..M {
         let ax = x[i].abs();
         let (v, in_range) = pow_fast_path(ax.max(f64::MIN_POSITIVE), a[i]);
-        // zero lanes are masked below and never need the slow path
-        fast &= (x[i] == 0.0) | (in_range & (ax >= f64::MIN_POSITIVE) & (ax < f64::INFINITY));
+        // zero lanes are masked below and never need the slow path; `&` and `|`, not
+        // `&&` and `||`, keep the loop free of branches (and vectorised)
+        let normal = ax >= f64::MIN_POSITIVE;
+        let finite = ax < f64::INFINITY;
+        fast &= (x[i] == 0.0) | (in_range & normal & finite);
         out[i] = if x[i] == 0.0 { 0.0 } else { v.copysign(x[i]) };
     }
     if !fast {

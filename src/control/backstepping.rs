@@ -312,7 +312,6 @@ impl<const N: usize, P: Plant<N>> Backstepping<N, P> {
         &self.nominal
     }
 
-
     /// The observer's signal y: z1 (kinematic) or e_v (matched).
     #[inline]
     fn observer_signal(&self, z1: &SVector<f64, N>, e_v: &SVector<f64, N>) -> SVector<f64, N> {
@@ -523,7 +522,11 @@ mod tests {
         x[0] = FRAC_PI_3;
         x[1] = -FRAC_PI_6;
         let (qm, vm) = measure(0.0, &x, measurement_errors);
-        sys.ctrl.init_state(&Measurement { t: 0.0, q: &qm, v: vm, evaluation: 0 }, &RefPoint::at_rest(vec![0.0, 0.0]), &mut x[4..]);
+        sys.ctrl.init_state(
+            &Measurement { t: 0.0, q: &qm, v: vm, evaluation: 0 },
+            &RefPoint::at_rest(vec![0.0, 0.0]),
+            &mut x[4..],
+        );
         let dt = 1e-4;
         let steps = (duration / dt).round() as usize;
         let mut integ = FixedStep::new(Method::Rk4, n);
