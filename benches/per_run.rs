@@ -41,14 +41,22 @@ fn bench(name: &str, path: &str, reps: usize) {
     }
 }
 
-/// `cargo bench --bench per_run [-- <filter>]`: only the runs whose name contains the filter.
+/// `cargo bench --bench per_run [-- <filter>] [--reps <n>]`: only the runs whose name
+/// contains the filter, best of n repetitions (default 5 for S2, 1 for §3.1).
 fn main() {
-    let filter = std::env::args().skip(1).find(|a| !a.starts_with('-')).unwrap_or_default();
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let reps = args.iter().position(|a| a == "--reps").map(|i| args[i + 1].parse::<usize>().expect("--reps <n>"));
+    let filter = args
+        .iter()
+        .enumerate()
+        .find(|(i, a)| !a.starts_with('-') && (*i == 0 || args[i - 1] != "--reps"))
+        .map(|(_, a)| a.clone())
+        .unwrap_or_default();
     let runs = [
         ("2-link S2 (50 s)", "studies/paper_2link_s2.toml", 5),
         ("space robot §3.1 (15 s)", "studies/paper_space_robot_hinf.toml", 1),
     ];
-    for (name, path, reps) in runs.into_iter().filter(|r| r.0.contains(filter.as_str())) {
-        bench(name, path, reps);
+    for (name, path, default_reps) in runs.into_iter().filter(|r| r.0.contains(filter.as_str())) {
+        bench(name, path, reps.unwrap_or(default_reps));
     }
 }

@@ -174,16 +174,15 @@ impl BacksteppingParams {
 }
 
 /// Inverse and spectral norm of the inverse of a symmetric matrix; closed form for 2×2.
-/// A singular matrix gives (0, 0) (measure-zero event, keeps the law finite).
+/// A singular matrix gives (0, 0) (measure-zero event, keeps the law finite); a
+/// non-finite one gives non-finite values, which the run reports.
 #[inline]
 fn inverse_and_inv_norm<const N: usize>(m: &SMatrix<f64, N, N>) -> (SMatrix<f64, N, N>, f64) {
     if N == 2 {
         let (a, b, c) = (m[(0, 0)], m[(0, 1)], m[(1, 1)]);
         let det = a * c - b * b;
-        if det == 0.0 || !det.is_finite() {
-            return (SMatrix::zeros(), 0.0);
-        }
-        let id = 1.0 / det;
+        // a NaN or infinite det propagates into the law, and the run reports it
+        let id = if det != 0.0 { 1.0 / det } else { 0.0 };
         let mut inv = SMatrix::<f64, N, N>::zeros();
         inv[(0, 0)] = c * id;
         inv[(0, 1)] = -b * id;
@@ -336,7 +335,7 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
     }
 
     fn command(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64]) -> SVector<f64, N> {
-        let g = self.gains;
+        let g = &self.gains;
         let z1 = self.nominal.config_error(meas.q, &r.q);
         let e_v = meas.v - r.v;
         let (m0, c0) = self.nominal.mass_and_coriolis(meas.q, &meas.v);
@@ -400,9 +399,9 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
         }
         if self.gains.xdot2 == Xdot2::Lag {
             let tc = self.gains.lag_time_constant_s;
-            for j in 0..N {
-                let i = self.lag_offset + j;
-                dx[i] = (a[j] - x[i]) / tc;
+            let range = self.lag_offset..self.lag_offset + N;
+            for ((d, lag), a) in dx[range.clone()].iter_mut().zip(&x[range]).zip(a.iter()) {
+                *d = (a - lag) / tc;
             }
         }
     }

@@ -1,4 +1,5 @@
-//! Levant's robust exact differentiator (the paper's HOSMD, eq. 43–44), one channel.
+//! Levant's robust exact differentiator (the paper's HOSMD, eq. 43–44), on N channels
+//! with equal gains.
 //!
 //! Recursive form of order k (Levant 2003, "Higher-order sliding modes,
 //! differentiation and output-feedback control", Int. J. Control 76(9–10)):
@@ -17,11 +18,13 @@
 //! The paper's eq. 43 is garbled: its second line reads |y0 − h0|, sgn(y0 − h0) for
 //! |y1 − h0|, sgn(y1 − h0), and its last line lost the sgn; this is Levant's form.
 //!
-//! The differentiator is an ODE whose state (k + 1 values) lives in a caller slice, so
-//! that the closed loop integrates it with the plant.
+//! The differentiator is an ODE whose state lives in a caller slice, so that the closed
+//! loop integrates it with the plant. For N channels the slice holds (k + 1)·N values,
+//! level by level: `[y0 of every channel | y1 of every channel | … | yk …]`, so that each
+//! level is one vector across the channels.
 
 use super::observer::sgn;
-use crate::math::sig;
+use crate::math::sig_lanes;
 use serde::{Deserialize, Serialize};
 
 use crate::sim::config_error::{ConfigError, check};
@@ -76,7 +79,7 @@ impl DifferentiatorParams {
     }
 }
 
-/// One channel of a Levant differentiator with its gains premultiplied.
+/// A Levant differentiator with its gains premultiplied (the same for every channel).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Differentiator {
     order: usize,
@@ -89,7 +92,7 @@ pub struct Differentiator {
 }
 
 impl Differentiator {
-    /// A channel from validated parameters.
+    /// A differentiator from validated parameters.
     pub fn new(p: &DifferentiatorParams) -> Result<Self, ConfigError> {
         p.validate("differentiator")?;
         let k = p.order;
@@ -108,43 +111,39 @@ impl Differentiator {
         self.order
     }
 
-    /// Length of the state slice (k + 1).
+    /// Length of the state slice per channel (k + 1).
     pub fn state_len(&self) -> usize {
         self.order + 1
     }
 
-    /// ẏ for input f(t) = `input` at state `y` (both slices of length k + 1).
+    /// ẏ of N channels fed f(t) = `input`, at state `y` (slices of (k + 1)·N values,
+    /// level by level).
     #[inline]
-    pub fn rate(&self, input: f64, y: &[f64], dy: &mut [f64]) {
+    pub fn rate<const N: usize>(&self, input: &[f64; N], y: &[f64], dy: &mut [f64]) {
         let k = self.order;
+        let (y, dy) = (y.as_chunks::<N>().0, dy.as_chunks_mut::<N>().0);
         let (y, dy) = (&y[..=k], &mut dy[..=k]);
-        let mut h_prev = input;
+        let mut h_prev = *input;
         for i in 0..k {
-            let e = y[i] - h_prev;
-            let s = if self.exponent[i] == 0.5 { e.abs().sqrt().copysign(e) } else { sig(e, self.exponent[i]) };
-            let h = -self.gain[i] * s + y[i + 1];
-            dy[i] = h;
-            h_prev = h;
+            // equation i: ẏi = −gain_i sig^exponent_i(yi − h(i−1)) + y(i+1)
+            let e: [f64; N] = std::array::from_fn(|j| y[i][j] - h_prev[j]);
+            // the last equation before the relay has exponent ½: a square root
+            let s = if self.exponent[i] == 0.5 {
+                e.map(|e| e.abs().sqrt().copysign(e))
+            } else {
+                sig_lanes(e, [self.exponent[i]; N])
+            };
+            h_prev = std::array::from_fn(|j| (-self.gain[i]).mul_add(s[j], y[i + 1][j]));
+            dy[i] = h_prev;
         }
-        dy[k] = -self.last_gain * sgn(y[k] - h_prev);
+        dy[k] = std::array::from_fn(|j| -self.last_gain * sgn(y[k][j] - h_prev[j]));
     }
 
-    /// Estimate of f (y0).
+    /// Estimate of the i-th derivative f^(i) of each channel (i ≤ k; 0 is f itself, 1
+    /// the paper's estimate of ṡ0).
     #[inline]
-    pub fn value(&self, y: &[f64]) -> f64 {
-        y[0]
-    }
-
-    /// Estimate of the first derivative ḟ (y1), the paper's estimate of ṡ0.
-    #[inline]
-    pub fn derivative(&self, y: &[f64]) -> f64 {
-        y[1]
-    }
-
-    /// Estimate of the i-th derivative f^(i) (yi), i ≤ k.
-    #[inline]
-    pub fn nth_derivative(&self, y: &[f64], i: usize) -> f64 {
-        y[i]
+    pub fn nth_derivative<const N: usize>(&self, y: &[f64], i: usize) -> [f64; N] {
+        std::array::from_fn(|j| y[i * N + j])
     }
 }
 
@@ -157,7 +156,7 @@ mod tests {
     struct OnSine(Differentiator);
     impl OdeSystem for OnSine {
         fn rhs(&mut self, t: f64, y: &[f64], dy: &mut [f64]) {
-            self.0.rate(t.sin(), y, dy);
+            self.0.rate(&[t.sin()], y, dy);
         }
     }
 

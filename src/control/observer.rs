@@ -22,7 +22,7 @@
 //! coordinate (the paper's diagonal matrices have equal entries).
 //!
 //! State layout (length N (3 + k + 1), k the differentiator order):
-//! `[p (N) | I (N) | φ̂ (N) | differentiator of coordinate 0 (k+1) | … of N−1]`.
+//! `[p (N) | I (N) | φ̂ (N) | differentiator levels y0 (N) | y1 (N) | … | yk (N)]`.
 
 use nalgebra::SVector;
 use serde::{Deserialize, Serialize};
@@ -172,30 +172,25 @@ impl<const N: usize> Ftismdo<N> {
         SVector::from_column_slice(&x[2 * N..3 * N])
     }
 
-    #[inline]
-    fn diff_state<'a>(&self, x: &'a [f64], j: usize) -> &'a [f64] {
-        let d = self.diff.state_len();
-        &x[3 * N + j * d..3 * N + (j + 1) * d]
-    }
-
     /// The algebraic outputs (s0, integrand, dφ̂/dt) at state `x` for signal value `y`.
     #[inline]
     pub fn outputs(&self, y: &SVector<f64, N>, x: &[f64]) -> ObserverOutputs<N> {
-        let s0 = SVector::<f64, N>::from_fn(|j, _| y[j] - x[j]);
-        let ds0 = SVector::<f64, N>::from_fn(|j, _| self.diff.derivative(self.diff_state(x, j)));
-        let s1 = SVector::<f64, N>::from_fn(|j, _| ds0[j] + x[N + j]);
-        let mut out = ObserverOutputs { s0, g: SVector::zeros(), phi_rate: SVector::zeros() };
-        // the three powers of two coordinates in one call of eight lanes (the last two,
-        // and the second coordinate for an odd N, are copies)
+        let x = &x[..5 * N];
+        let s0: [f64; N] = std::array::from_fn(|j| y[j] - x[j]);
+        let ds0: [f64; N] = self.diff.nth_derivative(&x[3 * N..], 1);
+        let s1: [f64; N] = std::array::from_fn(|j| ds0[j] + x[N + j]);
+        let mut out = ObserverOutputs { s0: s0.into(), g: SVector::zeros(), phi_rate: SVector::zeros() };
+        // the three powers of two coordinates j, k in one call of eight lanes: (s0, ṡ0,
+        // s1) of j and k, then s1 again as padding (k = j for the last of an odd N)
         for j in (0..N).step_by(2) {
             let k = (j + 1).min(N - 1);
             let p = sig_lanes(
-                [s0[j], ds0[j], s1[j], s0[k], ds0[k], s1[k], s1[k], s1[k]],
-                [self.a1, self.a2, self.c1, self.a1, self.a2, self.c1, self.c1, self.c1],
+                [s0[j], s0[k], ds0[j], ds0[k], s1[j], s1[k], s1[j], s1[k]],
+                [self.a1, self.a1, self.a2, self.a2, self.c1, self.c1, self.c1, self.c1],
             );
-            for (i, lane) in [(j, 0), (k, 3)] {
-                out.g[i] = self.l1 * p[lane] + self.l2 * p[lane + 1];
-                out.phi_rate[i] = out.g[i] + self.b1 * p[lane + 2] + self.b2 * s1[i] + self.big_l1 * sgn(s1[i]);
+            for (i, lane) in [(j, 0), (k, 1)] {
+                out.g[i] = self.l1 * p[lane] + self.l2 * p[lane + 2];
+                out.phi_rate[i] = out.g[i] + self.b1 * p[lane + 4] + self.b2 * s1[i] + self.big_l1 * sgn(s1[i]);
             }
         }
         out
@@ -204,14 +199,14 @@ impl<const N: usize> Ftismdo<N> {
     /// The state derivative from already computed `outputs` and the known rate part `w`.
     #[inline]
     pub fn rate_from(&self, out: &ObserverOutputs<N>, w: &SVector<f64, N>, x: &[f64], dx: &mut [f64]) {
-        let d = self.diff.state_len();
+        let (dx_head, dx_diff) = dx.split_at_mut(3 * N);
+        let phi_hat = &x[2 * N..3 * N];
         for j in 0..N {
-            dx[j] = w[j] + x[2 * N + j];
-            dx[N + j] = out.g[j];
-            dx[2 * N + j] = out.phi_rate[j];
-            let off = 3 * N + j * d;
-            self.diff.rate(out.s0[j], &x[off..off + d], &mut dx[off..off + d]);
+            dx_head[j] = w[j] + phi_hat[j];
+            dx_head[N + j] = out.g[j];
+            dx_head[2 * N + j] = out.phi_rate[j];
         }
+        self.diff.rate(&out.s0.into(), &x[3 * N..], dx_diff);
     }
 
     /// The state derivative for signal `y` and its known rate part `w` (ẏ = w + φ).

@@ -184,6 +184,19 @@ fn to_n<const N: usize>(m: Matrix2<f64>) -> SMatrix<f64, N, N> {
     out
 }
 
+/// The two joint angles (rad) of a configuration slice.
+#[inline]
+fn angles(q: &[f64]) -> [f64; 2] {
+    *q.first_chunk().expect("a 2-link configuration has two angles")
+}
+
+/// q2 − q1 (rad), the argument of the coupling terms.
+#[inline]
+fn relative_angle(q: &[f64]) -> f64 {
+    let [q1, q2] = angles(q);
+    q2 - q1
+}
+
 impl Plant<2> for TwoLink {
     fn nq(&self) -> usize {
         2
@@ -201,16 +214,17 @@ impl Plant<2> for TwoLink {
     }
 
     fn mass_matrix(&mut self, q: &[f64]) -> SMatrix<f64, 2, 2> {
-        to_n(self.mass(sin_cos(q[1] - q[0]).1))
+        to_n(self.mass(sin_cos(relative_angle(q)).1))
     }
 
     fn coriolis_matrix(&mut self, q: &[f64], v: &SVector<f64, 2>) -> SMatrix<f64, 2, 2> {
-        to_n(self.coriolis(sin_cos(q[1] - q[0]).0, v))
+        to_n(self.coriolis(sin_cos(relative_angle(q)).0, v))
     }
 
     /// One `sin_cos` of q2 − q1 for both matrices.
+    #[inline]
     fn mass_and_coriolis(&mut self, q: &[f64], v: &SVector<f64, 2>) -> (SMatrix<f64, 2, 2>, SMatrix<f64, 2, 2>) {
-        let (s, c) = sin_cos(q[1] - q[0]);
+        let (s, c) = sin_cos(relative_angle(q));
         (to_n(self.mass(c)), to_n(self.coriolis(s, v)))
     }
 
@@ -222,7 +236,7 @@ impl Plant<2> for TwoLink {
         v: &SVector<f64, 2>,
         tau: &SVector<f64, 2>,
     ) -> Result<SVector<f64, 2>, PlantFault> {
-        let (s, c) = sin_cos(q[1] - q[0]);
+        let (s, c) = sin_cos(relative_angle(q));
         let m12 = self.m12_coeff * c;
         let det = self.m11 * self.m22 - m12 * m12;
         if !(self.m11 > 0.0 && det > 0.0) {
@@ -236,22 +250,20 @@ impl Plant<2> for TwoLink {
     }
 
     fn config_rate(&self, _q: &[f64], v: &SVector<f64, 2>, dq: &mut [f64]) {
-        dq[0] = v[0];
-        dq[1] = v[1];
+        dq[..2].copy_from_slice(v.as_slice());
     }
 
     /// Plain differences q − q_ref (no angle wrapping, as in the paper).
     fn config_error(&self, q: &[f64], q_ref: &[f64]) -> SVector<f64, 2> {
-        Vector2::new(q[0] - q_ref[0], q[1] - q_ref[1])
+        Vector2::from(angles(q)) - Vector2::from(angles(q_ref))
     }
 
     fn retract(&self, q: &[f64], delta: &SVector<f64, 2>, out: &mut [f64]) {
-        out[0] = q[0] + delta[0];
-        out[1] = q[1] + delta[1];
+        out[..2].copy_from_slice((Vector2::from(angles(q)) + delta).as_slice());
     }
 
     fn kinetic_energy(&mut self, q: &[f64], v: &SVector<f64, 2>) -> f64 {
-        let m = self.mass(sin_cos(q[1] - q[0]).1);
+        let m = self.mass(sin_cos(relative_angle(q)).1);
         0.5 * v.dot(&(m * v))
     }
 }
