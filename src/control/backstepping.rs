@@ -334,6 +334,7 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
         self.cache.evaluation = 0;
     }
 
+    #[inline(always)]
     fn command(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64]) -> SVector<f64, N> {
         let g = &self.gains;
         let z1 = self.nominal.config_error(meas.q, &r.q);

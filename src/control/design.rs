@@ -51,9 +51,11 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Design<N, P> {
     fn init_state(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &mut [f64]) {
         each!(self, c => c.init_state(meas, r, x))
     }
+    #[inline(always)]
     fn command(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64]) -> SVector<f64, N> {
         each!(self, c => c.command(meas, r, x))
     }
+    #[inline(always)]
     fn state_rate(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64], tau: &SVector<f64, N>, dx: &mut [f64]) {
         each!(self, c => c.state_rate(meas, r, x, tau, dx))
     }

@@ -222,7 +222,7 @@ impl Plant<2> for TwoLink {
     }
 
     /// One `sin_cos` of q2 − q1 for both matrices.
-    #[inline]
+    #[inline(always)]
     fn mass_and_coriolis(&mut self, q: &[f64], v: &SVector<f64, 2>) -> (SMatrix<f64, 2, 2>, SMatrix<f64, 2, 2>) {
         let (s, c) = sin_cos(relative_angle(q));
         (to_n(self.mass(c)), to_n(self.coriolis(s, v)))

@@ -438,7 +438,7 @@ impl<const N: usize> MeasurementErrors<N> {
     }
 
     /// Errors at `t_s` (eq. 67), remembering the last two times asked for.
-    #[inline]
+    #[inline(always)]
     pub fn at(&mut self, t_s: f64) -> MeasurementErrorValue<N> {
         if let Some((_, v)) = self.cache.iter().find(|(t, _)| *t == t_s) {
             return *v;
