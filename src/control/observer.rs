@@ -173,7 +173,7 @@ impl<const N: usize> Ftismdo<N> {
     }
 
     /// The algebraic outputs (s0, integrand, dφ̂/dt) at state `x` for signal value `y`.
-    #[inline]
+    #[inline(always)]
     pub fn outputs(&self, y: &SVector<f64, N>, x: &[f64]) -> ObserverOutputs<N> {
         let x = &x[..5 * N];
         let s0: [f64; N] = std::array::from_fn(|j| y[j] - x[j]);
