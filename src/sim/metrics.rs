@@ -59,9 +59,12 @@ impl MetricsConfig {
     }
 }
 
-/// max(acc, x), NaN once either is NaN (f64::max would drop it).
+/// max(acc, x), NaN once either is NaN (f64::max would drop it). Branch-free: a NaN x
+/// fails `acc > x` and is taken, a NaN acc is kept.
+#[inline]
 fn nan_max(acc: f64, x: f64) -> f64 {
-    if acc.is_nan() || x.is_nan() { f64::NAN } else { acc.max(x) }
+    let m = if acc > x { acc } else { x };
+    if acc.is_nan() { acc } else { m }
 }
 
 /// |x| = `a` is inside the band (a NaN is outside).
