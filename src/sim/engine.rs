@@ -324,7 +324,10 @@ pub fn simulate<const N: usize, P: Plant<N>, C: Controller<N>>(
         cl.update_command = k % numerics.control_every == 0;
         x_start.copy_from_slice(x);
         if k < numerics.n_steps {
-            integ.step(cl, t, dt, x);
+            // h = t_{k+1} − t_k (exact) rather than dt, so that the last stage lands on
+            // t_{k+1} = (k + 1)·dt to the bit and the next step's first evaluation finds
+            // the reference and measurement errors already computed for that time
+            integ.step(cl, t, (k + 1) as f64 * dt - t, x);
         } else {
             cl.rhs(t, x, &mut scratch);
         }
