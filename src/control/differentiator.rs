@@ -201,6 +201,47 @@ mod tests {
         assert!(e2 < 5e-3, "order 2: max |y2 + sin t| on [10, 20] s = {e2:e}");
     }
 
+    /// Two channels advanced together, level by level, give to the bit what two
+    /// single-channel differentiators give (orders 1 and 3: the square root and the
+    /// general power).
+    #[test]
+    fn channels_are_independent_in_the_level_by_level_layout() {
+        struct Two(Differentiator);
+        impl OdeSystem for Two {
+            fn rhs(&mut self, t: f64, y: &[f64], dy: &mut [f64]) {
+                self.0.rate(&[t.sin(), (2.0 * t).cos()], y, dy);
+            }
+        }
+        struct One(Differentiator, fn(f64) -> f64);
+        impl OdeSystem for One {
+            fn rhs(&mut self, t: f64, y: &[f64], dy: &mut [f64]) {
+                self.0.rate(&[(self.1)(t)], y, dy);
+            }
+        }
+        for order in [1, 3] {
+            let p = DifferentiatorParams { order, ..DifferentiatorParams::default() };
+            let d = Differentiator::new(&p).unwrap();
+            let n = order + 1;
+            let mut both = Two(d.clone());
+            let mut first = One(d.clone(), f64::sin);
+            let mut second = One(d, |t| (2.0 * t).cos());
+            let (mut yb, mut y1, mut y2) = (vec![0.0; 2 * n], vec![0.0; n], vec![0.0; n]);
+            let (mut ib, mut i1, mut i2) =
+                (FixedStep::new(Method::Rk4, 2 * n), FixedStep::new(Method::Rk4, n), FixedStep::new(Method::Rk4, n));
+            for k in 0..2000 {
+                let t = k as f64 * 1e-3;
+                ib.step(&mut both, t, 1e-3, &mut yb);
+                i1.step(&mut first, t, 1e-3, &mut y1);
+                i2.step(&mut second, t, 1e-3, &mut y2);
+            }
+            for level in 0..n {
+                assert_eq!(yb[2 * level], y1[level], "order {order}, level {level}, channel 1");
+                assert_eq!(yb[2 * level + 1], y2[level], "order {order}, level {level}, channel 2");
+            }
+            assert!(y1[1] != 0.0 && y2[1] != 0.0);
+        }
+    }
+
     #[test]
     fn validate_rejects_bad_order_and_short_lambda() {
         let p = DifferentiatorParams { order: 6, ..DifferentiatorParams::default() };
