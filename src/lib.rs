@@ -1,7 +1,8 @@
 //! detumble: robustness studies of space-robot controllers.
 //!
 //! Modules by concern: [`model`] (plants), [`control`] (designs), [`sim`] (the closed
-//! loop), [`math`] (inner-loop elementary functions), [`study`] (Monte Carlo engine), [`report`] (tables and figures), [`cli`].
+//! loop), [`math`] (inner-loop elementary functions), [`study`] (Monte Carlo engine),
+//! [`report`] (tables and figures), [`cli`].
 
 // `!(x <= band)` and the like are deliberate: NaN must count as outside a band.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]

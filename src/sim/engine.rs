@@ -319,6 +319,7 @@ pub fn simulate<const N: usize, P: Plant<N>, C: Controller<N>>(
     cl.continuous = numerics.control_every == 1;
     for k in 0..=numerics.n_steps {
         let t = k as f64 * dt;
+        let t_next = (k + 1) as f64 * dt;
         cl.t_mid_s = t + 0.5 * dt;
         cl.capture = true;
         cl.update_command = k % numerics.control_every == 0;
@@ -327,7 +328,7 @@ pub fn simulate<const N: usize, P: Plant<N>, C: Controller<N>>(
             // h = t_{k+1} − t_k (exact) rather than dt, so that the last stage lands on
             // t_{k+1} = (k + 1)·dt to the bit and the next step's first evaluation finds
             // the reference and measurement errors already computed for that time
-            integ.step(cl, t, (k + 1) as f64 * dt - t, x);
+            integ.step(cl, t, t_next - t, x);
         } else {
             cl.rhs(t, x, &mut scratch);
         }
@@ -361,7 +362,6 @@ pub fn simulate<const N: usize, P: Plant<N>, C: Controller<N>>(
         if k == numerics.n_steps {
             break;
         }
-        let t_next = t + dt;
         if let Some(f) = cl.fault.take() {
             return Ending::Diverged { t_s: t_next, reason: f.to_string() };
         }
