@@ -339,17 +339,18 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
         let g = &self.gains;
         let z1 = self.nominal.config_error(meas.q, &r.q);
         let e_v = meas.v - r.v;
-        let (m0, c0) = self.nominal.mass_and_coriolis(meas.q, &meas.v);
-        let h = c0 * meas.v;
-        let (m0_inv, inv_norm) = inverse_and_inv_norm(&m0);
 
-        // observer outputs: (φ̂, dφ̂/dt) in the law, and the matched compensation
+        // observer outputs: (φ̂, dφ̂/dt) in the law, and the matched compensation; first,
+        // so that few values are live across its powers
         let zero = SVector::<f64, N>::zeros();
         let y = self.observer_signal(&z1, &e_v);
         let obs_out = match &self.observer {
             Some(obs) => obs.outputs(&y, x),
             None => ObserverOutputs { s0: zero, g: zero, phi_rate: zero },
         };
+        let (m0, c0) = self.nominal.mass_and_coriolis(meas.q, &meas.v);
+        let h = c0 * meas.v;
+        let (m0_inv, inv_norm) = inverse_and_inv_norm(&m0);
         let (phi, phi_rate, matched) = match (&self.observer, self.channel) {
             (Some(obs), ObserverChannel::Kinematic) => (obs.estimate(x), obs_out.phi_rate, zero),
             (Some(obs), ObserverChannel::Matched) => (zero, zero, obs.estimate(x)),

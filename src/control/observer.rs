@@ -105,11 +105,12 @@ impl ObserverParams {
     }
 }
 
-/// sgn with sgn(0) = 0.
+/// sgn with sgn(0) = 0 (and sgn(NaN) = ±1: a NaN argument has made the rate NaN anyway).
 #[inline]
 pub fn sgn(x: f64) -> f64 {
-    // branch-free: the sign of a sliding variable flips at random
-    f64::from(u8::from(x > 0.0)) - f64::from(u8::from(x < 0.0))
+    // branch-free and vectorisable (a sign bit and a mask): the sign of a sliding
+    // variable flips at random
+    if x == 0.0 { 0.0 } else { 1.0f64.copysign(x) }
 }
 
 /// The FTISMDO on N coordinates; its state lives in a caller slice.
@@ -270,6 +271,12 @@ mod tests {
             }
         }
         (last_bad, max_after)
+    }
+
+    #[test]
+    fn sgn_is_zero_at_zero_and_the_sign_elsewhere() {
+        assert_eq!([sgn(0.0), sgn(-0.0)].map(f64::to_bits), [0.0f64.to_bits(); 2]);
+        assert_eq!([sgn(3.0), sgn(-3.0), sgn(1e-310), sgn(-1e-310), sgn(f64::INFINITY)], [1.0, -1.0, 1.0, -1.0, 1.0]);
     }
 
     #[test]

@@ -257,9 +257,20 @@ impl<const N: usize> Pulses<N> {
 
     /// Whether a pulse is active at `t_s` (a step midpoint).
     fn active(&self, t_s: f64) -> bool {
+        self.activity(t_s).0
+    }
+
+    /// Whether a pulse is active at `t_s`, and the time (s) of the next change: the end
+    /// of the active pulse or the next onset (∞ after the last). `active` is the same for
+    /// every t in [t_s, that time).
+    fn activity(&self, t_s: f64) -> (bool, f64) {
         // Last onset ≤ t: onsets are sorted.
         let i = self.onsets_s.partition_point(|&o| o <= t_s);
-        i > 0 && t_s < self.onsets_s[i - 1] + self.width_s
+        let next_onset = self.onsets_s.get(i).copied().unwrap_or(f64::INFINITY);
+        match i.checked_sub(1).map(|last| self.onsets_s[last] + self.width_s) {
+            Some(end) if t_s < end => (true, end.min(next_onset)),
+            _ => (false, next_onset),
+        }
     }
 }
 
@@ -288,9 +299,17 @@ impl<const N: usize> Noise<N> {
         Noise { hold_s: c.hold_s, samples }
     }
 
-    fn at(&self, t_s: f64) -> SVector<f64, N> {
+    /// The sample held at `t_s`, and a time (s) before which it is held for certain.
+    fn at(&self, t_s: f64) -> (SVector<f64, N>, f64) {
         let k = ((t_s / self.hold_s).floor() as usize).min(self.samples.len() - 1);
-        self.samples[k]
+        // ⌊t/hold⌋ is monotone in t and cannot reach k + 1 below (k + 1)·hold·(1 − 2⁻⁵²)
+        // (one rounding of the division, one of the product): a slightly early bound
+        let held_until = if k + 1 == self.samples.len() {
+            f64::INFINITY
+        } else {
+            (k + 1) as f64 * self.hold_s * (1.0 - 4.0 * f64::EPSILON)
+        };
+        (self.samples[k], held_until)
     }
 }
 
@@ -309,8 +328,9 @@ pub struct Disturbances<const N: usize> {
     channel: Channel,
     pulses: Vec<Pulses<N>>,
     noise: Vec<Noise<N>>,
-    /// The joint part at the last step midpoint asked for (it is constant over a step).
-    joint_cache: (f64, SVector<f64, N>),
+    /// The joint part of the pulses and noise, piecewise constant in time: its value and
+    /// the interval [from, until) (s) over which it holds.
+    joint_cache: (SVector<f64, N>, f64, f64),
     /// Whether any pulse acts on the end effector (evaluated at every stage, through J_ee).
     has_end_effector: bool,
 }
@@ -337,7 +357,7 @@ impl<const N: usize> Disturbances<N> {
             }
         }
         let has_end_effector = pulses.iter().any(|p| matches!(p.force, PulseForce::EndEffector(_)));
-        Disturbances { channel, pulses, noise, joint_cache: (f64::NAN, SVector::zeros()), has_end_effector }
+        Disturbances { channel, pulses, noise, joint_cache: (SVector::zeros(), f64::NAN, f64::NAN), has_end_effector }
     }
 
     /// Sorted, de-duplicated onsets of every pulse (s), for recovery metrics.
@@ -348,28 +368,36 @@ impl<const N: usize> Disturbances<N> {
         all
     }
 
-    /// Joint torques of the pulses and noise active over the step with midpoint `t_mid_s`.
-    fn joint_part(&self, t_mid_s: f64) -> SVector<f64, N> {
+    /// Joint torques of the pulses and noise active over the step with midpoint `t_mid_s`,
+    /// and the time (s) up to which they stay the same.
+    fn joint_part(&self, t_mid_s: f64) -> (SVector<f64, N>, f64) {
         let mut joint = SVector::<f64, N>::zeros();
-        for p in self.pulses.iter().filter(|p| p.active(t_mid_s)) {
-            if let PulseForce::Joints(tau) = &p.force {
+        let mut until = f64::INFINITY;
+        for p in &self.pulses {
+            let (active, next_change) = p.activity(t_mid_s);
+            until = until.min(next_change);
+            if let (true, PulseForce::Joints(tau)) = (active, &p.force) {
                 joint += tau;
             }
         }
         for n in &self.noise {
-            joint += n.at(t_mid_s);
+            let (sample, held_until) = n.at(t_mid_s);
+            joint += sample;
+            until = until.min(held_until);
         }
-        joint
+        (joint, until)
     }
 
     /// The disturbance over the step whose midpoint is `t_mid_s`, at configuration `q`.
-    /// The joint part is computed once per step; end-effector forces at every call
-    /// (they depend on q through J_ee).
+    /// The joint part is recomputed only when `t_mid_s` leaves the interval over which
+    /// it is constant; end-effector forces at every call (they depend on q through J_ee).
     pub fn at<P: Plant<N>>(&mut self, t_mid_s: f64, plant: &mut P, q: &[f64]) -> DisturbanceValue<N> {
-        if self.joint_cache.0 != t_mid_s {
-            self.joint_cache = (t_mid_s, self.joint_part(t_mid_s));
+        let (_, from, until) = self.joint_cache;
+        if !(from <= t_mid_s && t_mid_s < until) {
+            let (joint, until) = self.joint_part(t_mid_s);
+            self.joint_cache = (joint, t_mid_s, until);
         }
-        let joint = self.joint_cache.1;
+        let joint = self.joint_cache.0;
         let mut force = SVector::<f64, N>::zeros();
         if self.has_end_effector {
             for p in self.pulses.iter().filter(|p| p.active(t_mid_s)) {
@@ -463,6 +491,7 @@ impl<const N: usize> MeasurementErrors<N> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::two_link::{TwoLink, TwoLinkParams};
 
     fn pulse(times: Vec<f64>, period: Option<f64>) -> PulseConfig {
         PulseConfig {
@@ -505,11 +534,33 @@ mod tests {
         let other = Disturbances::<2>::build(&cfg, Channel::Torque, 1.0, 8);
         let n = &a.noise[0];
         // Constant within a hold, bounded, reproducible, seed-dependent.
-        assert_eq!(n.at(0.0101), n.at(0.0109));
-        assert_ne!(n.at(0.0101), n.at(0.0111));
+        assert_eq!(n.at(0.0101).0, n.at(0.0109).0);
+        assert_ne!(n.at(0.0101).0, n.at(0.0111).0);
         assert!(n.samples.iter().all(|s| s.amax() <= 4e-6));
         assert_eq!(n.samples, b.noise[0].samples);
         assert_ne!(n.samples, other.noise[0].samples);
+    }
+
+    #[test]
+    fn joint_part_held_over_its_interval_equals_a_fresh_evaluation_at_every_step() {
+        let cfg = [
+            DisturbanceConfig::Pulse(pulse(vec![0.0, 0.5, 0.7], None)),
+            DisturbanceConfig::Pulse(PulseConfig { width_s: 0.03, joints: Some(vec![1]), ..pulse(vec![], Some(0.25)) }),
+            DisturbanceConfig::UniformNoise(NoiseConfig { amplitude_nm: 4e-6, hold_s: 1e-3, joints: None }),
+        ];
+        let mut d = Disturbances::<2>::build(&cfg, Channel::Torque, 1.0, 3);
+        let fresh = d.clone();
+        let mut plant = TwoLink::nominal(&TwoLinkParams::default());
+        let (dt, mut recomputed) = (1e-4, 0);
+        for k in 0..10_000 {
+            let t_mid = k as f64 * dt + 0.5 * dt;
+            let before = d.joint_cache.1;
+            let held = d.at(t_mid, &mut plant, &[0.0, 0.0]).force;
+            recomputed += usize::from(d.joint_cache.1 != before);
+            assert_eq!(held, fresh.joint_part(t_mid).0, "step {k}");
+        }
+        // once per 1 ms hold (1000) plus the pulse edges, not once per step
+        assert!((1000..1100).contains(&recomputed), "{recomputed} recomputations");
     }
 
     #[test]

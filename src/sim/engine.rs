@@ -137,6 +137,8 @@ pub struct ClosedLoop<const N: usize, P: Plant<N>, C: Controller<N>> {
     r: RefPoint<N>,
     /// Time of `r` (s).
     r_t_s: f64,
+    /// Whether `r` holds for every time ([`Reference::is_constant`]).
+    reference_constant: bool,
     probe: Probe<N>,
     // Per-step flags.
     t_mid_s: f64,
@@ -164,6 +166,7 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
         let ctrl_at = nq + N + if filter_at.is_some() { N } else { 0 };
         let len = ctrl_at + controller.state_len();
         let r = RefPoint::at_rest(vec![0.0; nq]);
+        let reference_constant = reference.is_constant();
         let probe = Probe {
             tau_cmd: SVector::zeros(),
             tau_applied: SVector::zeros(),
@@ -186,6 +189,7 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
             q_m: vec![0.0; nq],
             r,
             r_t_s: f64::NAN,
+            reference_constant,
             probe,
             t_mid_s: 0.0,
             capture: false,
@@ -248,7 +252,7 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> OdeSystem for ClosedLoop<N, 
         self.plant.retract(q, &e.position, &mut self.q_m);
         self.evaluation += 1;
         let meas = Measurement { t, q: &self.q_m, v: v + e.velocity, evaluation: self.evaluation };
-        if t != self.r_t_s {
+        if t != self.r_t_s && !self.reference_constant {
             // stages 2 and 3 share t + h/2, stage 4 and the next step's stage 1 share t + h
             self.reference.at(t, &mut self.r);
             self.r_t_s = t;

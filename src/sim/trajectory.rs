@@ -30,6 +30,10 @@ use crate::sim::config_error::{ConfigError, check};
 pub trait Reference<const N: usize>: Send + Sync {
     /// The reference at `t` (s). `out.q` is resized to the configuration length.
     fn at(&self, t: f64, out: &mut RefPoint<N>);
+    /// Whether the reference is the same at every time (then asked for only once).
+    fn is_constant(&self) -> bool {
+        false
+    }
 }
 
 /// A constant configuration (regulation), zero velocity and acceleration.
@@ -45,6 +49,9 @@ impl<const N: usize> Reference<N> for Rest {
         out.q.extend_from_slice(&self.q);
         out.v = SVector::zeros();
         out.a = SVector::zeros();
+    }
+    fn is_constant(&self) -> bool {
+        true
     }
 }
 
