@@ -39,7 +39,7 @@ use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
 use super::observer::{Ftismdo, ObserverChannel, ObserverOutputs, ObserverParams};
-use super::{Controller, Measurement, RefPoint};
+use super::{Actuate, Controller, Forces, Measurement, RefPoint};
 use crate::model::Plant;
 use crate::sim::config_error::{ConfigError, check};
 
@@ -248,24 +248,25 @@ fn jacobi_min_abs_eigenvalue<const N: usize>(m: &SMatrix<f64, N, N>) -> f64 {
     (0..N).map(|i| a[(i, i)].abs()).fold(f64::INFINITY, f64::min)
 }
 
-/// What `command` computed for one evaluation, reused by `state_rate` in the same one.
-#[derive(Debug, Clone)]
-struct Cache<const N: usize> {
-    /// The [`Measurement::evaluation`] it belongs to (0: none).
-    evaluation: u64,
+/// The law at one evaluation: the command and what the state derivative reuses.
+#[derive(Debug, Clone, Copy)]
+struct LawTerms<const N: usize> {
+    /// τ_cmd (N·m).
+    tau: SVector<f64, N>,
     /// M0(q_m)⁻¹.
     m0_inv: SMatrix<f64, N, N>,
     /// C0(q_m, q̇_m) q̇_m.
     h: SVector<f64, N>,
     /// Observer outputs for its signal (zeros without observer).
     obs: ObserverOutputs<N>,
+    /// The observer's rate input w of the kinematic channel, e_v = q̇_m − q̇_d.
+    e_v: SVector<f64, N>,
 }
 
 /// The backstepping + FTISMDO controller; owns its nominal plant `P`.
 ///
-/// `state_rate` reuses M0⁻¹, C0 q̇ and the observer outputs computed by `command` in the
-/// same evaluation ([`Measurement::evaluation`]); otherwise (a held command between
-/// digital updates, or an unnumbered call) it recomputes them.
+/// One evaluation computes the law once; the state derivative reuses its M0⁻¹, C0 q̇
+/// and observer outputs (also under a held command, where only τ is not used).
 #[derive(Debug, Clone)]
 pub struct Backstepping<const N: usize, P: Plant<N>> {
     gains: BacksteppingGains,
@@ -275,7 +276,6 @@ pub struct Backstepping<const N: usize, P: Plant<N>> {
     /// Start of the lag state (= observer state length).
     lag_offset: usize,
     state_len: usize,
-    cache: Cache<N>,
 }
 
 impl<const N: usize, P: Plant<N>> Backstepping<N, P> {
@@ -292,13 +292,7 @@ impl<const N: usize, P: Plant<N>> Backstepping<N, P> {
         };
         let lag_offset = observer.as_ref().map_or(0, |o| o.state_len());
         let state_len = lag_offset + if gains.xdot2 == Xdot2::Lag { N } else { 0 };
-        let cache = Cache {
-            evaluation: 0,
-            m0_inv: SMatrix::zeros(),
-            h: SVector::zeros(),
-            obs: ObserverOutputs { s0: SVector::zeros(), g: SVector::zeros(), phi_rate: SVector::zeros() },
-        };
-        Ok(Backstepping { gains, channel, observer, nominal, lag_offset, state_len, cache })
+        Ok(Backstepping { gains, channel, observer, nominal, lag_offset, state_len })
     }
 
     /// The resolved gains.
@@ -316,26 +310,11 @@ impl<const N: usize, P: Plant<N>> Backstepping<N, P> {
     fn observer_signal(&self, z1: &SVector<f64, N>, e_v: &SVector<f64, N>) -> SVector<f64, N> {
         if self.channel == ObserverChannel::Matched { *e_v } else { *z1 }
     }
-}
 
-impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
-    fn state_len(&self) -> usize {
-        self.state_len
-    }
-
-    fn init_state(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &mut [f64]) {
-        x[..self.state_len].fill(0.0);
-        let z1 = self.nominal.config_error(meas.q, &r.q);
-        let e_v = meas.v - r.v;
-        let y = self.observer_signal(&z1, &e_v);
-        if let Some(obs) = &self.observer {
-            obs.init(&y, x);
-        }
-        self.cache.evaluation = 0;
-    }
-
+    /// The law at one measurement (eq. 34, 35, 50, 69): τ_cmd and the terms the state
+    /// derivative reuses.
     #[inline(always)]
-    fn command(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64]) -> SVector<f64, N> {
+    fn law(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64]) -> LawTerms<N> {
         let g = &self.gains;
         let z1 = self.nominal.config_error(meas.q, &r.q);
         let e_v = meas.v - r.v;
@@ -370,34 +349,18 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
             Law::Printed => r.a - z1 - z2 * g.k2 + e_v * g.k1 - phi * (1.0 - g.k1) + phi_rate - nu * rho,
         } - matched;
 
-        self.cache = Cache { evaluation: meas.evaluation, m0_inv, h, obs: obs_out };
-
-        m0 * u + h
+        LawTerms { tau: m0 * u + h, m0_inv, h, obs: obs_out, e_v }
     }
 
-    fn state_rate(
-        &mut self,
-        meas: &Measurement<N>,
-        r: &RefPoint<N>,
-        x: &[f64],
-        tau_applied: &SVector<f64, N>,
-        dx: &mut [f64],
-    ) {
-        let z1 = self.nominal.config_error(meas.q, &r.q);
-        let e_v = meas.v - r.v;
-        let hit = meas.evaluation != 0 && self.cache.evaluation == meas.evaluation;
-        let (m0_inv, h) = if hit {
-            (self.cache.m0_inv, self.cache.h)
-        } else {
-            let (m0, c0) = self.nominal.mass_and_coriolis(meas.q, &meas.v);
-            (inverse_and_inv_norm(&m0).0, c0 * meas.v)
-        };
+    /// Time derivative of the controller state (observer, ‖ẋ2‖ lag) given the applied
+    /// force and the law's terms.
+    #[inline(always)]
+    fn state_rate(&self, law: &LawTerms<N>, r: &RefPoint<N>, x: &[f64], tau_applied: &SVector<f64, N>, dx: &mut [f64]) {
         // nominal acceleration of the applied force
-        let a = m0_inv * (tau_applied - h);
+        let a = law.m0_inv * (tau_applied - law.h);
         if let Some(obs) = &self.observer {
-            let out = if hit { self.cache.obs } else { obs.outputs(&self.observer_signal(&z1, &e_v), x) };
-            let w = if self.channel == ObserverChannel::Matched { a - r.a } else { e_v };
-            obs.rate_from(&out, &w, x, dx);
+            let w = if self.channel == ObserverChannel::Matched { a - r.a } else { law.e_v };
+            obs.rate_from(&law.obs, &w, x, dx);
         }
         if self.gains.xdot2 == Xdot2::Lag {
             let tc = self.gains.lag_time_constant_s;
@@ -406,6 +369,43 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
                 *d = (a - lag) / tc;
             }
         }
+    }
+}
+
+impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
+    fn state_len(&self) -> usize {
+        self.state_len
+    }
+
+    fn init_state(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &mut [f64]) {
+        x[..self.state_len].fill(0.0);
+        let z1 = self.nominal.config_error(meas.q, &r.q);
+        let e_v = meas.v - r.v;
+        let y = self.observer_signal(&z1, &e_v);
+        if let Some(obs) = &self.observer {
+            obs.init(&y, x);
+        }
+    }
+
+    fn command(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64]) -> SVector<f64, N> {
+        self.law(meas, r, x).tau
+    }
+
+    #[inline(always)]
+    fn evaluate(
+        &mut self,
+        meas: &Measurement<N>,
+        r: &RefPoint<N>,
+        x: &[f64],
+        held: Option<SVector<f64, N>>,
+        actuate: impl Actuate<N>,
+        dx: &mut [f64],
+    ) -> Forces<N> {
+        let law = self.law(meas, r, x);
+        let commanded = held.unwrap_or(law.tau);
+        let applied = actuate.applied(&commanded);
+        self.state_rate(&law, r, x, &applied, dx);
+        Forces { commanded, applied }
     }
 
     fn disturbance_estimate(&self, x: &[f64]) -> Option<SVector<f64, N>> {
@@ -438,8 +438,6 @@ mod tests {
         /// The paper's S2 pulses (one-shot and periodic, no random noise).
         pulses: bool,
         peak_cmd: f64,
-        /// Evaluation counter ([`Measurement::evaluation`]).
-        evaluation: u64,
     }
 
     /// S2 pulse torques (N·m) at time t: 15 N·m × 0.02 s at 0, 10, 30 s on both joints,
@@ -476,12 +474,11 @@ mod tests {
     impl OdeSystem for Loop {
         fn rhs(&mut self, t: f64, x: &[f64], dx: &mut [f64]) {
             let (qm, vm) = measure(t, x, self.measurement_errors);
-            self.evaluation += 1;
-            let meas = Measurement { t, q: &qm, v: vm, evaluation: self.evaluation };
-            let cmd = self.ctrl.command(&meas, &self.reference, &x[4..]);
-            self.peak_cmd = self.peak_cmd.max(cmd.abs().max());
-            let applied = cmd.map(|c| c.clamp(-2.0, 2.0));
-            self.ctrl.state_rate(&meas, &self.reference, &x[4..], &applied, &mut dx[4..]);
+            let meas = Measurement { t, q: &qm, v: vm };
+            let clip = |c: &Vector2<f64>| c.map(|c| c.clamp(-2.0, 2.0));
+            let forces = self.ctrl.evaluate(&meas, &self.reference, &x[4..], None, clip, &mut dx[4..]);
+            self.peak_cmd = self.peak_cmd.max(forces.commanded.abs().max());
+            let applied = forces.applied;
             let v = Vector2::new(x[2], x[3]);
             let force = if self.pulses { applied + pulses(t) } else { applied };
             let a = self.plant.acceleration(&x[..2], &v, &force).unwrap();
@@ -517,17 +514,12 @@ mod tests {
             measurement_errors,
             pulses,
             peak_cmd: 0.0,
-            evaluation: 0,
         };
         let mut x = vec![0.0; n];
         x[0] = FRAC_PI_3;
         x[1] = -FRAC_PI_6;
         let (qm, vm) = measure(0.0, &x, measurement_errors);
-        sys.ctrl.init_state(
-            &Measurement { t: 0.0, q: &qm, v: vm, evaluation: 0 },
-            &RefPoint::at_rest(vec![0.0, 0.0]),
-            &mut x[4..],
-        );
+        sys.ctrl.init_state(&Measurement { t: 0.0, q: &qm, v: vm }, &RefPoint::at_rest(vec![0.0, 0.0]), &mut x[4..]);
         let dt = 1e-4;
         let steps = (duration / dt).round() as usize;
         let mut integ = FixedStep::new(Method::Rk4, n);
@@ -589,7 +581,7 @@ mod tests {
         let q = [0.3, -0.2];
         let v = Vector2::new(0.1, 0.4);
         let reference = RefPoint::at_rest(vec![0.0, 0.0]);
-        let meas = Measurement { t: 0.0, q: &q, v, evaluation: 0 };
+        let meas = Measurement { t: 0.0, q: &q, v };
         c.init_state(&meas, &reference, &mut x);
         x[2 * 2] = 0.01; // φ̂1
         x[2 * 2 + 1] = -0.02; // φ̂2
@@ -627,8 +619,8 @@ mod tests {
         let mut rb = RefPoint::at_rest(vec![0.5, 0.5]);
         rb.v = Vector2::new(0.25, -0.5);
         let qb = [q[0] + 0.5, q[1] + 0.5];
-        let ma = Measurement { t: 0.0, q: &q, v, evaluation: 0 };
-        let mb = Measurement { t: 0.0, q: &qb, v: v + rb.v, evaluation: 0 };
+        let ma = Measurement { t: 0.0, q: &q, v };
+        let mb = Measurement { t: 0.0, q: &qb, v: v + rb.v };
         a.init_state(&ma, &ra, &mut x);
         x[4] = 0.01; // a nonzero φ̂ to exercise the observer terms
         let ta = a.command(&ma, &ra, &x);

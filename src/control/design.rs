@@ -4,7 +4,7 @@ use nalgebra::SVector;
 
 use crate::control::backstepping::Backstepping;
 use crate::control::hinf::Hinf;
-use crate::control::{Controller, Measurement, RefPoint};
+use crate::control::{Actuate, Controller, Forces, Measurement, RefPoint};
 use crate::model::Plant;
 use crate::sim::config::ControllerConfig;
 use crate::sim::config_error::ConfigError;
@@ -56,8 +56,16 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Design<N, P> {
         each!(self, c => c.command(meas, r, x))
     }
     #[inline(always)]
-    fn state_rate(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64], tau: &SVector<f64, N>, dx: &mut [f64]) {
-        each!(self, c => c.state_rate(meas, r, x, tau, dx))
+    fn evaluate(
+        &mut self,
+        meas: &Measurement<N>,
+        r: &RefPoint<N>,
+        x: &[f64],
+        held: Option<SVector<f64, N>>,
+        actuate: impl Actuate<N>,
+        dx: &mut [f64],
+    ) -> Forces<N> {
+        each!(self, c => c.evaluate(meas, r, x, held, actuate, dx))
     }
     fn disturbance_estimate(&self, x: &[f64]) -> Option<SVector<f64, N>> {
         each!(self, c => c.disturbance_estimate(x))

@@ -118,25 +118,34 @@ impl Differentiator {
 
     /// ẏ of N channels fed f(t) = `input`, at state `y` (slices of (k + 1)·N values,
     /// level by level).
-    #[inline]
+    #[inline(always)]
     pub fn rate<const N: usize>(&self, input: &[f64; N], y: &[f64], dy: &mut [f64]) {
-        let k = self.order;
+        // one loop body per order, unrolled and free of bounds checks
+        match self.order {
+            1 => self.rate_of_order::<1, N>(input, y, dy),
+            2 => self.rate_of_order::<2, N>(input, y, dy),
+            3 => self.rate_of_order::<3, N>(input, y, dy),
+            4 => self.rate_of_order::<4, N>(input, y, dy),
+            _ => self.rate_of_order::<MAX_ORDER, N>(input, y, dy),
+        }
+    }
+
+    /// [`Self::rate`] for order K = `self.order`.
+    #[inline(always)]
+    fn rate_of_order<const K: usize, const N: usize>(&self, input: &[f64; N], y: &[f64], dy: &mut [f64]) {
         let (y, dy) = (y.as_chunks::<N>().0, dy.as_chunks_mut::<N>().0);
-        let (y, dy) = (&y[..=k], &mut dy[..=k]);
+        let (y, dy) = (&y[..=K], &mut dy[..=K]);
         let mut h_prev = *input;
-        for i in 0..k {
+        for i in 0..K {
             // equation i: ẏi = −gain_i sig^exponent_i(yi − h(i−1)) + y(i+1)
             let e: [f64; N] = std::array::from_fn(|j| y[i][j] - h_prev[j]);
             // the last equation before the relay has exponent ½: a square root
-            let s = if self.exponent[i] == 0.5 {
-                e.map(|e| e.abs().sqrt().copysign(e))
-            } else {
-                sig_lanes(e, [self.exponent[i]; N])
-            };
+            let s =
+                if i + 1 == K { e.map(|e| e.abs().sqrt().copysign(e)) } else { sig_lanes(e, [self.exponent[i]; N]) };
             h_prev = std::array::from_fn(|j| (-self.gain[i]).mul_add(s[j], y[i + 1][j]));
             dy[i] = h_prev;
         }
-        dy[k] = std::array::from_fn(|j| -self.last_gain * sgn(y[k][j] - h_prev[j]));
+        dy[K] = std::array::from_fn(|j| -self.last_gain * sgn(y[K][j] - h_prev[j]));
     }
 
     /// Estimate of the i-th derivative f^(i) of each channel (i ≤ k; 0 is f itself, 1

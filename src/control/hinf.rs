@@ -432,16 +432,6 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Hinf<N, P> {
             }
         }
     }
-
-    fn state_rate(
-        &mut self,
-        _m: &Measurement<N>,
-        _r: &RefPoint<N>,
-        _x: &[f64],
-        _tau: &SVector<f64, N>,
-        _dx: &mut [f64],
-    ) {
-    }
 }
 
 #[cfg(test)]
@@ -705,7 +695,7 @@ mod tests {
             let v = SVector::<f64, N>::from_fn(|_, _| rnd());
             let rq: Vec<f64> = (0..N).map(|_| 2.0 * rnd()).collect();
             let r = RefPoint { q: rq.clone(), v: SVector::from_fn(|_, _| rnd()), a: SVector::from_fn(|_, _| rnd()) };
-            let meas = Measurement { t: 0.0, q: &q, v, evaluation: 0 };
+            let meas = Measurement { t: 0.0, q: &q, v };
             let tau = ctrl.command(&meas, &r, &[]);
             let qdd = plant.acceleration(&q, &v, &tau).unwrap();
             let e = plant.config_error(&q, &rq);
@@ -735,7 +725,7 @@ mod tests {
                 v: SVector::<f64, N>::new(0.05, -0.3, 0.1),
                 a: SVector::<f64, N>::new(0.2, 0.0, -0.1),
             };
-            let tau = ctrl.command(&Measurement { t: 0.0, q: &q, v, evaluation: 0 }, &r, &[]);
+            let tau = ctrl.command(&Measurement { t: 0.0, q: &q, v }, &r, &[]);
             let qdd = plant.acceleration(&q, &v, &tau).unwrap();
             let e = plant.config_error(&q, &rq);
             let ed = v - r.v;

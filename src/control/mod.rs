@@ -23,10 +23,15 @@ pub struct Measurement<'a, const N: usize> {
     pub q: &'a [f64],
     /// Measured generalised velocity q̇_m.
     pub v: SVector<f64, N>,
-    /// Which evaluation of the closed loop this is: calls with the same nonzero value see
-    /// the same measurement, reference and controller state, so a controller may reuse
-    /// what it computed for it; 0 means "unknown", never reused.
-    pub evaluation: u64,
+}
+
+/// The forces of one evaluation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Forces<const N: usize> {
+    /// Commanded force τ_cmd (N·m or N) before filter and saturation.
+    pub commanded: SVector<f64, N>,
+    /// Applied force, what the actuator made of the command.
+    pub applied: SVector<f64, N>,
 }
 
 /// The reference at one time: configuration q_d, velocity q̇_d, acceleration q̈_d.
@@ -47,13 +52,27 @@ impl<const N: usize> RefPoint<N> {
     }
 }
 
+/// What turns a commanded force into the applied one: the closed loop's actuator, for
+/// one evaluation. Closures `FnOnce(&τ) -> τ` are actuators.
+pub trait Actuate<const N: usize> {
+    /// The applied force for the command `tau_cmd` (N·m or N).
+    fn applied(self, tau_cmd: &SVector<f64, N>) -> SVector<f64, N>;
+}
+
+impl<const N: usize, F: FnOnce(&SVector<f64, N>) -> SVector<f64, N>> Actuate<N> for F {
+    #[inline(always)]
+    fn applied(self, tau_cmd: &SVector<f64, N>) -> SVector<f64, N> {
+        self(tau_cmd)
+    }
+}
+
 /// A closed-loop control design on an N-DOF plant.
 ///
-/// Per evaluation the closed loop calls [`Controller::command`], saturates and filters
-/// the result into the applied force, then calls [`Controller::state_rate`] with it
-/// (observers see the applied, not the commanded, force). Both calls carry the same
-/// [`Measurement::evaluation`]; under a zero-order hold `command` is skipped between
-/// updates.
+/// Per evaluation the closed loop calls [`Controller::evaluate`] once: the controller
+/// computes its command (or takes the held one, under a zero-order hold), hands it to the
+/// actuator (filter and saturation) and computes its state derivative with the applied
+/// force (observers see the applied, not the commanded, force). One call lets it reuse
+/// what the command computed (M0⁻¹, observer outputs) for the state derivative.
 pub trait Controller<const N: usize>: Send {
     /// Length of the controller's continuous state.
     fn state_len(&self) -> usize;
@@ -61,15 +80,22 @@ pub trait Controller<const N: usize>: Send {
     fn init_state(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &mut [f64]);
     /// Commanded generalised force τ_cmd (N·m or N) before saturation.
     fn command(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64]) -> SVector<f64, N>;
-    /// Time derivative of the controller state, given the applied force.
-    fn state_rate(
+    /// One evaluation: the command (`held` instead, if given), the applied force
+    /// `actuate` makes of it, and the state derivative `dx` given the applied force.
+    /// The default is for a controller without state.
+    #[inline(always)]
+    fn evaluate(
         &mut self,
         meas: &Measurement<N>,
         r: &RefPoint<N>,
         x: &[f64],
-        tau_applied: &SVector<f64, N>,
-        dx: &mut [f64],
-    );
+        held: Option<SVector<f64, N>>,
+        actuate: impl Actuate<N>,
+        _dx: &mut [f64],
+    ) -> Forces<N> {
+        let commanded = held.unwrap_or_else(|| self.command(meas, r, x));
+        Forces { commanded, applied: actuate.applied(&commanded) }
+    }
     /// The observer's estimate φ̂ of the unmatched disturbance, if the design has one.
     fn disturbance_estimate(&self, _x: &[f64]) -> Option<SVector<f64, N>> {
         None

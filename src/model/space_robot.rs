@@ -19,7 +19,7 @@ use std::path::PathBuf;
 use nalgebra::{DMatrix, Matrix3, Quaternion, SMatrix, SVector, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::control::{Controller, Measurement, RefPoint};
+use crate::control::{Actuate, Controller, Forces, Measurement, RefPoint};
 use crate::model::multibody::{self as mb, FrameId, MultibodyData, MultibodyModel, RootJoint};
 use crate::model::{Plant, PlantFault};
 use crate::sim::config_error::{ConfigError, check};
@@ -541,7 +541,7 @@ impl<C: Controller<7>> JointSpace<C> {
 }
 
 fn joints_of<'a>(m: &Measurement<'a, NV>) -> Measurement<'a, 7> {
-    Measurement { t: m.t, q: m.q, v: m.v.fixed_rows::<7>(6).into_owned(), evaluation: m.evaluation }
+    Measurement { t: m.t, q: m.q, v: m.v.fixed_rows::<7>(6).into_owned() }
 }
 
 fn embed(tau: &SVector<f64, 7>) -> SVector<f64, NV> {
@@ -562,17 +562,31 @@ impl<C: Controller<7>> Controller<NV> for JointSpace<C> {
         self.split(r);
         embed(&self.inner.command(&joints_of(meas), &self.r7, x))
     }
-    fn state_rate(
+    fn evaluate(
         &mut self,
         meas: &Measurement<NV>,
         r: &RefPoint<NV>,
         x: &[f64],
-        tau: &SVector<f64, NV>,
+        held: Option<SVector<f64, NV>>,
+        actuate: impl Actuate<NV>,
         dx: &mut [f64],
-    ) {
+    ) -> Forces<NV> {
         self.split(r);
-        let t7 = tau.fixed_rows::<7>(6).into_owned();
-        self.inner.state_rate(&joints_of(meas), &self.r7, x, &t7, dx)
+        // the actuator acts on all coordinates; the base ones get a zero command
+        let mut applied = SVector::<f64, NV>::zeros();
+        let held7 = held.map(|h| h.fixed_rows::<7>(6).into_owned());
+        let joint_forces = self.inner.evaluate(
+            &joints_of(meas),
+            &self.r7,
+            x,
+            held7,
+            |t7: &SVector<f64, 7>| {
+                applied = actuate.applied(&embed(t7));
+                applied.fixed_rows::<7>(6).into_owned()
+            },
+            dx,
+        );
+        Forces { commanded: embed(&joint_forces.commanded), applied }
     }
     fn disturbance_estimate(&self, x: &[f64]) -> Option<SVector<f64, NV>> {
         self.inner.disturbance_estimate(x).map(|d| embed(&d))

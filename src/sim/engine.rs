@@ -15,7 +15,7 @@ use std::sync::Arc;
 
 use nalgebra::SVector;
 
-use crate::control::{Controller, Measurement, RefPoint};
+use crate::control::{Actuate, Controller, Measurement, RefPoint};
 use crate::model::{Plant, PlantFault};
 use crate::sim::disturbance::{Disturbances, MeasurementErrors};
 use crate::sim::integrator::{FixedStep, Method, OdeSystem};
@@ -147,8 +147,6 @@ pub struct ClosedLoop<const N: usize, P: Plant<N>, C: Controller<N>> {
     continuous: bool,
     held_command: SVector<f64, N>,
     fault: Option<PlantFault>,
-    /// Number of right-hand-side evaluations so far ([`Measurement::evaluation`]).
-    evaluation: u64,
 }
 
 impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
@@ -197,7 +195,6 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
             continuous: true,
             held_command: SVector::zeros(),
             fault: None,
-            evaluation: 0,
         }
     }
 
@@ -224,7 +221,7 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
         x[self.nq..self.nq + N].copy_from_slice(v0.as_slice());
         let e = self.errors.at(0.0);
         self.plant.retract(q0, &e.position, &mut self.q_m);
-        let meas = Measurement { t: 0.0, q: &self.q_m, v: v0 + e.velocity, evaluation: 0 };
+        let meas = Measurement { t: 0.0, q: &self.q_m, v: v0 + e.velocity };
         self.reference.at(0.0, &mut self.r);
         self.r_t_s = 0.0;
         let (head, ctrl) = x.split_at_mut(self.ctrl_at);
@@ -235,9 +232,34 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
         }
         x
     }
+}
 
+impl<const N: usize> Actuator<N> {
+    /// τ clipped to ±limit per coordinate.
     fn saturate(&self, tau: &SVector<f64, N>) -> SVector<f64, N> {
-        tau.zip_map(&self.actuator.limit, |t, l| t.clamp(-l, l))
+        tau.zip_map(&self.limit, |t, l| t.clamp(-l, l))
+    }
+}
+
+/// The actuator at one evaluation: the low-pass state in x and its derivative in dx, if
+/// the filter is on.
+struct ActuatorStage<'a, const N: usize> {
+    actuator: &'a Actuator<N>,
+    filter: Option<(&'a [f64], &'a mut [f64])>,
+}
+
+impl<const N: usize> Actuate<N> for ActuatorStage<'_, N> {
+    /// The optional first-order low-pass, then saturation.
+    #[inline(always)]
+    fn applied(self, tau_cmd: &SVector<f64, N>) -> SVector<f64, N> {
+        match (self.filter, self.actuator.lowpass_hz) {
+            (Some((y, dy)), Some(hz)) => {
+                let y = SVector::<f64, N>::from_column_slice(y);
+                dy.copy_from_slice((tau_cmd - y).scale(2.0 * std::f64::consts::PI * hz).as_slice());
+                self.actuator.saturate(&y)
+            }
+            _ => self.actuator.saturate(tau_cmd),
+        }
     }
 }
 
@@ -250,30 +272,23 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> OdeSystem for ClosedLoop<N, 
 
         let e = self.errors.at(t);
         self.plant.retract(q, &e.position, &mut self.q_m);
-        self.evaluation += 1;
-        let meas = Measurement { t, q: &self.q_m, v: v + e.velocity, evaluation: self.evaluation };
+        let meas = Measurement { t, q: &self.q_m, v: v + e.velocity };
         if t != self.r_t_s && !self.reference_constant {
             // stages 2 and 3 share t + h/2, stage 4 and the next step's stage 1 share t + h
             self.reference.at(t, &mut self.r);
             self.r_t_s = t;
         }
 
-        if self.update_command {
-            self.held_command = self.controller.command(&meas, &self.r, xc);
-            self.update_command = self.continuous;
-        }
-        let tau_cmd = self.held_command;
-        let tau_actuator = match (self.filter_at, self.actuator.lowpass_hz) {
-            (Some(at), Some(hz)) => {
-                let y = SVector::<f64, N>::from_column_slice(&x[at..at + N]);
-                let dy = (tau_cmd - y) * (2.0 * std::f64::consts::PI * hz);
-                dx[at..at + N].copy_from_slice(dy.as_slice());
-                y
-            }
-            _ => tau_cmd,
+        let held = (!self.update_command).then_some(self.held_command);
+        self.update_command = self.continuous;
+        let (dx_head, dx_ctrl) = dx.split_at_mut(self.ctrl_at);
+        let stage = ActuatorStage {
+            actuator: &self.actuator,
+            filter: self.filter_at.map(|at| (&x[at..at + N], &mut dx_head[at..at + N])),
         };
-        let tau_applied = self.saturate(&tau_actuator);
-        self.controller.state_rate(&meas, &self.r, xc, &tau_applied, &mut dx[self.ctrl_at..]);
+        let forces = self.controller.evaluate(&meas, &self.r, xc, held, stage, dx_ctrl);
+        let (tau_cmd, tau_applied) = (forces.commanded, forces.applied);
+        self.held_command = tau_cmd;
 
         let d = self.disturbances.at(self.t_mid_s, &mut self.plant, q);
         match self.plant.acceleration(q, &v, &(tau_applied + d.force)) {
@@ -395,6 +410,7 @@ pub fn simulate<const N: usize, P: Plant<N>, C: Controller<N>>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::Forces;
     use crate::sim::trajectory::Rest;
     use nalgebra::{SMatrix, Vector1};
 
@@ -450,15 +466,18 @@ mod tests {
         fn command(&mut self, m: &Measurement<1>, _r: &RefPoint<1>, _x: &[f64]) -> Vector1<f64> {
             Vector1::new(-self.kp * m.q[0] - self.kd * m.v[0])
         }
-        fn state_rate(
+        fn evaluate(
             &mut self,
             m: &Measurement<1>,
-            _r: &RefPoint<1>,
-            _x: &[f64],
-            _tau: &Vector1<f64>,
+            r: &RefPoint<1>,
+            x: &[f64],
+            held: Option<Vector1<f64>>,
+            actuate: impl Actuate<1>,
             dx: &mut [f64],
-        ) {
+        ) -> Forces<1> {
             dx[0] = m.q[0];
+            let commanded = held.unwrap_or_else(|| self.command(m, r, x));
+            Forces { commanded, applied: actuate.applied(&commanded) }
         }
     }
 
