@@ -477,6 +477,7 @@ impl<const N: usize> MeasurementErrors<N> {
         value
     }
 
+    #[inline(always)]
     fn evaluate(&self, t_s: f64) -> MeasurementErrorValue<N> {
         let (s, c) = sin_cos_lanes(std::array::from_fn::<_, N, _>(|j| self.phase[j] + self.omega[j] * t_s));
         let (s, c) = (SVector::<f64, N>::from(s), SVector::<f64, N>::from(c));

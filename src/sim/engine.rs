@@ -235,9 +235,19 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
 }
 
 impl<const N: usize> Actuator<N> {
-    /// τ clipped to ±limit per coordinate.
+    /// τ clipped to ±limit per coordinate; a NaN stays NaN (the run reports it).
     fn saturate(&self, tau: &SVector<f64, N>) -> SVector<f64, N> {
-        tau.zip_map(&self.limit, |t, l| t.clamp(-l, l))
+        // `f64::clamp` without its check of the bounds (validated positive): a compare
+        // and a blend per lane
+        tau.zip_map(&self.limit, |t, l| {
+            if t < -l {
+                -l
+            } else if t > l {
+                l
+            } else {
+                t
+            }
+        })
     }
 }
 
@@ -516,6 +526,14 @@ mod tests {
         assert!((x[0] - (1.0 + t) * (-t).exp()).abs() < 1e-12, "{}", x[0]);
         assert!((x[2] - (2.0 - (t + 2.0) * (-t).exp())).abs() < 1e-12, "{}", x[2]);
         assert_eq!((last.0, last.1), (2.0, 2001));
+    }
+
+    #[test]
+    fn saturation_clips_each_coordinate_and_keeps_nan() {
+        let a = Actuator { limit: nalgebra::Vector4::repeat(1.0), lowpass_hz: None };
+        let out = a.saturate(&nalgebra::Vector4::new(f64::NAN, 3.0, -3.0, 0.5));
+        assert!(out[0].is_nan());
+        assert_eq!((out[1], out[2], out[3]), (1.0, -1.0, 0.5));
     }
 
     #[test]
