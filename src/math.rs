@@ -70,16 +70,21 @@ fn ln_double_double(x: f64) -> (f64, f64) {
     let k = f64::from_bits((ix >> 52) | 0x4330_0000_0000_0000) - TWO_52_PLUS_BIAS;
     let m = f64::from_bits((ix & 0x000f_ffff_ffff_ffff).wrapping_add(0x3fe6_a09e_0000_0000));
     let f = m - 1.0;
-    let s = f / (2.0 + f);
+    // m + 1 is 2 + f (f is exact, so both round the same number) without waiting for f
+    let s = f / (m + 1.0);
     let z = s * s;
     let w = z * z;
-    let t1 = w * LG6.mul_add(w, LG4).mul_add(w, LG2);
-    let t2 = z * LG7.mul_add(w, LG5).mul_add(w, LG3).mul_add(w, LG1);
+    // R = LG1 z + … + LG7 z^7 by Estrin's scheme (short dependency chains: x^a is on the
+    // closed loop's critical path)
+    let low = LG4.mul_add(z, LG3).mul_add(w, LG2.mul_add(z, LG1));
+    let high = LG7.mul_add(w, LG6.mul_add(z, LG5));
+    let r = z * high.mul_add(w * w, low);
     let hfsq = 0.5 * f * f;
     // ln m = f + (s (hfsq + R) − hfsq)
-    let tail = s.mul_add(hfsq + (t1 + t2), -hfsq);
+    let tail = s.mul_add(hfsq + r, -hfsq);
     let (hi, e) = two_sum(k * LN2_HI, f);
-    (hi, e + tail + k * LN2_LO)
+    // the parts known early first, so that `tail` meets a single addition
+    (hi, tail + (e + k * LN2_LO))
 }
 
 /// e^(hi + lo) for |hi| < 700 and |lo| ≪ |hi|.
@@ -102,9 +107,10 @@ fn exp_double_double(hi: f64, lo: f64) -> f64 {
     let q4 = (1.0 / 39916800.0f64).mul_add(r, 1.0 / 3628800.0);
     let q5 = (1.0 / 6227020800.0f64).mul_add(r, 1.0 / 479001600.0);
     let q = q5.mul_add(r2, q4).mul_add(r8, q3.mul_add(r2, q2).mul_add(r4, q1.mul_add(r2, q0)));
-    let y = 1.0 + r2.mul_add(q, r);
     // 2^k: the low bits of `shifted` hold k in two's complement
-    y * f64::from_bits(shifted.to_bits().wrapping_add(0x3ff) << 52)
+    let scale = f64::from_bits(shifted.to_bits().wrapping_add(0x3ff) << 52);
+    // 2^k (1 + t) in one rounding
+    scale.mul_add(r2.mul_add(q, r), scale)
 }
 
 /// x^a for a normal x > 0, and whether |a ln x| < 700 (the fast path's domain).
@@ -113,7 +119,7 @@ fn pow_fast_path(x: f64, a: f64) -> (f64, bool) {
     let (hi, lo) = ln_double_double(x);
     let p = a * hi;
     let p_err = a.mul_add(hi, -p);
-    (exp_double_double(p, p_err + a * lo), p.abs() < 700.0)
+    (exp_double_double(p, a.mul_add(lo, p_err)), p.abs() < 700.0)
 }
 
 /// sig^a(x) = |x|^a sgn(x) lane by lane, sgn(0) = 0 (paper's notation, eq. 36 ff.).
@@ -123,9 +129,10 @@ pub fn sig_lanes<const M: usize>(x: [f64; M], a: [f64; M]) -> [f64; M] {
     let mut fast = true;
     for i in 0..M {
         let ax = x[i].abs();
-        let (v, in_range) = pow_fast_path(ax.max(f64::MIN_POSITIVE), a[i]);
-        // zero lanes are masked below and never need the slow path; `&` and `|`, not
-        // `&&` and `||`, keep the loop free of branches (and vectorised)
+        // a zero, subnormal or non-finite |x| makes a meaningless v here: zero lanes are
+        // masked below, the others take the slow path
+        let (v, in_range) = pow_fast_path(ax, a[i]);
+        // `&` and `|`, not `&&` and `||`, keep the loop free of branches (and vectorised)
         let normal = ax >= f64::MIN_POSITIVE;
         let finite = ax < f64::INFINITY;
         fast &= (x[i] == 0.0) | (in_range & normal & finite);
