@@ -303,7 +303,8 @@ impl<const N: usize> Noise<N> {
     fn at(&self, t_s: f64) -> (SVector<f64, N>, f64) {
         let k = ((t_s / self.hold_s).floor() as usize).min(self.samples.len() - 1);
         // ⌊t/hold⌋ is monotone in t and cannot reach k + 1 below (k + 1)·hold·(1 − 2⁻⁵²)
-        // (one rounding of the division, one of the product): a slightly early bound
+        // (one rounding of the division, one of the product); the bound is kept 4ε early,
+        // a margin over that
         let held_until = if k + 1 == self.samples.len() {
             f64::INFINITY
         } else {
