@@ -19,11 +19,7 @@ fn cpu_seconds() -> f64 {
 fn bench(name: &str, path: &str, reps: usize) {
     let text = std::fs::read_to_string(path).expect(path);
     let cfg = RunConfig::from_toml_str(&text).expect("valid study");
-    let stages = match cfg.scenario.method {
-        detumble::sim::integrator::Method::Rk4 => 4,
-        detumble::sim::integrator::Method::Euler => 1,
-    };
-    let evals = (cfg.scenario.n_steps() * stages) as f64;
+    let evals = (cfg.scenario.n_steps() * cfg.scenario.method.stages()) as f64;
     for controller in cfg.controllers.keys() {
         let mut best = f64::INFINITY;
         for _ in 0..reps {

@@ -62,9 +62,21 @@ fn two_sum(a: f64, b: f64) -> (f64, f64) {
     (s, (a - (s - bb)) + (b - bb))
 }
 
-/// ln x = hi + lo for a normal x > 0.
+/// ln x in pieces for a normal x > 0: ln x = hi + (s³ P + rest), with |s³ P + rest| ≪ |hi|.
+///
+/// The low part is left as a product and a sum so that [`pow_fast_path`] scales it by a
+/// and folds it into a·hi's rounding error with two FMAs, the second the only one that
+/// waits for the series P.
+#[derive(Clone, Copy)]
+struct LnParts {
+    hi: f64,
+    s3: f64,
+    series: f64,
+    rest: f64,
+}
+
 #[inline(always)]
-fn ln_double_double(x: f64) -> (f64, f64) {
+fn ln_parts(x: f64) -> LnParts {
     // x = 2^k m, m ∈ [√½, √2); k as a double without an integer conversion
     let ix = x.to_bits().wrapping_add(0x3ff0_0000_0000_0000 - 0x3fe6_a09e_0000_0000);
     let k = f64::from_bits((ix >> 52) | 0x4330_0000_0000_0000) - TWO_52_PLUS_BIAS;
@@ -74,17 +86,15 @@ fn ln_double_double(x: f64) -> (f64, f64) {
     let s = f / (m + 1.0);
     let z = s * s;
     let w = z * z;
-    // R = LG1 z + … + LG7 z^7 by Estrin's scheme (short dependency chains: x^a is on the
-    // closed loop's critical path)
+    // R = z P, P = LG1 + LG2 z + … + LG7 z^6 by Estrin's scheme (short dependency chains:
+    // x^a is on the closed loop's critical path)
     let low = LG4.mul_add(z, LG3).mul_add(w, LG2.mul_add(z, LG1));
     let high = LG7.mul_add(w, LG6.mul_add(z, LG5));
-    let r = z * high.mul_add(w * w, low);
+    let series = high.mul_add(w * w, low);
     let hfsq = 0.5 * f * f;
-    // ln m = f + (s (hfsq + R) − hfsq)
-    let tail = s.mul_add(hfsq + r, -hfsq);
+    // ln m = f + (s (hfsq + R) − hfsq) = f + s³ P + (s hfsq − hfsq)
     let (hi, e) = two_sum(k * LN2_HI, f);
-    // the parts known early first, so that `tail` meets a single addition
-    (hi, tail + (e + k * LN2_LO))
+    LnParts { hi, s3: s * z, series, rest: hfsq.mul_add(s, -hfsq) + (e + k * LN2_LO) }
 }
 
 /// e^(hi + lo) for |hi| < 700 and |lo| ≪ |hi|.
@@ -92,9 +102,8 @@ fn ln_double_double(x: f64) -> (f64, f64) {
 fn exp_double_double(hi: f64, lo: f64) -> f64 {
     let shifted = hi.mul_add(INV_LN2, SHIFT);
     let k = shifted - SHIFT;
-    let r_hi = k.mul_add(-LN2_HI, hi);
-    let r_lo = k.mul_add(LN2_LO, -lo);
-    let r = r_hi - r_lo;
+    // r = hi − k ln2 + lo, every part but lo known early
+    let r = k.mul_add(-LN2_LO, k.mul_add(-LN2_HI, hi)) + lo;
     // e^r = 1 + r + r² Q(r), Q the Taylor series to r^13/13! (truncation < 5e−18 for
     // |r| ≤ ln2/2), by Estrin's scheme: no division, short dependency chains
     let r2 = r * r;
@@ -116,10 +125,12 @@ fn exp_double_double(hi: f64, lo: f64) -> f64 {
 /// x^a for a normal x > 0, and whether |a ln x| < 700 (the fast path's domain).
 #[inline(always)]
 fn pow_fast_path(x: f64, a: f64) -> (f64, bool) {
-    let (hi, lo) = ln_double_double(x);
-    let p = a * hi;
-    let p_err = a.mul_add(hi, -p);
-    (exp_double_double(p, a.mul_add(lo, p_err)), p.abs() < 700.0)
+    let ln = ln_parts(x);
+    let p = a * ln.hi;
+    let p_err = a.mul_add(ln.hi, -p);
+    // a·(s³ P + rest) + p_err: the series P meets a single FMA
+    let lo = (a * ln.s3).mul_add(ln.series, a.mul_add(ln.rest, p_err));
+    (exp_double_double(p, lo), p.abs() < 700.0)
 }
 
 /// sig^a(x) = |x|^a sgn(x) lane by lane, sgn(0) = 0 (paper's notation, eq. 36 ff.).

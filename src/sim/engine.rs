@@ -394,8 +394,8 @@ pub fn simulate<const N: usize, P: Plant<N>, C: Controller<N>>(
         if let Some(f) = cl.fault.take() {
             return Ending::Diverged { t_s: t_next, reason: f.to_string() };
         }
-        // 0·v is NaN exactly for a non-finite v: one branch-free pass, no early exits
-        if x.iter().map(|v| 0.0 * v).sum::<f64>().is_nan() {
+        // one branch-free (vectorised) pass, no early exits
+        if x.iter().fold(false, |any, v| any | !v.is_finite()) {
             let i = x.iter().position(|v| !v.is_finite()).unwrap_or(0);
             return Ending::NonFinite { t_s: t_next, reason: format!("state entry {i} is {}", x[i]) };
         }

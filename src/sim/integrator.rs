@@ -26,45 +26,51 @@ pub enum Method {
     Euler,
 }
 
-/// Most stages of a supported method.
-const MAX_STAGES: usize = 4;
-
-/// An explicit Butcher tableau: stage i uses x + h Σ_{j<i} a[i][j] k_j at t + c[i] h.
-#[derive(Debug, Clone, Copy)]
-pub struct Tableau {
-    stages: usize,
-    a: [[f64; MAX_STAGES]; MAX_STAGES],
-    b: [f64; MAX_STAGES],
-    c: [f64; MAX_STAGES],
-}
-
-impl Tableau {
-    /// The tableau of `method`.
-    pub fn of(method: Method) -> Self {
-        match method {
-            Method::Rk4 => Tableau {
-                stages: 4,
-                a: [[0.0; 4], [0.5, 0.0, 0.0, 0.0], [0.0, 0.5, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]],
-                b: [1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0],
-                c: [0.0, 0.5, 0.5, 1.0],
-            },
-            Method::Euler => Tableau { stages: 1, a: [[0.0; 4]; 4], b: [1.0, 0.0, 0.0, 0.0], c: [0.0; 4] },
+impl Method {
+    /// Number of stages (right-hand-side evaluations per step).
+    pub fn stages(self) -> usize {
+        match self {
+            Method::Rk4 => 4,
+            Method::Euler => 1,
         }
     }
-
-    /// Number of stages (right-hand-side evaluations per step).
-    pub fn stages(&self) -> usize {
-        self.stages
-    }
 }
+
+/// An explicit Butcher tableau of S stages: stage i uses x + h Σ_{j<i} a[i][j] k_j at
+/// t + c[i] h.
+#[derive(Debug, Clone, Copy)]
+struct Tableau<const S: usize> {
+    a: [[f64; S]; S],
+    b: [f64; S],
+    c: [f64; S],
+}
+
+/// Classical 4th-order Runge–Kutta.
+const RK4: Tableau<4> = Tableau {
+    a: [[0.0; 4], [0.5, 0.0, 0.0, 0.0], [0.0, 0.5, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]],
+    b: [1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0],
+    c: [0.0, 0.5, 0.5, 1.0],
+};
+
+/// Explicit (forward) Euler.
+const EULER: Tableau<1> = Tableau { a: [[0.0]], b: [1.0], c: [0.0] };
 
 /// A fixed-step integrator with preallocated stage buffers for a state of length `dim`.
 #[derive(Debug, Clone)]
 pub struct FixedStep {
-    tableau: Tableau,
+    method: Method,
     /// Stage derivatives k_0 … k_{s−1}, each of length `dim`, back to back.
     k: Vec<f64>,
     stage_x: Vec<f64>,
+}
+
+/// out = x + f · k, element by element (slices that do not overlap: no run-time checks).
+#[inline(always)]
+fn stage_start(out: &mut [f64], x: &[f64], f: f64, k: &[f64]) {
+    assert!(out.len() == x.len() && x.len() == k.len());
+    for ((o, xv), kv) in out.iter_mut().zip(x).zip(k) {
+        *o = xv + f * kv;
+    }
 }
 
 /// y += f · x, element by element.
@@ -79,35 +85,49 @@ fn axpy(y: &mut [f64], f: f64, x: &[f64]) {
 impl FixedStep {
     /// Buffers for a state of length `dim`.
     pub fn new(method: Method, dim: usize) -> Self {
-        let tableau = Tableau::of(method);
-        FixedStep { tableau, k: vec![0.0; dim * tableau.stages], stage_x: vec![0.0; dim] }
+        FixedStep { method, k: vec![0.0; dim * method.stages()], stage_x: vec![0.0; dim] }
     }
 
     /// Advance `x` from t to t + h in place. Allocation-free.
     pub fn step<S: OdeSystem>(&mut self, sys: &mut S, t: f64, h: f64, x: &mut [f64]) {
-        let Tableau { stages, a, b, c } = self.tableau;
+        match self.method {
+            Method::Rk4 => self.step_with(&RK4, sys, t, h, x),
+            Method::Euler => self.step_with(&EULER, sys, t, h, x),
+        }
+    }
+
+    /// One step of `tableau`. Its stage count and coefficients are known at compile time,
+    /// so the stage loop unrolls and the zero coefficients' terms vanish.
+    #[inline(always)]
+    fn step_with<const S: usize, Sys: OdeSystem>(
+        &mut self,
+        tableau: &Tableau<S>,
+        sys: &mut Sys,
+        t: f64,
+        h: f64,
+        x: &mut [f64],
+    ) {
+        let Tableau { a, b, c } = tableau;
         let dim = x.len();
-        for i in 0..stages {
-            let (done, rest) = self.k.split_at_mut(i * dim);
+        let k = &mut self.k[..S * dim];
+        for i in 0..S {
+            let (done, rest) = k.split_at_mut(i * dim);
             let k_i = &mut rest[..dim];
-            let mut terms = a[i][..i].iter().enumerate().filter(|(_, aij)| **aij != 0.0);
+            let mut terms = (0..i).filter(|&j| a[i][j] != 0.0);
             // stage state x + h Σ a_ij k_j: the first term fused with the copy of x, and a
             // stage without terms (the first) evaluated at x itself
-            let Some((j0, &a0)) = terms.next() else {
+            let Some(j0) = terms.next() else {
                 sys.rhs(t + c[i] * h, x, k_i);
                 continue;
             };
-            let f0 = h * a0;
-            for ((xs, xv), kv) in self.stage_x.iter_mut().zip(x.iter()).zip(&done[j0 * dim..(j0 + 1) * dim]) {
-                *xs = xv + f0 * kv;
-            }
-            for (j, &aij) in terms {
-                axpy(&mut self.stage_x, h * aij, &done[j * dim..(j + 1) * dim]);
+            stage_start(&mut self.stage_x, x, h * a[i][j0], &done[j0 * dim..(j0 + 1) * dim]);
+            for j in terms {
+                axpy(&mut self.stage_x, h * a[i][j], &done[j * dim..(j + 1) * dim]);
             }
             sys.rhs(t + c[i] * h, &self.stage_x, k_i);
         }
-        for (i, &bi) in b[..stages].iter().enumerate() {
-            axpy(x, h * bi, &self.k[i * dim..(i + 1) * dim]);
+        for (i, &bi) in b.iter().enumerate() {
+            axpy(x, h * bi, &k[i * dim..(i + 1) * dim]);
         }
         sys.project(x);
     }
