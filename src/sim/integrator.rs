@@ -30,8 +30,8 @@ impl Method {
     /// Number of stages (right-hand-side evaluations per step).
     pub fn stages(self) -> usize {
         match self {
-            Method::Rk4 => 4,
-            Method::Euler => 1,
+            Method::Rk4 => RK4.b.len(),
+            Method::Euler => EULER.b.len(),
         }
     }
 }
@@ -96,8 +96,8 @@ impl FixedStep {
         }
     }
 
-    /// One step of `tableau`. Its stage count and coefficients are known at compile time,
-    /// so the stage loop unrolls and the zero coefficients' terms vanish.
+    /// One step of `tableau`. Its stage count and coefficients are compile-time constants,
+    /// so the zero coefficients' terms fold away.
     #[inline(always)]
     fn step_with<const S: usize, Sys: OdeSystem>(
         &mut self,
