@@ -62,7 +62,8 @@ fn two_sum(a: f64, b: f64) -> (f64, f64) {
     (s, (a - (s - bb)) + (b - bb))
 }
 
-/// ln x in pieces for a normal x > 0: ln x = hi + (s³ P + rest), with |s³ P + rest| ≪ |hi|.
+/// ln x in pieces for a normal x > 0: ln x = hi + (s³ P + rest), hi = k ln2_hi + f rounded
+/// and the rest (the series' part, ln2_lo and the rounding error) below |hi| / 5.
 ///
 /// The low part is left as a product and a sum so that [`pow_fast_path`] scales it by a
 /// and folds it into a·hi's rounding error with two FMAs, the second the only one that
