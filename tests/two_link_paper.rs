@@ -111,3 +111,42 @@ fn s1_with_the_printed_coupling_stops_at_an_indefinite_mass_matrix() {
         other => panic!("expected a mass-matrix fault, got {other:?}"),
     }
 }
+
+#[test]
+fn s2_agrees_with_the_scalar_python_reference_to_round_off_over_0_3_s() {
+    // scripts/reference_2link.py implements the same reading independently (plain Python
+    // floats, libm's pow and sin). The noise is drawn from another generator there, so it
+    // is off in both; the dynamics are discontinuous, so two implementations agree to
+    // round-off only for a while (to the bit for ≈ 0.55 s when measured), then drift.
+    let text = S2.replacen("duration_s = 50.0", "duration_s = 0.3", 1).replacen(
+        "amplitude_nm = 4e-6",
+        "amplitude_nm = 0.0",
+        1,
+    );
+    assert!(text.contains("duration_s = 0.3") && text.contains("amplitude_nm = 0.0"), "S2 file changed shape");
+    let out = run_named(&text, "backstepping");
+    assert_eq!(out.ending, Ending::Completed);
+    let csv = std::env::temp_dir().join(format!("detumble-python-reference-{}.csv", std::process::id()));
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/reference_2link.py");
+    let status = std::process::Command::new("python3")
+        .args([script, "--duration", "0.3", "--no-noise", "--trajectory"])
+        .arg(&csv)
+        .stdout(std::process::Stdio::null())
+        .status()
+        .expect("python3 runs (the CI installs it)");
+    assert!(status.success(), "{script} failed");
+    let table = std::fs::read_to_string(&csv).expect("reference trajectory");
+    let _ = std::fs::remove_file(&csv);
+    let mut lines = table.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().expect("number")).collect()).collect();
+    assert_eq!(rows.len(), column(&out, "t_s").len(), "1 ms samples over 0–0.3 s");
+    for (c, name) in header.iter().enumerate() {
+        let ours = column(&out, name);
+        let worst = rows.iter().zip(ours).map(|(r, o)| (r[c] - o).abs()).fold(0.0f64, f64::max);
+        eprintln!("{name}: max |Rust − Python| over 0–0.3 s = {worst:.2e}");
+        // q̇ and τ see the sgn terms through 1/M (≈ 25 for joint 2): a looser bound
+        let tolerance = if name.starts_with("q_") || *name == "t_s" { 1e-12 } else { 1e-9 };
+        assert!(worst <= tolerance, "{name} differs by {worst:e}");
+    }
+}

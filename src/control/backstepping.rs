@@ -28,10 +28,12 @@
 //! kinematic channel (y = z1, w = e_v). In the matched channel the observer runs on
 //! y = e_v, w = a − a_d, its estimate is subtracted from u, and φ̂ = 0 in the law.
 //!
-//! β1 ≥ sup_q ‖ΔM(q)‖₂ is a parameter, since the controller never sees the true plant;
-//! for the 2-link arm it is [`crate::model::two_link::TwoLinkParams::delta_m_norm_bound`]
-//! (0.02438 kg·m² at ε = 0.5), in general the largest eigenvalue magnitude of
-//! M_true(q) − M0(q) over the workspace.
+//! β1 ≥ sup_q ‖ΔM(q)‖₂ is a parameter, since the controller never sees the true plant.
+//! A run configuration sets it, when a study does not, to the plant's bound where that is
+//! known in closed form: for the 2-link arm
+//! [`crate::model::two_link::TwoLinkParams::delta_m_norm_bound`] at the study's ε
+//! (0.024376 kg·m² at ε = 0.5), so that it follows an ε sweep. In general it is the largest
+//! eigenvalue magnitude of M_true(q) − M0(q) over the workspace, and a study must give it.
 //!
 //! Controller state layout: `[observer (if any) | lag of q̈ (N, if xdot2 = "lag")]`.
 
@@ -41,6 +43,7 @@ use serde::{Deserialize, Serialize};
 use super::observer::{Ftismdo, ObserverChannel, ObserverOutputs, ObserverParams};
 use super::{Actuate, Controller, Forces, Measurement, RefPoint};
 use crate::model::Plant;
+use crate::model::two_link::TwoLinkParams;
 use crate::sim::config_error::{ConfigError, check};
 
 /// Which set of defaults the unset fields take.
@@ -102,7 +105,9 @@ pub struct BacksteppingParams {
     /// Boundary-layer width ε1 of ν(z2) (rad/s, eq. 69); default 0.01.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub boundary_layer: Option<f64>,
-    /// β1 ≥ sup_q ‖ΔM(q)‖₂ (kg·m², Theorem 1); default 0.02438 (2-link arm, ε = 0.5).
+    /// β1 ≥ sup_q ‖ΔM(q)‖₂ (kg·m², Theorem 1); by default the plant's bound where it is
+    /// known (see [`crate::sim::config::PlantConfig::mass_uncertainty_bound`]), otherwise
+    /// required.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub beta1: Option<f64>,
     /// The FTISMDO (`[controllers.<name>.observer]`); paper gains by default.
@@ -130,31 +135,39 @@ pub struct BacksteppingGains {
 }
 
 impl BacksteppingParams {
-    /// The paper's design with every default.
+    /// The paper's design for the paper's 2-link arm (ε = 0.5, β1 its ‖ΔM‖ bound) with
+    /// every other default.
     pub fn paper() -> Self {
-        BacksteppingParams::default()
+        BacksteppingParams { beta1: Some(TwoLinkParams::default().delta_m_norm_bound()), ..Self::default() }
     }
 
-    /// The `sound` preset with every default.
+    /// The `sound` preset for the paper's 2-link arm, every other default.
     pub fn sound() -> Self {
-        BacksteppingParams { preset: Preset::Sound, ..BacksteppingParams::default() }
+        BacksteppingParams { preset: Preset::Sound, ..Self::paper() }
     }
 
-    /// Fill the unset fields from the preset.
-    pub fn resolve(&self) -> BacksteppingGains {
+    /// Fill the unset fields from the preset; β1 has no preset value.
+    pub fn resolve(&self) -> Result<BacksteppingGains, ConfigError> {
+        let beta1 = self.beta1.ok_or_else(|| {
+            ConfigError::new(
+                "beta1",
+                "required for this plant: the bound of ‖M_true(q) − M0(q)‖₂ (kg·m²) is known in closed form only \
+                 for the 2-link arm",
+            )
+        })?;
         let (k1, k2, xdot2) = match self.preset {
             Preset::Paper => (0.5, 0.0, Xdot2::Lag),
             Preset::Sound => (2.0, 8.0, Xdot2::None),
         };
-        BacksteppingGains {
+        Ok(BacksteppingGains {
             k1: self.k1.unwrap_or(k1),
             k2: self.k2.unwrap_or(k2),
             law: self.law.unwrap_or(Law::SignConsistent),
             xdot2: self.xdot2.unwrap_or(xdot2),
             lag_time_constant_s: self.lag_time_constant_s.unwrap_or(0.01),
             boundary_layer: self.boundary_layer.unwrap_or(0.01),
-            beta1: self.beta1.unwrap_or(0.02438),
-        }
+            beta1,
+        })
     }
 
     /// Check every field; keys are `{prefix}.field` (e.g. `controllers.bs.k1`), just
@@ -163,7 +176,7 @@ impl BacksteppingParams {
         let key = |f: &str| {
             if prefix.is_empty() { f.to_string() } else { format!("{prefix}.{f}") }
         };
-        let g = self.resolve();
+        let g = self.resolve().map_err(|e| ConfigError::new(key(&e.key), e.reason))?;
         check::positive(&key("k1"), g.k1)?;
         check::non_negative(&key("k2"), g.k2)?;
         check::positive(&key("lag_time_constant_s"), g.lag_time_constant_s)?;
@@ -284,7 +297,7 @@ impl<const N: usize, P: Plant<N>> Backstepping<N, P> {
     pub fn new(params: &BacksteppingParams, nominal: P) -> Result<Self, ConfigError> {
         // keys relative to the controller table (`k1`, `observer.a1`); the caller prefixes
         params.validate("")?;
-        let gains = params.resolve();
+        let gains = params.resolve()?;
         let channel = params.observer.channel;
         let observer = match channel {
             ObserverChannel::Off => None,
@@ -598,7 +611,7 @@ mod tests {
         let mut nom = TwoLink::nominal(&TwoLinkParams::default());
         let m0 = nom.mass_matrix(&q);
         let inv_norm = 1.0 / m0.symmetric_eigenvalues().min();
-        let rho = 0.02438 * inv_norm * (0.5 * z1.norm() + phi.norm() + 1.25f64.sqrt());
+        let rho = p.beta1.unwrap() * inv_norm * (0.5 * z1.norm() + phi.norm() + 1.25f64.sqrt());
         let u = -z1 - v * 0.5 - phi * 0.5 - phi_rate - z2 / (z2.norm() + 0.01) * rho;
         let expected = m0 * u + nom.coriolis_matrix(&q, &v) * v;
         assert!((tau - expected).abs().max() < 1e-12, "{tau} vs {expected}");
@@ -726,7 +739,9 @@ mod tests {
             "preset = \"sound\"\nk2 = 3.0\n[observer]\nl1 = 0.1\n[observer.differentiator]\norder = 2\n",
         )
         .unwrap();
-        let g = p.resolve();
+        let g = p.resolve().unwrap_err();
+        assert_eq!(g.key, "beta1");
+        let g = BacksteppingParams { beta1: Some(0.1), ..p.clone() }.resolve().unwrap();
         assert_eq!((g.k1, g.k2, g.xdot2), (2.0, 3.0, Xdot2::None));
         assert_eq!(p.observer.l1, 0.1);
         assert_eq!(p.observer.differentiator.order, 2);

@@ -54,6 +54,15 @@ impl PlantConfig {
         }
     }
 
+    /// sup_q ‖M_true(q) − M0(q)‖₂ (kg·m²) where it is known in closed form: the 2-link
+    /// arm's at its ε (eq. 66); the default of backstepping's β1.
+    pub fn mass_uncertainty_bound(&self) -> Option<f64> {
+        match self {
+            PlantConfig::TwoLink(p) => Some(p.delta_m_norm_bound()),
+            PlantConfig::SpaceRobot(_) => None,
+        }
+    }
+
     /// Number of generalised coordinates.
     pub fn dof(&self) -> usize {
         match self {
@@ -211,13 +220,14 @@ impl ScenarioConfig {
 impl RunConfig {
     /// Parse and check a run document (a study file without its `[study]` table).
     pub fn from_table(doc: &toml::Table) -> Result<Self, ConfigError> {
-        let cfg: RunConfig = serde_path_to_error::deserialize(toml::Value::Table(doc.clone())).map_err(|e| {
+        let mut cfg: RunConfig = serde_path_to_error::deserialize(toml::Value::Table(doc.clone())).map_err(|e| {
             let path = e.path().to_string();
             ConfigError::new(
                 if path == "." { "(document)".to_string() } else { path },
                 e.into_inner().message().trim().to_string(),
             )
         })?;
+        cfg.fill_plant_defaults();
         cfg.validate()?;
         Ok(cfg)
     }
@@ -229,6 +239,17 @@ impl RunConfig {
             .map_err(|e: toml::de::Error| ConfigError::new("(file)", format!("not valid TOML: {}", e.message())))?;
         doc.remove("study");
         Self::from_table(&doc)
+    }
+
+    /// Controller settings whose default comes from the plant: backstepping's β1 is the
+    /// plant's mass-uncertainty bound where one is known (so that it follows ε).
+    fn fill_plant_defaults(&mut self) {
+        let bound = self.plant.mass_uncertainty_bound();
+        for c in self.controllers.values_mut() {
+            if let ControllerConfig::Backstepping(b) = c {
+                b.beta1 = b.beta1.or(bound);
+            }
+        }
     }
 
     /// Every check that needs more than one section.
@@ -261,5 +282,38 @@ impl RunConfig {
             }
         }
         self.metrics.validate("metrics")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn backstepping_beta1(text: &str) -> Result<Option<f64>, ConfigError> {
+        let cfg = RunConfig::from_toml_str(text)?;
+        match &cfg.controllers["backstepping"] {
+            ControllerConfig::Backstepping(b) => Ok(b.beta1),
+            ControllerConfig::Hinf(_) => panic!("not a backstepping controller"),
+        }
+    }
+
+    #[test]
+    fn beta1_defaults_to_the_plants_bound_and_is_required_where_none_is_known() {
+        let s1 = include_str!("../../studies/paper_2link_s1.toml");
+        let at = |eps: f64| backstepping_beta1(&s1.replacen("eps = 0.5", &format!("eps = {eps:?}"), 1)).unwrap();
+        // sup_q ‖ΔM‖₂ at ε = 0.5, by the closed form of two_link.rs, 0.024376 kg·m²
+        assert_eq!(at(0.5), Some(TwoLinkParams::default().delta_m_norm_bound()));
+        assert!((at(0.5).unwrap() - 0.024376).abs() < 1e-6);
+        // it follows ε (an ε sweep keeps the design's assumption true): at ε = 1,
+        // ΔM = [[0.028, 0.018 c], [0.018 c, 0.030]], ‖ΔM‖₂ ≤ 0.029 + √(0.001² + 0.018²)
+        assert!((at(1.0).unwrap() - (0.029 + 0.000325f64.sqrt())).abs() < 1e-12);
+        // a study's own value wins
+        let set = s1.replacen("preset = \"paper\"", "preset = \"paper\"\nbeta1 = 0.05", 1);
+        assert_eq!(backstepping_beta1(&set).unwrap(), Some(0.05));
+        // the space robot has no closed-form bound: the study must give one
+        let robot = include_str!("../../studies/backstepping_space_robot.toml");
+        let without = robot.replacen("beta1 = 210.0", "", 1);
+        assert_ne!(without, robot);
+        assert_eq!(backstepping_beta1(&without).unwrap_err().key, "controllers.backstepping.beta1");
     }
 }

@@ -221,11 +221,13 @@ fn mask<const N: usize>(joints: &Option<Vec<usize>>) -> SVector<f64, N> {
     }
 }
 
-/// A built pulse set: sorted onsets, width, and its force.
+/// A built pulse set: sorted onsets and ends (onset + width), and its force. Pulses of a
+/// set that overlap add up, like pulses of different sets; an onset listed twice (in
+/// `times_s` and by the period) is one pulse.
 #[derive(Debug, Clone)]
 struct Pulses<const N: usize> {
     onsets_s: Vec<f64>,
-    width_s: f64,
+    ends_s: Vec<f64>,
     force: PulseForce<N>,
 }
 
@@ -252,25 +254,25 @@ impl<const N: usize> Pulses<N> {
                 PulseForce::EndEffector(d * c.force_n.unwrap_or(0.0))
             }
         };
-        Pulses { onsets_s, width_s: c.width_s, force }
+        // sorted as the onsets: adding a constant is monotone in floating point
+        let ends_s = onsets_s.iter().map(|o| o + c.width_s).collect();
+        Pulses { onsets_s, ends_s, force }
     }
 
-    /// Whether a pulse is active at `t_s` (a step midpoint).
-    fn active(&self, t_s: f64) -> bool {
+    /// How many of the set's pulses are active at `t_s` (a step midpoint).
+    fn active(&self, t_s: f64) -> usize {
         self.activity(t_s).0
     }
 
-    /// Whether a pulse is active at `t_s`, and the time (s) of the next change: the end
-    /// of the active pulse or the next onset (∞ after the last). `active` is the same for
+    /// How many pulses are active at `t_s` (onset ≤ t < end), and the time (s) of the
+    /// next change: the next onset or end (∞ after the last). The count is the same for
     /// every t in [t_s, that time).
-    fn activity(&self, t_s: f64) -> (bool, f64) {
-        // Last onset ≤ t: onsets are sorted.
-        let i = self.onsets_s.partition_point(|&o| o <= t_s);
-        let next_onset = self.onsets_s.get(i).copied().unwrap_or(f64::INFINITY);
-        match i.checked_sub(1).map(|last| self.onsets_s[last] + self.width_s) {
-            Some(end) if t_s < end => (true, end.min(next_onset)),
-            _ => (false, next_onset),
-        }
+    fn activity(&self, t_s: f64) -> (usize, f64) {
+        let started = self.onsets_s.partition_point(|&o| o <= t_s);
+        // an end ≤ t has its onset ≤ t (width > 0): ended ≤ started
+        let ended = self.ends_s.partition_point(|&e| e <= t_s);
+        let next = |v: &[f64], i: usize| v.get(i).copied().unwrap_or(f64::INFINITY);
+        (started - ended, next(&self.onsets_s, started).min(next(&self.ends_s, ended)))
     }
 }
 
@@ -377,8 +379,8 @@ impl<const N: usize> Disturbances<N> {
         for p in &self.pulses {
             let (active, next_change) = p.activity(t_mid_s);
             until = until.min(next_change);
-            if let (true, PulseForce::Joints(tau)) = (active, &p.force) {
-                joint += tau;
+            if let PulseForce::Joints(tau) = &p.force {
+                joint += tau * active as f64;
             }
         }
         for n in &self.noise {
@@ -401,11 +403,13 @@ impl<const N: usize> Disturbances<N> {
         let joint = self.joint_cache.0;
         let mut force = SVector::<f64, N>::zeros();
         if self.has_end_effector {
-            for p in self.pulses.iter().filter(|p| p.active(t_mid_s)) {
+            for p in &self.pulses {
+                let active = p.active(t_mid_s);
                 if let PulseForce::EndEffector(f) = &p.force
+                    && active > 0
                     && let Some(g) = plant.end_effector_force(q, f)
                 {
-                    force += g;
+                    force += g * active as f64;
                 }
             }
         }
@@ -513,8 +517,21 @@ mod tests {
     fn pulse_train_is_active_on_half_open_windows() {
         let p = Pulses::<2>::build(&pulse(vec![], Some(10.0)), 50.0);
         assert_eq!(p.onsets_s, vec![0.0, 10.0, 20.0, 30.0, 40.0]);
-        assert!(p.active(0.00005) && p.active(10.01995));
-        assert!(!p.active(0.02005) && !p.active(9.99995));
+        assert!(p.active(0.00005) == 1 && p.active(10.01995) == 1);
+        assert!(p.active(0.02005) == 0 && p.active(9.99995) == 0);
+    }
+
+    #[test]
+    fn overlapping_pulses_of_one_set_add_up() {
+        // onsets 0.01 and 0.02 s (the second twice: listed and by the period), width
+        // 0.02 s: one pulse on [0.01, 0.02), two on [0.02, 0.03), one on [0.03, 0.04)
+        let cfg = [DisturbanceConfig::Pulse(PulseConfig { start_s: 0.02, ..pulse(vec![0.01, 0.02], Some(1.0)) })];
+        let mut d = Disturbances::<2>::build(&cfg, Channel::Torque, 0.05, 0);
+        let mut plant = TwoLink::true_plant(&TwoLinkParams::default());
+        let q = [0.0, 0.0];
+        let tau2 = [0.00995, 0.01005, 0.01995, 0.02005, 0.02995, 0.03005, 0.03995, 0.04005]
+            .map(|t| d.at(t, &mut plant, &q).force[1]);
+        assert_eq!(tau2, [0.0, 15.0, 15.0, 30.0, 30.0, 15.0, 15.0, 0.0]);
     }
 
     #[test]
