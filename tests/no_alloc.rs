@@ -71,6 +71,7 @@ form = "computed-torque"
 [controllers.backstepping]
 design = "backstepping"
 preset = "sound"
+beta1 = 210.0 # ≥ sup ‖M_true − M0‖₂ (kg·m²), see studies/backstepping_space_robot.toml
 [controllers.backstepping.observer]
 channel = "kinematic"
 "#;
