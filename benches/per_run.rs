@@ -3,10 +3,10 @@
 //!
 //! `cargo bench --bench per_run` prints CPU seconds per run (the thread's time on CPU from
 //! /proc/thread-self/schedstat) and nanoseconds per right-hand-side evaluation
-//! (4 per RK4 step), best of several repetitions. With `--python`, it also runs the scalar
-//! pure-Python implementation of S2 (`scripts/reference_2link.py`, the same work) once and
-//! prints the ratio of CPU times, a figure that depends far less on the machine than the
-//! absolute time does.
+//! (4 per RK4 step), best of several repetitions. With `--python` (and `--numpy`), it also
+//! runs the scalar pure-Python (and the numpy per-step) implementation of S2
+//! (`scripts/reference_2link.py`, the same work) once, and prints the ratio of CPU times
+//! and what the issue's target (0.15 s where these take 16 s and 197 s) is on this machine.
 
 use std::hint::black_box;
 
@@ -44,10 +44,28 @@ fn bench(name: &str, path: &str, reps: usize) -> f64 {
     fastest
 }
 
-/// CPU seconds of the pure-Python S2 run, as the script measures them (its loop only).
-fn python_reference_seconds() -> f64 {
+/// A reference implementation of S2 in `scripts/reference_2link.py`, and the CPU time the
+/// issue quotes for it on the machine class of the 0.15 s target (s).
+struct Reference {
+    name: &'static str,
+    /// The bench's option that runs it.
+    flag: &'static str,
+    /// The script's options.
+    script_args: &'static [&'static str],
+    target_machine_s: f64,
+}
+
+const TARGET_S: f64 = 0.15;
+const REFERENCES: [Reference; 2] = [
+    Reference { name: "scalar pure Python", flag: "--python", script_args: &[], target_machine_s: 16.0 },
+    Reference { name: "numpy per step", flag: "--numpy", script_args: &["--numpy"], target_machine_s: 197.0 },
+];
+
+/// CPU seconds of the reference run, as the script measures them (its loop only).
+fn reference_seconds(r: &Reference) -> f64 {
     let out = std::process::Command::new("python3")
         .arg("scripts/reference_2link.py")
+        .args(r.script_args)
         .output()
         .expect("python3 scripts/reference_2link.py");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -56,9 +74,9 @@ fn python_reference_seconds() -> f64 {
     field.split([',', '}']).next().and_then(|v| v.trim().parse().ok()).expect("cpu_s is a number")
 }
 
-/// `cargo bench --bench per_run [-- <filter>] [--reps <n>] [--python]`: only the runs
-/// whose name contains the filter, best of n repetitions (default 5 for S2, 1 for §3.1);
-/// `--python` adds the pure-Python S2 run and the ratio.
+/// `cargo bench --bench per_run [-- <filter>] [--reps <n>] [--python] [--numpy]`: only
+/// the runs whose name contains the filter, best of n repetitions (default 5 for S2, 1 for
+/// §3.1); `--python` and `--numpy` add the reference S2 runs (the numpy one takes minutes).
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let reps = args.iter().position(|a| a == "--reps").map(|i| args[i + 1].parse::<usize>().expect("--reps <n>"));
@@ -74,12 +92,22 @@ fn main() {
     ];
     for (i, (name, path, default_reps)) in runs.into_iter().enumerate().filter(|(_, r)| r.0.contains(filter.as_str())) {
         let rust = bench(name, path, reps.unwrap_or(default_reps));
-        if i == 0 && args.iter().any(|a| a == "--python") {
-            let python = python_reference_seconds();
+        if i != 0 {
+            continue;
+        }
+        for r in REFERENCES.iter().filter(|r| args.iter().any(|a| a == r.flag)) {
+            let seconds = reference_seconds(r);
+            let target_here = TARGET_S * seconds / r.target_machine_s;
             println!(
-                "2-link S2 (50 s), scalar pure Python (scripts/reference_2link.py): {python:.1} s CPU per run, \
-                 {:.0} times the Rust run's",
-                python / rust
+                "2-link S2 (50 s), {} (scripts/reference_2link.py {}): {seconds:.1} s CPU per run, {:.0} times \
+                 the Rust run's; this machine is {:.2}x the target's machine class ({:.0} s there), so the \
+                 {TARGET_S} s target is {target_here:.3} s here: {}",
+                r.name,
+                r.script_args.join(" "),
+                seconds / rust,
+                seconds / r.target_machine_s,
+                r.target_machine_s,
+                if rust <= target_here { "met" } else { "not met" }
             );
         }
     }

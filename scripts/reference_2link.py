@@ -29,14 +29,32 @@ does not depend on the machine (as much as an absolute time does); with
 tests/two_link_paper.rs (the two agree to the bit for about half a second, then
 drift apart through the sgn terms, from round-off alone).
 
-    python3 scripts/reference_2link.py [--duration S] [--no-noise] [--trajectory out.csv]
+With --numpy it runs the same model as a "numpy per-step implementation", the way
+one would typically write it in numpy: the state, the 2-vectors and the 2x2
+matrices (M, C, M0^-1) are np.float64 arrays and every RK stage evaluates the
+right-hand side with small-array numpy operations (@, np.linalg.inv/solve/norm,
+np.copysign, **, np.clip, np.sin), with no vectorisation over time (the closed
+loop cannot be) and no compilation. Everything but the per-stage arithmetic (the
+parameters, the pulse and noise schedule, the RK4 loop, the output) is shared
+with the scalar path; numpy is imported only then, with OPENBLAS_NUM_THREADS
+defaulting to 1 so that cpu_s is one thread's work, like the scalar path's. The
+two paths differ only in rounding order, where BLAS/LAPACK (@, inv, solve, norm)
+do not follow the closed forms above; the chattering observer (|s|^0.04 near
+s = 0) amplifies that, chiefly the plant's LU solve vs solve2's Cramer rule, so
+with --no-noise they agree over 0.3 s to ~1e-11 in q, ~1e-10 in qdot, ~1e-7 in tau
+(to the bit with the 2x2 algebra done in the scalar order), and their metrics
+with noise on agree closely. cpu_s is then the cost of the numpy way.
+
+    python3 scripts/reference_2link.py [--duration S] [--no-noise] [--numpy] [--trajectory out.csv]
 """
 import argparse
 import csv
 import json
 import math
+import os
 import random
 import time
+from collections import namedtuple
 
 # --- plant (eq. 62-66), epsilon = 0.5 ---
 J1, J2, M1, M2, L1_LEN, R1, R2, EPS = 0.1169, 0.0042, 6.1643, 1.3212, 0.27, 0.1235, 0.1133, 0.5
@@ -187,14 +205,103 @@ def initial_state():
     return [Q0[0], Q0[1], 0.0, 0.0, Q0[0] + dq1[0], Q0[1] + dq1[1]] + [0.0] * 10
 
 
-def simulate(duration, noise=True, seed=0, beta1=BETA1):
+# The pieces of the RK4 loop that depend on how the state is represented.
+Model = namedtuple("Model", "initial_state rhs vector axpy rk4_sum")
+SCALAR = Model(
+    initial_state=initial_state,
+    rhs=rhs,
+    vector=tuple,
+    axpy=lambda x, c, k: [x[i] + c * k[i] for i in range(16)],  # x + c k
+    rk4_sum=lambda x, k1, k2, k3, k4, h6, h3: [x[i] + h6 * k1[i] + h3 * k2[i] + h3 * k3[i] + h6 * k4[i]
+                                               for i in range(16)],
+)
+
+
+def numpy_model():
+    """The same model as `rhs` above, written per step with numpy arrays (--numpy)."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads OpenBLAS
+    import numpy as np
+
+    err_pos, err_vel = np.array(ERR_POS), np.array(ERR_VEL)
+    err_phase, err_omega = np.array(ERR_PHASE), np.array(ERR_OMEGA)
+    norm = np.linalg.norm
+
+    def sig(x, a):
+        """|x|^a sgn(x), elementwise (0 at 0)."""
+        return np.copysign(np.abs(x) ** a, x)
+
+    def measurement_errors_np(t):
+        s = np.sin(err_phase + err_omega * t)
+        return err_pos * s, err_vel * s
+
+    def mass_coriolis_np(coef, q, v):
+        """M(q) and C(q, v) as 2x2 arrays (Christoffel C, so C(q, v) v = (-K s v2^2, K s v1^2))."""
+        m11, m22, k = coef
+        d = q[1] - q[0]
+        s, c = np.sin(d), np.cos(d)
+        return np.array([[m11, k * c], [k * c, m22]]), np.array([[0.0, -k * s * v[1]], [k * s * v[0], 0.0]])
+
+    def observer_outputs_np(s0, y1, integral):
+        s1 = y1 + integral
+        g = OBS_L1 * sig(s0, OBS_A1) + OBS_L2 * sig(y1, OBS_A2)
+        return g, g + OBS_B1 * sig(s1, OBS_C1) + OBS_B2 * s1 + OBS_BIG_L1 * np.sign(s1)
+
+    def differentiator_rates_np(s0, y0, y1):
+        e = y0 - s0
+        h0 = -DIFF_LAMBDA1 * math.sqrt(DIFF_LIP) * np.copysign(np.sqrt(np.abs(e)), e) + y1
+        return h0, -DIFF_LAMBDA0 * DIFF_LIP * np.sign(y1 - h0)
+
+    def rhs_np(t, x, dist, beta1):
+        """`rhs`, line for line, on arrays: both joints at once."""
+        q, v = x[0:2], x[2:4]
+        dq1, dv1 = measurement_errors_np(t)
+        qm, vm = q + dq1, v + dv1
+        p, integral, phi, y0, y1, lag = x[4:6], x[6:8], x[8:10], x[10:12], x[12:14], x[14:16]
+
+        # observer (kinematic channel: y = z1 = q_m, known rate w = qdot_m)
+        s0 = qm - p
+        g, phi_rate = observer_outputs_np(s0, y1, integral)
+
+        # backstepping law (eq. 34, 35, sign-consistent 50, 69) and dynamic compensation
+        m0, c0 = mass_coriolis_np(NOM, qm, vm)
+        h = c0 @ vm
+        m0_inv = np.linalg.inv(m0)
+        z1, ev = qm, vm
+        z2 = ev + (K1 * z1 + phi)  # e_v - r, r = -(k1 z1 + phi_hat)
+        rho = beta1 * norm(m0_inv, 2) * (K1 * norm(z1) + norm(phi) + norm(lag))
+        scale = 1.0 / (norm(z2) + EPS1)  # nu(z2) = z2 * scale
+        u = law(z1, z2, ev, phi, phi_rate, z2 * scale * rho)
+        tau_cmd = m0 @ u + h
+        tau = np.clip(tau_cmd, -TAU_MAX, TAU_MAX)
+
+        # nominal acceleration of the applied torque, for the ||xdot2|| lag
+        a_nom = m0_inv @ (tau - h)
+        d0, d1 = differentiator_rates_np(s0, y0, y1)
+
+        # true plant: (M0 + dM) qddot + (C0 + dC) qdot = tau + d
+        m, c = mass_coriolis_np(TRUE, q, v)
+        acc = np.linalg.solve(m, tau + dist - c @ v)
+        dx = np.concatenate((v, acc, ev + phi, g, phi_rate, d0, d1, (a_nom - lag) / LAG_TC))
+        return dx, tau_cmd, tau
+
+    return Model(
+        initial_state=lambda: np.array(initial_state(), dtype=np.float64),
+        rhs=rhs_np,
+        vector=lambda d: np.array(d, dtype=np.float64),
+        axpy=lambda x, c, k: x + c * k,
+        rk4_sum=lambda x, k1, k2, k3, k4, h6, h3: x + h6 * k1 + h3 * k2 + h3 * k3 + h6 * k4,
+    )
+
+
+def simulate(duration, noise=True, seed=0, beta1=BETA1, model=SCALAR):
     """The S2 run; returns (final state, 1 ms trajectory rows, max |q| over the last 5 s, cpu_s)."""
     n_steps = round(duration / DT)
     rng = random.Random(seed)
     n_noise = math.ceil(duration / NOISE_HOLD) + 1
     noise_samples = [(rng.uniform(-NOISE_AMP, NOISE_AMP), rng.uniform(-NOISE_AMP, NOISE_AMP)) if noise
                      else (0.0, 0.0) for _ in range(n_noise)]
-    x = initial_state()
+    rhs_, vector, axpy, rk4_sum = model.rhs, model.vector, model.axpy, model.rk4_sum
+    x = model.initial_state()
     rows, tail = [], [0.0, 0.0]
     started = time.process_time()
     for k in range(n_steps + 1):
@@ -203,22 +310,19 @@ def simulate(duration, noise=True, seed=0, beta1=BETA1):
         t_mid = t + 0.5 * DT
         d = pulses(t_mid, duration)
         w = noise_samples[min(int(math.floor(t_mid / NOISE_HOLD)), n_noise - 1)]
-        dist = (d[0] + w[0], d[1] + w[1])
-        k1, _, tau = rhs(t, x, dist, beta1)  # first stage at (t_k, x_k): the sample
+        dist = vector((d[0] + w[0], d[1] + w[1]))
+        k1, _, tau = rhs_(t, x, dist, beta1)  # first stage at (t_k, x_k): the sample
         if k % RECORD_EVERY == 0 or k == n_steps:
             rows.append((t, x[0], x[1], x[2], x[3], tau[0], tau[1]))
         if t >= duration - 5.0:
             tail = [max(tail[0], abs(x[0])), max(tail[1], abs(x[1]))]
         if k == n_steps:
             break
-        xs = [x[i] + (h * 0.5) * k1[i] for i in range(16)]
-        k2 = rhs(t + 0.5 * h, xs, dist, beta1)[0]
-        xs = [x[i] + (h * 0.5) * k2[i] for i in range(16)]
-        k3 = rhs(t + 0.5 * h, xs, dist, beta1)[0]
-        xs = [x[i] + h * k3[i] for i in range(16)]
-        k4 = rhs(t + h, xs, dist, beta1)[0]
+        k2 = rhs_(t + 0.5 * h, axpy(x, h * 0.5, k1), dist, beta1)[0]
+        k3 = rhs_(t + 0.5 * h, axpy(x, h * 0.5, k2), dist, beta1)[0]
+        k4 = rhs_(t + h, axpy(x, h, k3), dist, beta1)[0]
         h6, h3 = h * (1.0 / 6.0), h * (1.0 / 3.0)
-        x = [x[i] + h6 * k1[i] + h3 * k2[i] + h3 * k3[i] + h6 * k4[i] for i in range(16)]
+        x = rk4_sum(x, k1, k2, k3, k4, h6, h3)
     return x, rows, tail, time.process_time() - started
 
 
@@ -229,16 +333,21 @@ def main():
     ap.add_argument("--seed", type=int, default=0, help="seed of random.Random for the noise")
     ap.add_argument("--beta1", type=float, default=BETA1, help="beta1 (kg m^2), default sup_q ||dM(q)||_2")
     ap.add_argument("--trajectory", help="write the 1 ms trajectory to this CSV file")
+    ap.add_argument("--numpy", action="store_true", help="the numpy per-step implementation of the same run")
     args = ap.parse_args()
-    x, rows, tail, cpu = simulate(args.duration, noise=not args.no_noise, seed=args.seed, beta1=args.beta1)
-    out = {"duration_s": args.duration, "steps": round(args.duration / DT), "cpu_s": cpu, "q_final": x[:2]}
+    model = numpy_model() if args.numpy else SCALAR
+    x, rows, tail, cpu = simulate(args.duration, noise=not args.no_noise, seed=args.seed, beta1=args.beta1,
+                                  model=model)
+    # float(): the numpy path's entries are np.float64 (whose repr differs); a no-op on the scalar path
+    out = {"duration_s": args.duration, "steps": round(args.duration / DT), "cpu_s": cpu,
+           "q_final": [float(v) for v in x[:2]]}
     if args.duration >= 5.0:
-        out["max_abs_q_last_5s"] = tail
+        out["max_abs_q_last_5s"] = [float(v) for v in tail]
     if args.trajectory:
         with open(args.trajectory, "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(["t_s", "q_1_rad", "q_2_rad", "dq_1_rad_s", "dq_2_rad_s", "tau_1_nm", "tau_2_nm"])
-            w.writerows([repr(v) for v in r] for r in rows)
+            w.writerows([repr(float(v)) for v in r] for r in rows)
     print(json.dumps(out))
 
 

@@ -112,12 +112,13 @@ fn s1_with_the_printed_coupling_stops_at_an_indefinite_mass_matrix() {
     }
 }
 
-#[test]
-fn s2_agrees_with_the_scalar_python_reference_to_round_off_over_0_3_s() {
-    // scripts/reference_2link.py implements the same reading independently (plain Python
-    // floats, libm's pow and sin). The noise is drawn from another generator there, so it
-    // is off in both; the dynamics are discontinuous, so two implementations agree to
-    // round-off only for a while (to the bit for ≈ 0.55 s when measured), then drift.
+/// S2 over 0–0.3 s without noise, by the Rust run and by scripts/reference_2link.py with
+/// `options`; prints and checks the largest difference of every column, within `q_tol` for
+/// the angles (rad) and `rest_tol` for the rates and torques.
+fn s2_against_python_reference(options: &[&str], q_tol: f64, rest_tol: f64) {
+    // The script implements the same reading independently. The noise is drawn from
+    // another generator there, so it is off in both; the dynamics are discontinuous, so two
+    // implementations agree to round-off only for a while, then drift.
     let text = S2.replacen("duration_s = 50.0", "duration_s = 0.3", 1).replacen(
         "amplitude_nm = 4e-6",
         "amplitude_nm = 0.0",
@@ -126,15 +127,17 @@ fn s2_agrees_with_the_scalar_python_reference_to_round_off_over_0_3_s() {
     assert!(text.contains("duration_s = 0.3") && text.contains("amplitude_nm = 0.0"), "S2 file changed shape");
     let out = run_named(&text, "backstepping");
     assert_eq!(out.ending, Ending::Completed);
-    let csv = std::env::temp_dir().join(format!("detumble-python-reference-{}.csv", std::process::id()));
+    let csv =
+        std::env::temp_dir().join(format!("detumble-python-reference-{}-{}.csv", std::process::id(), options.len()));
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/reference_2link.py");
     let status = std::process::Command::new("python3")
         .args([script, "--duration", "0.3", "--no-noise", "--trajectory"])
         .arg(&csv)
+        .args(options)
         .stdout(std::process::Stdio::null())
         .status()
         .expect("python3 runs (the CI installs it)");
-    assert!(status.success(), "{script} failed");
+    assert!(status.success(), "{script} {options:?} failed");
     let table = std::fs::read_to_string(&csv).expect("reference trajectory");
     let _ = std::fs::remove_file(&csv);
     let mut lines = table.lines();
@@ -144,9 +147,25 @@ fn s2_agrees_with_the_scalar_python_reference_to_round_off_over_0_3_s() {
     for (c, name) in header.iter().enumerate() {
         let ours = column(&out, name);
         let worst = rows.iter().zip(ours).map(|(r, o)| (r[c] - o).abs()).fold(0.0f64, f64::max);
-        eprintln!("{name}: max |Rust − Python| over 0–0.3 s = {worst:.2e}");
-        // q̇ and τ see the sgn terms through 1/M (≈ 25 for joint 2): a looser bound
-        let tolerance = if name.starts_with("q_") || *name == "t_s" { 1e-12 } else { 1e-9 };
+        eprintln!("{name}: max |Rust − Python {options:?}| over 0–0.3 s = {worst:.2e}");
+        let tolerance = if name.starts_with("q_") || *name == "t_s" { q_tol } else { rest_tol };
         assert!(worst <= tolerance, "{name} differs by {worst:e}");
     }
+}
+
+#[test]
+fn s2_agrees_with_the_scalar_python_reference_to_round_off_over_0_3_s() {
+    // Plain Python floats, libm's pow and sin, the closed-form 2×2 algebra in our order:
+    // to the bit for ≈ 0.55 s when measured. q̇ and τ see the sgn terms through 1/M (≈ 25
+    // for joint 2): a looser bound.
+    s2_against_python_reference(&[], 1e-12, 1e-9);
+}
+
+#[test]
+fn s2_agrees_with_the_numpy_reference_over_0_3_s() {
+    // The numpy per-step implementation the benchmark times (per_run --numpy): LAPACK's LU
+    // solve rounds differently from the closed form, and the chattering observer (|s|^0.04
+    // near s = 0) amplifies it, measured 1.4e−11 rad in q, 7e−11 rad/s in q̇, 5.4e−8 N·m in
+    // τ. A different reading (β1 = 0.02438 for ε = 0.5's bound) moves q by 3.5e−6 rad.
+    s2_against_python_reference(&["--numpy"], 1e-10, 1e-6);
 }
