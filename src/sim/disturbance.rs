@@ -67,7 +67,8 @@ pub struct PulseConfig {
     /// One-shot onset times (s).
     #[serde(default)]
     pub times_s: Vec<f64>,
-    /// Period of a pulse train (s); pulses at start_s + k·period_s up to the run's end.
+    /// Period of a pulse train (s); pulses at start_s + k·period_s up to the run's end
+    /// (a period shorter than the width makes them overlap, and overlapping pulses add).
     pub period_s: Option<f64>,
     /// First onset of the train (s). Default 0.
     #[serde(default)]
@@ -175,10 +176,8 @@ impl DisturbanceConfig {
                 }
                 if let Some(period) = p.period_s {
                     check::positive(&format!("{prefix}.period_s"), period)?;
+                    // a period shorter than the width is allowed: overlapping pulses add up
                     check_on_grid(&format!("{prefix}.period_s"), period, dt_s)?;
-                    if period < p.width_s {
-                        return Err(ConfigError::new(format!("{prefix}.period_s"), "shorter than width_s"));
-                    }
                 }
                 check::non_negative(&format!("{prefix}.start_s"), p.start_s)?;
                 check_on_grid(&format!("{prefix}.start_s"), p.start_s, dt_s)?;
@@ -532,6 +531,19 @@ mod tests {
         let tau2 = [0.00995, 0.01005, 0.01995, 0.02005, 0.02995, 0.03005, 0.03995, 0.04005]
             .map(|t| d.at(t, &mut plant, &q).force[1]);
         assert_eq!(tau2, [0.0, 15.0, 15.0, 30.0, 30.0, 15.0, 15.0, 0.0]);
+    }
+
+    #[test]
+    fn a_train_with_a_period_shorter_than_its_width_superposes() {
+        // width 0.02 s every 0.015 s from 0: one pulse on [0, 0.015), two on [0.015,
+        // 0.02), one on [0.02, 0.03), two on [0.03, 0.035)
+        let c = DisturbanceConfig::Pulse(pulse(vec![], Some(0.015)));
+        assert!(c.validate("s", 2, 1e-4).is_ok());
+        let mut d = Disturbances::<2>::build(&[c], Channel::Torque, 0.04, 0);
+        let mut plant = TwoLink::true_plant(&TwoLinkParams::default());
+        let tau2 = [0.00005, 0.01495, 0.01505, 0.01995, 0.02005, 0.02995, 0.03005, 0.03495]
+            .map(|t| d.at(t, &mut plant, &[0.0, 0.0]).force[1]);
+        assert_eq!(tau2, [15.0, 15.0, 30.0, 30.0, 15.0, 15.0, 30.0, 30.0]);
     }
 
     #[test]
