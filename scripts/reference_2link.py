@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Scalar pure-Python reference of the S2 closed-loop run of the 2-link arm.
 
-What it is: an independent re-implementation, in plain Python floats and small
-tuples (standard library only, no numpy, deliberately scalar), of the paper's
+What it is: an independent re-implementation, by default in plain Python floats
+and small tuples (standard library only, deliberately scalar), of the paper's
 scenario S2 (studies/paper_2link_s2.toml): the 2-link arm under backstepping
 control with a finite-time integral sliding-mode disturbance observer (FTISMDO).
 
@@ -22,12 +22,12 @@ ChaCha8, so only metrics, not trajectories, are comparable with noise on.
 beta1 is sup_q ||dM(q)||_2 = 0.0243759 as the spec says, as is the Rust default
 (--beta1 to change it).
 
-How it is used: `cargo bench --bench per_run -- 2-link --python` runs it once and
-reports the ratio cpu_s(Python) / cpu_s(Rust) for the same work, a figure that
-does not depend on the machine (as much as an absolute time does); with
---no-noise --trajectory it is the short-horizon cross-check of the Rust run in
-tests/two_link_paper.rs (the two agree to the bit for about half a second, then
-drift apart through the sgn terms, from round-off alone).
+How it is used: `cargo bench --bench per_run -- 2-link --python [--numpy]` runs
+it once (per path) and reports the ratio cpu_s(Python) / cpu_s(Rust) for the same
+work, a figure that does not depend on the machine (as much as an absolute time
+does); with --no-noise --trajectory it is the short-horizon cross-check of the
+Rust run in tests/two_link_paper.rs (the scalar path agrees to the bit for about
+half a second, then drifts apart through the sgn terms, from round-off alone).
 
 With --numpy it runs the same model as a "numpy per-step implementation", the way
 one would typically write it in numpy: the state, the 2-vectors and the 2x2
