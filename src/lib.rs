@@ -1,7 +1,8 @@
 //! detumble: robustness studies of space-robot controllers.
 //!
 //! Modules by concern: [`model`] (plants), [`control`] (designs), [`sim`] (the closed
-//! loop), [`math`] (inner-loop elementary functions), [`study`] (Monte Carlo engine),
+//! loop), [`math`] (inner-loop elementary functions), [`lane`] (its number type: one run
+//! or four in SIMD lanes), [`study`] (Monte Carlo engine),
 //! [`report`] (tables and figures), [`cli`].
 
 // `!(x <= band)` and the like are deliberate: NaN must count as outside a band.
@@ -9,6 +10,7 @@
 
 pub mod cli;
 pub mod control;
+pub mod lane;
 pub mod math;
 pub mod model;
 pub mod report;

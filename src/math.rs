@@ -134,25 +134,38 @@ fn pow_fast_path(x: f64, a: f64) -> (f64, bool) {
     (exp_double_double(p, lo), p.abs() < 700.0)
 }
 
+/// sig^a(x) by the fast path, and whether x is in its domain (zero, or |x| normal and
+/// |a ln |x|| < 700).
+#[inline(always)]
+fn sig_fast_path(x: f64, a: f64) -> (f64, bool) {
+    let ax = x.abs();
+    // a zero, subnormal or non-finite |x| makes a meaningless v here: zero is masked
+    // below, the others are off the fast path
+    let (v, in_range) = pow_fast_path(ax, a);
+    let normal = ax >= f64::MIN_POSITIVE;
+    let finite = ax < f64::INFINITY;
+    (if x == 0.0 { 0.0 } else { v.copysign(x) }, (x == 0.0) | (in_range & normal & finite))
+}
+
 /// sig^a(x) = |x|^a sgn(x) lane by lane, sgn(0) = 0 (paper's notation, eq. 36 ff.).
+///
+/// Each lane's result depends on that lane alone (a lane off the fast path does not send
+/// the others to the slow one), so that a value is the same whatever it is batched with.
 #[inline(always)]
 pub fn sig_lanes<const M: usize>(x: [f64; M], a: [f64; M]) -> [f64; M] {
     let mut out = [0.0; M];
     let mut fast = true;
     for i in 0..M {
-        let ax = x[i].abs();
-        // a zero, subnormal or non-finite |x| makes a meaningless v here: zero lanes are
-        // masked below, the others take the slow path
-        let (v, in_range) = pow_fast_path(ax, a[i]);
-        // `&` and `|`, not `&&` and `||`, keep the loop free of branches (and vectorised)
-        let normal = ax >= f64::MIN_POSITIVE;
-        let finite = ax < f64::INFINITY;
-        fast &= (x[i] == 0.0) | (in_range & normal & finite);
-        out[i] = if x[i] == 0.0 { 0.0 } else { v.copysign(x[i]) };
+        let (v, on_fast_path) = sig_fast_path(x[i], a[i]);
+        // `&`, not `&&`, keeps the loop free of branches (and vectorised)
+        fast &= on_fast_path;
+        out[i] = v;
     }
     if !fast {
         for i in 0..M {
-            out[i] = if x[i] == 0.0 { 0.0 } else { x[i].abs().powf(a[i]).copysign(x[i]) };
+            if !sig_fast_path(x[i], a[i]).1 {
+                out[i] = x[i].abs().powf(a[i]).copysign(x[i]);
+            }
         }
     }
     out
@@ -202,7 +215,9 @@ pub fn sin_cos_lanes<const M: usize>(x: [f64; M]) -> ([f64; M], [f64; M]) {
     let mut fast = true;
     for i in 0..M {
         fast &= x[i].abs() < 1e5;
-        let shifted = x[i].mul_add(INV_PIO2, SHIFT);
+        // |x| ≤ π/4 is not reduced (n = 0), as in [`sin_cos`]: the same bits either way
+        let small = x[i].abs() <= std::f64::consts::FRAC_PI_4;
+        let shifted = if small { SHIFT } else { x[i].mul_add(INV_PIO2, SHIFT) };
         let n = shifted - SHIFT;
         // y + yl = x − n π/2, π/2 = P1 + P2 + P3 + P3T with n·Pi exact for |n| < 2^20
         let r1 = n.mul_add(-PIO2_1, x[i]);
@@ -215,12 +230,15 @@ pub fn sin_cos_lanes<const M: usize>(x: [f64; M]) -> ([f64; M], [f64; M]) {
         // quadrant n mod 4 from the low bits of `shifted`
         let quadrant = shifted.to_bits() & 3;
         let (s, c) = if quadrant & 1 == 1 { (c, s) } else { (s, c) };
-        sin[i] = if quadrant >= 2 { -s } else { s };
+        // sin(±0) = ±0 (r3 + tail turns −0 into +0)
+        sin[i] = if x[i] == 0.0 { x[i] } else if quadrant >= 2 { -s } else { s };
         cos[i] = if quadrant == 1 || quadrant == 2 { -c } else { c };
     }
     if !fast {
         for i in 0..M {
-            (sin[i], cos[i]) = x[i].sin_cos();
+            if !(x[i].abs() < 1e5) {
+                (sin[i], cos[i]) = x[i].sin_cos();
+            }
         }
     }
     (sin, cos)
@@ -263,9 +281,9 @@ mod tests {
         assert_eq!(sig(-tiny, 0.5), -tiny.powf(0.5));
         assert_eq!(sig(f64::INFINITY, 0.5), f64::INFINITY);
         assert!(sig(f64::NAN, 0.5).is_nan());
-        // one lane off the fast path sends every lane to the standard library
+        // a lane off the fast path takes the standard library; the others keep theirs
         let out = sig_lanes([1e-310, 0.3, -2.0, 0.0], [0.5, 0.04, 0.7, 0.3]);
-        assert_eq!(out, [1e-310f64.powf(0.5), 0.3f64.powf(0.04), -(2.0f64.powf(0.7)), 0.0]);
+        assert_eq!(out, [1e-310f64.powf(0.5), sig(0.3, 0.04), sig(-2.0, 0.7), 0.0]);
     }
 
     #[test]

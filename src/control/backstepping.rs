@@ -42,6 +42,7 @@ use serde::{Deserialize, Serialize};
 
 use super::observer::{Ftismdo, ObserverChannel, ObserverOutputs, ObserverParams};
 use super::{Actuate, Controller, Forces, Measurement, RefPoint};
+use crate::lane::{MAX_LANES, Real};
 use crate::model::Plant;
 use crate::model::two_link::TwoLinkParams;
 use crate::sim::config_error::{ConfigError, check};
@@ -115,23 +116,41 @@ pub struct BacksteppingParams {
     pub observer: ObserverParams,
 }
 
-/// Backstepping settings with the preset resolved: every value concrete.
+/// Backstepping settings with the preset resolved: every value concrete (one per lane
+/// for `T` other than f64).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct BacksteppingGains {
+pub struct BacksteppingGains<T: Real = f64> {
     /// k1 (1/s).
-    pub k1: f64,
+    pub k1: T,
     /// k2 (1/s).
-    pub k2: f64,
+    pub k2: T,
     /// Sign convention.
     pub law: Law,
     /// ‖ẋ2‖ source.
     pub xdot2: Xdot2,
     /// Lag time constant (s).
-    pub lag_time_constant_s: f64,
+    pub lag_time_constant_s: T,
     /// ε1 (rad/s).
-    pub boundary_layer: f64,
+    pub boundary_layer: T,
     /// β1 (kg·m²).
-    pub beta1: f64,
+    pub beta1: T,
+}
+
+impl<T: Real> BacksteppingGains<T> {
+    /// Lane l from `lanes[l]`, or `None` if their law or ‖ẋ2‖ source differ.
+    fn pack(lanes: &[BacksteppingGains]) -> Option<Self> {
+        let first = lanes[0];
+        let gain = |f: fn(&BacksteppingGains) -> f64| T::from_lanes(|l| f(&lanes[l]));
+        lanes.iter().all(|g| g.law == first.law && g.xdot2 == first.xdot2).then(|| BacksteppingGains {
+            k1: gain(|g| g.k1),
+            k2: gain(|g| g.k2),
+            law: first.law,
+            xdot2: first.xdot2,
+            lag_time_constant_s: gain(|g| g.lag_time_constant_s),
+            boundary_layer: gain(|g| g.boundary_layer),
+            beta1: gain(|g| g.beta1),
+        })
+    }
 }
 
 impl BacksteppingParams {
@@ -190,13 +209,13 @@ impl BacksteppingParams {
 /// A singular matrix gives (0, 0) (measure-zero event, keeps the law finite); a
 /// non-finite one gives non-finite values, which the run reports.
 #[inline]
-fn inverse_and_inv_norm<const N: usize>(m: &SMatrix<f64, N, N>) -> (SMatrix<f64, N, N>, f64) {
+fn inverse_and_inv_norm<const N: usize, T: Real>(m: &SMatrix<T, N, N>) -> (SMatrix<T, N, N>, T) {
     if N == 2 {
         let (a, b, c) = (m[(0, 0)], m[(0, 1)], m[(1, 1)]);
         let det = a * c - b * b;
         // a NaN or infinite det propagates into the law, and the run reports it
-        let id = if det != 0.0 { 1.0 / det } else { 0.0 };
-        let mut inv = SMatrix::<f64, N, N>::zeros();
+        let id = T::from_lanes(|l| if det.lane(l) != 0.0 { 1.0 / det.lane(l) } else { 0.0 });
+        let mut inv = SMatrix::<T, N, N>::zeros();
         inv[(0, 0)] = c * id;
         inv[(0, 1)] = -b * id;
         inv[(1, 0)] = -b * id;
@@ -204,19 +223,34 @@ fn inverse_and_inv_norm<const N: usize>(m: &SMatrix<f64, N, N>) -> (SMatrix<f64,
         // eigenvalues hs ± rad: the smallest magnitude is |det| / (|hs| + rad), so
         // ‖M⁻¹‖₂ = (|hs| + rad) / |det| needs no second division (nor the cancellation
         // of |hs| − rad)
-        let hs = 0.5 * (a + c);
-        let hd = 0.5 * (a - c);
+        let half = T::splat(0.5);
+        let hs = half * (a + c);
+        let hd = half * (a - c);
         let rad = (hd * hd + b * b).sqrt();
         (inv, (hs.abs() + rad) * id.abs())
     } else {
-        match m.try_inverse() {
-            Some(inv) => {
-                let min_abs = jacobi_min_abs_eigenvalue(m);
-                (inv, if min_abs > 0.0 { 1.0 / min_abs } else { 0.0 })
-            }
-            None => (SMatrix::zeros(), 0.0),
-        }
+        // lane by lane (the general case is not on a batched path)
+        let per_lane: [(SMatrix<f64, N, N>, f64); MAX_LANES] =
+            std::array::from_fn(|l| if l < T::LANES { general_inverse(&m.map(|x| x.lane(l))) } else { (SMatrix::zeros(), 0.0) });
+        (m.map_with_location(|i, j, _| T::from_lanes(|l| per_lane[l].0[(i, j)])), T::from_lanes(|l| per_lane[l].1))
     }
+}
+
+/// Inverse and ‖M⁻¹‖₂ of a symmetric N×N matrix (Jacobi for the eigenvalues).
+fn general_inverse<const N: usize>(m: &SMatrix<f64, N, N>) -> (SMatrix<f64, N, N>, f64) {
+    match m.try_inverse() {
+        Some(inv) => {
+            let min_abs = jacobi_min_abs_eigenvalue(m);
+            (inv, if min_abs > 0.0 { 1.0 / min_abs } else { 0.0 })
+        }
+        None => (SMatrix::zeros(), 0.0),
+    }
+}
+
+/// ‖v‖₂ (the same rounding as nalgebra's `norm`).
+#[inline(always)]
+fn norm<const N: usize, T: Real>(v: &SVector<T, N>) -> T {
+    v.dot(v).sqrt()
 }
 
 /// Smallest eigenvalue magnitude of a symmetric matrix by cyclic Jacobi rotations
@@ -263,28 +297,29 @@ fn jacobi_min_abs_eigenvalue<const N: usize>(m: &SMatrix<f64, N, N>) -> f64 {
 
 /// The law at one evaluation: the command and what the state derivative reuses.
 #[derive(Debug, Clone, Copy)]
-struct LawTerms<const N: usize> {
+struct LawTerms<const N: usize, T: Real> {
     /// τ_cmd (N·m).
-    tau: SVector<f64, N>,
+    tau: SVector<T, N>,
     /// M0(q_m)⁻¹.
-    m0_inv: SMatrix<f64, N, N>,
+    m0_inv: SMatrix<T, N, N>,
     /// C0(q_m, q̇_m) q̇_m.
-    h: SVector<f64, N>,
+    h: SVector<T, N>,
     /// Observer outputs for its signal (zeros without observer).
-    obs: ObserverOutputs<N>,
+    obs: ObserverOutputs<N, T>,
     /// The observer's rate input w of the kinematic channel, e_v = q̇_m − q̇_d.
-    e_v: SVector<f64, N>,
+    e_v: SVector<T, N>,
 }
 
-/// The backstepping + FTISMDO controller; owns its nominal plant `P`.
+/// The backstepping + FTISMDO controller; owns its nominal plant `P`. In the closed
+/// loop's number type `T` (one controller per lane).
 ///
 /// One evaluation computes the law once; the state derivative reuses its M0⁻¹, C0 q̇
 /// and observer outputs (also under a held command, where only τ is not used).
 #[derive(Debug, Clone)]
-pub struct Backstepping<const N: usize, P: Plant<N>> {
-    gains: BacksteppingGains,
+pub struct Backstepping<const N: usize, P: Plant<N, T>, T: Real = f64> {
+    gains: BacksteppingGains<T>,
     channel: ObserverChannel,
-    observer: Option<Ftismdo<N>>,
+    observer: Option<Ftismdo<N, T>>,
     nominal: P,
     /// Start of the lag state (= observer state length).
     lag_offset: usize,
@@ -317,24 +352,49 @@ impl<const N: usize, P: Plant<N>> Backstepping<N, P> {
     pub fn nominal(&self) -> &P {
         &self.nominal
     }
+}
+
+impl<const N: usize, P: Plant<N, T>, T: Real> Backstepping<N, P, T> {
+    /// One controller per lane (lane l from `lanes[l]`) over `nominal`, the lanes' nominal
+    /// plants packed; `None` if the lanes differ in structure (law, ‖ẋ2‖ source,
+    /// observer channel or differentiator order).
+    pub fn pack<Q: Plant<N>>(lanes: &[Backstepping<N, Q>], nominal: P) -> Option<Self> {
+        let first = &lanes[0];
+        if !lanes.iter().all(|c| c.channel == first.channel && c.state_len == first.state_len) {
+            return None;
+        }
+        let gains = BacksteppingGains::pack(&lanes.iter().map(|c| c.gains).collect::<Vec<_>>())?;
+        let observer = match &first.observer {
+            None => None,
+            Some(_) => Some(Ftismdo::pack(&lanes.iter().filter_map(|c| c.observer.clone()).collect::<Vec<_>>())?),
+        };
+        Some(Backstepping {
+            gains,
+            channel: first.channel,
+            observer,
+            nominal,
+            lag_offset: first.lag_offset,
+            state_len: first.state_len,
+        })
+    }
 
     /// The observer's signal y: z1 (kinematic) or e_v (matched).
     #[inline]
-    fn observer_signal(&self, z1: &SVector<f64, N>, e_v: &SVector<f64, N>) -> SVector<f64, N> {
+    fn observer_signal(&self, z1: &SVector<T, N>, e_v: &SVector<T, N>) -> SVector<T, N> {
         if self.channel == ObserverChannel::Matched { *e_v } else { *z1 }
     }
 
     /// The law at one measurement (eq. 34, 35, 50, 69): τ_cmd and the terms the state
     /// derivative reuses.
     #[inline(always)]
-    fn law(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64]) -> LawTerms<N> {
+    fn law(&mut self, meas: &Measurement<N, T>, r: &RefPoint<N, T>, x: &[T]) -> LawTerms<N, T> {
         let g = &self.gains;
         let z1 = self.nominal.config_error(meas.q, &r.q);
         let e_v = meas.v - r.v;
 
         // observer outputs: (φ̂, dφ̂/dt) in the law, and the matched compensation; first,
         // so that few values are live across its powers
-        let zero = SVector::<f64, N>::zeros();
+        let zero = SVector::<T, N>::zeros();
         let y = self.observer_signal(&z1, &e_v);
         let obs_out = match &self.observer {
             Some(obs) => obs.outputs(&y, x),
@@ -352,14 +412,14 @@ impl<const N: usize, P: Plant<N>> Backstepping<N, P> {
         let r_virtual = -(z1 * g.k1 + phi);
         let z2 = e_v - r_virtual;
         let xdot2_norm = match g.xdot2 {
-            Xdot2::Lag => x[self.lag_offset..self.lag_offset + N].iter().map(|a| a * a).sum::<f64>().sqrt(),
-            Xdot2::None => 0.0,
+            Xdot2::Lag => norm(&SVector::<T, N>::from_column_slice(&x[self.lag_offset..self.lag_offset + N])),
+            Xdot2::None => T::zero(),
         };
-        let rho = g.beta1 * inv_norm * (g.k1 * z1.norm() + phi.norm() + xdot2_norm);
-        let nu = z2 * (1.0 / (z2.norm() + g.boundary_layer));
+        let rho = g.beta1 * inv_norm * (g.k1 * norm(&z1) + norm(&phi) + xdot2_norm);
+        let nu = z2 * (T::one() / (norm(&z2) + g.boundary_layer));
         let u = match g.law {
             Law::SignConsistent => r.a - z1 - z2 * g.k2 - e_v * g.k1 - phi * g.k1 - phi_rate - nu * rho,
-            Law::Printed => r.a - z1 - z2 * g.k2 + e_v * g.k1 - phi * (1.0 - g.k1) + phi_rate - nu * rho,
+            Law::Printed => r.a - z1 - z2 * g.k2 + e_v * g.k1 - phi * (T::one() - g.k1) + phi_rate - nu * rho,
         } - matched;
 
         LawTerms { tau: m0 * u + h, m0_inv, h, obs: obs_out, e_v }
@@ -368,7 +428,14 @@ impl<const N: usize, P: Plant<N>> Backstepping<N, P> {
     /// Time derivative of the controller state (observer, ‖ẋ2‖ lag) given the applied
     /// force and the law's terms.
     #[inline(always)]
-    fn state_rate(&self, law: &LawTerms<N>, r: &RefPoint<N>, x: &[f64], tau_applied: &SVector<f64, N>, dx: &mut [f64]) {
+    fn state_rate(
+        &self,
+        law: &LawTerms<N, T>,
+        r: &RefPoint<N, T>,
+        x: &[T],
+        tau_applied: &SVector<T, N>,
+        dx: &mut [T],
+    ) {
         // nominal acceleration of the applied force
         let a = law.m0_inv * (tau_applied - law.h);
         if let Some(obs) = &self.observer {
@@ -379,19 +446,19 @@ impl<const N: usize, P: Plant<N>> Backstepping<N, P> {
             let tc = self.gains.lag_time_constant_s;
             let range = self.lag_offset..self.lag_offset + N;
             for ((d, lag), a) in dx[range.clone()].iter_mut().zip(&x[range]).zip(a.iter()) {
-                *d = (a - lag) / tc;
+                *d = (*a - *lag) / tc;
             }
         }
     }
 }
 
-impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
+impl<const N: usize, P: Plant<N, T>, T: Real> Controller<N, T> for Backstepping<N, P, T> {
     fn state_len(&self) -> usize {
         self.state_len
     }
 
-    fn init_state(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &mut [f64]) {
-        x[..self.state_len].fill(0.0);
+    fn init_state(&mut self, meas: &Measurement<N, T>, r: &RefPoint<N, T>, x: &mut [T]) {
+        x[..self.state_len].fill(T::zero());
         let z1 = self.nominal.config_error(meas.q, &r.q);
         let e_v = meas.v - r.v;
         let y = self.observer_signal(&z1, &e_v);
@@ -400,20 +467,20 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
         }
     }
 
-    fn command(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64]) -> SVector<f64, N> {
+    fn command(&mut self, meas: &Measurement<N, T>, r: &RefPoint<N, T>, x: &[T]) -> SVector<T, N> {
         self.law(meas, r, x).tau
     }
 
     #[inline(always)]
     fn evaluate(
         &mut self,
-        meas: &Measurement<N>,
-        r: &RefPoint<N>,
-        x: &[f64],
-        held: Option<SVector<f64, N>>,
-        actuate: impl Actuate<N>,
-        dx: &mut [f64],
-    ) -> Forces<N> {
+        meas: &Measurement<N, T>,
+        r: &RefPoint<N, T>,
+        x: &[T],
+        held: Option<SVector<T, N>>,
+        actuate: impl Actuate<N, T>,
+        dx: &mut [T],
+    ) -> Forces<N, T> {
         let law = self.law(meas, r, x);
         let commanded = held.unwrap_or(law.tau);
         let applied = actuate.applied(&commanded);
@@ -421,7 +488,7 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Backstepping<N, P> {
         Forces { commanded, applied }
     }
 
-    fn disturbance_estimate(&self, x: &[f64]) -> Option<SVector<f64, N>> {
+    fn disturbance_estimate(&self, x: &[T]) -> Option<SVector<T, N>> {
         match (&self.observer, self.channel) {
             (Some(obs), ObserverChannel::Kinematic) => Some(obs.estimate(x)),
             _ => None,
@@ -494,7 +561,7 @@ mod tests {
             let applied = forces.applied;
             let v = Vector2::new(x[2], x[3]);
             let force = if self.pulses { applied + pulses(t) } else { applied };
-            let a = self.plant.acceleration(&x[..2], &v, &force).unwrap();
+            let a = self.plant.acceleration(&x[..2], &v, &force).0;
             dx[0] = x[2];
             dx[1] = x[3];
             dx[2] = a[0];

@@ -23,9 +23,9 @@
 //! level by level: `[y0 of every channel | y1 of every channel | … | yk …]`, so that each
 //! level is one vector across the channels.
 
-use super::observer::sgn;
-use crate::math::sig_lanes;
 use serde::{Deserialize, Serialize};
+
+use crate::lane::Real;
 
 use crate::sim::config_error::{ConfigError, check};
 
@@ -79,16 +79,17 @@ impl DifferentiatorParams {
     }
 }
 
-/// A Levant differentiator with its gains premultiplied (the same for every channel).
+/// A Levant differentiator with its gains premultiplied (the same for every channel), in
+/// the closed loop's number type `T` (one run, or one per lane).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Differentiator {
+pub struct Differentiator<T: Real = f64> {
     order: usize,
     /// gain[i] = λ(k−i) L^{1/(k−i+1)} for the equations i = 0..k−1.
-    gain: [f64; MAX_ORDER],
+    gain: [T; MAX_ORDER],
     /// exponent[i] = (k−i)/(k−i+1).
-    exponent: [f64; MAX_ORDER],
+    exponent: [T; MAX_ORDER],
     /// λ0 L, the gain of the last (relay) equation.
-    last_gain: f64,
+    last_gain: T,
 }
 
 impl Differentiator {
@@ -105,6 +106,20 @@ impl Differentiator {
         }
         Ok(Differentiator { order: k, gain, exponent, last_gain: p.lambda[0] * p.lipschitz })
     }
+}
+
+impl<T: Real> Differentiator<T> {
+    /// One differentiator per lane from scalar ones (lane l from `lanes[l]`), or `None`
+    /// if their orders differ.
+    pub fn pack(lanes: &[Differentiator]) -> Option<Self> {
+        let order = lanes[0].order;
+        lanes.iter().all(|d| d.order == order).then(|| Differentiator {
+            order,
+            gain: std::array::from_fn(|i| T::from_lanes(|l| lanes[l].gain[i])),
+            exponent: std::array::from_fn(|i| T::from_lanes(|l| lanes[l].exponent[i])),
+            last_gain: T::from_lanes(|l| lanes[l].last_gain),
+        })
+    }
 
     /// Order k.
     pub fn order(&self) -> usize {
@@ -119,7 +134,7 @@ impl Differentiator {
     /// ẏ of N channels fed f(t) = `input`, at state `y` (slices of (k + 1)·N values,
     /// level by level).
     #[inline(always)]
-    pub fn rate<const N: usize>(&self, input: &[f64; N], y: &[f64], dy: &mut [f64]) {
+    pub fn rate<const N: usize>(&self, input: &[T; N], y: &[T], dy: &mut [T]) {
         // one loop body per order, unrolled and free of bounds checks
         match self.order {
             1 => self.rate_of_order::<1, N>(input, y, dy),
@@ -132,26 +147,25 @@ impl Differentiator {
 
     /// [`Self::rate`] for order K = `self.order`.
     #[inline(always)]
-    fn rate_of_order<const K: usize, const N: usize>(&self, input: &[f64; N], y: &[f64], dy: &mut [f64]) {
+    fn rate_of_order<const K: usize, const N: usize>(&self, input: &[T; N], y: &[T], dy: &mut [T]) {
         let (y, dy) = (y.as_chunks::<N>().0, dy.as_chunks_mut::<N>().0);
         let (y, dy) = (&y[..=K], &mut dy[..=K]);
         let mut h_prev = *input;
         for i in 0..K {
             // equation i: ẏi = −gain_i sig^exponent_i(yi − h(i−1)) + y(i+1)
-            let e: [f64; N] = std::array::from_fn(|j| y[i][j] - h_prev[j]);
+            let e: [T; N] = std::array::from_fn(|j| y[i][j] - h_prev[j]);
             // the last equation before the relay has exponent ½: a square root
-            let s =
-                if i + 1 == K { e.map(|e| e.abs().sqrt().copysign(e)) } else { sig_lanes(e, [self.exponent[i]; N]) };
+            let s = if i + 1 == K { e.map(|e| e.abs().sqrt().copysign(e)) } else { T::sig(e, [self.exponent[i]; N]) };
             h_prev = std::array::from_fn(|j| (-self.gain[i]).mul_add(s[j], y[i + 1][j]));
             dy[i] = h_prev;
         }
-        dy[K] = std::array::from_fn(|j| -self.last_gain * sgn(y[K][j] - h_prev[j]));
+        dy[K] = std::array::from_fn(|j| -self.last_gain * (y[K][j] - h_prev[j]).sgn());
     }
 
     /// Estimate of the i-th derivative f^(i) of each channel (i ≤ k; 0 is f itself, 1
     /// the paper's estimate of ṡ0).
     #[inline]
-    pub fn nth_derivative<const N: usize>(&self, y: &[f64], i: usize) -> [f64; N] {
+    pub fn nth_derivative<const N: usize>(&self, y: &[T], i: usize) -> [T; N] {
         std::array::from_fn(|j| y[i * N + j])
     }
 }

@@ -438,7 +438,8 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Hinf<N, P> {
 mod tests {
     use super::*;
     use crate::control::care::hinf_quadratic_weight;
-    use crate::model::PlantFault;
+    use crate::lane::LaneMask;
+    use crate::model::acceleration_or_fault;
 
     /// H(q) = H_c + Σ-coupled cos terms (SPD), C(q, v) an arbitrary q-, v-dependent matrix.
     #[derive(Debug, Clone)]
@@ -477,10 +478,10 @@ mod tests {
             q: &[f64],
             v: &SVector<f64, N>,
             tau: &SVector<f64, N>,
-        ) -> Result<SVector<f64, N>, PlantFault> {
+        ) -> (SVector<f64, N>, LaneMask) {
             let h = self.mass_matrix(q);
             let c = self.coriolis_matrix(q, v);
-            Cholesky::new(h).map(|ch| ch.solve(&(tau - c * v))).ok_or(PlantFault::MassMatrixIndefinite)
+            acceleration_or_fault(Cholesky::new(h).map(|ch| ch.solve(&(tau - c * v))))
         }
         fn config_rate(&self, _q: &[f64], v: &SVector<f64, N>, dq: &mut [f64]) {
             dq.copy_from_slice(v.as_slice())
@@ -697,7 +698,7 @@ mod tests {
             let r = RefPoint { q: rq.clone(), v: SVector::from_fn(|_, _| rnd()), a: SVector::from_fn(|_, _| rnd()) };
             let meas = Measurement { t: 0.0, q: &q, v };
             let tau = ctrl.command(&meas, &r, &[]);
-            let qdd = plant.acceleration(&q, &v, &tau).unwrap();
+            let qdd = plant.acceleration(&q, &v, &tau).0;
             let e = plant.config_error(&q, &rq);
             let ed = v - r.v;
             let edd = qdd - r.a;
@@ -726,7 +727,7 @@ mod tests {
                 a: SVector::<f64, N>::new(0.2, 0.0, -0.1),
             };
             let tau = ctrl.command(&Measurement { t: 0.0, q: &q, v }, &r, &[]);
-            let qdd = plant.acceleration(&q, &v, &tau).unwrap();
+            let qdd = plant.acceleration(&q, &v, &tau).0;
             let e = plant.config_error(&q, &rq);
             let ed = v - r.v;
             let (kv, kp) = ctrl.gains();

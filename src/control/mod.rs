@@ -14,90 +14,92 @@ pub mod observer;
 
 use nalgebra::SVector;
 
+use crate::lane::Real;
+
 /// What the controller sees at one evaluation: measured configuration and velocity.
 #[derive(Debug, Clone, Copy)]
-pub struct Measurement<'a, const N: usize> {
+pub struct Measurement<'a, const N: usize, T: Real = f64> {
     /// Time (s).
     pub t: f64,
     /// Measured configuration q_m (length `nq`).
-    pub q: &'a [f64],
+    pub q: &'a [T],
     /// Measured generalised velocity q̇_m.
-    pub v: SVector<f64, N>,
+    pub v: SVector<T, N>,
 }
 
 /// The forces of one evaluation.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Forces<const N: usize> {
+pub struct Forces<const N: usize, T: Real = f64> {
     /// Commanded force τ_cmd (N·m or N) before filter and saturation.
-    pub commanded: SVector<f64, N>,
+    pub commanded: SVector<T, N>,
     /// Applied force, what the actuator made of the command.
-    pub applied: SVector<f64, N>,
+    pub applied: SVector<T, N>,
 }
 
 /// The reference at one time: configuration q_d, velocity q̇_d, acceleration q̈_d.
 #[derive(Debug, Clone)]
-pub struct RefPoint<const N: usize> {
+pub struct RefPoint<const N: usize, T: Real = f64> {
     /// Desired configuration (length `nq`).
-    pub q: Vec<f64>,
+    pub q: Vec<T>,
     /// Desired generalised velocity.
-    pub v: SVector<f64, N>,
+    pub v: SVector<T, N>,
     /// Desired generalised acceleration.
-    pub a: SVector<f64, N>,
+    pub a: SVector<T, N>,
 }
 
-impl<const N: usize> RefPoint<N> {
+impl<const N: usize, T: Real> RefPoint<N, T> {
     /// A resting reference at configuration `q`.
-    pub fn at_rest(q: Vec<f64>) -> Self {
+    pub fn at_rest(q: Vec<T>) -> Self {
         RefPoint { q, v: SVector::zeros(), a: SVector::zeros() }
     }
 }
 
 /// What turns a commanded force into the applied one: the closed loop's actuator, for
 /// one evaluation. Closures `FnOnce(&τ) -> τ` are actuators.
-pub trait Actuate<const N: usize> {
+pub trait Actuate<const N: usize, T: Real = f64> {
     /// The applied force for the command `tau_cmd` (N·m or N).
-    fn applied(self, tau_cmd: &SVector<f64, N>) -> SVector<f64, N>;
+    fn applied(self, tau_cmd: &SVector<T, N>) -> SVector<T, N>;
 }
 
-impl<const N: usize, F: FnOnce(&SVector<f64, N>) -> SVector<f64, N>> Actuate<N> for F {
+impl<const N: usize, T: Real, F: FnOnce(&SVector<T, N>) -> SVector<T, N>> Actuate<N, T> for F {
     #[inline(always)]
-    fn applied(self, tau_cmd: &SVector<f64, N>) -> SVector<f64, N> {
+    fn applied(self, tau_cmd: &SVector<T, N>) -> SVector<T, N> {
         self(tau_cmd)
     }
 }
 
-/// A closed-loop control design on an N-DOF plant.
+/// A closed-loop control design on an N-DOF plant, in the closed loop's number type `T`.
 ///
 /// Per evaluation the closed loop calls [`Controller::evaluate`] once: the controller
 /// computes its command (or takes the held one, under a zero-order hold), hands it to the
 /// actuator (filter and saturation) and computes its state derivative with the applied
 /// force (observers see the applied, not the commanded, force). One call lets it reuse
 /// what the command computed (M0⁻¹, observer outputs) for the state derivative.
-pub trait Controller<const N: usize>: Send {
+pub trait Controller<const N: usize, T: Real = f64>: Send {
     /// Length of the controller's continuous state.
     fn state_len(&self) -> usize;
     /// Initial controller state for the first measurement.
-    fn init_state(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &mut [f64]);
+    fn init_state(&mut self, meas: &Measurement<N, T>, r: &RefPoint<N, T>, x: &mut [T]);
     /// Commanded generalised force τ_cmd (N·m or N) before saturation.
-    fn command(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, x: &[f64]) -> SVector<f64, N>;
+    fn command(&mut self, meas: &Measurement<N, T>, r: &RefPoint<N, T>, x: &[T]) -> SVector<T, N>;
     /// One evaluation: the command (`held` instead, if given), the applied force
     /// `actuate` makes of it, and the state derivative `dx` given the applied force.
     /// The default is for a controller without state.
     #[inline(always)]
     fn evaluate(
         &mut self,
-        meas: &Measurement<N>,
-        r: &RefPoint<N>,
-        x: &[f64],
-        held: Option<SVector<f64, N>>,
-        actuate: impl Actuate<N>,
-        _dx: &mut [f64],
-    ) -> Forces<N> {
+        meas: &Measurement<N, T>,
+        r: &RefPoint<N, T>,
+        x: &[T],
+        held: Option<SVector<T, N>>,
+        actuate: impl Actuate<N, T>,
+        _dx: &mut [T],
+    ) -> Forces<N, T> {
         let commanded = held.unwrap_or_else(|| self.command(meas, r, x));
         Forces { commanded, applied: actuate.applied(&commanded) }
     }
     /// The observer's estimate φ̂ of the unmatched disturbance, if the design has one.
-    fn disturbance_estimate(&self, _x: &[f64]) -> Option<SVector<f64, N>> {
+    fn disturbance_estimate(&self, _x: &[T]) -> Option<SVector<T, N>> {
         None
     }
 }

@@ -28,7 +28,7 @@ use nalgebra::SVector;
 use serde::{Deserialize, Serialize};
 
 use super::differentiator::{Differentiator, DifferentiatorParams};
-use crate::math::sig_lanes;
+use crate::lane::Real;
 use crate::sim::config_error::{ConfigError, check};
 
 /// Which disturbance the observer estimates (and the controller compensates).
@@ -105,37 +105,30 @@ impl ObserverParams {
     }
 }
 
-/// sgn with sgn(0) = 0 (and sgn(NaN) = ±1: a NaN argument has made the rate NaN anyway).
-#[inline]
-pub fn sgn(x: f64) -> f64 {
-    // branch-free and vectorisable (a sign bit and a mask): the sign of a sliding
-    // variable flips at random
-    if x == 0.0 { 0.0 } else { 1.0f64.copysign(x) }
-}
-
-/// The FTISMDO on N coordinates; its state lives in a caller slice.
+/// The FTISMDO on N coordinates, in the closed loop's number type `T`; its state lives
+/// in a caller slice.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Ftismdo<const N: usize> {
-    l1: f64,
-    l2: f64,
-    a1: f64,
-    a2: f64,
-    c1: f64,
-    b1: f64,
-    b2: f64,
-    big_l1: f64,
-    diff: Differentiator,
+pub struct Ftismdo<const N: usize, T: Real = f64> {
+    l1: T,
+    l2: T,
+    a1: T,
+    a2: T,
+    c1: T,
+    b1: T,
+    b2: T,
+    big_l1: T,
+    diff: Differentiator<T>,
 }
 
 /// The observer's algebraic outputs at one state (per coordinate).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ObserverOutputs<const N: usize> {
+pub struct ObserverOutputs<const N: usize, T: Real = f64> {
     /// Sliding variable s0 = y − p.
-    pub s0: SVector<f64, N>,
+    pub s0: SVector<T, N>,
     /// l1 sig^a1(s0) + l2 sig^a2(ṡ0), the integrand of s1.
-    pub g: SVector<f64, N>,
+    pub g: SVector<T, N>,
     /// dφ̂/dt.
-    pub phi_rate: SVector<f64, N>,
+    pub phi_rate: SVector<T, N>,
 }
 
 impl<const N: usize> Ftismdo<N> {
@@ -154,6 +147,25 @@ impl<const N: usize> Ftismdo<N> {
             diff: Differentiator::new(&p.differentiator)?,
         })
     }
+}
+
+impl<const N: usize, T: Real> Ftismdo<N, T> {
+    /// One observer per lane from scalar ones (lane l from `lanes[l]`), or `None` if their
+    /// differentiators' orders differ.
+    pub fn pack(lanes: &[Ftismdo<N>]) -> Option<Self> {
+        let gain = |f: fn(&Ftismdo<N>) -> f64| T::from_lanes(|l| f(&lanes[l]));
+        Some(Ftismdo {
+            l1: gain(|o| o.l1),
+            l2: gain(|o| o.l2),
+            a1: gain(|o| o.a1),
+            a2: gain(|o| o.a2),
+            c1: gain(|o| o.c1),
+            b1: gain(|o| o.b1),
+            b2: gain(|o| o.b2),
+            big_l1: gain(|o| o.big_l1),
+            diff: Differentiator::pack(&lanes.iter().map(|o| o.diff.clone()).collect::<Vec<_>>())?,
+        })
+    }
 
     /// Length of the state slice.
     pub fn state_len(&self) -> usize {
@@ -162,36 +174,37 @@ impl<const N: usize> Ftismdo<N> {
 
     /// Initial state for the first measurement y(0): p = y (s0 = 0), I = φ̂ = 0, the
     /// differentiator at 0.
-    pub fn init(&self, y: &SVector<f64, N>, x: &mut [f64]) {
-        x[..self.state_len()].fill(0.0);
+    pub fn init(&self, y: &SVector<T, N>, x: &mut [T]) {
+        x[..self.state_len()].fill(T::zero());
         x[..N].copy_from_slice(y.as_slice());
     }
 
     /// The estimate φ̂.
     #[inline]
-    pub fn estimate(&self, x: &[f64]) -> SVector<f64, N> {
+    pub fn estimate(&self, x: &[T]) -> SVector<T, N> {
         SVector::from_column_slice(&x[2 * N..3 * N])
     }
 
     /// The algebraic outputs (s0, integrand, dφ̂/dt) at state `x` for signal value `y`.
     #[inline(always)]
-    pub fn outputs(&self, y: &SVector<f64, N>, x: &[f64]) -> ObserverOutputs<N> {
+    pub fn outputs(&self, y: &SVector<T, N>, x: &[T]) -> ObserverOutputs<N, T> {
         let x = &x[..5 * N];
-        let s0: [f64; N] = std::array::from_fn(|j| y[j] - x[j]);
-        let ds0: [f64; N] = self.diff.nth_derivative(&x[3 * N..], 1);
-        let s1: [f64; N] = std::array::from_fn(|j| ds0[j] + x[N + j]);
-        let mut out = ObserverOutputs { s0: s0.into(), g: SVector::zeros(), phi_rate: SVector::zeros() };
+        let s0: [T; N] = std::array::from_fn(|j| y[j] - x[j]);
+        let ds0: [T; N] = self.diff.nth_derivative(&x[3 * N..], 1);
+        let s1: [T; N] = std::array::from_fn(|j| ds0[j] + x[N + j]);
+        let zero = SVector::zeros();
+        let mut out = ObserverOutputs { s0: s0.into(), g: zero, phi_rate: zero };
         // the three powers of two coordinates j, k in one call of eight lanes: (s0, ṡ0,
         // s1) of j and k, then s1 again as padding (k = j for the last of an odd N)
         for j in (0..N).step_by(2) {
             let k = (j + 1).min(N - 1);
-            let p = sig_lanes(
+            let p = T::sig(
                 [s0[j], s0[k], ds0[j], ds0[k], s1[j], s1[k], s1[j], s1[k]],
                 [self.a1, self.a1, self.a2, self.a2, self.c1, self.c1, self.c1, self.c1],
             );
             for (i, lane) in [(j, 0), (k, 1)] {
                 out.g[i] = self.l1 * p[lane] + self.l2 * p[lane + 2];
-                out.phi_rate[i] = out.g[i] + self.b1 * p[lane + 4] + self.b2 * s1[i] + self.big_l1 * sgn(s1[i]);
+                out.phi_rate[i] = out.g[i] + self.b1 * p[lane + 4] + self.b2 * s1[i] + self.big_l1 * s1[i].sgn();
             }
         }
         out
@@ -199,7 +212,7 @@ impl<const N: usize> Ftismdo<N> {
 
     /// The state derivative from already computed `outputs` and the known rate part `w`.
     #[inline]
-    pub fn rate_from(&self, out: &ObserverOutputs<N>, w: &SVector<f64, N>, x: &[f64], dx: &mut [f64]) {
+    pub fn rate_from(&self, out: &ObserverOutputs<N, T>, w: &SVector<T, N>, x: &[T], dx: &mut [T]) {
         let (dx_head, dx_diff) = dx.split_at_mut(3 * N);
         let phi_hat = &x[2 * N..3 * N];
         for j in 0..N {
@@ -212,7 +225,7 @@ impl<const N: usize> Ftismdo<N> {
 
     /// The state derivative for signal `y` and its known rate part `w` (ẏ = w + φ).
     #[inline]
-    pub fn rate(&self, y: &SVector<f64, N>, w: &SVector<f64, N>, x: &[f64], dx: &mut [f64]) {
+    pub fn rate(&self, y: &SVector<T, N>, w: &SVector<T, N>, x: &[T], dx: &mut [T]) {
         let out = self.outputs(y, x);
         self.rate_from(&out, w, x, dx);
     }
@@ -271,12 +284,6 @@ mod tests {
             }
         }
         (last_bad, max_after)
-    }
-
-    #[test]
-    fn sgn_is_zero_at_zero_and_the_sign_elsewhere() {
-        assert_eq!([sgn(0.0), sgn(-0.0)].map(f64::to_bits), [0.0f64.to_bits(); 2]);
-        assert_eq!([sgn(3.0), sgn(-3.0), sgn(1e-310), sgn(-1e-310), sgn(f64::INFINITY)], [1.0, -1.0, 1.0, -1.0, 1.0]);
     }
 
     #[test]

@@ -21,7 +21,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::control::{Actuate, Controller, Forces, Measurement, RefPoint};
 use crate::model::multibody::{self as mb, FrameId, MultibodyData, MultibodyModel, RootJoint};
-use crate::model::{Plant, PlantFault};
+use crate::lane::LaneMask;
+use crate::model::{Plant, acceleration_or_fault};
 use crate::sim::config_error::{ConfigError, check};
 use crate::sim::trajectory::{
     ArmKinematics, PathParams, PlanError, TabulatedReference, plan_joint_path, pose_error, pseudo_inverse,
@@ -296,10 +297,10 @@ impl Plant<NV> for SpaceRobot {
         q: &[f64],
         v: &SVector<f64, NV>,
         tau: &SVector<f64, NV>,
-    ) -> Result<SVector<f64, NV>, PlantFault> {
+    ) -> (SVector<f64, NV>, LaneMask) {
         let a = mb::aba(&self.model, &mut self.data, q, v.as_slice(), tau.as_slice());
         let out = SVector::<f64, NV>::from_fn(|i, _| a[i]);
-        if out.iter().all(|x| x.is_finite()) { Ok(out) } else { Err(PlantFault::MassMatrixIndefinite) }
+        acceleration_or_fault(out.iter().all(|x| x.is_finite()).then_some(out))
     }
 
     fn config_rate(&self, q: &[f64], v: &SVector<f64, NV>, dq: &mut [f64]) {
@@ -482,10 +483,10 @@ impl Plant<7> for GeneralizedArm {
         q: &[f64],
         v: &SVector<f64, 7>,
         tau: &SVector<f64, 7>,
-    ) -> Result<SVector<f64, 7>, PlantFault> {
+    ) -> (SVector<f64, 7>, LaneMask) {
         let hs = self.mass_matrix(q);
         let cs = self.coriolis_matrix(q, v);
-        hs.cholesky().map(|c| c.solve(&(tau - cs * v))).ok_or(PlantFault::MassMatrixIndefinite)
+        acceleration_or_fault(hs.cholesky().map(|c| c.solve(&(tau - cs * v))))
     }
     fn config_rate(&self, q: &[f64], v: &SVector<f64, 7>, dq: &mut [f64]) {
         let mut data = MultibodyData::new(&self.robot.model);
@@ -740,7 +741,7 @@ mod tests {
         assert!(h.cholesky().is_some());
         let c = robot.coriolis_matrix(&q, &v);
         // C v = h: forward dynamics with τ = C v gives zero acceleration.
-        let a = robot.acceleration(&q, &v, &(c * v)).unwrap();
+        let a = robot.acceleration(&q, &v, &(c * v)).0;
         assert!(a.norm() < 1e-10, "{:e}", a.norm());
         // Ḣ − 2C skew: Ḣ by central differences along q̇ = config_rate(v).
         let dt = 1e-6;
@@ -799,8 +800,8 @@ mod tests {
         let vm = SVector::<f64, 7>::from_fn(|i, _| 0.1 * (i as f64 - 3.0));
         let v = full_map(&base_map(&robot.mass_matrix(&q))) * vm;
         let tau_m = SVector::<f64, 7>::from_fn(|i, _| (i as f64).cos());
-        let a_full = robot.acceleration(&q, &v, &embed(&tau_m)).unwrap();
-        let a_red = arm.acceleration(&q, &vm, &tau_m).unwrap();
+        let a_full = robot.acceleration(&q, &v, &embed(&tau_m)).0;
+        let a_red = arm.acceleration(&q, &vm, &tau_m).0;
         assert!((a_full.fixed_rows::<7>(6) - a_red).norm() < 1e-9, "{:e}", (a_full.fixed_rows::<7>(6) - a_red).norm());
         let l = robot.momentum(&q, &v).unwrap();
         assert!(l.iter().map(|x| x.abs()).fold(0.0, f64::max) < 1e-10);

@@ -19,13 +19,13 @@
 //! C2 = −m2 r2 l1 q̇1 s and ΔC = −0.015 ε (…) on both entries, which is not the
 //! Coriolis matrix of any mass matrix. [`Coupling::Corrected`] (default) uses the
 //! physically consistent values above; [`Coupling::Printed`] keeps every printed value
-//! literally, to show why it fails ([`PlantFault::MassMatrixIndefinite`]).
+//! literally, to show why it fails (its mass matrix is indefinite near q = 0).
 
-use crate::math::sin_cos;
 use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
 use serde::{Deserialize, Serialize};
 
-use super::{Plant, PlantFault};
+use super::Plant;
+use crate::lane::{LaneMask, Real};
 use crate::sim::config_error::{ConfigError, check};
 
 /// Which coupling terms of eq. 63 and 66 to use.
@@ -117,19 +117,20 @@ impl TwoLinkParams {
     }
 }
 
-/// The 2-link arm as an Euler–Lagrange plant: constant coefficients of M and C.
+/// The 2-link arm as an Euler–Lagrange plant: constant coefficients of M and C, in the
+/// closed loop's number type `T` (one arm per lane).
 #[derive(Debug, Clone, PartialEq)]
-pub struct TwoLink {
+pub struct TwoLink<T: Real = f64> {
     /// M11 (kg·m²).
-    m11: f64,
+    m11: T,
     /// M22 (kg·m²).
-    m22: f64,
+    m22: T,
     /// M12 = m12_coeff · cos(q2 − q1) (kg·m²).
-    m12_coeff: f64,
+    m12_coeff: T,
     /// C12 = c12_coeff · q̇2 · sin(q2 − q1).
-    c12_coeff: f64,
+    c12_coeff: T,
     /// C21 = c21_coeff · q̇1 · sin(q2 − q1).
-    c21_coeff: f64,
+    c21_coeff: T,
 }
 
 impl TwoLink {
@@ -159,24 +160,38 @@ impl TwoLink {
             }
         }
     }
+}
+
+impl<T: Real> TwoLink<T> {
+    /// One arm per lane: lane l is `lanes[l]`.
+    pub fn pack(lanes: &[TwoLink]) -> Self {
+        let coeff = |f: fn(&TwoLink) -> f64| T::from_lanes(|l| f(&lanes[l]));
+        TwoLink {
+            m11: coeff(|p| p.m11),
+            m22: coeff(|p| p.m22),
+            m12_coeff: coeff(|p| p.m12_coeff),
+            c12_coeff: coeff(|p| p.c12_coeff),
+            c21_coeff: coeff(|p| p.c21_coeff),
+        }
+    }
 
     #[inline]
-    fn mass(&self, c: f64) -> Matrix2<f64> {
+    fn mass(&self, c: T) -> Matrix2<T> {
         let m12 = self.m12_coeff * c;
         Matrix2::new(self.m11, m12, m12, self.m22)
     }
 
     #[inline]
-    fn coriolis(&self, s: f64, v: &Vector2<f64>) -> Matrix2<f64> {
-        Matrix2::new(0.0, self.c12_coeff * s * v[1], self.c21_coeff * s * v[0], 0.0)
+    fn coriolis(&self, s: T, v: &Vector2<T>) -> Matrix2<T> {
+        Matrix2::new(T::zero(), self.c12_coeff * s * v[1], self.c21_coeff * s * v[0], T::zero())
     }
 }
 
-/// Copy a `SMatrix<f64, N, N>` known to be 2×2 into a `Matrix2` and back (N = 2 always
+/// Copy a `SMatrix<T, N, N>` known to be 2×2 into a `Matrix2` and back (N = 2 always
 /// here; these keep the trait's generic signature without a cast).
 #[inline]
-fn to_n<const N: usize>(m: Matrix2<f64>) -> SMatrix<f64, N, N> {
-    let mut out = SMatrix::<f64, N, N>::zeros();
+fn to_n<const N: usize, T: Real>(m: Matrix2<T>) -> SMatrix<T, N, N> {
+    let mut out = SMatrix::<T, N, N>::zeros();
     out[(0, 0)] = m[(0, 0)];
     out[(0, 1)] = m[(0, 1)];
     out[(1, 0)] = m[(1, 0)];
@@ -186,18 +201,18 @@ fn to_n<const N: usize>(m: Matrix2<f64>) -> SMatrix<f64, N, N> {
 
 /// The two joint angles (rad) of a configuration slice.
 #[inline]
-fn angles(q: &[f64]) -> [f64; 2] {
+fn angles<T: Real>(q: &[T]) -> [T; 2] {
     *q.first_chunk().expect("a 2-link configuration has two angles")
 }
 
 /// q2 − q1 (rad), the argument of the coupling terms.
 #[inline]
-fn relative_angle(q: &[f64]) -> f64 {
+fn relative_angle<T: Real>(q: &[T]) -> T {
     let [q1, q2] = angles(q);
     q2 - q1
 }
 
-impl Plant<2> for TwoLink {
+impl<T: Real> Plant<2, T> for TwoLink<T> {
     fn nq(&self) -> usize {
         2
     }
@@ -208,63 +223,61 @@ impl Plant<2> for TwoLink {
 
     /// Both links at angle 0 (the paper's target). The paper's initial state
     /// q(0) = [π/3, −π/6] is a scenario setting.
-    fn neutral_config(&self, q: &mut [f64]) {
-        q[0] = 0.0;
-        q[1] = 0.0;
+    fn neutral_config(&self, q: &mut [T]) {
+        q[0] = T::zero();
+        q[1] = T::zero();
     }
 
-    fn mass_matrix(&mut self, q: &[f64]) -> SMatrix<f64, 2, 2> {
-        to_n(self.mass(sin_cos(relative_angle(q)).1))
+    fn mass_matrix(&mut self, q: &[T]) -> SMatrix<T, 2, 2> {
+        to_n(self.mass(relative_angle(q).sin_cos().1))
     }
 
-    fn coriolis_matrix(&mut self, q: &[f64], v: &SVector<f64, 2>) -> SMatrix<f64, 2, 2> {
-        to_n(self.coriolis(sin_cos(relative_angle(q)).0, v))
+    fn coriolis_matrix(&mut self, q: &[T], v: &SVector<T, 2>) -> SMatrix<T, 2, 2> {
+        to_n(self.coriolis(relative_angle(q).sin_cos().0, v))
     }
 
     /// One `sin_cos` of q2 − q1 for both matrices.
     #[inline(always)]
-    fn mass_and_coriolis(&mut self, q: &[f64], v: &SVector<f64, 2>) -> (SMatrix<f64, 2, 2>, SMatrix<f64, 2, 2>) {
-        let (s, c) = sin_cos(relative_angle(q));
+    fn mass_and_coriolis(&mut self, q: &[T], v: &SVector<T, 2>) -> (SMatrix<T, 2, 2>, SMatrix<T, 2, 2>) {
+        let (s, c) = relative_angle(q).sin_cos();
         (to_n(self.mass(c)), to_n(self.coriolis(s, v)))
     }
 
-    /// v̇ = M⁻¹(τ − C v) by the closed-form 2×2 inverse; `MassMatrixIndefinite` when M
+    /// v̇ = M⁻¹(τ − C v) by the closed-form 2×2 inverse; NaN in the lanes where M
     /// fails Sylvester's criterion (M11 > 0, det M > 0).
-    fn acceleration(
-        &mut self,
-        q: &[f64],
-        v: &SVector<f64, 2>,
-        tau: &SVector<f64, 2>,
-    ) -> Result<SVector<f64, 2>, PlantFault> {
-        let (s, c) = sin_cos(relative_angle(q));
+    fn acceleration(&mut self, q: &[T], v: &SVector<T, 2>, tau: &SVector<T, 2>) -> (SVector<T, 2>, LaneMask) {
+        let (s, c) = relative_angle(q).sin_cos();
         let m12 = self.m12_coeff * c;
         let det = self.m11 * self.m22 - m12 * m12;
-        if !(self.m11 > 0.0 && det > 0.0) {
-            return Err(PlantFault::MassMatrixIndefinite);
-        }
+        let indefinite = LaneMask::from_fn(T::LANES, |l| !(self.m11.lane(l) > 0.0 && det.lane(l) > 0.0));
         // rhs = τ − C v
         let f0 = tau[0] - self.c12_coeff * s * v[1] * v[1];
         let f1 = tau[1] - self.c21_coeff * s * v[0] * v[0];
-        let inv_det = 1.0 / det;
-        Ok(Vector2::new((self.m22 * f0 - m12 * f1) * inv_det, (self.m11 * f1 - m12 * f0) * inv_det))
+        let inv_det = T::one() / det;
+        let a = Vector2::new((self.m22 * f0 - m12 * f1) * inv_det, (self.m11 * f1 - m12 * f0) * inv_det);
+        if indefinite.any() {
+            let nan_where = |x: T| T::from_lanes(|l| if indefinite.has(l) { f64::NAN } else { x.lane(l) });
+            return (a.map(nan_where), indefinite);
+        }
+        (a, indefinite)
     }
 
-    fn config_rate(&self, _q: &[f64], v: &SVector<f64, 2>, dq: &mut [f64]) {
+    fn config_rate(&self, _q: &[T], v: &SVector<T, 2>, dq: &mut [T]) {
         dq[..2].copy_from_slice(v.as_slice());
     }
 
     /// Plain differences q − q_ref (no angle wrapping, as in the paper).
-    fn config_error(&self, q: &[f64], q_ref: &[f64]) -> SVector<f64, 2> {
+    fn config_error(&self, q: &[T], q_ref: &[T]) -> SVector<T, 2> {
         Vector2::from(angles(q)) - Vector2::from(angles(q_ref))
     }
 
-    fn retract(&self, q: &[f64], delta: &SVector<f64, 2>, out: &mut [f64]) {
+    fn retract(&self, q: &[T], delta: &SVector<T, 2>, out: &mut [T]) {
         out[..2].copy_from_slice((Vector2::from(angles(q)) + delta).as_slice());
     }
 
-    fn kinetic_energy(&mut self, q: &[f64], v: &SVector<f64, 2>) -> f64 {
-        let m = self.mass(sin_cos(relative_angle(q)).1);
-        0.5 * v.dot(&(m * v))
+    fn kinetic_energy(&mut self, q: &[T], v: &SVector<T, 2>) -> T {
+        let m = self.mass(relative_angle(q).sin_cos().1);
+        T::splat(0.5) * v.dot(&(m * v))
     }
 }
 
@@ -278,7 +291,8 @@ mod tests {
     impl OdeSystem for FreeMotion {
         fn rhs(&mut self, _t: f64, x: &[f64], dx: &mut [f64]) {
             let v = Vector2::new(x[2], x[3]);
-            let a = self.0.acceleration(&x[..2], &v, &Vector2::zeros()).expect("SPD");
+            let (a, indefinite) = self.0.acceleration(&x[..2], &v, &Vector2::zeros());
+            assert!(!indefinite.any());
             dx[0] = x[2];
             dx[1] = x[3];
             dx[2] = a[0];
@@ -336,14 +350,12 @@ mod tests {
             // at the paper's start (q2 − q1 = −π/2) it is still SPD …
             let q0 = [std::f64::consts::FRAC_PI_3, -std::f64::consts::FRAC_PI_6];
             assert!(plant.mass_matrix(&q0).symmetric_eigenvalues().min() > 0.0);
-            assert!(plant.acceleration(&q0, &Vector2::zeros(), &Vector2::zeros()).is_ok());
+            assert!(!plant.acceleration(&q0, &Vector2::zeros(), &Vector2::zeros()).1.any());
             // … at the target q = 0 it is not
             let m = plant.mass_matrix(&[0.0, 0.0]);
             assert!(m.symmetric_eigenvalues().min() < 0.0, "ε = {eps}");
-            assert_eq!(
-                plant.acceleration(&[0.0, 0.0], &Vector2::zeros(), &Vector2::new(1.0, 0.0)),
-                Err(PlantFault::MassMatrixIndefinite)
-            );
+            let (a, indefinite) = plant.acceleration(&[0.0, 0.0], &Vector2::zeros(), &Vector2::new(1.0, 0.0));
+            assert!(indefinite.has(0) && a.iter().all(|x| x.is_nan()), "{a}");
         }
     }
 

@@ -14,6 +14,8 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::lane::Real;
+#[cfg(doc)]
 use crate::model::Plant;
 use crate::sim::config_error::{ConfigError, check};
 
@@ -317,11 +319,17 @@ impl<const N: usize> Noise<N> {
 
 /// The disturbance at one evaluation: generalised force and kinematic-channel rate.
 #[derive(Debug, Clone, Copy)]
-pub struct DisturbanceValue<const N: usize> {
+pub struct DisturbanceValue<const N: usize, T: Real = f64> {
     /// Generalised force added to the applied one (N·m / N).
-    pub force: SVector<f64, N>,
+    pub force: SVector<T, N>,
     /// Added to the configuration rate (rad/s), the `kinematic` channel.
-    pub kinematic: SVector<f64, N>,
+    pub kinematic: SVector<T, N>,
+}
+
+impl<const N: usize, T: Real> Default for DisturbanceValue<N, T> {
+    fn default() -> Self {
+        DisturbanceValue { force: SVector::zeros(), kinematic: SVector::zeros() }
+    }
 }
 
 /// All disturbances of one scenario, built once per run.
@@ -390,10 +398,16 @@ impl<const N: usize> Disturbances<N> {
         (joint, until)
     }
 
-    /// The disturbance over the step whose midpoint is `t_mid_s`, at configuration `q`.
-    /// The joint part is recomputed only when `t_mid_s` leaves the interval over which
-    /// it is constant; end-effector forces at every call (they depend on q through J_ee).
-    pub fn at<P: Plant<N>>(&mut self, t_mid_s: f64, plant: &mut P, q: &[f64]) -> DisturbanceValue<N> {
+    /// The disturbance over the step whose midpoint is `t_mid_s`; `ee_force` gives the
+    /// generalised force of a world-frame force on the end effector at the current
+    /// configuration ([`Plant::end_effector_force`]). The joint part is recomputed only
+    /// when `t_mid_s` leaves the interval over which it is constant; end-effector forces
+    /// at every call (they depend on q through J_ee).
+    pub fn at(
+        &mut self,
+        t_mid_s: f64,
+        mut ee_force: impl FnMut(&Vector3<f64>) -> Option<SVector<f64, N>>,
+    ) -> DisturbanceValue<N> {
         let (_, from, until) = self.joint_cache;
         if !(from <= t_mid_s && t_mid_s < until) {
             let (joint, until) = self.joint_part(t_mid_s);
@@ -406,7 +420,7 @@ impl<const N: usize> Disturbances<N> {
                 let active = p.active(t_mid_s);
                 if let PulseForce::EndEffector(f) = &p.force
                     && active > 0
-                    && let Some(g) = plant.end_effector_force(q, f)
+                    && let Some(g) = ee_force(f)
                 {
                     force += g * active as f64;
                 }
@@ -432,24 +446,26 @@ pub struct MeasurementErrors<const N: usize> {
 
 /// Measurement errors at one time.
 #[derive(Debug, Clone, Copy)]
-pub struct MeasurementErrorValue<const N: usize> {
+pub struct MeasurementErrorValue<const N: usize, T: Real = f64> {
     /// Position error Δx1 (rad or m).
-    pub position: SVector<f64, N>,
+    pub position: SVector<T, N>,
     /// Velocity error Δx2.
-    pub velocity: SVector<f64, N>,
+    pub velocity: SVector<T, N>,
     /// d(Δx1)/dt.
-    pub position_rate: SVector<f64, N>,
+    pub position_rate: SVector<T, N>,
+}
+
+impl<const N: usize, T: Real> Default for MeasurementErrorValue<N, T> {
+    fn default() -> Self {
+        MeasurementErrorValue { position: SVector::zeros(), velocity: SVector::zeros(), position_rate: SVector::zeros() }
+    }
 }
 
 impl<const N: usize> MeasurementErrors<N> {
     /// From a validated config, or zero errors when `None`.
     pub fn build(c: Option<&MeasurementErrorConfig>) -> Self {
         let v = |x: &[f64]| SVector::<f64, N>::from_column_slice(x);
-        let zero = MeasurementErrorValue {
-            position: SVector::zeros(),
-            velocity: SVector::zeros(),
-            position_rate: SVector::zeros(),
-        };
+        let zero = MeasurementErrorValue::default();
         let cache = [(f64::NAN, zero); 2];
         match c {
             Some(c) => MeasurementErrors {
@@ -496,6 +512,7 @@ impl<const N: usize> MeasurementErrors<N> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::Plant;
     use crate::model::two_link::{TwoLink, TwoLinkParams};
 
     fn pulse(times: Vec<f64>, period: Option<f64>) -> PulseConfig {
@@ -529,7 +546,7 @@ mod tests {
         let mut plant = TwoLink::true_plant(&TwoLinkParams::default());
         let q = [0.0, 0.0];
         let tau2 = [0.00995, 0.01005, 0.01995, 0.02005, 0.02995, 0.03005, 0.03995, 0.04005]
-            .map(|t| d.at(t, &mut plant, &q).force[1]);
+            .map(|t| d.at(t, |f| plant.end_effector_force(&q, f)).force[1]);
         assert_eq!(tau2, [0.0, 15.0, 15.0, 30.0, 30.0, 15.0, 15.0, 0.0]);
     }
 
@@ -542,7 +559,7 @@ mod tests {
         let mut d = Disturbances::<2>::build(&[c], Channel::Torque, 0.04, 0);
         let mut plant = TwoLink::true_plant(&TwoLinkParams::default());
         let tau2 = [0.00005, 0.01495, 0.01505, 0.01995, 0.02005, 0.02995, 0.03005, 0.03495]
-            .map(|t| d.at(t, &mut plant, &[0.0, 0.0]).force[1]);
+            .map(|t| d.at(t, |f| plant.end_effector_force(&[0.0, 0.0], f)).force[1]);
         assert_eq!(tau2, [15.0, 15.0, 30.0, 30.0, 15.0, 15.0, 30.0, 30.0]);
     }
 
@@ -586,7 +603,7 @@ mod tests {
         for k in 0..10_000 {
             let t_mid = k as f64 * dt + 0.5 * dt;
             let before = d.joint_cache.1;
-            let held = d.at(t_mid, &mut plant, &[0.0, 0.0]).force;
+            let held = d.at(t_mid, |f| plant.end_effector_force(&[0.0, 0.0], f)).force;
             recomputed += usize::from(d.joint_cache.1 != before);
             assert_eq!(held, fresh.joint_part(t_mid).0, "step {k}");
         }

@@ -10,14 +10,20 @@
 //! The first stage of every step is at (t_k, x_k): the loop samples its signals there
 //! ([`Sample`]) for metrics and time histories, so every step is observed exactly once,
 //! at no extra cost.
+//!
+//! The loop's number type `T` is f64 for one run, or [`crate::lane::F64x4`] for four runs
+//! in lock-step: plant, controller, state and integrator then hold one run per lane,
+//! while each run keeps its own reference, disturbances, measurement errors, observers
+//! and ending (evaluated per lane in f64). A run ends in its lane alone; the others go on.
 
 use std::sync::Arc;
 
 use nalgebra::SVector;
 
 use crate::control::{Actuate, Controller, Measurement, RefPoint};
-use crate::model::{Plant, PlantFault};
-use crate::sim::disturbance::{Disturbances, MeasurementErrors};
+use crate::lane::{LaneMask, Real};
+use crate::model::Plant;
+use crate::sim::disturbance::{DisturbanceValue, Disturbances, MeasurementErrorValue, MeasurementErrors};
 use crate::sim::integrator::{FixedStep, Method, OdeSystem};
 use crate::sim::trajectory::Reference;
 
@@ -62,13 +68,13 @@ pub trait StepObserver<const N: usize> {
     fn observe(&mut self, s: &Sample<N>);
 }
 
-/// The actuator between controller and plant.
+/// The actuator between controller and plant (one per lane).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Actuator<const N: usize> {
+pub struct Actuator<const N: usize, T: Real = f64> {
     /// Per-coordinate limit |τ_i| ≤ limit_i (N·m / N); `f64::INFINITY` for none.
-    pub limit: SVector<f64, N>,
+    pub limit: SVector<T, N>,
     /// Cut-off of the first-order low-pass on the commanded force (Hz), if any.
-    pub lowpass_hz: Option<f64>,
+    pub lowpass_hz: Option<T>,
 }
 
 /// Fixed numerical settings of one run.
@@ -111,46 +117,86 @@ pub enum Ending {
 
 /// Signals captured at the first stage of a step.
 #[derive(Debug, Clone)]
-struct Probe<const N: usize> {
-    tau_cmd: SVector<f64, N>,
-    tau_applied: SVector<f64, N>,
-    disturbance: SVector<f64, N>,
-    phi_true: SVector<f64, N>,
-    phi_hat: Option<SVector<f64, N>>,
-    reference: RefPoint<N>,
+struct Probe<const N: usize, T: Real> {
+    tau_cmd: SVector<T, N>,
+    tau_applied: SVector<T, N>,
+    disturbance: SVector<T, N>,
+    phi_true: SVector<T, N>,
+    phi_hat: Option<SVector<T, N>>,
+    reference: RefPoint<N, T>,
 }
 
-/// The closed loop of one run: true plant, controller, reference, disturbances.
-pub struct ClosedLoop<const N: usize, P: Plant<N>, C: Controller<N>> {
+/// What each run of a closed loop has on its own: reference, disturbances, measurement
+/// errors (all in f64, evaluated lane by lane).
+pub struct RunInputs<const N: usize> {
+    /// The reference trajectory.
+    pub reference: Arc<dyn Reference<N>>,
+    /// The disturbances.
+    pub disturbances: Disturbances<N>,
+    /// The measurement errors.
+    pub errors: MeasurementErrors<N>,
+    /// Scratch: the reference at the last time asked for.
+    r: RefPoint<N>,
+}
+
+impl<const N: usize> RunInputs<N> {
+    /// A run's inputs.
+    pub fn new(reference: Arc<dyn Reference<N>>, disturbances: Disturbances<N>, errors: MeasurementErrors<N>) -> Self {
+        RunInputs { reference, disturbances, errors, r: RefPoint::at_rest(Vec::new()) }
+    }
+}
+
+/// Lanes of N-vectors packed into one N-vector of lanes: lane l of entry i is `f(l)[i]`.
+#[inline(always)]
+fn pack<const N: usize, T: Real>(f: impl Fn(usize) -> SVector<f64, N>) -> SVector<T, N> {
+    SVector::from_fn(|i, _| T::from_lanes(|l| f(l)[i]))
+}
+
+/// Set lane l of a vector of lanes to `x`.
+#[inline(always)]
+fn set_lane<const N: usize, T: Real>(v: &mut SVector<T, N>, l: usize, x: &SVector<f64, N>) {
+    for (vi, xi) in v.iter_mut().zip(x) {
+        *vi = vi.with_lane(l, *xi);
+    }
+}
+
+/// Lane l of a vector of lanes.
+#[inline(always)]
+fn lane_of<const N: usize, T: Real>(v: &SVector<T, N>, l: usize) -> SVector<f64, N> {
+    v.map(|x| x.lane(l))
+}
+
+/// The closed loop of one run (T = f64) or of one run per lane: true plant, controller,
+/// and each run's reference, disturbances and measurement errors.
+pub struct ClosedLoop<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Real = f64> {
     plant: P,
     controller: C,
-    reference: Arc<dyn Reference<N>>,
-    disturbances: Disturbances<N>,
-    errors: MeasurementErrors<N>,
-    actuator: Actuator<N>,
+    runs: Vec<RunInputs<N>>,
+    actuator: Actuator<N, T>,
     nq: usize,
     filter_at: Option<usize>,
     ctrl_at: usize,
     len: usize,
     // Scratch, preallocated.
-    q_m: Vec<f64>,
-    r: RefPoint<N>,
+    q_m: Vec<T>,
+    r: RefPoint<N, T>,
     /// Time of `r` (s).
     r_t_s: f64,
-    /// Whether `r` holds for every time ([`Reference::is_constant`]).
+    /// Whether `r` holds for every time ([`Reference::is_constant`], in every lane).
     reference_constant: bool,
-    probe: Probe<N>,
+    probe: Probe<N, T>,
     // Per-step flags.
     t_mid_s: f64,
     capture: bool,
     update_command: bool,
     continuous: bool,
-    held_command: SVector<f64, N>,
-    fault: Option<PlantFault>,
+    held_command: SVector<T, N>,
+    /// Lanes whose mass matrix was not positive definite during the step.
+    fault: LaneMask,
 }
 
 impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
-    /// Assemble a closed loop.
+    /// Assemble the closed loop of one run.
     pub fn new(
         plant: P,
         controller: C,
@@ -159,12 +205,21 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
         errors: MeasurementErrors<N>,
         actuator: Actuator<N>,
     ) -> Self {
+        Self::with_runs(plant, controller, vec![RunInputs::new(reference, disturbances, errors)], actuator)
+    }
+}
+
+impl<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Real> ClosedLoop<N, P, C, T> {
+    /// Assemble a closed loop of `T::LANES` runs: `runs[l]` is lane l's.
+    pub fn with_runs(plant: P, controller: C, runs: Vec<RunInputs<N>>, actuator: Actuator<N, T>) -> Self {
+        assert_eq!(runs.len(), T::LANES, "one run per lane");
         let nq = plant.nq();
         let filter_at = actuator.lowpass_hz.map(|_| nq + N);
         let ctrl_at = nq + N + if filter_at.is_some() { N } else { 0 };
         let len = ctrl_at + controller.state_len();
-        let r = RefPoint::at_rest(vec![0.0; nq]);
-        let reference_constant = reference.is_constant();
+        let r = RefPoint::at_rest(vec![T::zero(); nq]);
+        let reference_constant = runs.iter().all(|run| run.reference.is_constant());
+        let runs = runs.into_iter().map(|run| RunInputs { r: RefPoint::at_rest(vec![0.0; nq]), ..run }).collect();
         let probe = Probe {
             tau_cmd: SVector::zeros(),
             tau_applied: SVector::zeros(),
@@ -176,15 +231,13 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
         ClosedLoop {
             plant,
             controller,
-            reference,
-            disturbances,
-            errors,
+            runs,
             actuator,
             nq,
             filter_at,
             ctrl_at,
             len,
-            q_m: vec![0.0; nq],
+            q_m: vec![T::zero(); nq],
             r,
             r_t_s: f64::NAN,
             reference_constant,
@@ -194,7 +247,7 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
             update_command: true,
             continuous: true,
             held_command: SVector::zeros(),
-            fault: None,
+            fault: LaneMask::NONE,
         }
     }
 
@@ -208,22 +261,16 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
         &mut self.plant
     }
 
-    /// Sorted pulse onsets (s).
-    pub fn pulse_onsets_s(&self) -> Vec<f64> {
-        self.disturbances.pulse_onsets_s()
-    }
-
     /// The augmented initial state for plant state (q0, v0): filter at the first
     /// command, controller state from its first measurement.
-    pub fn initial_state(&mut self, q0: &[f64], v0: &SVector<f64, N>) -> Vec<f64> {
-        let mut x = vec![0.0; self.len];
+    pub fn initial_state(&mut self, q0: &[T], v0: &SVector<T, N>) -> Vec<T> {
+        let mut x = vec![T::zero(); self.len];
         x[..self.nq].copy_from_slice(q0);
         x[self.nq..self.nq + N].copy_from_slice(v0.as_slice());
-        let e = self.errors.at(0.0);
+        self.update_reference(0.0);
+        let e = self.measurement_errors(0.0);
         self.plant.retract(q0, &e.position, &mut self.q_m);
-        let meas = Measurement { t: 0.0, q: &self.q_m, v: v0 + e.velocity };
-        self.reference.at(0.0, &mut self.r);
-        self.r_t_s = 0.0;
+        let meas = Measurement { t: 0.0, q: &self.q_m, v: *v0 + e.velocity };
         let (head, ctrl) = x.split_at_mut(self.ctrl_at);
         self.controller.init_state(&meas, &self.r, ctrl);
         if let Some(at) = self.filter_at {
@@ -232,40 +279,76 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
         }
         x
     }
+
+    /// Every lane's measurement errors at `t_s` (eq. 67).
+    #[inline(always)]
+    fn measurement_errors(&mut self, t_s: f64) -> MeasurementErrorValue<N, T> {
+        let mut e = MeasurementErrorValue::default();
+        for (l, run) in self.runs.iter_mut().enumerate() {
+            let el = run.errors.at(t_s);
+            set_lane(&mut e.position, l, &el.position);
+            set_lane(&mut e.velocity, l, &el.velocity);
+            set_lane(&mut e.position_rate, l, &el.position_rate);
+        }
+        e
+    }
+
+    /// Every lane's disturbance over the step with midpoint `t_mid_s`, at configuration q.
+    #[inline(always)]
+    fn disturbances(&mut self, t_mid_s: f64, q: &[T]) -> DisturbanceValue<N, T> {
+        let mut d = DisturbanceValue::default();
+        for (l, run) in self.runs.iter_mut().enumerate() {
+            let plant = &mut self.plant;
+            let dl = run
+                .disturbances
+                .at(t_mid_s, |f| plant.end_effector_force(q, &f.map(T::splat)).map(|g| lane_of(&g, l)));
+            set_lane(&mut d.force, l, &dl.force);
+            set_lane(&mut d.kinematic, l, &dl.kinematic);
+        }
+        d
+    }
+
+    /// The reference at `t`, packed, unless it is already there.
+    #[inline(always)]
+    fn update_reference(&mut self, t: f64) {
+        if t == self.r_t_s || (self.reference_constant && !self.r_t_s.is_nan()) {
+            return;
+        }
+        for run in &mut self.runs {
+            run.reference.at(t, &mut run.r);
+        }
+        let runs = &self.runs;
+        for (i, q) in self.r.q.iter_mut().enumerate() {
+            *q = T::from_lanes(|l| runs[l].r.q[i]);
+        }
+        self.r.v = pack(|l| runs[l].r.v);
+        self.r.a = pack(|l| runs[l].r.a);
+        self.r_t_s = t;
+    }
 }
 
-impl<const N: usize> Actuator<N> {
+impl<const N: usize, T: Real> Actuator<N, T> {
     /// τ clipped to ±limit per coordinate; a NaN stays NaN (the run reports it).
-    fn saturate(&self, tau: &SVector<f64, N>) -> SVector<f64, N> {
-        // `f64::clamp` without its check of the bounds (validated positive): a compare
-        // and a blend per lane
-        tau.zip_map(&self.limit, |t, l| {
-            if t < -l {
-                -l
-            } else if t > l {
-                l
-            } else {
-                t
-            }
-        })
+    fn saturate(&self, tau: &SVector<T, N>) -> SVector<T, N> {
+        tau.zip_map(&self.limit, T::clip)
     }
 }
 
 /// The actuator at one evaluation: the low-pass state in x and its derivative in dx, if
 /// the filter is on.
-struct ActuatorStage<'a, const N: usize> {
-    actuator: &'a Actuator<N>,
-    filter: Option<(&'a [f64], &'a mut [f64])>,
+struct ActuatorStage<'a, const N: usize, T: Real> {
+    actuator: &'a Actuator<N, T>,
+    filter: Option<(&'a [T], &'a mut [T])>,
 }
 
-impl<const N: usize> Actuate<N> for ActuatorStage<'_, N> {
+impl<const N: usize, T: Real> Actuate<N, T> for ActuatorStage<'_, N, T> {
     /// The optional first-order low-pass, then saturation.
     #[inline(always)]
-    fn applied(self, tau_cmd: &SVector<f64, N>) -> SVector<f64, N> {
+    fn applied(self, tau_cmd: &SVector<T, N>) -> SVector<T, N> {
         match (self.filter, self.actuator.lowpass_hz) {
             (Some((y, dy)), Some(hz)) => {
-                let y = SVector::<f64, N>::from_column_slice(y);
-                dy.copy_from_slice((tau_cmd - y).scale(2.0 * std::f64::consts::PI * hz).as_slice());
+                let y = SVector::<T, N>::from_column_slice(y);
+                dy.copy_from_slice(((tau_cmd - y) * (T::splat(2.0 * std::f64::consts::PI) * hz)).as_slice());
                 self.actuator.saturate(&y)
             }
             _ => self.actuator.saturate(tau_cmd),
@@ -273,21 +356,18 @@ impl<const N: usize> Actuate<N> for ActuatorStage<'_, N> {
     }
 }
 
-impl<const N: usize, P: Plant<N>, C: Controller<N>> OdeSystem for ClosedLoop<N, P, C> {
-    fn rhs(&mut self, t: f64, x: &[f64], dx: &mut [f64]) {
+impl<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Real> OdeSystem<T> for ClosedLoop<N, P, C, T> {
+    fn rhs(&mut self, t: f64, x: &[T], dx: &mut [T]) {
         let nq = self.nq;
         let q = &x[..nq];
-        let v = SVector::<f64, N>::from_column_slice(&x[nq..nq + N]);
+        let v = SVector::<T, N>::from_column_slice(&x[nq..nq + N]);
         let xc = &x[self.ctrl_at..];
 
-        let e = self.errors.at(t);
+        // stages 2 and 3 share t + h/2, stage 4 and the next step's stage 1 share t + h
+        self.update_reference(t);
+        let e = self.measurement_errors(t);
         self.plant.retract(q, &e.position, &mut self.q_m);
         let meas = Measurement { t, q: &self.q_m, v: v + e.velocity };
-        if t != self.r_t_s && !self.reference_constant {
-            // stages 2 and 3 share t + h/2, stage 4 and the next step's stage 1 share t + h
-            self.reference.at(t, &mut self.r);
-            self.r_t_s = t;
-        }
 
         let held = (!self.update_command).then_some(self.held_command);
         self.update_command = self.continuous;
@@ -300,14 +380,10 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> OdeSystem for ClosedLoop<N, 
         let (tau_cmd, tau_applied) = (forces.commanded, forces.applied);
         self.held_command = tau_cmd;
 
-        let d = self.disturbances.at(self.t_mid_s, &mut self.plant, q);
-        match self.plant.acceleration(q, &v, &(tau_applied + d.force)) {
-            Ok(a) => dx[nq..nq + N].copy_from_slice(a.as_slice()),
-            Err(f) => {
-                self.fault.get_or_insert(f);
-                dx[nq..nq + N].fill(f64::NAN);
-            }
-        }
+        let d = self.disturbances(self.t_mid_s, q);
+        let (a, indefinite) = self.plant.acceleration(q, &v, &(tau_applied + d.force));
+        self.fault = LaneMask::union(self.fault, indefinite);
+        dx[nq..nq + N].copy_from_slice(a.as_slice());
         self.plant.config_rate(q, &(v + d.kinematic), &mut dx[..nq]);
 
         if self.capture {
@@ -324,27 +400,43 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> OdeSystem for ClosedLoop<N, 
         }
     }
 
-    fn project(&self, x: &mut [f64]) {
+    fn project(&self, x: &mut [T]) {
         self.plant.normalize(&mut x[..self.nq]);
     }
 }
 
-/// Integrate a closed loop from `x` for `numerics.n_steps` steps, showing every step to
-/// `observers`. Allocation-free inside the step loop.
+/// Integrate the closed loop of one run from `x` for `numerics.n_steps` steps, showing
+/// every step to `observers`. Allocation-free inside the step loop.
 pub fn simulate<const N: usize, P: Plant<N>, C: Controller<N>>(
     cl: &mut ClosedLoop<N, P, C>,
     x: &mut [f64],
     numerics: &Numerics,
     observers: &mut [&mut dyn StepObserver<N>],
 ) -> Ending {
-    let n_out = cl.plant.output_names().len();
-    let mut outputs = vec![0.0; n_out];
-    let mut reference_outputs = vec![0.0; n_out];
-    let mut x_start = x.to_vec();
-    let mut scratch = vec![0.0; x.len()];
-    let mut integ = FixedStep::new(numerics.method, x.len());
-    let dt = numerics.dt_s;
+    let [ending] = simulate_lanes(cl, x, numerics, &mut [observers]).try_into().expect("one lane");
+    ending
+}
+
+/// [`simulate`] for a closed loop of one run per lane: lane l's steps go to
+/// `observers[l]`; one ending per lane. A lane that ends stops being observed and
+/// restarts from its initial state (so that it stays finite), while the others go on.
+pub fn simulate_lanes<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Real>(
+    cl: &mut ClosedLoop<N, P, C, T>,
+    x: &mut [T],
+    numerics: &Numerics,
+    observers: &mut [&mut [&mut dyn StepObserver<N>]],
+) -> Vec<Ending> {
+    assert_eq!(observers.len(), T::LANES, "one observer list per lane");
     let nq = cl.nq;
+    let n_out = cl.plant.output_names().len();
+    let (mut outputs, mut reference_outputs) = (vec![T::zero(); n_out], vec![T::zero(); n_out]);
+    let (mut lane_q, mut lane_outputs, mut lane_reference_outputs) = (vec![0.0; nq], vec![0.0; n_out], vec![0.0; n_out]);
+    let x_initial = x.to_vec();
+    let mut x_start = x.to_vec();
+    let mut scratch = vec![T::zero(); x.len()];
+    let mut integ = FixedStep::new(numerics.method, x.len());
+    let mut endings: Vec<Option<Ending>> = vec![None; T::LANES];
+    let dt = numerics.dt_s;
     cl.continuous = numerics.control_every == 1;
     for k in 0..=numerics.n_steps {
         let t = k as f64 * dt;
@@ -363,58 +455,102 @@ pub fn simulate<const N: usize, P: Plant<N>, C: Controller<N>>(
         }
 
         let q = &x_start[..nq];
-        let v = SVector::<f64, N>::from_column_slice(&x_start[nq..nq + N]);
+        let v = SVector::<T, N>::from_column_slice(&x_start[nq..nq + N]);
         let p = &cl.probe;
         cl.plant.outputs(q, &v, &mut outputs);
         cl.plant.outputs(&p.reference.q, &p.reference.v, &mut reference_outputs);
+        let error = cl.plant.config_error(q, &p.reference.q);
+        let momentum = cl.plant.momentum(q, &v);
         let limit = cl.actuator.limit;
-        let sample = Sample {
-            t,
-            q,
-            v,
-            error: cl.plant.config_error(q, &p.reference.q),
-            error_rate: v - p.reference.v,
-            reference_acceleration: p.reference.a,
-            tau_cmd: p.tau_cmd,
-            tau_applied: p.tau_applied,
-            disturbance: p.disturbance,
-            saturated: std::array::from_fn(|i| limit[i].is_finite() && p.tau_applied[i].abs() >= limit[i]),
-            phi_true: p.phi_true,
-            phi_hat: p.phi_hat,
-            outputs: &outputs,
-            reference_outputs: &reference_outputs,
-            momentum: cl.plant.momentum(q, &v),
-        };
-        for o in observers.iter_mut() {
-            o.observe(&sample);
+        for (l, lane_observers) in observers.iter_mut().enumerate() {
+            if endings[l].is_some() {
+                continue;
+            }
+            let lane = |v: &SVector<T, N>| lane_of(v, l);
+            for (a, b) in [(&mut lane_q, q), (&mut lane_outputs, &outputs), (&mut lane_reference_outputs, &reference_outputs)]
+            {
+                for (a, b) in a.iter_mut().zip(b) {
+                    *a = b.lane(l);
+                }
+            }
+            let (limit, tau_applied) = (lane(&limit), lane(&p.tau_applied));
+            let sample = Sample {
+                t,
+                q: &lane_q,
+                v: lane(&v),
+                error: lane(&error),
+                error_rate: lane(&(v - p.reference.v)),
+                reference_acceleration: lane(&p.reference.a),
+                tau_cmd: lane(&p.tau_cmd),
+                tau_applied,
+                disturbance: lane(&p.disturbance),
+                saturated: std::array::from_fn(|i| limit[i].is_finite() && tau_applied[i].abs() >= limit[i]),
+                phi_true: lane(&p.phi_true),
+                phi_hat: p.phi_hat.as_ref().map(lane),
+                outputs: &lane_outputs,
+                reference_outputs: &lane_reference_outputs,
+                momentum: momentum.map(|m| m.map(|x| x.lane(l))),
+            };
+            for o in lane_observers.iter_mut() {
+                o.observe(&sample);
+            }
         }
         if k == numerics.n_steps {
             break;
         }
-        if let Some(f) = cl.fault.take() {
-            return Ending::Diverged { t_s: t_next, reason: f.to_string() };
+        let fault = std::mem::take(&mut cl.fault);
+        let err = cl.plant.config_error(&x[..nq], &cl.probe.reference.q);
+        for (l, ending) in endings.iter_mut().enumerate() {
+            if ending.is_none() {
+                *ending = lane_ending(l, fault, x, nq, &err, numerics, t_next);
+                if ending.is_some() {
+                    for (xi, x0) in x.iter_mut().zip(&x_initial) {
+                        *xi = T::from_lanes(|m| if m == l { x0.lane(m) } else { xi.lane(m) });
+                    }
+                }
+            }
         }
-        // one branch-free (vectorised) pass, no early exits
-        if x.iter().fold(false, |any, v| any | !v.is_finite()) {
-            let i = x.iter().position(|v| !v.is_finite()).unwrap_or(0);
-            return Ending::NonFinite { t_s: t_next, reason: format!("state entry {i} is {}", x[i]) };
-        }
-        let v_next = SVector::<f64, N>::from_column_slice(&x[nq..nq + N]);
-        if v_next.amax() > numerics.max_velocity {
-            return Ending::Diverged {
-                t_s: t_next,
-                reason: format!("|v| = {:.3e} above the bound {:.3e}", v_next.amax(), numerics.max_velocity),
-            };
-        }
-        let err = cl.plant.config_error(&x[..nq], &cl.probe.reference.q).amax();
-        if err > numerics.max_error {
-            return Ending::Diverged {
-                t_s: t_next,
-                reason: format!("|q − q_d| = {err:.3e} above the bound {:.3e}", numerics.max_error),
-            };
+        if endings.iter().all(Option::is_some) {
+            break;
         }
     }
-    Ending::Completed
+    endings.into_iter().map(|e| e.unwrap_or(Ending::Completed)).collect()
+}
+
+/// How lane `l` ends after the step to `t_next` (state `x`, error q ⊖ q_d `err`), if it
+/// does: a fault of the plant, a non-finite state, or a state beyond the bounds.
+fn lane_ending<const N: usize, T: Real>(
+    l: usize,
+    fault: LaneMask,
+    x: &[T],
+    nq: usize,
+    err: &SVector<T, N>,
+    numerics: &Numerics,
+    t_next: f64,
+) -> Option<Ending> {
+    if fault.has(l) {
+        return Some(Ending::Diverged { t_s: t_next, reason: "mass matrix not positive definite".into() });
+    }
+    // one branch-free (vectorised) pass, no early exits
+    if x.iter().fold(false, |any, v| any | !v.lane(l).is_finite()) {
+        let i = x.iter().position(|v| !v.lane(l).is_finite()).unwrap_or(0);
+        return Some(Ending::NonFinite { t_s: t_next, reason: format!("state entry {i} is {}", x[i].lane(l)) });
+    }
+    let v_max = x[nq..nq + N].iter().fold(0.0f64, |m, v| m.max(v.lane(l).abs()));
+    if v_max > numerics.max_velocity {
+        return Some(Ending::Diverged {
+            t_s: t_next,
+            reason: format!("|v| = {v_max:.3e} above the bound {:.3e}", numerics.max_velocity),
+        });
+    }
+    let err_max = err.iter().fold(0.0f64, |m, e| m.max(e.lane(l).abs()));
+    if err_max > numerics.max_error {
+        return Some(Ending::Diverged {
+            t_s: t_next,
+            reason: format!("|q − q_d| = {err_max:.3e} above the bound {:.3e}", numerics.max_error),
+        });
+    }
+    None
 }
 
 #[cfg(test)]
@@ -447,8 +583,8 @@ mod tests {
             _q: &[f64],
             _v: &Vector1<f64>,
             tau: &Vector1<f64>,
-        ) -> Result<Vector1<f64>, PlantFault> {
-            Ok(*tau)
+        ) -> (Vector1<f64>, LaneMask) {
+            (*tau, LaneMask::NONE)
         }
         fn config_rate(&self, _q: &[f64], v: &Vector1<f64>, dq: &mut [f64]) {
             dq[0] = v[0];

@@ -7,12 +7,15 @@
 
 use serde::{Deserialize, Serialize};
 
-/// An ODE ẋ = f(t, x) evaluated in place.
-pub trait OdeSystem {
+use crate::lane::Real;
+
+/// An ODE ẋ = f(t, x) evaluated in place, in the number type `T` (f64, or several
+/// systems in lanes).
+pub trait OdeSystem<T: Real = f64> {
     /// Evaluate f(t, x) into `dx`.
-    fn rhs(&mut self, t: f64, x: &[f64], dx: &mut [f64]);
+    fn rhs(&mut self, t: f64, x: &[T], dx: &mut [T]);
     /// Project the state back onto its manifold after a step (unit quaternions).
-    fn project(&self, _x: &mut [f64]) {}
+    fn project(&self, _x: &mut [T]) {}
 }
 
 /// Integration method of a scenario.
@@ -57,39 +60,41 @@ const EULER: Tableau<1> = Tableau { a: [[0.0]], b: [1.0], c: [0.0] };
 
 /// A fixed-step integrator with preallocated stage buffers for a state of length `dim`.
 #[derive(Debug, Clone)]
-pub struct FixedStep {
+pub struct FixedStep<T: Real = f64> {
     method: Method,
     /// Stage derivatives k_0 … k_{s−1}, each of length `dim`, back to back.
-    k: Vec<f64>,
-    stage_x: Vec<f64>,
+    k: Vec<T>,
+    stage_x: Vec<T>,
 }
 
 /// out = x + f · k, element by element (slices that do not overlap: no run-time checks).
 #[inline(always)]
-fn stage_start(out: &mut [f64], x: &[f64], f: f64, k: &[f64]) {
+fn stage_start<T: Real>(out: &mut [T], x: &[T], f: f64, k: &[T]) {
     assert!(out.len() == x.len() && x.len() == k.len());
+    let f = T::splat(f);
     for ((o, xv), kv) in out.iter_mut().zip(x).zip(k) {
-        *o = xv + f * kv;
+        *o = *xv + f * *kv;
     }
 }
 
 /// y += f · x, element by element.
 #[inline(always)]
-fn axpy(y: &mut [f64], f: f64, x: &[f64]) {
+fn axpy<T: Real>(y: &mut [T], f: f64, x: &[T]) {
     assert_eq!(y.len(), x.len());
+    let f = T::splat(f);
     for (yi, xi) in y.iter_mut().zip(x) {
-        *yi += f * xi;
+        *yi += f * *xi;
     }
 }
 
-impl FixedStep {
+impl<T: Real> FixedStep<T> {
     /// Buffers for a state of length `dim`.
     pub fn new(method: Method, dim: usize) -> Self {
-        FixedStep { method, k: vec![0.0; dim * method.stages()], stage_x: vec![0.0; dim] }
+        FixedStep { method, k: vec![T::zero(); dim * method.stages()], stage_x: vec![T::zero(); dim] }
     }
 
     /// Advance `x` from t to t + h in place. Allocation-free.
-    pub fn step<S: OdeSystem>(&mut self, sys: &mut S, t: f64, h: f64, x: &mut [f64]) {
+    pub fn step<S: OdeSystem<T>>(&mut self, sys: &mut S, t: f64, h: f64, x: &mut [T]) {
         match self.method {
             Method::Rk4 => self.step_with(&RK4, sys, t, h, x),
             Method::Euler => self.step_with(&EULER, sys, t, h, x),
@@ -99,13 +104,13 @@ impl FixedStep {
     /// One step of `tableau`. Its stage count and coefficients are compile-time constants,
     /// so the zero coefficients' terms fold away.
     #[inline(always)]
-    fn step_with<const S: usize, Sys: OdeSystem>(
+    fn step_with<const S: usize, Sys: OdeSystem<T>>(
         &mut self,
         tableau: &Tableau<S>,
         sys: &mut Sys,
         t: f64,
         h: f64,
-        x: &mut [f64],
+        x: &mut [T],
     ) {
         let Tableau { a, b, c } = tableau;
         let dim = x.len();

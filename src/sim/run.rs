@@ -148,6 +148,7 @@ fn run_plant<const N: usize, P: Plant<N>, C: Controller<N>>(
     let q0 = sc.initial_q.clone().unwrap_or_else(|| r0.q.clone());
     let mut v0 = sc.initial_v.as_deref().map_or(r0.v, SVector::from_column_slice);
     adjust_v0(&true_plant, &q0, &mut v0);
+    let onsets = disturbances.pulse_onsets_s();
     let mut cl = ClosedLoop::new(
         true_plant,
         controller,
@@ -156,7 +157,6 @@ fn run_plant<const N: usize, P: Plant<N>, C: Controller<N>>(
         MeasurementErrors::build(sc.measurement_errors.as_ref()),
         actuator,
     );
-    let onsets = cl.pulse_onsets_s();
     let mut metrics = MetricsAccumulator::<N>::new(
         cfg.metrics.clone(),
         &coordinate_names,
