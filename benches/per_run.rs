@@ -3,7 +3,8 @@
 //!
 //! `cargo bench --bench per_run` prints CPU seconds per run (the thread's time on CPU from
 //! /proc/thread-self/schedstat) and nanoseconds per right-hand-side evaluation
-//! (4 per RK4 step), best of several repetitions. With `--python` (and `--numpy`), it also
+//! (4 per RK4 step), best of several repetitions: for a run alone, and, for S2, per run
+//! of four run in the SIMD lanes of one closed loop (as a study runs them, seeds 0–3). With `--python` (and `--numpy`), it also
 //! runs the scalar pure-Python (and the numpy per-step) implementation of S2
 //! (`scripts/reference_2link.py`, the same work) once, and prints the ratio of CPU times
 //! and what the issue's target (0.15 s where these take 16 s and 197 s) is on this machine.
@@ -11,7 +12,7 @@
 use std::hint::black_box;
 
 use detumble::sim::config::RunConfig;
-use detumble::sim::run::run;
+use detumble::sim::run::{run, run_lanes};
 
 /// CPU time of the calling thread (s), from /proc/thread-self/schedstat (ns on CPU).
 fn cpu_seconds() -> f64 {
@@ -42,6 +43,30 @@ fn bench(name: &str, path: &str, reps: usize) -> f64 {
         fastest = fastest.min(best);
     }
     fastest
+}
+
+/// Best CPU seconds per run of four runs of the study at `path` (its first controller,
+/// seeds 0–3) in SIMD lanes.
+fn bench_lanes(name: &str, path: &str, reps: usize, alone_s: f64) -> f64 {
+    let text = std::fs::read_to_string(path).expect(path);
+    let cfg = RunConfig::from_toml_str(&text).expect("valid study");
+    let evals = (cfg.scenario.n_steps() * cfg.scenario.method.stages()) as f64;
+    let controller = cfg.controllers.keys().next().expect("a controller");
+    let runs = std::array::from_fn(|l| (&cfg, controller.as_str(), l as u64));
+    let mut best = f64::INFINITY;
+    for _ in 0..reps {
+        let c0 = cpu_seconds();
+        let out = run_lanes(black_box(&runs)).expect("S2 runs share a batch");
+        black_box(&out);
+        best = best.min((cpu_seconds() - c0) / 4.0);
+    }
+    println!(
+        "{name} [{controller}], four runs in SIMD lanes: {best:.3} s CPU per run, {:.1} ns per right-hand-side \
+         evaluation per run, {:.2}x faster than alone",
+        best / evals * 1e9,
+        alone_s / best
+    );
+    best
 }
 
 /// A reference implementation of S2 in `scripts/reference_2link.py`, and the CPU time the
@@ -91,23 +116,26 @@ fn main() {
         ("space robot §3.1 (15 s)", "studies/paper_space_robot_hinf.toml", 1),
     ];
     for (i, (name, path, default_reps)) in runs.into_iter().enumerate().filter(|(_, r)| r.0.contains(filter.as_str())) {
-        let rust = bench(name, path, reps.unwrap_or(default_reps));
+        let alone = bench(name, path, reps.unwrap_or(default_reps));
         if i != 0 {
             continue;
         }
+        let rust = bench_lanes(name, path, reps.unwrap_or(default_reps), alone);
         for r in REFERENCES.iter().filter(|r| args.iter().any(|a| a == r.flag)) {
             let seconds = reference_seconds(r);
             let target_here = TARGET_S * seconds / r.target_machine_s;
             println!(
                 "2-link S2 (50 s), {} (scripts/reference_2link.py {}): {seconds:.1} s CPU per run, {:.0} times \
-                 the Rust run's; this machine is {:.2}x the target's machine class ({:.0} s there), so the \
-                 {TARGET_S} s target is {target_here:.3} s here: {}",
+                 the Rust run's in lanes ({:.0} alone); this machine is {:.2}x the target's machine class \
+                 ({:.0} s there), so the {TARGET_S} s target is {target_here:.3} s here: {} in lanes, {} alone",
                 r.name,
                 r.script_args.join(" "),
                 seconds / rust,
+                seconds / alone,
                 seconds / r.target_machine_s,
                 r.target_machine_s,
-                if rust <= target_here { "met" } else { "not met" }
+                if rust <= target_here { "met" } else { "not met" },
+                if alone <= target_here { "met" } else { "not met" }
             );
         }
     }

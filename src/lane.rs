@@ -86,6 +86,12 @@ pub trait Real:
     fn from_lanes(f: impl FnMut(usize) -> f64) -> Self;
     /// `self` with lane `i` replaced by `v`.
     fn with_lane(self, i: usize, v: f64) -> Self;
+    /// The lanes that hold a NaN or an infinity.
+    fn non_finite(self) -> LaneMask;
+    /// max(self, o) (for finite values).
+    fn max(self, o: Self) -> Self;
+    /// 1/x, or 0 where x = 0.
+    fn recip_or_zero(self) -> Self;
     /// |x|.
     fn abs(self) -> Self;
     /// √x.
@@ -100,8 +106,13 @@ pub trait Real:
     fn clip(self, limit: Self) -> Self;
     /// (sin x, cos x), [`math::sin_cos`] lane by lane.
     fn sin_cos(self) -> (Self, Self);
+    /// (sin x_i, cos x_i) of M values, [`math::sin_cos_lanes`] lane by lane.
+    fn sin_cos_many<const M: usize>(x: [Self; M]) -> ([Self; M], [Self; M]);
     /// sig^a(x) = |x|^a sgn(x) of M values, [`math::sig_lanes`] lane by lane.
     fn sig<const M: usize>(x: [Self; M], a: [Self; M]) -> [Self; M];
+    /// [`Real::sig`] of six values, the observer's three powers of two coordinates (f64
+    /// pads them to eight lanes: two AVX2 registers; six lanes would be scalarised).
+    fn sig6(x: [Self; 6], a: [Self; 6]) -> [Self; 6];
 }
 
 impl Real for f64 {
@@ -121,6 +132,18 @@ impl Real for f64 {
     #[inline(always)]
     fn with_lane(self, _i: usize, v: f64) -> Self {
         v
+    }
+    #[inline(always)]
+    fn non_finite(self) -> LaneMask {
+        LaneMask::from_fn(1, |_| !self.is_finite())
+    }
+    #[inline(always)]
+    fn max(self, o: Self) -> Self {
+        f64::max(self, o)
+    }
+    #[inline(always)]
+    fn recip_or_zero(self) -> Self {
+        if self != 0.0 { 1.0 / self } else { 0.0 }
     }
     #[inline(always)]
     fn abs(self) -> Self {
@@ -160,8 +183,17 @@ impl Real for f64 {
         math::sin_cos(self)
     }
     #[inline(always)]
+    fn sin_cos_many<const M: usize>(x: [Self; M]) -> ([Self; M], [Self; M]) {
+        math::sin_cos_lanes(x)
+    }
+    #[inline(always)]
     fn sig<const M: usize>(x: [Self; M], a: [Self; M]) -> [Self; M] {
         math::sig_lanes(x, a)
+    }
+    #[inline(always)]
+    fn sig6(x: [Self; 6], a: [Self; 6]) -> [Self; 6] {
+        let p = math::sig_lanes([x[0], x[1], x[2], x[3], x[4], x[5], x[4], x[5]], [a[0], a[1], a[2], a[3], a[4], a[5], a[4], a[5]]);
+        [p[0], p[1], p[2], p[3], p[4], p[5]]
     }
 }
 
@@ -248,6 +280,18 @@ impl Real for F64x4 {
         self
     }
     #[inline(always)]
+    fn non_finite(self) -> LaneMask {
+        LaneMask::from_fn(4, |l| !self.0[l].is_finite())
+    }
+    #[inline(always)]
+    fn max(self, o: Self) -> Self {
+        self.zip(o, f64::max)
+    }
+    #[inline(always)]
+    fn recip_or_zero(self) -> Self {
+        self.map(Real::recip_or_zero)
+    }
+    #[inline(always)]
     fn abs(self) -> Self {
         self.map(f64::abs)
     }
@@ -277,8 +321,19 @@ impl Real for F64x4 {
         (F64x4(s), F64x4(c))
     }
     #[inline(always)]
+    fn sin_cos_many<const M: usize>(x: [Self; M]) -> ([Self; M], [Self; M]) {
+        let sc: [(Self, Self); M] = x.map(Real::sin_cos);
+        (sc.map(|p| p.0), sc.map(|p| p.1))
+    }
+    #[inline(always)]
     fn sig<const M: usize>(x: [Self; M], a: [Self; M]) -> [Self; M] {
         std::array::from_fn(|m| F64x4(math::sig_lanes(x[m].0, a[m].0)))
+    }
+    #[inline(always)]
+    fn sig6(x: [Self; 6], a: [Self; 6]) -> [Self; 6] {
+        // one call of 24 lanes: six registers' powers interleaved, not one after another
+        let p = math::sig_lanes::<24>(std::array::from_fn(|i| x[i / 4].0[i % 4]), std::array::from_fn(|i| a[i / 4].0[i % 4]));
+        std::array::from_fn(|m| F64x4(std::array::from_fn(|l| p[4 * m + l])))
     }
 }
 
@@ -310,10 +365,14 @@ mod tests {
             let (x, y) = (lanes_of(i), lanes_of(i + 1));
             let (s, c) = x.sin_cos();
             let p = F64x4::sig([x, y], [F64x4::splat(0.04), F64x4::splat(0.5)]);
+            let p6 = F64x4::sig6([x, y, x, y, x, y], [F64x4::splat(0.3); 6]);
+            let (sm, cm) = F64x4::sin_cos_many([x, y]);
             for l in 0..4 {
                 let (xs, ys) = (x.lane(l), y.lane(l));
                 let (ss, cs) = <f64 as Real>::sin_cos(xs);
                 let ps = f64::sig([xs, ys], [0.04, 0.5]);
+                let p6s = f64::sig6([xs, ys, xs, ys, xs, ys], [0.3; 6]);
+                let (sms, cms) = f64::sin_cos_many([xs, ys]);
                 let checks = [
                     ((x + y).lane(l), xs + ys),
                     ((x * y - x / y).lane(l), xs * ys - xs / ys),
@@ -322,10 +381,15 @@ mod tests {
                     (x.copysign(y).lane(l), xs.copysign(ys)),
                     (x.sgn().lane(l), Real::sgn(xs)),
                     (x.clip(y.abs()).lane(l), Real::clip(xs, ys.abs())),
+                    (x.recip_or_zero().lane(l), Real::recip_or_zero(xs)),
                     (s.lane(l), ss),
                     (c.lane(l), cs),
                     (p[0].lane(l), ps[0]),
                     (p[1].lane(l), ps[1]),
+                    (p6[5].lane(l), p6s[5]),
+                    (sm[1].lane(l), sms[1]),
+                    (cm[0].lane(l), cms[0]),
+                    (sm[0].lane(l), ss),
                 ];
                 for (k, (got, want)) in checks.into_iter().enumerate() {
                     assert!(same(got, want), "check {k}, x = {xs:e}, y = {ys:e}: {got:e} vs {want:e}");

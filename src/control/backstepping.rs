@@ -214,7 +214,7 @@ fn inverse_and_inv_norm<const N: usize, T: Real>(m: &SMatrix<T, N, N>) -> (SMatr
         let (a, b, c) = (m[(0, 0)], m[(0, 1)], m[(1, 1)]);
         let det = a * c - b * b;
         // a NaN or infinite det propagates into the law, and the run reports it
-        let id = T::from_lanes(|l| if det.lane(l) != 0.0 { 1.0 / det.lane(l) } else { 0.0 });
+        let id = det.recip_or_zero();
         let mut inv = SMatrix::<T, N, N>::zeros();
         inv[(0, 0)] = c * id;
         inv[(0, 1)] = -b * id;

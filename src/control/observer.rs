@@ -194,13 +194,13 @@ impl<const N: usize, T: Real> Ftismdo<N, T> {
         let s1: [T; N] = std::array::from_fn(|j| ds0[j] + x[N + j]);
         let zero = SVector::zeros();
         let mut out = ObserverOutputs { s0: s0.into(), g: zero, phi_rate: zero };
-        // the three powers of two coordinates j, k in one call of eight lanes: (s0, ṡ0,
-        // s1) of j and k, then s1 again as padding (k = j for the last of an odd N)
+        // the three powers of two coordinates j, k in one call: (s0, ṡ0, s1) of j and k
+        // (k = j for the last of an odd N)
         for j in (0..N).step_by(2) {
             let k = (j + 1).min(N - 1);
-            let p = T::sig(
-                [s0[j], s0[k], ds0[j], ds0[k], s1[j], s1[k], s1[j], s1[k]],
-                [self.a1, self.a1, self.a2, self.a2, self.c1, self.c1, self.c1, self.c1],
+            let p = T::sig6(
+                [s0[j], s0[k], ds0[j], ds0[k], s1[j], s1[k]],
+                [self.a1, self.a1, self.a2, self.a2, self.c1, self.c1],
             );
             for (i, lane) in [(j, 0), (k, 1)] {
                 out.g[i] = self.l1 * p[lane] + self.l2 * p[lane + 2];

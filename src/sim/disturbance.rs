@@ -8,7 +8,6 @@
 //! integration step (evaluated at the step's midpoint, with edges on the step grid), so
 //! a realisation does not depend on the integration method.
 
-use crate::math::sin_cos_lanes;
 use nalgebra::{SVector, Vector3};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -370,6 +369,12 @@ impl<const N: usize> Disturbances<N> {
         Disturbances { channel, pulses, noise, joint_cache: (SVector::zeros(), f64::NAN, f64::NAN), has_end_effector }
     }
 
+    /// Whether the value depends on the configuration (end-effector forces act through
+    /// J_ee(q)); if not, it is the same at every stage of a step.
+    pub fn depends_on_configuration(&self) -> bool {
+        self.has_end_effector
+    }
+
     /// Sorted, de-duplicated onsets of every pulse (s), for recovery metrics.
     pub fn pulse_onsets_s(&self) -> Vec<f64> {
         let mut all: Vec<f64> = self.pulses.iter().flat_map(|p| p.onsets_s.iter().copied()).collect();
@@ -433,15 +438,15 @@ impl<const N: usize> Disturbances<N> {
     }
 }
 
-/// Built measurement errors: Δx1, Δx2 and dΔx1/dt at time t.
+/// Built measurement errors: Δx1, Δx2 and dΔx1/dt at time t (one run's per lane of `T`).
 #[derive(Debug, Clone)]
-pub struct MeasurementErrors<const N: usize> {
-    a: SVector<f64, N>,
-    b: SVector<f64, N>,
-    phase: SVector<f64, N>,
-    omega: SVector<f64, N>,
+pub struct MeasurementErrors<const N: usize, T: Real = f64> {
+    a: SVector<T, N>,
+    b: SVector<T, N>,
+    phase: SVector<T, N>,
+    omega: SVector<T, N>,
     /// The last two evaluations: RK4 asks for t + h/2 twice and t + h again at the next step.
-    cache: [(f64, MeasurementErrorValue<N>); 2],
+    cache: [(f64, MeasurementErrorValue<N, T>); 2],
 }
 
 /// Measurement errors at one time.
@@ -485,9 +490,26 @@ impl<const N: usize> MeasurementErrors<N> {
         }
     }
 
+}
+
+impl<const N: usize, T: Real> MeasurementErrors<N, T> {
+    /// One run's errors per lane: lane l is `lanes[l]`.
+    pub fn pack(lanes: &[MeasurementErrors<N>]) -> Self {
+        let pack = |f: fn(&MeasurementErrors<N>) -> &SVector<f64, N>| {
+            SVector::from_fn(|i, _| T::from_lanes(|l| f(&lanes[l])[i]))
+        };
+        MeasurementErrors {
+            a: pack(|e| &e.a),
+            b: pack(|e| &e.b),
+            phase: pack(|e| &e.phase),
+            omega: pack(|e| &e.omega),
+            cache: [(f64::NAN, MeasurementErrorValue::default()); 2],
+        }
+    }
+
     /// Errors at `t_s` (eq. 67), remembering the last two times asked for.
     #[inline(always)]
-    pub fn at(&mut self, t_s: f64) -> MeasurementErrorValue<N> {
+    pub fn at(&mut self, t_s: f64) -> MeasurementErrorValue<N, T> {
         if let Some((_, v)) = self.cache.iter().find(|(t, _)| *t == t_s) {
             return *v;
         }
@@ -498,9 +520,10 @@ impl<const N: usize> MeasurementErrors<N> {
     }
 
     #[inline(always)]
-    fn evaluate(&self, t_s: f64) -> MeasurementErrorValue<N> {
-        let (s, c) = sin_cos_lanes(std::array::from_fn::<_, N, _>(|j| self.phase[j] + self.omega[j] * t_s));
-        let (s, c) = (SVector::<f64, N>::from(s), SVector::<f64, N>::from(c));
+    fn evaluate(&self, t_s: f64) -> MeasurementErrorValue<N, T> {
+        let t = T::splat(t_s);
+        let (s, c) = T::sin_cos_many(std::array::from_fn::<_, N, _>(|j| self.phase[j] + self.omega[j] * t));
+        let (s, c) = (SVector::<T, N>::from(s), SVector::<T, N>::from(c));
         MeasurementErrorValue {
             position: self.a.component_mul(&s),
             velocity: self.b.component_mul(&s),

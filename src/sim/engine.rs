@@ -23,7 +23,7 @@ use nalgebra::SVector;
 use crate::control::{Actuate, Controller, Measurement, RefPoint};
 use crate::lane::{LaneMask, Real};
 use crate::model::Plant;
-use crate::sim::disturbance::{DisturbanceValue, Disturbances, MeasurementErrorValue, MeasurementErrors};
+use crate::sim::disturbance::{DisturbanceValue, Disturbances, MeasurementErrors};
 use crate::sim::integrator::{FixedStep, Method, OdeSystem};
 use crate::sim::trajectory::Reference;
 
@@ -126,23 +126,21 @@ struct Probe<const N: usize, T: Real> {
     reference: RefPoint<N, T>,
 }
 
-/// What each run of a closed loop has on its own: reference, disturbances, measurement
-/// errors (all in f64, evaluated lane by lane).
+/// What each run of a closed loop has on its own, evaluated lane by lane in f64:
+/// reference and disturbances.
 pub struct RunInputs<const N: usize> {
     /// The reference trajectory.
     pub reference: Arc<dyn Reference<N>>,
     /// The disturbances.
     pub disturbances: Disturbances<N>,
-    /// The measurement errors.
-    pub errors: MeasurementErrors<N>,
     /// Scratch: the reference at the last time asked for.
     r: RefPoint<N>,
 }
 
 impl<const N: usize> RunInputs<N> {
     /// A run's inputs.
-    pub fn new(reference: Arc<dyn Reference<N>>, disturbances: Disturbances<N>, errors: MeasurementErrors<N>) -> Self {
-        RunInputs { reference, disturbances, errors, r: RefPoint::at_rest(Vec::new()) }
+    pub fn new(reference: Arc<dyn Reference<N>>, disturbances: Disturbances<N>) -> Self {
+        RunInputs { reference, disturbances, r: RefPoint::at_rest(Vec::new()) }
     }
 }
 
@@ -167,10 +165,11 @@ fn lane_of<const N: usize, T: Real>(v: &SVector<T, N>, l: usize) -> SVector<f64,
 }
 
 /// The closed loop of one run (T = f64) or of one run per lane: true plant, controller,
-/// and each run's reference, disturbances and measurement errors.
+/// measurement errors, and each run's reference and disturbances.
 pub struct ClosedLoop<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Real = f64> {
     plant: P,
     controller: C,
+    errors: MeasurementErrors<N, T>,
     runs: Vec<RunInputs<N>>,
     actuator: Actuator<N, T>,
     nq: usize,
@@ -193,6 +192,11 @@ pub struct ClosedLoop<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Re
     held_command: SVector<T, N>,
     /// Lanes whose mass matrix was not positive definite during the step.
     fault: LaneMask,
+    /// The disturbance of the step with midpoint `d_t_mid_s` (s).
+    d: DisturbanceValue<N, T>,
+    d_t_mid_s: f64,
+    /// Whether it depends on the configuration (then evaluated at every stage).
+    d_depends_on_q: bool,
 }
 
 impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
@@ -205,13 +209,19 @@ impl<const N: usize, P: Plant<N>, C: Controller<N>> ClosedLoop<N, P, C> {
         errors: MeasurementErrors<N>,
         actuator: Actuator<N>,
     ) -> Self {
-        Self::with_runs(plant, controller, vec![RunInputs::new(reference, disturbances, errors)], actuator)
+        Self::with_runs(plant, controller, errors, vec![RunInputs::new(reference, disturbances)], actuator)
     }
 }
 
 impl<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Real> ClosedLoop<N, P, C, T> {
     /// Assemble a closed loop of `T::LANES` runs: `runs[l]` is lane l's.
-    pub fn with_runs(plant: P, controller: C, runs: Vec<RunInputs<N>>, actuator: Actuator<N, T>) -> Self {
+    pub fn with_runs(
+        plant: P,
+        controller: C,
+        errors: MeasurementErrors<N, T>,
+        runs: Vec<RunInputs<N>>,
+        actuator: Actuator<N, T>,
+    ) -> Self {
         assert_eq!(runs.len(), T::LANES, "one run per lane");
         let nq = plant.nq();
         let filter_at = actuator.lowpass_hz.map(|_| nq + N);
@@ -219,6 +229,7 @@ impl<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Real> ClosedLoop<N,
         let len = ctrl_at + controller.state_len();
         let r = RefPoint::at_rest(vec![T::zero(); nq]);
         let reference_constant = runs.iter().all(|run| run.reference.is_constant());
+        let d_depends_on_q = runs.iter().any(|run| run.disturbances.depends_on_configuration());
         let runs = runs.into_iter().map(|run| RunInputs { r: RefPoint::at_rest(vec![0.0; nq]), ..run }).collect();
         let probe = Probe {
             tau_cmd: SVector::zeros(),
@@ -231,6 +242,7 @@ impl<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Real> ClosedLoop<N,
         ClosedLoop {
             plant,
             controller,
+            errors,
             runs,
             actuator,
             nq,
@@ -248,6 +260,9 @@ impl<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Real> ClosedLoop<N,
             continuous: true,
             held_command: SVector::zeros(),
             fault: LaneMask::NONE,
+            d: DisturbanceValue::default(),
+            d_t_mid_s: f64::NAN,
+            d_depends_on_q,
         }
     }
 
@@ -268,7 +283,7 @@ impl<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Real> ClosedLoop<N,
         x[..self.nq].copy_from_slice(q0);
         x[self.nq..self.nq + N].copy_from_slice(v0.as_slice());
         self.update_reference(0.0);
-        let e = self.measurement_errors(0.0);
+        let e = self.errors.at(0.0);
         self.plant.retract(q0, &e.position, &mut self.q_m);
         let meas = Measurement { t: 0.0, q: &self.q_m, v: *v0 + e.velocity };
         let (head, ctrl) = x.split_at_mut(self.ctrl_at);
@@ -280,23 +295,15 @@ impl<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Real> ClosedLoop<N,
         x
     }
 
-    /// Every lane's measurement errors at `t_s` (eq. 67).
-    #[inline(always)]
-    fn measurement_errors(&mut self, t_s: f64) -> MeasurementErrorValue<N, T> {
-        let mut e = MeasurementErrorValue::default();
-        for (l, run) in self.runs.iter_mut().enumerate() {
-            let el = run.errors.at(t_s);
-            set_lane(&mut e.position, l, &el.position);
-            set_lane(&mut e.velocity, l, &el.velocity);
-            set_lane(&mut e.position_rate, l, &el.position_rate);
-        }
-        e
-    }
-
-    /// Every lane's disturbance over the step with midpoint `t_mid_s`, at configuration q.
+    /// Every lane's disturbance over the step with midpoint `t_mid_s`, at configuration q;
+    /// once per step unless it depends on q.
     #[inline(always)]
     fn disturbances(&mut self, t_mid_s: f64, q: &[T]) -> DisturbanceValue<N, T> {
-        let mut d = DisturbanceValue::default();
+        if t_mid_s == self.d_t_mid_s && !self.d_depends_on_q {
+            return self.d;
+        }
+        self.d_t_mid_s = t_mid_s;
+        let d = &mut self.d;
         for (l, run) in self.runs.iter_mut().enumerate() {
             let plant = &mut self.plant;
             let dl = run
@@ -305,7 +312,7 @@ impl<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Real> ClosedLoop<N,
             set_lane(&mut d.force, l, &dl.force);
             set_lane(&mut d.kinematic, l, &dl.kinematic);
         }
-        d
+        *d
     }
 
     /// The reference at `t`, packed, unless it is already there.
@@ -365,7 +372,7 @@ impl<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Real> OdeSystem<T> 
 
         // stages 2 and 3 share t + h/2, stage 4 and the next step's stage 1 share t + h
         self.update_reference(t);
-        let e = self.measurement_errors(t);
+        let e = self.errors.at(t);
         self.plant.retract(q, &e.position, &mut self.q_m);
         let meas = Measurement { t, q: &self.q_m, v: v + e.velocity };
 
@@ -499,10 +506,14 @@ pub fn simulate_lanes<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Re
             break;
         }
         let fault = std::mem::take(&mut cl.fault);
+        // one branch-free (vectorised) pass over the state: x − x is NaN for NaN and ±∞
+        let non_finite = x.iter().fold(T::zero(), |acc, v| acc + (*v - *v)).non_finite();
         let err = cl.plant.config_error(&x[..nq], &cl.probe.reference.q);
+        let v_max = x[nq..nq + N].iter().fold(T::zero(), |m, v| m.max(v.abs()));
+        let err_max = err.iter().fold(T::zero(), |m, e| m.max(e.abs()));
         for (l, ending) in endings.iter_mut().enumerate() {
             if ending.is_none() {
-                *ending = lane_ending(l, fault, x, nq, &err, numerics, t_next);
+                *ending = lane_ending(l, fault, non_finite, x, (v_max.lane(l), err_max.lane(l)), numerics, t_next);
                 if ending.is_some() {
                     for (xi, x0) in x.iter_mut().zip(&x_initial) {
                         *xi = T::from_lanes(|m| if m == l { x0.lane(m) } else { xi.lane(m) });
@@ -517,33 +528,31 @@ pub fn simulate_lanes<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Re
     endings.into_iter().map(|e| e.unwrap_or(Ending::Completed)).collect()
 }
 
-/// How lane `l` ends after the step to `t_next` (state `x`, error q ⊖ q_d `err`), if it
-/// does: a fault of the plant, a non-finite state, or a state beyond the bounds.
-fn lane_ending<const N: usize, T: Real>(
+/// How lane `l` ends after the step to `t_next` (state `x`; the lanes with a fault of the
+/// plant or a non-finite state; the lane's largest |v_i| and |q ⊖ q_d|_i), if it does:
+/// a fault, a non-finite state, or a state beyond the bounds.
+fn lane_ending<T: Real>(
     l: usize,
     fault: LaneMask,
+    non_finite: LaneMask,
     x: &[T],
-    nq: usize,
-    err: &SVector<T, N>,
+    (v_max, err_max): (f64, f64),
     numerics: &Numerics,
     t_next: f64,
 ) -> Option<Ending> {
     if fault.has(l) {
         return Some(Ending::Diverged { t_s: t_next, reason: "mass matrix not positive definite".into() });
     }
-    // one branch-free (vectorised) pass, no early exits
-    if x.iter().fold(false, |any, v| any | !v.lane(l).is_finite()) {
+    if non_finite.has(l) {
         let i = x.iter().position(|v| !v.lane(l).is_finite()).unwrap_or(0);
         return Some(Ending::NonFinite { t_s: t_next, reason: format!("state entry {i} is {}", x[i].lane(l)) });
     }
-    let v_max = x[nq..nq + N].iter().fold(0.0f64, |m, v| m.max(v.lane(l).abs()));
     if v_max > numerics.max_velocity {
         return Some(Ending::Diverged {
             t_s: t_next,
             reason: format!("|v| = {v_max:.3e} above the bound {:.3e}", numerics.max_velocity),
         });
     }
-    let err_max = err.iter().fold(0.0f64, |m, e| m.max(e.lane(l).abs()));
     if err_max > numerics.max_error {
         return Some(Ending::Diverged {
             t_s: t_next,

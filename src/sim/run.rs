@@ -21,15 +21,17 @@ use std::sync::Arc;
 
 use nalgebra::SVector;
 
-use crate::control::Controller;
+use crate::control::backstepping::Backstepping;
 use crate::control::design::Design;
+use crate::control::{Controller, RefPoint};
+use crate::lane::{F64x4, Real};
 use crate::model::Plant;
 use crate::model::space_robot::{GeneralizedArm, JointSpace, SpaceRobot, SpaceRobotMode};
 use crate::model::two_link::TwoLink;
-use crate::sim::config::{PlantConfig, ReferenceConfig, RunConfig};
+use crate::sim::config::{ControllerConfig, PlantConfig, ReferenceConfig, RunConfig, ScenarioConfig};
 use crate::sim::config_error::ConfigError;
 use crate::sim::disturbance::{Disturbances, MeasurementErrors};
-use crate::sim::engine::{Actuator, ClosedLoop, Ending, Numerics, StepObserver, simulate};
+use crate::sim::engine::{Actuator, ClosedLoop, Ending, Numerics, RunInputs, StepObserver, simulate_lanes};
 use crate::sim::metrics::MetricsAccumulator;
 use crate::sim::trace::{Trace, TraceRecorder};
 use crate::sim::trajectory::{Reference, Rest};
@@ -45,18 +47,20 @@ pub struct RunOutput {
     pub trace: Option<Trace>,
 }
 
+/// One run of a study: its configuration, the controller's name, the scenario seed.
+pub type RunSpec<'a> = (&'a RunConfig, &'a str, u64);
+
 /// Run `controller` of `cfg` on the scenario drawn from `scenario_seed`.
 pub fn run(cfg: &RunConfig, controller: &str, scenario_seed: u64, with_trace: bool) -> Result<RunOutput, ConfigError> {
-    let ctrl = cfg
-        .controllers
-        .get(controller)
-        .ok_or_else(|| ConfigError::new("controllers", format!("no controller named {controller:?}")))?;
+    let ctrl = controller_config(cfg, controller)?;
     let key = format!("controllers.{controller}");
-    match &cfg.plant {
+    let one = [cfg];
+    let seeds = [scenario_seed];
+    let mut outputs = match &cfg.plant {
         PlantConfig::TwoLink(p) => {
             let reference = rest_reference::<2, _>(&cfg.scenario.reference, &TwoLink::nominal(p));
             let controller = Design::new(ctrl, TwoLink::nominal(p), &key)?;
-            run_plant(TwoLink::true_plant(p), controller, reference, cfg, scenario_seed, with_trace, |_, _, _| {})
+            run_plant(TwoLink::true_plant(p), controller, vec![reference], &one, &seeds, with_trace, |_, _, _| {})
         }
         PlantConfig::SpaceRobot(p) => {
             let nominal = SpaceRobot::nominal(p);
@@ -69,17 +73,71 @@ pub fn run(cfg: &RunConfig, controller: &str, scenario_seed: u64, with_trace: bo
                 other => rest_reference::<13, _>(other, &nominal),
             };
             let true_plant = SpaceRobot::true_plant(p);
+            let references = vec![reference];
             match p.mode {
                 SpaceRobotMode::FreeFlying => {
                     let controller = Design::new(ctrl, nominal, &key)?;
-                    run_plant(true_plant, controller, reference, cfg, scenario_seed, with_trace, |_, _, _| {})
+                    run_plant(true_plant, controller, references, &one, &seeds, with_trace, |_, _, _| {})
                 }
                 SpaceRobotMode::FreeFloating => {
                     let controller = JointSpace::new(Design::<7, _>::new(ctrl, GeneralizedArm::new(nominal), &key)?);
-                    run_plant(true_plant, controller, reference, cfg, scenario_seed, with_trace, zero_momentum)
+                    run_plant(true_plant, controller, references, &one, &seeds, with_trace, zero_momentum)
                 }
             }
         }
+    };
+    Ok(outputs.pop().expect("one run"))
+}
+
+/// Four runs of backstepping designs on the 2-link arm in the four lanes of [`F64x4`]
+/// (no time histories), with the same outputs as four calls of [`run`]; `None` when they
+/// cannot share a batch: another plant or design, a configuration error, different
+/// numerics (step, duration, method, control period, bounds, filter on or off) or a
+/// different structure of the controller (law, ‖ẋ2‖ source, observer channel,
+/// differentiator order). Everything else (ε, gains, disturbances, seeds, initial
+/// state, limits) may differ between lanes.
+pub fn run_lanes(runs: &[RunSpec; 4]) -> Option<Vec<RunOutput>> {
+    let cfgs: Vec<&RunConfig> = runs.iter().map(|r| r.0).collect();
+    let (sc0, num0) = (&cfgs[0].scenario, numerics(&cfgs[0].scenario));
+    let same = cfgs.iter().all(|c| {
+        numerics(&c.scenario) == num0 && c.scenario.torque_filter_hz.is_some() == sc0.torque_filter_hz.is_some()
+    });
+    if !same {
+        return None;
+    }
+    let mut trues = Vec::with_capacity(4);
+    let (mut nominals, mut controllers, mut references) = (Vec::new(), Vec::new(), Vec::new());
+    for &(cfg, name, _) in runs {
+        let (PlantConfig::TwoLink(p), Ok(ControllerConfig::Backstepping(params))) =
+            (&cfg.plant, controller_config(cfg, name))
+        else {
+            return None;
+        };
+        trues.push(TwoLink::true_plant(p));
+        nominals.push(TwoLink::nominal(p));
+        controllers.push(Backstepping::new(params, TwoLink::nominal(p)).ok()?);
+        references.push(rest_reference::<2, _>(&cfg.scenario.reference, &TwoLink::nominal(p)));
+    }
+    let controller = Backstepping::<2, TwoLink<F64x4>, F64x4>::pack(&controllers, TwoLink::pack(&nominals))?;
+    let seeds: Vec<u64> = runs.iter().map(|r| r.2).collect();
+    Some(run_plant(TwoLink::<F64x4>::pack(&trues), controller, references, &cfgs, &seeds, false, |_, _, _| {}))
+}
+
+fn controller_config<'a>(cfg: &'a RunConfig, controller: &str) -> Result<&'a ControllerConfig, ConfigError> {
+    cfg.controllers
+        .get(controller)
+        .ok_or_else(|| ConfigError::new("controllers", format!("no controller named {controller:?}")))
+}
+
+/// The numerical settings of a scenario.
+fn numerics(sc: &ScenarioConfig) -> Numerics {
+    Numerics {
+        dt_s: sc.dt_s,
+        n_steps: sc.n_steps(),
+        method: sc.method,
+        control_every: sc.control_every(),
+        max_velocity: sc.max_velocity,
+        max_error: sc.max_error,
     }
 }
 
@@ -122,67 +180,81 @@ fn zero_momentum(plant: &SpaceRobot, q0: &[f64], v0: &mut SVector<f64, 13>) {
     v0.fixed_rows_mut::<6>(0).copy_from(&vb);
 }
 
-/// One closed loop of `controller` on `true_plant`; `adjust_v0` may amend the initial
+/// One closed loop of `controller` on `true_plant`, for the runs `cfgs` (one per lane of
+/// `T`, with numerics checked equal by the caller); `adjust_v0` may amend a run's initial
 /// velocity (given the true plant and q0) after the configuration's defaults.
-fn run_plant<const N: usize, P: Plant<N>, C: Controller<N>>(
+fn run_plant<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Real>(
     true_plant: P,
     controller: C,
-    reference: Arc<dyn Reference<N>>,
-    cfg: &RunConfig,
-    scenario_seed: u64,
+    references: Vec<Arc<dyn Reference<N>>>,
+    cfgs: &[&RunConfig],
+    scenario_seeds: &[u64],
     with_trace: bool,
     adjust_v0: impl Fn(&P, &[f64], &mut SVector<f64, N>),
-) -> Result<RunOutput, ConfigError> {
-    let sc = &cfg.scenario;
+) -> Vec<RunOutput> {
     let coordinate_names = true_plant.coordinate_names();
     let output_names = true_plant.output_names();
     let nq = true_plant.nq();
-    let disturbances =
-        Disturbances::<N>::build(sc.disturbances.values(), sc.disturbance_channel, sc.duration_s, scenario_seed);
-    let actuator = Actuator {
-        limit: SVector::repeat(sc.torque_limit_nm.unwrap_or(f64::INFINITY)),
-        lowpass_hz: sc.torque_filter_hz,
-    };
-    let mut r0 = crate::control::RefPoint::<N>::at_rest(vec![0.0; true_plant.nq()]);
-    reference.at(0.0, &mut r0);
-    let q0 = sc.initial_q.clone().unwrap_or_else(|| r0.q.clone());
-    let mut v0 = sc.initial_v.as_deref().map_or(r0.v, SVector::from_column_slice);
-    adjust_v0(&true_plant, &q0, &mut v0);
-    let onsets = disturbances.pulse_onsets_s();
-    let mut cl = ClosedLoop::new(
-        true_plant,
-        controller,
-        reference,
-        disturbances,
-        MeasurementErrors::build(sc.measurement_errors.as_ref()),
-        actuator,
-    );
-    let mut metrics = MetricsAccumulator::<N>::new(
-        cfg.metrics.clone(),
-        &coordinate_names,
-        &output_names,
-        &onsets,
-        sc.dt_s,
-        sc.duration_s,
-    );
-    let mut recorder = with_trace.then(|| {
-        TraceRecorder::<N>::new(&coordinate_names, &output_names, nq, sc.dt_s, sc.duration_s, sc.record_every())
-    });
-    let numerics = Numerics {
-        dt_s: sc.dt_s,
-        n_steps: sc.n_steps(),
-        method: sc.method,
-        control_every: sc.control_every(),
-        max_velocity: sc.max_velocity,
-        max_error: sc.max_error,
-    };
-    let mut x = cl.initial_state(&q0, &v0);
-    let ending = {
-        let mut observers: Vec<&mut dyn StepObserver<N>> = vec![&mut metrics];
-        if let Some(r) = recorder.as_mut() {
-            observers.push(r);
+    let mut runs = Vec::with_capacity(T::LANES);
+    let (mut q0, mut v0) = (vec![T::zero(); nq], SVector::<T, N>::zeros());
+    let mut metrics = Vec::with_capacity(T::LANES);
+    let mut recorders = Vec::with_capacity(T::LANES);
+    let mut errors = Vec::with_capacity(T::LANES);
+    for (l, ((cfg, reference), &seed)) in cfgs.iter().zip(references).zip(scenario_seeds).enumerate() {
+        let sc = &cfg.scenario;
+        let disturbances =
+            Disturbances::<N>::build(sc.disturbances.values(), sc.disturbance_channel, sc.duration_s, seed);
+        metrics.push(MetricsAccumulator::<N>::new(
+            cfg.metrics.clone(),
+            &coordinate_names,
+            &output_names,
+            &disturbances.pulse_onsets_s(),
+            sc.dt_s,
+            sc.duration_s,
+        ));
+        recorders.push(with_trace.then(|| {
+            TraceRecorder::<N>::new(&coordinate_names, &output_names, nq, sc.dt_s, sc.duration_s, sc.record_every())
+        }));
+        let mut r0 = RefPoint::<N>::at_rest(vec![0.0; nq]);
+        reference.at(0.0, &mut r0);
+        let q0_l = sc.initial_q.clone().unwrap_or_else(|| r0.q.clone());
+        let mut v0_l = sc.initial_v.as_deref().map_or(r0.v, SVector::from_column_slice);
+        adjust_v0(&true_plant, &q0_l, &mut v0_l);
+        for (q, q_l) in q0.iter_mut().zip(&q0_l) {
+            *q = q.with_lane(l, *q_l);
         }
-        simulate(&mut cl, &mut x, &numerics, &mut observers)
+        for (v, v_l) in v0.iter_mut().zip(&v0_l) {
+            *v = v.with_lane(l, *v_l);
+        }
+        errors.push(MeasurementErrors::build(sc.measurement_errors.as_ref()));
+        runs.push(RunInputs::new(reference, disturbances));
+    }
+    let lane_value = |f: fn(&ScenarioConfig) -> f64| T::from_lanes(|l| f(&cfgs[l].scenario));
+    let actuator = Actuator {
+        limit: SVector::repeat(lane_value(|sc| sc.torque_limit_nm.unwrap_or(f64::INFINITY))),
+        lowpass_hz: cfgs[0].scenario.torque_filter_hz.map(|_| lane_value(|sc| sc.torque_filter_hz.unwrap_or(0.0))),
     };
-    Ok(RunOutput { ending, metrics: metrics.finish(), trace: recorder.map(TraceRecorder::finish) })
+    let mut cl = ClosedLoop::with_runs(true_plant, controller, MeasurementErrors::pack(&errors), runs, actuator);
+    let mut x = cl.initial_state(&q0, &v0);
+    let endings = {
+        let mut observers: Vec<Vec<&mut dyn StepObserver<N>>> = metrics
+            .iter_mut()
+            .zip(recorders.iter_mut())
+            .map(|(m, r)| {
+                let mut lane: Vec<&mut dyn StepObserver<N>> = vec![m];
+                if let Some(r) = r.as_mut() {
+                    lane.push(r);
+                }
+                lane
+            })
+            .collect();
+        let mut lanes: Vec<&mut [&mut dyn StepObserver<N>]> = observers.iter_mut().map(|o| o.as_mut_slice()).collect();
+        simulate_lanes(&mut cl, &mut x, &numerics(&cfgs[0].scenario), &mut lanes)
+    };
+    endings
+        .into_iter()
+        .zip(metrics)
+        .zip(recorders)
+        .map(|((ending, m), r)| RunOutput { ending, metrics: m.finish(), trace: r.map(TraceRecorder::finish) })
+        .collect()
 }
