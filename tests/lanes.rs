@@ -3,6 +3,11 @@
 use detumble::sim::config::RunConfig;
 use detumble::sim::engine::Ending;
 use detumble::sim::run::{RunOutput, run, run_lanes};
+use detumble::study::runner::{RunOptions, run_study};
+use detumble::study::simulator::SimExecutor;
+use detumble::study::spec::Study;
+use detumble::study::store::{Shard, canonical_rows};
+use detumble::study::{ConfigError, Executor, RunOutcome};
 
 const S2: &str = include_str!("../studies/paper_2link_s2.toml");
 
@@ -69,4 +74,99 @@ fn runs_of_another_structure_do_not_share_a_batch() {
         let runs = [(&a, "backstepping", 0), (&a, "backstepping", 1), (other, "backstepping", 2), (&a, "backstepping", 3)];
         assert!(run_lanes(&runs).is_none());
     }
+}
+
+/// The simulator without batching: every run alone.
+struct OneByOne(SimExecutor);
+
+impl Executor for OneByOne {
+    fn validate(&self, doc: &toml::Table) -> Result<(), ConfigError> {
+        self.0.validate(doc)
+    }
+    fn controllers(&self, doc: &toml::Table) -> Result<Vec<String>, ConfigError> {
+        self.0.controllers(doc)
+    }
+    fn metric_names(&self, doc: &toml::Table) -> Result<Vec<String>, ConfigError> {
+        self.0.metric_names(doc)
+    }
+    fn run(&self, doc: &toml::Table, controller: &str, scenario_seed: u64) -> RunOutcome {
+        self.0.run(doc, controller, scenario_seed)
+    }
+}
+
+/// ε × pulse amplitude × 2 noise replicates of 1 s runs: 5 × 2 × 2 = 20 backstepping runs,
+/// five batches of four (three in shard 0/3 of seven runs …).
+const SWEEP: &str = r#"
+[study]
+name = "lanes_sweep"
+seed = 271828
+replicates = 2
+design = "grid"
+
+[[study.factors]]
+path = "plant.eps"
+values = [0.0, 0.25, 0.5, 0.75, 1.0]
+
+[[study.factors]]
+path = "scenario.disturbances.pulse.amplitude_nm"
+values = [5.0, 15.0]
+
+[plant]
+kind = "two-link"
+eps = 0.5
+
+[scenario]
+duration_s = 1.0
+dt_s = 1e-4
+method = "rk4"
+torque_limit_nm = 2.0
+initial_q = [1.0471975511965976, -0.5235987755982988]
+
+[scenario.measurement_errors]
+position_amplitude = [1e-4, 8e-5]
+velocity_amplitude = [3e-5, 2e-5]
+phase_rad = [5.0, 3.0]
+frequency_rad_s = [0.5, 0.7]
+
+[scenario.disturbances.pulse]
+kind = "pulse"
+amplitude_nm = 15.0
+width_s = 0.02
+times_s = [0.5]
+
+[scenario.disturbances.noise]
+kind = "uniform_noise"
+amplitude_nm = 1e-2
+hold_s = 1e-3
+
+[controllers.backstepping]
+design = "backstepping"
+preset = "paper"
+"#;
+
+#[test]
+fn a_study_in_lanes_writes_the_rows_of_its_runs_alone_for_any_split() {
+    let exec = SimExecutor;
+    let study = Study::load(SWEEP, &exec).expect("study loads");
+    assert_eq!(study.n_runs(), 20);
+    // the study's runs do share batches (else this test would compare runs alone)
+    let docs: Vec<_> = (0..4).map(|id| study.resolved_doc(study.run_info(id).design_point)).collect();
+    let runs = std::array::from_fn(|l| (&docs[l], "backstepping", study.run_info(l as u64).seed));
+    assert!(exec.run_lanes(&runs).is_some(), "four runs of the sweep do not share a batch");
+    let root = std::env::temp_dir().join(format!("detumble-lanes-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let opts = |threads, shard| RunOptions { threads: Some(threads), shard, ..RunOptions::default() };
+    let alone = root.join("alone");
+    run_study(&study, &OneByOne(SimExecutor), &alone, &opts(2, Shard::ALL)).expect("runs");
+    let lanes = root.join("lanes");
+    run_study(&study, &exec, &lanes, &opts(2, Shard::ALL)).expect("runs");
+    let shards = root.join("shards");
+    for k in 0..3 {
+        run_study(&study, &exec, &shards, &opts(1, Shard { k, n: 3 })).expect("runs");
+    }
+    let rows = canonical_rows(&alone).expect("rows");
+    assert_eq!(rows.len(), 20);
+    assert!(rows == canonical_rows(&lanes).expect("rows"), "runs in lanes differ from the runs alone");
+    assert!(rows == canonical_rows(&shards).expect("rows"), "runs in lanes of 3 shards differ from the runs alone");
+    std::fs::remove_dir_all(&root).unwrap();
 }

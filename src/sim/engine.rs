@@ -506,8 +506,8 @@ pub fn simulate_lanes<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Re
             break;
         }
         let fault = std::mem::take(&mut cl.fault);
-        // one branch-free (vectorised) pass over the state: x − x is NaN for NaN and ±∞
-        let non_finite = x.iter().fold(T::zero(), |acc, v| acc + (*v - *v)).non_finite();
+        // one branch-free (vectorised) pass over the state: 0·x is NaN for NaN and ±∞
+        let non_finite = x.iter().fold(T::zero(), |acc, v| acc + *v * T::zero()).non_finite();
         let err = cl.plant.config_error(&x[..nq], &cl.probe.reference.q);
         let v_max = x[nq..nq + N].iter().fold(T::zero(), |m, v| m.max(v.abs()));
         let err_max = err.iter().fold(T::zero(), |m, e| m.max(e.abs()));

@@ -21,6 +21,12 @@ pub trait Executor: Sync {
     fn metric_names(&self, doc: &toml::Table) -> Result<Vec<String>, ConfigError>;
     /// One closed-loop run; never panics on purpose (the engine catches panics anyway).
     fn run(&self, doc: &toml::Table, controller: &str, scenario_seed: u64) -> RunOutcome;
+    /// Four runs at once (SIMD lanes), with exactly the outcomes of four calls of
+    /// [`Executor::run`], or `None` if they cannot share a batch (then the engine runs
+    /// them one by one). The default never batches.
+    fn run_lanes(&self, _runs: &[(&toml::Table, &str, u64); 4]) -> Option<[RunOutcome; 4]> {
+        None
+    }
 }
 
 pub use crate::sim::ConfigError;

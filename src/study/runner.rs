@@ -1,9 +1,9 @@
-//! Running a study: the runs of one shard, in parallel (rayon, one run per task,
-//! no parallelism inside a run), streamed to Parquet chunks.
+//! Running a study: the runs of one shard, in parallel (rayon, four runs per task,
+//! no threads inside a run), streamed to Parquet chunks.
 //!
-//! Every worker of the rayon pool takes the next pending run id (ascending) from a
-//! shared counter, runs it and sends the row through a bounded channel; there is no
-//! barrier between runs. A writer thread puts the rows back in run_id order (the
+//! Every worker of the rayon pool takes the next four pending run ids (ascending) from a
+//! shared counter, runs them (in the SIMD lanes of one closed loop where the executor
+//! can) and sends the rows through a bounded channel; there is no barrier between runs. A writer thread puts the rows back in run_id order (the
 //! window is bounded by the channel), writes a chunk every `chunk_rows` rows or
 //! `flush_interval`, and moves the progress bar in batches, so at most about two
 //! chunks of rows are ever held in memory. Every value of a
@@ -104,6 +104,33 @@ fn payload_message(p: &(dyn std::any::Any + Send)) -> String {
     }
 }
 
+/// Runs a worker takes at a time: four fill the SIMD lanes of one closed loop.
+const BATCH: usize = 4;
+
+/// Execute the runs `run_ids` (panics caught) and build their rows: four in the SIMD
+/// lanes of one closed loop when the executor can (each row's wall time is then a
+/// quarter of the batch's), else one by one. The rows are the same either way.
+pub fn execute_runs(study: &Study, exec: &dyn Executor, run_ids: &[u64]) -> Vec<RunRow> {
+    if let Ok(ids) = <&[u64; BATCH]>::try_from(run_ids) {
+        let infos = ids.map(|id| study.run_info(id));
+        let docs = infos.each_ref().map(|i| study.resolved_doc(i.design_point));
+        let runs = std::array::from_fn(|l| (&docs[l], study.controllers[infos[l].controller].as_str(), infos[l].seed));
+        let n_m = study.metric_names.len();
+        let t0 = Instant::now();
+        IN_RUN.with(|f| f.set(true));
+        let res = panic::catch_unwind(AssertUnwindSafe(|| exec.run_lanes(&runs)));
+        IN_RUN.with(|f| f.set(false));
+        let wall_time_s = t0.elapsed().as_secs_f64() / BATCH as f64;
+        // a panic or a wrong row length: one by one, so that each run gets its own row
+        if let Ok(Some(outcomes)) = res
+            && outcomes.iter().all(|o| o.metrics.len() == n_m)
+        {
+            return ids.iter().zip(outcomes).map(|(&id, o)| row(study, id, o, wall_time_s)).collect();
+        }
+    }
+    run_ids.iter().map(|&id| execute_run(study, exec, id)).collect()
+}
+
 /// Execute one run (panics caught) and build its row.
 pub fn execute_run(study: &Study, exec: &dyn Executor, run_id: u64) -> RunRow {
     let info = study.run_info(run_id);
@@ -128,6 +155,12 @@ pub fn execute_run(study: &Study, exec: &dyn Executor, run_id: u64) -> RunRow {
             RunOutcome::failed(RunStatus::Error, None, format!("panic: {msg}"), n_m)
         }
     };
+    row(study, run_id, outcome, wall_time_s)
+}
+
+/// The row of run `run_id`.
+fn row(study: &Study, run_id: u64, outcome: RunOutcome, wall_time_s: f64) -> RunRow {
+    let info = study.run_info(run_id);
     RunRow {
         run_id,
         scenario_id: info.scenario_id,
@@ -249,14 +282,16 @@ pub fn run_study(study: &Study, exec: &dyn Executor, out: &Path, opts: &RunOptio
         let tx = tx; // owned here, dropped after the workers so that the writer ends
         pool.broadcast(|_| {
             let tx = tx.clone();
-            loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
+            'runs: loop {
+                let i = next.fetch_add(BATCH, Ordering::Relaxed);
                 if i >= pending.len() {
                     break;
                 }
-                let row = execute_run(study, exec, pending[i]);
-                if tx.send((i, row)).is_err() {
-                    break; // the writer stopped on an error
+                let rows = execute_runs(study, exec, &pending[i..(i + BATCH).min(pending.len())]);
+                for (k, row) in rows.into_iter().enumerate() {
+                    if tx.send((i + k, row)).is_err() {
+                        break 'runs; // the writer stopped on an error
+                    }
                 }
             }
         });

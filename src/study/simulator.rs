@@ -3,7 +3,7 @@
 use super::executor::{ConfigError, Executor, RunOutcome, RunStatus};
 use crate::sim::config::RunConfig;
 use crate::sim::engine::Ending;
-use crate::sim::run::{metric_names, run};
+use crate::sim::run::{RunOutput, metric_names, run, run_lanes};
 
 /// Runs `plant.kind = "two-link"` and `"space-robot"` documents.
 #[derive(Debug, Clone, Copy, Default)]
@@ -29,19 +29,27 @@ impl Executor for SimExecutor {
         };
         match run(&cfg, controller, scenario_seed, false) {
             Err(e) => RunOutcome::failed(RunStatus::Error, None, e.to_string(), metric_names(&cfg).len()),
-            Ok(out) => {
-                let (status, fail_time_s, fail_reason) = match out.ending {
-                    Ending::Completed => (RunStatus::Ok, None, None),
-                    Ending::Diverged { t_s, reason } => (RunStatus::Diverged, Some(t_s), Some(reason)),
-                    Ending::NonFinite { t_s, reason } => (RunStatus::NonFinite, Some(t_s), Some(reason)),
-                };
-                RunOutcome {
-                    status,
-                    fail_time_s,
-                    fail_reason,
-                    metrics: out.metrics.into_iter().map(|(_, v)| v).collect(),
-                }
-            }
+            Ok(out) => outcome(out),
         }
     }
+
+    /// Four 2-link backstepping runs of the same structure in SIMD lanes
+    /// ([`run_lanes`]); anything else one by one.
+    fn run_lanes(&self, runs: &[(&toml::Table, &str, u64); 4]) -> Option<[RunOutcome; 4]> {
+        let cfgs: Vec<RunConfig> = runs.iter().map(|r| RunConfig::from_table(r.0).ok()).collect::<Option<_>>()?;
+        let specs = std::array::from_fn(|l| (&cfgs[l], runs[l].1, runs[l].2));
+        let outputs = run_lanes(&specs)?;
+        let outcomes: Vec<RunOutcome> = outputs.into_iter().map(outcome).collect();
+        outcomes.try_into().ok()
+    }
+}
+
+/// A run's row values from what the simulator produced.
+fn outcome(out: RunOutput) -> RunOutcome {
+    let (status, fail_time_s, fail_reason) = match out.ending {
+        Ending::Completed => (RunStatus::Ok, None, None),
+        Ending::Diverged { t_s, reason } => (RunStatus::Diverged, Some(t_s), Some(reason)),
+        Ending::NonFinite { t_s, reason } => (RunStatus::NonFinite, Some(t_s), Some(reason)),
+    };
+    RunOutcome { status, fail_time_s, fail_reason, metrics: out.metrics.into_iter().map(|(_, v)| v).collect() }
 }

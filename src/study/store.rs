@@ -63,7 +63,8 @@ pub struct RunRow {
     pub fail_reason: Option<String>,
     /// Metrics in `Study::metric_names` order.
     pub metrics: Vec<f64>,
-    /// Wall-clock time of the run, s (the one non-deterministic column).
+    /// Wall-clock time of the run, s (the one non-deterministic column); for runs in the
+    /// SIMD lanes of one closed loop, a quarter of their batch's.
     pub wall_time_s: f64,
 }
 
