@@ -192,7 +192,10 @@ impl Real for f64 {
     }
     #[inline(always)]
     fn sig6(x: [Self; 6], a: [Self; 6]) -> [Self; 6] {
-        let p = math::sig_lanes([x[0], x[1], x[2], x[3], x[4], x[5], x[4], x[5]], [a[0], a[1], a[2], a[3], a[4], a[5], a[4], a[5]]);
+        let p = math::sig_lanes(
+            [x[0], x[1], x[2], x[3], x[4], x[5], x[4], x[5]],
+            [a[0], a[1], a[2], a[3], a[4], a[5], a[4], a[5]],
+        );
         [p[0], p[1], p[2], p[3], p[4], p[5]]
     }
 }
@@ -332,7 +335,10 @@ impl Real for F64x4 {
     #[inline(always)]
     fn sig6(x: [Self; 6], a: [Self; 6]) -> [Self; 6] {
         // one call of 24 lanes: six registers' powers interleaved, not one after another
-        let p = math::sig_lanes::<24>(std::array::from_fn(|i| x[i / 4].0[i % 4]), std::array::from_fn(|i| a[i / 4].0[i % 4]));
+        let p = math::sig_lanes::<24>(
+            std::array::from_fn(|i| x[i / 4].0[i % 4]),
+            std::array::from_fn(|i| a[i / 4].0[i % 4]),
+        );
         std::array::from_fn(|m| F64x4(std::array::from_fn(|l| p[4 * m + l])))
     }
 }
@@ -397,5 +403,4 @@ mod tests {
             }
         }
     }
-
 }

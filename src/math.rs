@@ -231,7 +231,13 @@ pub fn sin_cos_lanes<const M: usize>(x: [f64; M]) -> ([f64; M], [f64; M]) {
         let quadrant = shifted.to_bits() & 3;
         let (s, c) = if quadrant & 1 == 1 { (c, s) } else { (s, c) };
         // sin(±0) = ±0 (r3 + tail turns −0 into +0)
-        sin[i] = if x[i] == 0.0 { x[i] } else if quadrant >= 2 { -s } else { s };
+        sin[i] = if x[i] == 0.0 {
+            x[i]
+        } else if quadrant >= 2 {
+            -s
+        } else {
+            s
+        };
         cos[i] = if quadrant == 1 || quadrant == 2 { -c } else { c };
     }
     if !fast {

@@ -71,7 +71,8 @@ fn runs_of_another_structure_do_not_share_a_batch() {
     let sound = s2(0.1, &[("preset = \"paper\"", "preset = \"sound\"")]); // no ‖ẋ2‖ lag
     let finer = s2(0.1, &[("dt_s = 1e-4", "dt_s = 5e-5")]);
     for other in [&sound, &finer] {
-        let runs = [(&a, "backstepping", 0), (&a, "backstepping", 1), (other, "backstepping", 2), (&a, "backstepping", 3)];
+        let runs =
+            [(&a, "backstepping", 0), (&a, "backstepping", 1), (other, "backstepping", 2), (&a, "backstepping", 3)];
         assert!(run_lanes(&runs).is_none());
     }
 }

@@ -230,8 +230,9 @@ fn inverse_and_inv_norm<const N: usize, T: Real>(m: &SMatrix<T, N, N>) -> (SMatr
         (inv, (hs.abs() + rad) * id.abs())
     } else {
         // lane by lane (the general case is not on a batched path)
-        let per_lane: [(SMatrix<f64, N, N>, f64); MAX_LANES] =
-            std::array::from_fn(|l| if l < T::LANES { general_inverse(&m.map(|x| x.lane(l))) } else { (SMatrix::zeros(), 0.0) });
+        let per_lane: [(SMatrix<f64, N, N>, f64); MAX_LANES] = std::array::from_fn(|l| {
+            if l < T::LANES { general_inverse(&m.map(|x| x.lane(l))) } else { (SMatrix::zeros(), 0.0) }
+        });
         (m.map_with_location(|i, j, _| T::from_lanes(|l| per_lane[l].0[(i, j)])), T::from_lanes(|l| per_lane[l].1))
     }
 }
@@ -428,14 +429,7 @@ impl<const N: usize, P: Plant<N, T>, T: Real> Backstepping<N, P, T> {
     /// Time derivative of the controller state (observer, ‖ẋ2‖ lag) given the applied
     /// force and the law's terms.
     #[inline(always)]
-    fn state_rate(
-        &self,
-        law: &LawTerms<N, T>,
-        r: &RefPoint<N, T>,
-        x: &[T],
-        tau_applied: &SVector<T, N>,
-        dx: &mut [T],
-    ) {
+    fn state_rate(&self, law: &LawTerms<N, T>, r: &RefPoint<N, T>, x: &[T], tau_applied: &SVector<T, N>, dx: &mut [T]) {
         // nominal acceleration of the applied force
         let a = law.m0_inv * (tau_applied - law.h);
         if let Some(obs) = &self.observer {

@@ -20,8 +20,8 @@ use nalgebra::{DMatrix, Matrix3, Quaternion, SMatrix, SVector, UnitQuaternion, V
 use serde::{Deserialize, Serialize};
 
 use crate::control::{Actuate, Controller, Forces, Measurement, RefPoint};
-use crate::model::multibody::{self as mb, FrameId, MultibodyData, MultibodyModel, RootJoint};
 use crate::lane::LaneMask;
+use crate::model::multibody::{self as mb, FrameId, MultibodyData, MultibodyModel, RootJoint};
 use crate::model::{Plant, acceleration_or_fault};
 use crate::sim::config_error::{ConfigError, check};
 use crate::sim::trajectory::{
@@ -478,12 +478,7 @@ impl Plant<7> for GeneralizedArm {
         let c = self.robot.coriolis_matrix(q, &(w * v));
         w.transpose() * c * w
     }
-    fn acceleration(
-        &mut self,
-        q: &[f64],
-        v: &SVector<f64, 7>,
-        tau: &SVector<f64, 7>,
-    ) -> (SVector<f64, 7>, LaneMask) {
+    fn acceleration(&mut self, q: &[f64], v: &SVector<f64, 7>, tau: &SVector<f64, 7>) -> (SVector<f64, 7>, LaneMask) {
         let hs = self.mass_matrix(q);
         let cs = self.coriolis_matrix(q, v);
         acceleration_or_fault(hs.cholesky().map(|c| c.solve(&(tau - cs * v))))

@@ -462,7 +462,11 @@ pub struct MeasurementErrorValue<const N: usize, T: Real = f64> {
 
 impl<const N: usize, T: Real> Default for MeasurementErrorValue<N, T> {
     fn default() -> Self {
-        MeasurementErrorValue { position: SVector::zeros(), velocity: SVector::zeros(), position_rate: SVector::zeros() }
+        MeasurementErrorValue {
+            position: SVector::zeros(),
+            velocity: SVector::zeros(),
+            position_rate: SVector::zeros(),
+        }
     }
 }
 
@@ -489,7 +493,6 @@ impl<const N: usize> MeasurementErrors<N> {
             },
         }
     }
-
 }
 
 impl<const N: usize, T: Real> MeasurementErrors<N, T> {

@@ -306,9 +306,8 @@ impl<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Real> ClosedLoop<N,
         let d = &mut self.d;
         for (l, run) in self.runs.iter_mut().enumerate() {
             let plant = &mut self.plant;
-            let dl = run
-                .disturbances
-                .at(t_mid_s, |f| plant.end_effector_force(q, &f.map(T::splat)).map(|g| lane_of(&g, l)));
+            let dl =
+                run.disturbances.at(t_mid_s, |f| plant.end_effector_force(q, &f.map(T::splat)).map(|g| lane_of(&g, l)));
             set_lane(&mut d.force, l, &dl.force);
             set_lane(&mut d.kinematic, l, &dl.kinematic);
         }
@@ -437,7 +436,8 @@ pub fn simulate_lanes<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Re
     let nq = cl.nq;
     let n_out = cl.plant.output_names().len();
     let (mut outputs, mut reference_outputs) = (vec![T::zero(); n_out], vec![T::zero(); n_out]);
-    let (mut lane_q, mut lane_outputs, mut lane_reference_outputs) = (vec![0.0; nq], vec![0.0; n_out], vec![0.0; n_out]);
+    let (mut lane_q, mut lane_outputs, mut lane_reference_outputs) =
+        (vec![0.0; nq], vec![0.0; n_out], vec![0.0; n_out]);
     let x_initial = x.to_vec();
     let mut x_start = x.to_vec();
     let mut scratch = vec![T::zero(); x.len()];
@@ -474,7 +474,8 @@ pub fn simulate_lanes<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Re
                 continue;
             }
             let lane = |v: &SVector<T, N>| lane_of(v, l);
-            for (a, b) in [(&mut lane_q, q), (&mut lane_outputs, &outputs), (&mut lane_reference_outputs, &reference_outputs)]
+            for (a, b) in
+                [(&mut lane_q, q), (&mut lane_outputs, &outputs), (&mut lane_reference_outputs, &reference_outputs)]
             {
                 for (a, b) in a.iter_mut().zip(b) {
                     *a = b.lane(l);
@@ -587,12 +588,7 @@ mod tests {
         fn coriolis_matrix(&mut self, _q: &[f64], _v: &Vector1<f64>) -> SMatrix<f64, 1, 1> {
             SMatrix::zeros()
         }
-        fn acceleration(
-            &mut self,
-            _q: &[f64],
-            _v: &Vector1<f64>,
-            tau: &Vector1<f64>,
-        ) -> (Vector1<f64>, LaneMask) {
+        fn acceleration(&mut self, _q: &[f64], _v: &Vector1<f64>, tau: &Vector1<f64>) -> (Vector1<f64>, LaneMask) {
             (*tau, LaneMask::NONE)
         }
         fn config_rate(&self, _q: &[f64], v: &Vector1<f64>, dq: &mut [f64]) {

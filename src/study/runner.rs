@@ -1,9 +1,10 @@
 //! Running a study: the runs of one shard, in parallel (rayon, four runs per task,
 //! no threads inside a run), streamed to Parquet chunks.
 //!
-//! Every worker of the rayon pool takes the next four pending run ids (ascending) from a
-//! shared counter, runs them (in the SIMD lanes of one closed loop where the executor
-//! can) and sends the rows through a bounded channel; there is no barrier between runs. A writer thread puts the rows back in run_id order (the
+//! Every worker of the rayon pool takes the next 4 × (number of controllers) pending run
+//! ids (ascending) from a shared counter, runs each controller's four (in the SIMD lanes
+//! of one closed loop where the executor can) and sends the rows through a bounded
+//! channel; there is no barrier between runs. A writer thread puts the rows back in run_id order (the
 //! window is bounded by the channel), writes a chunk every `chunk_rows` rows or
 //! `flush_interval`, and moves the progress bar in batches, so at most about two
 //! chunks of rows are ever held in memory. Every value of a
@@ -282,15 +283,25 @@ pub fn run_study(study: &Study, exec: &dyn Executor, out: &Path, opts: &RunOptio
         let tx = tx; // owned here, dropped after the workers so that the writer ends
         pool.broadcast(|_| {
             let tx = tx.clone();
+            // four runs per controller at a time (paired studies interleave controllers
+            // run by run), each controller's four in one batch
+            let span = BATCH * study.controllers.len();
             'runs: loop {
-                let i = next.fetch_add(BATCH, Ordering::Relaxed);
+                let i = next.fetch_add(span, Ordering::Relaxed);
                 if i >= pending.len() {
                     break;
                 }
-                let rows = execute_runs(study, exec, &pending[i..(i + BATCH).min(pending.len())]);
-                for (k, row) in rows.into_iter().enumerate() {
-                    if tx.send((i + k, row)).is_err() {
-                        break 'runs; // the writer stopped on an error
+                let positions: Vec<usize> = (i..(i + span).min(pending.len())).collect();
+                for c in 0..study.controllers.len() {
+                    let mine: Vec<usize> =
+                        positions.iter().copied().filter(|&p| study.run_info(pending[p]).controller == c).collect();
+                    for batch in mine.chunks(BATCH) {
+                        let ids: Vec<u64> = batch.iter().map(|&p| pending[p]).collect();
+                        for (&p, row) in batch.iter().zip(execute_runs(study, exec, &ids)) {
+                            if tx.send((p, row)).is_err() {
+                                break 'runs; // the writer stopped on an error
+                            }
+                        }
                     }
                 }
             }
