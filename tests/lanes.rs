@@ -95,64 +95,20 @@ impl Executor for OneByOne {
     }
 }
 
-/// ε × pulse amplitude × 2 noise replicates of 1 s runs: 5 × 2 × 2 = 20 backstepping runs,
-/// five batches of four (three in shard 0/3 of seven runs …).
-const SWEEP: &str = r#"
-[study]
-name = "lanes_sweep"
-seed = 271828
-replicates = 2
-design = "grid"
-
-[[study.factors]]
-path = "plant.eps"
-values = [0.0, 0.25, 0.5, 0.75, 1.0]
-
-[[study.factors]]
-path = "scenario.disturbances.pulse.amplitude_nm"
-values = [5.0, 15.0]
-
-[plant]
-kind = "two-link"
-eps = 0.5
-
-[scenario]
-duration_s = 1.0
-dt_s = 1e-4
-method = "rk4"
-torque_limit_nm = 2.0
-initial_q = [1.0471975511965976, -0.5235987755982988]
-
-[scenario.measurement_errors]
-position_amplitude = [1e-4, 8e-5]
-velocity_amplitude = [3e-5, 2e-5]
-phase_rad = [5.0, 3.0]
-frequency_rad_s = [0.5, 0.7]
-
-[scenario.disturbances.pulse]
-kind = "pulse"
-amplitude_nm = 15.0
-width_s = 0.02
-times_s = [0.5]
-
-[scenario.disturbances.noise]
-kind = "uniform_noise"
-amplitude_nm = 1e-2
-hold_s = 1e-3
-
-[controllers.backstepping]
-design = "backstepping"
-preset = "paper"
-"#;
+/// The paired study of `study_sim.rs`: ε × pulse amplitude × 2 noise replicates × {backstepping,
+/// H∞} = 40 runs of 2 s, the controllers interleaved run by run.
+const PAIRED: &str = include_str!("data/sim_paired_short.toml");
 
 #[test]
-fn a_study_in_lanes_writes_the_rows_of_its_runs_alone_for_any_split() {
+fn a_paired_study_in_lanes_writes_the_rows_of_its_runs_alone_for_any_split() {
     let exec = SimExecutor;
-    let study = Study::load(SWEEP, &exec).expect("study loads");
-    assert_eq!(study.n_runs(), 20);
-    // the study's runs do share batches (else this test would compare runs alone)
-    let docs: Vec<_> = (0..4).map(|id| study.resolved_doc(study.run_info(id).design_point)).collect();
-    let runs = std::array::from_fn(|l| (&docs[l], "backstepping", study.run_info(l as u64).seed));
+    let study = Study::load(PAIRED, &exec).expect("study loads");
+    assert_eq!(study.n_runs(), 40);
+    // the backstepping runs (even run ids) share batches, else this test would compare
+    // runs alone
+    let ids = [0, 2, 4, 6];
+    let docs: Vec<_> = ids.iter().map(|&id| study.resolved_doc(study.run_info(id).design_point)).collect();
+    let runs = std::array::from_fn(|l| (&docs[l], "backstepping", study.run_info(ids[l]).seed));
     assert!(exec.run_lanes(&runs).is_some(), "four runs of the sweep do not share a batch");
     let root = std::env::temp_dir().join(format!("detumble-lanes-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
@@ -166,7 +122,7 @@ fn a_study_in_lanes_writes_the_rows_of_its_runs_alone_for_any_split() {
         run_study(&study, &exec, &shards, &opts(1, Shard { k, n: 3 })).expect("runs");
     }
     let rows = canonical_rows(&alone).expect("rows");
-    assert_eq!(rows.len(), 20);
+    assert_eq!(rows.len(), 40);
     assert!(rows == canonical_rows(&lanes).expect("rows"), "runs in lanes differ from the runs alone");
     assert!(rows == canonical_rows(&shards).expect("rows"), "runs in lanes of 3 shards differ from the runs alone");
     std::fs::remove_dir_all(&root).unwrap();

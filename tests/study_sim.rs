@@ -33,61 +33,7 @@ fn python(script: &str, args: &[&str]) -> Output {
 /// × {backstepping (paper), H∞ computed-torque (paper weights)} = 5 × 2 × 2 × 2 = 40 runs
 /// of 2 s, one pulse on both joints at 0.5 s, noise ±1e−2 N·m (large enough that the
 /// replicates differ).
-const PAIRED: &str = r#"
-[study]
-name = "sim_paired_short"
-seed = 314159
-replicates = 2
-design = "grid"
-
-[[study.factors]]
-path = "plant.eps"
-values = [0.0, 0.25, 0.5, 0.75, 1.0]
-
-[[study.factors]]
-path = "scenario.disturbances.pulse.amplitude_nm"
-values = [5.0, 15.0]
-
-[plant]
-kind = "two-link"
-eps = 0.5
-
-[scenario]
-duration_s = 2.0
-dt_s = 1e-4
-method = "rk4"
-torque_limit_nm = 2.0
-initial_q = [1.0471975511965976, -0.5235987755982988]
-
-[scenario.measurement_errors]
-position_amplitude = [1e-4, 8e-5]
-velocity_amplitude = [3e-5, 2e-5]
-phase_rad = [5.0, 3.0]
-frequency_rad_s = [0.5, 0.7]
-
-[scenario.disturbances.pulse]
-kind = "pulse"
-amplitude_nm = 15.0
-width_s = 0.02
-times_s = [0.5]
-
-[scenario.disturbances.noise]
-kind = "uniform_noise"
-amplitude_nm = 1e-2
-hold_s = 1e-3
-
-[controllers.backstepping]
-design = "backstepping"
-preset = "paper"
-
-[controllers.hinf]
-design = "hinf"
-form = "computed-torque"
-q1 = 1.0
-q2 = 900.0
-r = 1.0
-gamma = 1.9
-"#;
+const PAIRED: &str = include_str!("data/sim_paired_short.toml");
 
 const N_PAIRED: u64 = 40;
 
