@@ -2,7 +2,7 @@
 //!
 //! [`TraceRecorder`] is a [`StepObserver`] that keeps every `decimation`-th step
 //! (k mod decimation = 0, by default every 1 ms of simulated time, see
-//! [`default_decimation`]) and always the end-time sample, into columns preallocated for
+//! [`crate::sim::config::ScenarioConfig::record_every`]) and always the end-time sample, into columns preallocated for
 //! the expected number of rows. [`Trace`] is the result: column names and one `Vec<f64>`
 //! per column, written to Parquet with [`Trace::write_parquet`].
 //!

@@ -263,7 +263,7 @@ impl Design {
         &self.values[p * self.n_factors..(p + 1) * self.n_factors]
     }
 
-    /// Saltelli matrix name ("A", "B", "AB<i>") and row j of a design point.
+    /// Saltelli matrix name ("A", "B", "AB`i`") and row j of a design point.
     pub fn saltelli_of(&self, p: u64) -> Option<(String, u32)> {
         if self.kind != DesignKind::Saltelli || self.saltelli_n == 0 {
             return None;

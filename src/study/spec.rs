@@ -322,7 +322,7 @@ fn lookup<'a>(doc: &'a toml::Table, path: &str) -> Result<&'a toml::Value, Strin
     }
 }
 
-/// Set the value at a dotted path that [`lookup`] accepted.
+/// Set the value at a dotted path that the study's load has checked (an existing numeric key).
 pub fn set_path(doc: &mut toml::Table, path: &str, value: toml::Value) {
     let mut parts: Vec<&str> = path.split('.').collect();
     let last = parts.pop().expect("non-empty path");
