@@ -1,5 +1,6 @@
 //! The step loop allocates nothing: a run twice as long makes exactly as many heap
-//! allocations (setup and the end-of-run report only), for both designs on both plants.
+//! allocations (setup and the end-of-run report only), for both designs on both plants,
+//! and for four 2-link runs in SIMD lanes.
 //!
 //! A counting global allocator counts this thread's `alloc` and `realloc` calls; the test
 //! is a single `#[test]` so that no other test thread runs in this binary meanwhile.
@@ -8,7 +9,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use detumble::sim::config::RunConfig;
-use detumble::sim::run::run;
+use detumble::sim::run::{run, run_lanes};
 
 struct Counting;
 
@@ -42,13 +43,22 @@ fn two_link() -> String {
         .replace("times_s = [10.0]", "times_s = [0.1]")
 }
 
-fn allocations(text: &str, controller: &str, duration_s: f64) -> u64 {
+/// Heap allocations of one run of `controller` (`lanes`: four runs in SIMD lanes, seeds
+/// 7–10) of `duration_s`.
+fn allocations(text: &str, controller: &str, duration_s: f64, lanes: bool) -> u64 {
     let mut cfg = RunConfig::from_toml_str(text).expect("valid study");
     cfg.scenario.duration_s = duration_s;
+    let runs = std::array::from_fn(|l| (&cfg, controller, 7 + l as u64));
     let before = CALLS.with(Cell::get);
-    let out = run(&cfg, controller, 7, false).expect("run");
+    let outs = if lanes {
+        run_lanes(&runs).expect("these runs share a batch")
+    } else {
+        vec![run(&cfg, controller, 7, false).expect("run")]
+    };
     let after = CALLS.with(Cell::get);
-    assert!(out.metrics.iter().any(|(_, v)| v.is_finite()), "{controller}: the run produced no metrics");
+    for out in &outs {
+        assert!(out.metrics.iter().any(|(_, v)| v.is_finite()), "{controller}: the run produced no metrics");
+    }
     after - before
 }
 
@@ -79,14 +89,15 @@ channel = "kinematic"
 #[test]
 fn the_step_loop_does_not_allocate() {
     let two_link = two_link();
-    for (text, controller, short) in [
-        (two_link.as_str(), "backstepping", 0.5),
-        (two_link.as_str(), "hinf", 0.5),
-        (SPACE_ROBOT, "hinf", 0.05),
-        (SPACE_ROBOT, "backstepping", 0.05),
+    for (text, controller, short, lanes) in [
+        (two_link.as_str(), "backstepping", 0.5, false),
+        (two_link.as_str(), "backstepping", 0.5, true),
+        (two_link.as_str(), "hinf", 0.5, false),
+        (SPACE_ROBOT, "hinf", 0.05, false),
+        (SPACE_ROBOT, "backstepping", 0.05, false),
     ] {
-        let a = allocations(text, controller, short);
-        let b = allocations(text, controller, 2.0 * short);
-        assert_eq!(a, b, "{controller}: {a} allocations for {short} s, {b} for {} s", 2.0 * short);
+        let a = allocations(text, controller, short, lanes);
+        let b = allocations(text, controller, 2.0 * short, lanes);
+        assert_eq!(a, b, "{controller} (lanes: {lanes}): {a} allocations for {short} s, {b} for {} s", 2.0 * short);
     }
 }
