@@ -95,6 +95,27 @@ impl Executor for OneByOne {
     }
 }
 
+/// The simulator whose batches panic: the engine must fall back to the runs one by one.
+struct PanickingLanes(SimExecutor);
+
+impl Executor for PanickingLanes {
+    fn validate(&self, doc: &toml::Table) -> Result<(), ConfigError> {
+        self.0.validate(doc)
+    }
+    fn controllers(&self, doc: &toml::Table) -> Result<Vec<String>, ConfigError> {
+        self.0.controllers(doc)
+    }
+    fn metric_names(&self, doc: &toml::Table) -> Result<Vec<String>, ConfigError> {
+        self.0.metric_names(doc)
+    }
+    fn run(&self, doc: &toml::Table, controller: &str, scenario_seed: u64) -> RunOutcome {
+        self.0.run(doc, controller, scenario_seed)
+    }
+    fn run_lanes(&self, _runs: &[(&toml::Table, &str, u64); 4]) -> Option<[RunOutcome; 4]> {
+        panic!("a batch panics")
+    }
+}
+
 /// The paired study of `study_sim.rs`: ε × pulse amplitude × 2 noise replicates × {backstepping,
 /// H∞} = 40 runs of 2 s, the controllers interleaved run by run.
 const PAIRED: &str = include_str!("data/sim_paired_short.toml");
@@ -121,7 +142,10 @@ fn a_paired_study_in_lanes_writes_the_rows_of_its_runs_alone_for_any_split() {
     for k in 0..3 {
         run_study(&study, &exec, &shards, &opts(1, Shard { k, n: 3 })).expect("runs");
     }
+    let panicking = root.join("panicking");
+    run_study(&study, &PanickingLanes(SimExecutor), &panicking, &opts(2, Shard::ALL)).expect("runs");
     let rows = canonical_rows(&alone).expect("rows");
+    assert!(rows == canonical_rows(&panicking).expect("rows"), "a panicking batch lost or changed rows");
     assert_eq!(rows.len(), 40);
     assert!(rows == canonical_rows(&lanes).expect("rows"), "runs in lanes differ from the runs alone");
     assert!(rows == canonical_rows(&shards).expect("rows"), "runs in lanes of 3 shards differ from the runs alone");

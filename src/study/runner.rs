@@ -123,10 +123,12 @@ pub fn execute_runs(study: &Study, exec: &dyn Executor, run_ids: &[u64]) -> Vec<
         IN_RUN.with(|f| f.set(false));
         let wall_time_s = t0.elapsed().as_secs_f64() / BATCH as f64;
         // a panic or a wrong row length: one by one, so that each run gets its own row
-        if let Ok(Some(outcomes)) = res
-            && outcomes.iter().all(|o| o.metrics.len() == n_m)
-        {
-            return ids.iter().zip(outcomes).map(|(&id, o)| row(study, id, o, wall_time_s)).collect();
+        match res {
+            Ok(Some(outcomes)) if outcomes.iter().all(|o| o.metrics.len() == n_m) => {
+                return ids.iter().zip(outcomes).map(|(&id, o)| row(study, id, o, wall_time_s)).collect();
+            }
+            Err(_) => drop(LAST_PANIC.with(|p| p.borrow_mut().take())),
+            Ok(_) => {}
         }
     }
     run_ids.iter().map(|&id| execute_run(study, exec, id)).collect()
