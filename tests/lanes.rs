@@ -77,42 +77,33 @@ fn runs_of_another_structure_do_not_share_a_batch() {
     }
 }
 
-/// The simulator without batching: every run alone.
-struct OneByOne(SimExecutor);
-
-impl Executor for OneByOne {
-    fn validate(&self, doc: &toml::Table) -> Result<(), ConfigError> {
-        self.0.validate(doc)
-    }
-    fn controllers(&self, doc: &toml::Table) -> Result<Vec<String>, ConfigError> {
-        self.0.controllers(doc)
-    }
-    fn metric_names(&self, doc: &toml::Table) -> Result<Vec<String>, ConfigError> {
-        self.0.metric_names(doc)
-    }
-    fn run(&self, doc: &toml::Table, controller: &str, scenario_seed: u64) -> RunOutcome {
-        self.0.run(doc, controller, scenario_seed)
-    }
+/// The simulator with its batches replaced: never batching (every run alone), or
+/// panicking (the engine must fall back to the runs one by one).
+enum Batches {
+    Never,
+    Panic,
 }
 
-/// The simulator whose batches panic: the engine must fall back to the runs one by one.
-struct PanickingLanes(SimExecutor);
+struct Altered(Batches);
 
-impl Executor for PanickingLanes {
+impl Executor for Altered {
     fn validate(&self, doc: &toml::Table) -> Result<(), ConfigError> {
-        self.0.validate(doc)
+        SimExecutor.validate(doc)
     }
     fn controllers(&self, doc: &toml::Table) -> Result<Vec<String>, ConfigError> {
-        self.0.controllers(doc)
+        SimExecutor.controllers(doc)
     }
     fn metric_names(&self, doc: &toml::Table) -> Result<Vec<String>, ConfigError> {
-        self.0.metric_names(doc)
+        SimExecutor.metric_names(doc)
     }
     fn run(&self, doc: &toml::Table, controller: &str, scenario_seed: u64) -> RunOutcome {
-        self.0.run(doc, controller, scenario_seed)
+        SimExecutor.run(doc, controller, scenario_seed)
     }
     fn run_lanes(&self, _runs: &[(&toml::Table, &str, u64); 4]) -> Option<[RunOutcome; 4]> {
-        panic!("a batch panics")
+        match self.0 {
+            Batches::Never => None,
+            Batches::Panic => panic!("a batch panics"),
+        }
     }
 }
 
@@ -135,7 +126,7 @@ fn a_paired_study_in_lanes_writes_the_rows_of_its_runs_alone_for_any_split() {
     let _ = std::fs::remove_dir_all(&root);
     let opts = |threads, shard| RunOptions { threads: Some(threads), shard, ..RunOptions::default() };
     let alone = root.join("alone");
-    run_study(&study, &OneByOne(SimExecutor), &alone, &opts(2, Shard::ALL)).expect("runs");
+    run_study(&study, &Altered(Batches::Never), &alone, &opts(2, Shard::ALL)).expect("runs");
     let lanes = root.join("lanes");
     run_study(&study, &exec, &lanes, &opts(2, Shard::ALL)).expect("runs");
     let shards = root.join("shards");
@@ -143,7 +134,7 @@ fn a_paired_study_in_lanes_writes_the_rows_of_its_runs_alone_for_any_split() {
         run_study(&study, &exec, &shards, &opts(1, Shard { k, n: 3 })).expect("runs");
     }
     let panicking = root.join("panicking");
-    run_study(&study, &PanickingLanes(SimExecutor), &panicking, &opts(2, Shard::ALL)).expect("runs");
+    run_study(&study, &Altered(Batches::Panic), &panicking, &opts(2, Shard::ALL)).expect("runs");
     let rows = canonical_rows(&alone).expect("rows");
     assert!(rows == canonical_rows(&panicking).expect("rows"), "a panicking batch lost or changed rows");
     assert_eq!(rows.len(), 40);
