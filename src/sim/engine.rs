@@ -517,7 +517,7 @@ pub fn simulate_lanes<const N: usize, P: Plant<N, T>, C: Controller<N, T>, T: Re
                 *ending = lane_ending(l, fault, non_finite, x, (v_max.lane(l), err_max.lane(l)), numerics, t_next);
                 if ending.is_some() {
                     for (xi, x0) in x.iter_mut().zip(&x_initial) {
-                        *xi = T::from_lanes(|m| if m == l { x0.lane(m) } else { xi.lane(m) });
+                        *xi = xi.with_lane(l, x0.lane(l));
                     }
                 }
             }
