@@ -9,7 +9,7 @@ use std::any::Any;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use detumble::config_error::ConfigError;
-use detumble::study::evaluate::{evaluate, thread_pool};
+use detumble::study::evaluate::{Job, evaluate, evaluate_jobs, thread_pool};
 use detumble::study::executor::Prepared;
 use detumble::study::mock::MockExecutor;
 use detumble::study::runner::{RunOptions, run_study};
@@ -280,6 +280,30 @@ fn a_candidate_differs_exactly_where_its_override_matters() {
     let rows = eval(&typo, &MockExecutor, &[0, 1], 1);
     assert!(rows.iter().all(|r| r.status == RunStatus::Error));
     assert!(rows[0].fail_reason.as_deref().unwrap().starts_with("controllers.weak: unknown field `kpp`"), "{rows:?}");
+}
+
+#[test]
+fn several_candidates_in_one_call_give_each_its_own_rows() {
+    // a swarm's population: the candidates' runs share the workers of one call, and each
+    // candidate gets exactly the rows it gets alone (wall time aside)
+    let study = Study::load(MOCK, &MockExecutor).unwrap();
+    let kp = |v: f64| study.with_overrides(&[("controllers.weak.kp", toml::Value::Float(v))]).unwrap();
+    let candidates = [kp(1.0), kp(9.0), kp(3.0)];
+    let subsets: [Vec<u64>; 3] = [all_runs(&study), vec![0, 7, 8, 59], (10..40).collect()];
+    let jobs: Vec<Job> = candidates.iter().zip(&subsets).map(|(study, ids)| Job { study, run_ids: ids }).collect();
+    for threads in [1, 2] {
+        let together = evaluate_jobs(&MockExecutor, &jobs, &thread_pool(Some(threads)).unwrap()).unwrap();
+        assert_eq!(together.len(), 3);
+        for ((study, ids), rows) in candidates.iter().zip(&subsets).zip(&together) {
+            let alone = eval(study, &MockExecutor, ids, 1);
+            assert_eq!(rows.iter().map(key).collect::<Vec<_>>(), alone.iter().map(key).collect::<Vec<_>>());
+        }
+    }
+    // and they are not the same candidate twice
+    let all = all_runs(&study);
+    let pair = [Job { study: &candidates[0], run_ids: &all }, Job { study: &candidates[1], run_ids: &all }];
+    let pair = evaluate_jobs(&MockExecutor, &pair, &thread_pool(Some(2)).unwrap()).unwrap();
+    assert!(pair[0].iter().zip(&pair[1]).any(|(a, b)| key(a) != key(b)));
 }
 
 #[test]

@@ -7,17 +7,20 @@
 //! Besides the outputs of [`crate::tune::run`], it draws `convergence.{png,svg}`: the
 //! objective of every feasible evaluation and the best so far, against the evaluation index.
 //!
-//! Tells on stderr: a progress line (evaluations done/budget, best so far) at most every
-//! `--progress-secs`, and always a final line.
+//! Tells on stderr: progress (evaluations done/budget, best so far, ETA): a bar on a
+//! terminal, else a plain line at most every `--progress-secs`; always a final line.
 //!
 //! Exit codes: 0 = done, a feasible best found and validated; 1 = I/O or internal error;
 //! 2 = invalid tune file or arguments (the message names the key; nothing written);
 //! 3 = done, but no candidate was feasible (no best.toml); 4 = the history in `--out`
 //! belongs to another tune.
 
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::report::summary_plots::plot_lines;
 use crate::study::builtin::study_text;
@@ -38,7 +41,7 @@ pub struct TuneArgs {
     /// Worker threads (default: number of CPUs).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Least seconds between progress lines.
+    /// Least seconds between progress lines when stderr is not a terminal (a log file).
     #[arg(long, default_value_t = 10.0)]
     pub progress_secs: f64,
 }
@@ -65,26 +68,62 @@ fn inner(args: &TuneArgs) -> Result<u8, TuneError> {
     let (file, exec) = TuneFile::load(&study_text(&args.tune)?)?;
     let budget = file.spec.search.budget;
     let t0 = Instant::now();
+    let bar = ProgressBar::with_draw_target(Some(budget), ProgressDrawTarget::stderr());
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} evaluations · {msg} · ETA {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let terminal = std::io::stderr().is_terminal();
     let every = Duration::from_secs_f64(args.progress_secs);
-    let mut last = Instant::now();
+    let mut lines = ProgressLines { every, last: Instant::now(), first: None };
     let mut progress = |rows: &[HistoryRow]| {
-        if last.elapsed() >= every {
-            last = Instant::now();
-            eprintln!("progress: {}", status_line(&file, rows, budget));
+        bar.set_position(rows.len() as u64);
+        bar.set_message(best_text(&file, rows));
+        if !terminal && let Some(eta) = lines.due(rows.len(), budget) {
+            eprintln!("progress: {}, ETA {eta}", status_line(&file, rows, budget));
         }
     };
-    let report = run_tune(&file, exec.as_ref(), &args.out, args.threads, &mut progress)?;
+    let report = run_tune(&file, exec.as_ref(), &args.out, args.threads, &mut progress);
+    bar.finish_and_clear();
+    let report = report?;
     plot_convergence(&file, &report.outcome, &args.out)?;
     eprintln!("{}", final_line(&file, &report, t0.elapsed(), args));
     Ok(if report.validation.is_some() { EXIT_OK } else { EXIT_RUNS_FAILED })
 }
 
-/// `n/budget evaluations, best J = … at index i`.
+/// `n/budget evaluations, best J = … at evaluation i`.
 fn status_line(file: &TuneFile, rows: &[HistoryRow], budget: u64) -> String {
+    format!("{}/{budget} evaluations, {}", rows.len(), best_text(file, rows))
+}
+
+/// `best J = … at evaluation i`, or that there is none yet.
+fn best_text(file: &TuneFile, rows: &[HistoryRow]) -> String {
     let best = best_feasible(rows, &file.spec.objective).map(|i| &rows[i]);
-    let best =
-        best.map_or("no feasible candidate yet".into(), |r| format!("best J = {} at evaluation {}", r.cost, r.index));
-    format!("{}/{budget} evaluations, {best}", rows.len())
+    best.map_or("no feasible candidate yet".into(), |r| format!("best J = {} at evaluation {}", r.cost, r.index))
+}
+
+/// When the plain progress lines are due (at most every `every`), and the ETA they give:
+/// the rate is measured from the first batch on (replayed evaluations are not counted).
+struct ProgressLines {
+    every: Duration,
+    last: Instant,
+    /// When the first batch was reported, and the evaluations done then.
+    first: Option<(Instant, usize)>,
+}
+
+impl ProgressLines {
+    /// The ETA text if a line is due with `done` of `budget` evaluations done.
+    fn due(&mut self, done: usize, budget: u64) -> Option<String> {
+        let &mut (t_first, n_first) = self.first.get_or_insert((Instant::now(), done));
+        if self.last.elapsed() < self.every {
+            return None;
+        }
+        self.last = Instant::now();
+        let rate = (done - n_first) as f64 / t_first.elapsed().as_secs_f64();
+        let left = (budget as usize).saturating_sub(done) as f64;
+        Some(if rate > 0.0 { format!("{:.0} s", left / rate) } else { "?".into() })
+    }
 }
 
 fn final_line(file: &TuneFile, report: &TuneReport, elapsed: Duration, args: &TuneArgs) -> String {

@@ -50,14 +50,40 @@ pub fn evaluate(
 ) -> Result<Vec<RunRow>, StudyError> {
     let mut ids = run_ids.to_vec();
     ids.sort_unstable();
-    let rows = Mutex::new(Vec::with_capacity(ids.len()));
-    for_each_row(study, exec, &ids, pool, &|row| {
-        rows.lock().unwrap_or_else(PoisonError::into_inner).push(row);
+    let mut rows = evaluate_jobs(exec, &[Job { study, run_ids: &ids }], pool)?;
+    Ok(rows.pop().expect("one job"))
+}
+
+/// A set of runs of one study: the runs `run_ids` (ascending, below `study.n_runs()`).
+#[derive(Clone, Copy)]
+pub struct Job<'a> {
+    /// The study (e.g. one tune candidate's).
+    pub study: &'a Study,
+    /// Its runs to execute, ascending.
+    pub run_ids: &'a [u64],
+}
+
+/// The rows of each job, in run_id order, all jobs executed in one parallel call on
+/// `pool` (a swarm's population: no worker waits for the last run of one candidate
+/// while runs of the next are left).
+pub fn evaluate_jobs(
+    exec: &dyn Executor,
+    jobs: &[Job],
+    pool: &rayon::ThreadPool,
+) -> Result<Vec<Vec<RunRow>>, StudyError> {
+    let rows: Vec<_> = jobs.iter().map(|j| Mutex::new(Vec::with_capacity(j.run_ids.len()))).collect();
+    for_each_job_row(exec, jobs, pool, &|job, row| {
+        rows[job].lock().unwrap_or_else(PoisonError::into_inner).push(row);
         true
     })?;
-    let mut rows = rows.into_inner().unwrap_or_else(PoisonError::into_inner);
-    rows.sort_unstable_by_key(|r| r.run_id);
-    Ok(rows)
+    Ok(rows
+        .into_iter()
+        .map(|r| {
+            let mut r = r.into_inner().unwrap_or_else(PoisonError::into_inner);
+            r.sort_unstable_by_key(|r| r.run_id);
+            r
+        })
+        .collect())
 }
 
 /// Execute the runs `run_ids` (ascending, below `study.n_runs()`) on `pool` and hand each
@@ -70,17 +96,32 @@ pub fn for_each_row(
     pool: &rayon::ThreadPool,
     sink: &(dyn Fn(RunRow) -> bool + Sync),
 ) -> Result<(), StudyError> {
-    check_run_ids(study, run_ids)?;
+    for_each_job_row(exec, &[Job { study, run_ids }], pool, &|_, row| sink(row))
+}
+
+/// [`for_each_row`] over several jobs at once: `sink` gets the job's index with each row.
+fn for_each_job_row(
+    exec: &dyn Executor,
+    jobs: &[Job],
+    pool: &rayon::ThreadPool,
+    sink: &(dyn Fn(usize, RunRow) -> bool + Sync),
+) -> Result<(), StudyError> {
+    for job in jobs {
+        check_run_ids(job.study, job.run_ids)?;
+    }
     install_panic_hook();
-    let points = PreparedPoints::new(study, exec, run_ids);
-    let next = AtomicUsize::new(0);
+    let points: Vec<_> = jobs.iter().map(|j| PreparedPoints::new(j.study, exec, j.run_ids)).collect();
     // four runs per controller at a time (paired studies interleave controllers run by
-    // run), each controller's four in one batch
-    let span = BATCH * study.controllers.len();
+    // run), each controller's four in one batch; a span never crosses jobs
+    let spans: Vec<(usize, &[u64])> = jobs
+        .iter()
+        .enumerate()
+        .flat_map(|(j, job)| job.run_ids.chunks(BATCH * job.study.controllers.len()).map(move |ids| (j, ids)))
+        .collect();
+    let next = AtomicUsize::new(0);
     pool.broadcast(|_| {
-        loop {
-            let i = next.fetch_add(span, Ordering::Relaxed);
-            if i >= run_ids.len() || !run_span(study, exec, &points, &run_ids[i..(i + span).min(run_ids.len())], sink) {
+        while let Some(&(j, ids)) = spans.get(next.fetch_add(1, Ordering::Relaxed)) {
+            if !run_span(jobs[j].study, exec, &points[j], ids, &|row| sink(j, row)) {
                 break;
             }
         }

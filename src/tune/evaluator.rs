@@ -2,7 +2,7 @@
 //! study with the tuned controller's parameters set ([`Study::with_overrides`]), and its
 //! runs are that controller's runs of the study (every candidate meets the same draws:
 //! the runs' seeds are their scenarios'), executed in memory by [`evaluate`] on all
-//! workers of the pool.
+//! workers of the pool; a batch of candidates (a swarm's population) in one call.
 //!
 //! A candidate whose document the executor refuses (a value out of its range, γ not
 //! above its bound, …) or whose runs end `infeasible` is [`Evaluation::infeasible`] with
@@ -15,7 +15,7 @@ use super::objective::{Evaluation, RunValues};
 use super::search::CandidateEvaluator;
 use super::space::{ParameterSpace, Setting};
 use super::spec::TuneSpec;
-use crate::study::evaluate::evaluate;
+use crate::study::evaluate::{Job, evaluate_jobs};
 use crate::study::spec::Study;
 use crate::study::store::RunRow;
 use crate::study::{Executor, RunStatus, StudyError};
@@ -105,39 +105,55 @@ impl<'a> EngineEvaluator<'a> {
 
     /// The training runs of the candidate `x`, or why it cannot be built.
     pub fn runs(&self, x: &[f64]) -> Result<Result<RunValues, String>, StudyError> {
+        Ok(self.runs_of(&[x.to_vec()])?.pop().expect("one candidate"))
+    }
+
+    /// The training runs of each candidate, or why it cannot be built: the runs of every
+    /// buildable candidate in one parallel call ([`evaluate_jobs`]).
+    fn runs_of(&self, xs: &[Vec<f64>]) -> Result<Vec<Result<RunValues, String>>, StudyError> {
+        let built: Vec<Result<Study, String>> = xs.iter().map(|x| self.candidate(x)).collect();
+        let jobs: Vec<Job> = built.iter().flatten().map(|study| Job { study, run_ids: &self.run_ids }).collect();
+        let mut rows = evaluate_jobs(self.exec, &jobs, self.pool)?.into_iter();
+        Ok(built
+            .iter()
+            .map(|b| {
+                let (study, rows) = (b.as_ref()?, rows.next().expect("a job per built candidate"));
+                match rows.iter().find(|r| r.status == RunStatus::Infeasible) {
+                    Some(r) => Err(r.fail_reason.clone().unwrap_or_else(|| "infeasible".into())),
+                    None => Ok(run_values(study, &rows, self.controller)),
+                }
+            })
+            .collect())
+    }
+
+    /// The training study with the candidate `x` set, or why the executor refuses it.
+    fn candidate(&self, x: &[f64]) -> Result<Study, String> {
         let name = &self.study.controllers[self.controller];
         let set = overrides(&self.spec.space, &self.study.base, x, name, name);
         let set: Vec<(&str, toml::Value)> = set.iter().map(|(p, v)| (p.as_str(), v.clone())).collect();
-        let candidate = match self.study.with_overrides(&set) {
-            Ok(c) => c,
-            Err(e) => return Ok(Err(e.to_string())),
-        };
+        let candidate = self.study.with_overrides(&set).map_err(|e| e.to_string())?;
         for p in 0..candidate.design.n_points() as u64 {
-            if let Err(e) = self.exec.validate(&candidate.resolved_doc(p)) {
-                return Ok(Err(e.to_string()));
-            }
+            self.exec.validate(&candidate.resolved_doc(p)).map_err(|e| e.to_string())?;
         }
-        let rows = evaluate(&candidate, self.exec, &self.run_ids, self.pool)?;
-        if let Some(r) = rows.iter().find(|r| r.status == RunStatus::Infeasible) {
-            return Ok(Err(r.fail_reason.clone().unwrap_or_else(|| "infeasible".into())));
-        }
-        Ok(Ok(run_values(&candidate, &rows, self.controller)))
-    }
-
-    fn one(&self, x: &[f64]) -> Result<Evaluation, TuneError> {
-        let t0 = Instant::now();
-        let n = self.run_ids.len() as u64;
-        Ok(match self.runs(x)? {
-            Ok(values) => self.spec.objective.evaluate(&values, t0.elapsed().as_secs_f64()),
-            Err(reason) => Evaluation::infeasible(reason, n, t0.elapsed().as_secs_f64()),
-        })
+        Ok(candidate)
     }
 }
 
 impl CandidateEvaluator for EngineEvaluator<'_> {
-    /// One candidate after the other, the runs of each on all workers.
+    /// All candidates' runs at once on all workers; each evaluation's wall time is the
+    /// batch's shared out evenly.
     fn evaluate(&self, candidates: &[Vec<f64>]) -> Result<Vec<Evaluation>, TuneError> {
-        candidates.iter().map(|x| self.one(x)).collect()
+        let t0 = Instant::now();
+        let runs = self.runs_of(candidates)?;
+        let wall_s = t0.elapsed().as_secs_f64() / candidates.len().max(1) as f64;
+        let n = self.run_ids.len() as u64;
+        Ok(runs
+            .into_iter()
+            .map(|r| match r {
+                Ok(values) => self.spec.objective.evaluate(&values, wall_s),
+                Err(reason) => Evaluation::infeasible(reason, n, wall_s),
+            })
+            .collect())
     }
 }
 
