@@ -10,7 +10,7 @@ use std::collections::BTreeSet;
 
 use detumble::cli::studies::run_time;
 use detumble::sim::metrics::{CoordinateKind, FAMILIES, Shape};
-use detumble::study::builtin::BUILTIN;
+use detumble::study::builtin::{BUILTIN, BUILTIN_TUNES};
 use detumble::study::load_study_text;
 use detumble::study::store::{chunk_files, read_manifest, schema};
 
@@ -146,7 +146,15 @@ fn studies_lists_every_shipped_study_from_its_file() {
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
     let out = String::from_utf8(o.stdout).unwrap();
     let lines: Vec<&str> = out.lines().collect();
-    assert_eq!(lines.len(), BUILTIN.len(), "{out}");
+    assert_eq!(lines.len(), BUILTIN.len() + 1 + BUILTIN_TUNES.len(), "{out}");
+    assert_eq!(lines[BUILTIN.len()], "# tune files (detumble tune NAME --out DIR)");
+    for ((name, text), line) in BUILTIN_TUNES.iter().zip(&lines[BUILTIN.len() + 1..]) {
+        let time = run_time(text).unwrap_or_else(|| panic!("{name} has no `# Run time:` line"));
+        let budget = toml::from_str::<toml::Table>(text).unwrap()["tune"]["search"]["budget"].as_integer().unwrap();
+        assert!(line.starts_with(&format!("{name} — ")), "{line}");
+        assert!(line.contains(&format!(": {budget} evaluations of ")), "{line}");
+        assert!(line.ends_with(&format!(" · {time}")), "{line}");
+    }
     for ((name, text), line) in BUILTIN.iter().zip(&lines) {
         let (study, _) = load_study_text(text).unwrap();
         let description =
@@ -165,7 +173,7 @@ fn studies_lists_every_shipped_study_from_its_file() {
 #[test]
 fn the_readme_studies_table_gives_each_study_its_measured_run_time() {
     let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
-    for (name, text) in BUILTIN {
+    for (name, text) in BUILTIN.iter().chain(BUILTIN_TUNES) {
         let row = readme
             .lines()
             .find(|l| l.starts_with("| `") && l.split(" | ").next().unwrap().contains(&format!("`{name}`")))

@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 
 use detumble::study::store::canonical_rows;
+use detumble::study::summary::RunTable;
 use detumble::tune::history::{HistoryLayout, read_history, write_history};
 use detumble::tune::search::HistoryRow;
 
@@ -173,6 +174,25 @@ fn a_tune_improves_on_its_start_and_best_toml_reproduces_its_validation() {
     assert!((value(diff) - (value(&val["start"]) - value(&val["best"]))).abs() < 1e-9, "{j}");
     assert!(diff["ci95"][0].as_f64().unwrap() > 0.0, "the improvement is beyond its CI: {j}");
     assert_ne!(j["best"], j["start"]);
+    // the constraint on validation: the max peak torque of each controller's validation runs
+    let table = RunTable::read(&out.join("validation")).unwrap();
+    let peak = table.metrics.iter().position(|m| m == "peak_torque_n_m").unwrap();
+    let max_of = |name: &str| {
+        let c = table.controllers.iter().position(|n| n == name).unwrap();
+        (0..table.len())
+            .filter(|&i| table.controller[i] == c)
+            .map(|i| table.metric_values[peak][i])
+            .fold(f64::MIN, f64::max)
+    };
+    let constraint = &val["constraints"][0];
+    assert_eq!(
+        (constraint["metric"].as_str(), constraint["statistic"].as_str()),
+        (Some("peak_torque_n_m"), Some("max"))
+    );
+    assert_eq!(constraint["start"].as_f64(), Some(max_of("pd")), "{j}");
+    assert_eq!(constraint["best"].as_f64(), Some(max_of("pd_tuned")), "{j}");
+    assert_eq!(constraint["met_by_best"].as_bool(), Some(max_of("pd_tuned") <= 20.0), "{j}");
+    assert_eq!(val["best_feasible"].as_bool(), Some(max_of("pd_tuned") <= 20.0 && val["failed_runs"]["best"] == 0));
     for f in ["history.parquet", "best.toml", "convergence.png", "convergence.svg", "validation/summary/summary.md"] {
         assert!(out.join(f).exists(), "{f}");
     }

@@ -138,12 +138,17 @@ fn final_line(file: &TuneFile, report: &TuneReport, elapsed: Duration, args: &Tu
     );
     match &report.validation {
         Some(v) => format!(
-            "{head}; validation: start J = {}, best J = {}, start − best = {} (95 % CI [{}, {}]) → {}",
+            "{head}; validation: start J = {}, best J = {}, start − best = {} (95 % CI [{}, {}]), {} → {}",
             v.start.value,
             v.best.value,
             v.difference.value,
             v.difference.ci95.low,
             v.difference.ci95.high,
+            if file.spec.objective.feasible(&v.best_check) {
+                "the best keeps every constraint there"
+            } else {
+                "the best VIOLATES a constraint there (tune.json: validation.constraints)"
+            },
             args.out.display()
         ),
         None => format!("{head}; no feasible candidate: nothing validated → {}", args.out.display()),

@@ -1,5 +1,6 @@
-//! Studies shipped in `studies/` and compiled into the binary, so that a name works
-//! wherever a study file does (`detumble simulate paper_2link_s2`, `detumble run default`).
+//! Studies and tune files shipped in `studies/` and compiled into the binary, so that a name
+//! works wherever a file does (`detumble simulate paper_2link_s2`, `detumble run default`,
+//! `detumble tune tune_backstepping_2link --out t`).
 
 use std::io::Read;
 use std::path::Path;
@@ -20,21 +21,29 @@ pub const BUILTIN: &[(&str, &str)] = &[
     ("space_robot_free_floating", include_str!("../../studies/space_robot_free_floating.toml")),
 ];
 
+/// Built-in tune files (a study plus `[tune]`, for `detumble tune`) by name.
+pub const BUILTIN_TUNES: &[(&str, &str)] = &[
+    ("tune_backstepping_2link", include_str!("../../studies/tune_backstepping_2link.toml")),
+    ("tune_hinf_2link", include_str!("../../studies/tune_hinf_2link.toml")),
+    ("tune_hinf_space_robot", include_str!("../../studies/tune_hinf_space_robot.toml")),
+];
+
 /// Largest study file: the shipped studies have a few KiB; a larger file is data, not a study.
 pub const MAX_STUDY_BYTES: u64 = 1 << 20;
 
-/// The text of a study: the file at `spec` (UTF-8, at most [`MAX_STUDY_BYTES`]), else the
-/// built-in study of that name.
+/// The text of a study or tune file: the file at `spec` (UTF-8, at most
+/// [`MAX_STUDY_BYTES`]), else the built-in study or tune file of that name.
 pub fn study_text(spec: &Path) -> Result<String, StudyError> {
     if spec.exists() {
         return read_study_file(spec);
     }
     let name = spec.to_string_lossy();
-    BUILTIN.iter().find(|(n, _)| *n == name).map(|(_, text)| text.to_string()).ok_or_else(|| {
-        let names: Vec<_> = BUILTIN.iter().map(|(n, _)| *n).collect();
+    let shipped = || BUILTIN.iter().chain(BUILTIN_TUNES);
+    shipped().find(|(n, _)| *n == name).map(|(_, text)| text.to_string()).ok_or_else(|| {
+        let names: Vec<_> = shipped().map(|(n, _)| *n).collect();
         StudyError::Arg {
             arg: name.to_string(),
-            reason: format!("no such file, nor a built-in study (built-in: {})", names.join(", ")),
+            reason: format!("no such file, nor a built-in study or tune file (built-in: {})", names.join(", ")),
         }
     })
 }

@@ -21,7 +21,7 @@ use super::TuneError;
 use super::evaluator::EngineEvaluator;
 use super::file::{TuneFile, tuned_name};
 use super::history::{HistoryLayout, read_history, write_history};
-use super::objective::{Estimate, RunValues};
+use super::objective::{Estimate, Evaluation, RunValues};
 use super::search::{HistoryRow, TuneOutcome, Tuner};
 use crate::atomic_write;
 use crate::study::evaluate::thread_pool;
@@ -42,7 +42,7 @@ pub struct TuneReport {
 }
 
 /// Start and best on the validation set.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct Comparison {
     /// J of the start.
     pub start: Estimate,
@@ -50,6 +50,10 @@ pub struct Comparison {
     pub best: Estimate,
     /// J(start) − J(best), paired.
     pub difference: Estimate,
+    /// The start's evaluation on the validation set: its constraint values and failures.
+    pub start_check: Evaluation,
+    /// The best's evaluation on the validation set: does it keep the constraints there?
+    pub best_check: Evaluation,
 }
 
 /// Run the tune of `file` into `out` on `threads` workers; `progress` is called with the
@@ -61,29 +65,43 @@ pub fn run_tune(
     threads: Option<usize>,
     progress: &mut dyn FnMut(&[HistoryRow]),
 ) -> Result<TuneReport, TuneError> {
-    std::fs::create_dir_all(out).map_err(|e| StudyError::io(out, e))?;
     let pool = thread_pool(threads)?;
+    let (outcome, replayed) = search(file, exec, out, &pool, progress)?;
+    let Some(best) = outcome.best_row() else {
+        write_json(out, &summary_json(file, &outcome, None, None))?;
+        return Ok(TuneReport { outcome, replayed, validation: None });
+    };
+    let evaluator = EngineEvaluator::new(&file.training, exec, &file.spec, file.controller, &pool);
+    let training = training_estimates(file, &evaluator, &best.parameters)?;
+    let text = file.best_study_text(&best.parameters)?;
+    write_file(&out.join("best.toml"), text.as_bytes())?;
+    let validation = validate(file, exec, &text, &out.join("validation"), threads)?;
+    write_json(out, &summary_json(file, &outcome, Some(training), Some(&validation)))?;
+    Ok(TuneReport { outcome, replayed, validation: Some(validation) })
+}
+
+/// The search of a tune (no validation) into `out`'s `history.parquet`, resumed from it
+/// when there: the outcome and the evaluations replayed.
+pub fn search(
+    file: &TuneFile,
+    exec: &dyn Executor,
+    out: &Path,
+    pool: &rayon::ThreadPool,
+    progress: &mut dyn FnMut(&[HistoryRow]),
+) -> Result<(TuneOutcome, usize), TuneError> {
+    std::fs::create_dir_all(out).map_err(|e| StudyError::io(out, e))?;
     let layout = HistoryLayout::of(&file.spec);
     let history = out.join("history.parquet");
     let recorded = if history.exists() { read_history(&history, &layout)? } else { Vec::new() };
     let replayed = recorded.len();
-    let evaluator = EngineEvaluator::new(&file.training, exec, &file.spec, file.controller, &pool);
+    let evaluator = EngineEvaluator::new(&file.training, exec, &file.spec, file.controller, pool);
     let outcome = Tuner::new(&file.spec, &evaluator).run(&file.start, recorded, &mut |rows| {
         write_history(&history, &layout, rows)?;
         progress(rows);
         Ok(())
     })?;
     write_history(&history, &layout, &outcome.history)?;
-    let Some(best) = outcome.best_row() else {
-        write_json(out, &summary_json(file, &outcome, None, None))?;
-        return Ok(TuneReport { outcome, replayed, validation: None });
-    };
-    let training = training_estimates(file, &evaluator, &best.parameters)?;
-    let text = file.best_study_text(&best.parameters)?;
-    write_file(&out.join("best.toml"), text.as_bytes())?;
-    let validation = validate(file, exec, &text, &out.join("validation"), threads)?;
-    write_json(out, &summary_json(file, &outcome, Some(training), Some(validation)))?;
-    Ok(TuneReport { outcome, replayed, validation: Some(validation) })
+    Ok((outcome, replayed))
 }
 
 fn write_file(path: &Path, bytes: &[u8]) -> Result<(), TuneError> {
@@ -136,6 +154,8 @@ fn validate(
         start: estimate(file, &start)?,
         best: estimate(file, &best)?,
         difference: objective.paired_difference(&start, &best, ci_seed(file)).map_err(TuneError::Solver)?,
+        start_check: objective.evaluate(&start, 0.0),
+        best_check: objective.evaluate(&best, 0.0),
     })
 }
 
@@ -170,7 +190,7 @@ fn summary_json(
     file: &TuneFile,
     outcome: &TuneOutcome,
     training: Option<(Estimate, Estimate)>,
-    validation: Option<Comparison>,
+    validation: Option<&Comparison>,
 ) -> serde_json::Value {
     let best = outcome.best_row();
     let bounds: Vec<serde_json::Value> = file
@@ -198,11 +218,37 @@ fn summary_json(
             "start": estimate_json(&v.start),
             "best": estimate_json(&v.best),
             "start_minus_best": estimate_json(&v.difference),
+            "failed_runs": { "start": v.start_check.failed_runs, "best": v.best_check.failed_runs },
+            "constraints": constraints_json(file, v),
+            "best_feasible": file.spec.objective.feasible(&v.best_check),
         })),
         "stop": outcome.stop.to_string(),
         "evaluations": outcome.history.len(),
         "budget": file.spec.search.budget,
     })
+}
+
+/// Each constraint's statistic on the validation set, for the start and the best.
+fn constraints_json(file: &TuneFile, v: &Comparison) -> serde_json::Value {
+    let constraints = file.spec.objective.constraints();
+    let value = |e: &Evaluation, i: usize| e.constraints.get(i).copied();
+    serde_json::Value::Array(
+        constraints
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let best = value(&v.best_check, i);
+                serde_json::json!({
+                    "metric": c.metric,
+                    "statistic": c.statistic.label(),
+                    "upper": c.upper,
+                    "start": value(&v.start_check, i),
+                    "best": best,
+                    "met_by_best": best.is_some_and(|b| b <= c.upper),
+                })
+            })
+            .collect(),
+    )
 }
 
 /// How close to a face a coordinate counts as at the bound: a fraction of its box (in
