@@ -5,7 +5,9 @@
 //! results folder refused (another study's).
 
 pub mod dynamics;
+pub mod report;
 pub mod run;
+pub mod sensitivity;
 pub mod simulate;
 pub mod studies;
 pub mod summarize;
@@ -36,6 +38,10 @@ enum Command {
     Validate(validate::ValidateArgs),
     /// Statistics per controller and design point of a results folder.
     Summarize(summarize::SummarizeArgs),
+    /// Sobol sensitivity indices (first order, total, bootstrap CIs) of a Saltelli study's results.
+    Sensitivity(sensitivity::SensitivityArgs),
+    /// The comparison report (HTML + Markdown) of one or several results or tune folders.
+    Report(report::ReportArgs),
     /// Model inspection (mass matrix, Jacobians, momentum) as JSON, for checking against other tools.
     Dynamics(dynamics::DynamicsArgs),
     /// List the shipped studies (names usable wherever a study file is).
@@ -91,6 +97,8 @@ pub fn run(cli: Cli) -> Result<ExitCode, Failure> {
         Command::Run(a) => run::run(&a).map_err(Failure::io),
         Command::Validate(a) => validate::run(&a).map_err(Failure::io),
         Command::Summarize(a) => summarize::run(&a).map_err(Failure::io),
+        Command::Sensitivity(a) => sensitivity::run(&a).map_err(Failure::io),
+        Command::Report(a) => report::run(&a).map_err(Failure::io),
         Command::Dynamics(a) => dynamics::run(&a).map(|()| ExitCode::SUCCESS),
         Command::Studies(a) => studies::run(&a).map_err(Failure::io),
         Command::Tune(a) => tune::run(&a).map_err(Failure::io),

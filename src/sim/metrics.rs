@@ -189,6 +189,93 @@ impl Quantity {
     }
 }
 
+impl Quantity {
+    /// The unit of the quantity on a coordinate of `kind`, as printed (`N·m`, `rad/s`).
+    pub fn symbol(self, kind: CoordinateKind) -> &'static str {
+        unit_symbol(self.unit(kind))
+    }
+}
+
+/// The printed form of a unit suffix of a column name (`n_m_per_s` → `N·m/s`); a ratio
+/// (`1`) or flag prints as nothing.
+pub fn unit_symbol(suffix: &str) -> &'static str {
+    match suffix {
+        "rad" => "rad",
+        "m" => "m",
+        "rad_s" => "rad·s",
+        "m_s" => "m·s",
+        "rad2_s" => "rad²·s",
+        "m2_s" => "m²·s",
+        "rad_s2" => "rad·s²",
+        "m_s2" => "m·s²",
+        "rad_per_s" => "rad/s",
+        "m_per_s" => "m/s",
+        "n_m" => "N·m",
+        "n" => "N",
+        "n_m_per_s" => "N·m/s",
+        "n_per_s" => "N/s",
+        "n2_m2_s" => "N²·m²·s",
+        "n2_s" => "N²·s",
+        "s" => "s",
+        "n_s" | "N·s" => "N·s",
+        "n_m_s" | "N·m·s" => "N·m·s",
+        _ => "",
+    }
+}
+
+/// What a metric column is: its family, coordinate (None for an overall column) and unit.
+#[derive(Debug, Clone, Copy)]
+pub struct ColumnInfo<'a> {
+    /// The family of the column.
+    pub family: &'static MetricFamily,
+    /// The coordinate of a per-coordinate column.
+    pub coordinate: Option<&'a str>,
+    /// The printed unit (empty for a ratio or flag).
+    pub unit: &'static str,
+}
+
+impl ColumnInfo<'_> {
+    /// The column in words with its unit: `peak torque, q_1 (N·m)`.
+    pub fn label(&self) -> String {
+        let what = match self.coordinate {
+            Some(c) => format!("{}, {c}", self.family.label),
+            None => self.family.label.to_string(),
+        };
+        if self.unit.is_empty() { what } else { format!("{what} ({})", self.unit) }
+    }
+
+    /// A 0/1 flag (a censoring indicator), not a measured quantity.
+    pub fn is_flag(&self) -> bool {
+        self.family.single_unit == "flag"
+    }
+}
+
+/// What the metric column `name` is, read back from its name ([`column_names`] inverted).
+pub fn column_info(name: &str) -> Option<ColumnInfo<'_>> {
+    FAMILIES.iter().find_map(|f| {
+        let quantity = match f.shape {
+            Shape::Single => {
+                let unit = unit_symbol(f.single_unit);
+                return (name == f.stem).then_some(ColumnInfo { family: f, coordinate: None, unit });
+            }
+            Shape::PerCoordinateAndKind(q) | Shape::PerCoordinateAndAll(q) | Shape::PerKind(q) => q,
+        };
+        let rest = name.strip_prefix(f.stem)?.strip_prefix('_')?;
+        CoordinateKind::ALL.into_iter().find_map(|k| {
+            let unit = quantity.unit(k);
+            if rest == unit {
+                return Some(ColumnInfo { family: f, coordinate: None, unit: quantity.symbol(k) });
+            }
+            let c = rest.strip_suffix(unit)?.strip_suffix('_').filter(|c| !c.is_empty())?;
+            (CoordinateKind::of(c) == k && !matches!(f.shape, Shape::PerKind(_))).then_some(ColumnInfo {
+                family: f,
+                coordinate: Some(c),
+                unit: quantity.symbol(k),
+            })
+        })
+    })
+}
+
 /// How a metric family expands into columns.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Shape {
@@ -245,6 +332,10 @@ pub struct MetricFamily {
     metric: Metric,
     /// Name stem (`rms_error`), or the whole name of a [`Shape::Single`] column.
     pub stem: &'static str,
+    /// What it is in words, for axis labels and tables (`RMS tracking error`).
+    pub label: &'static str,
+    /// One of the metrics a comparison of designs is judged on (the report's verdict).
+    pub headline: bool,
     /// How it expands into columns.
     pub shape: Shape,
     /// Unit of a [`Shape::Single`] column ("1" for a ratio, "flag" for 0/1); empty otherwise
@@ -255,12 +346,31 @@ pub struct MetricFamily {
     pub definition: &'static str,
 }
 
-const fn family(metric: Metric, stem: &'static str, shape: Shape, definition: &'static str) -> MetricFamily {
-    MetricFamily { metric, stem, shape, single_unit: "", definition }
+const fn family(
+    metric: Metric,
+    stem: &'static str,
+    label: &'static str,
+    shape: Shape,
+    definition: &'static str,
+) -> MetricFamily {
+    MetricFamily { metric, stem, label, headline: false, shape, single_unit: "", definition }
 }
 
-const fn single(metric: Metric, stem: &'static str, unit: &'static str, definition: &'static str) -> MetricFamily {
-    MetricFamily { metric, stem, shape: Shape::Single, single_unit: unit, definition }
+const fn single(
+    metric: Metric,
+    stem: &'static str,
+    label: &'static str,
+    unit: &'static str,
+    definition: &'static str,
+) -> MetricFamily {
+    MetricFamily { metric, stem, label, headline: false, shape: Shape::Single, single_unit: unit, definition }
+}
+
+impl MetricFamily {
+    /// The same family, marked [`MetricFamily::headline`].
+    const fn headline(self) -> Self {
+        MetricFamily { headline: true, ..self }
+    }
 }
 
 use Quantity as Q;
@@ -271,70 +381,121 @@ pub const FAMILIES: &[MetricFamily] = &[
     family(
         Metric::RmsError,
         "rms_error",
+        "RMS tracking error",
         PerCoordKind(Q::Position),
         "√(Σ e_j² / n); per kind √(Σ ‖e‖² / n) over the coordinates of that kind",
-    ),
+    )
+    .headline(),
     family(
         Metric::PeakErrorAfterOnset,
         "peak_error_after_onset",
+        "peak error after the pulse",
         PerCoordKind(Q::Position),
         "max |e_j| over the samples at or after t₀; per kind max ‖e‖; NaN without pulses",
     ),
-    family(Metric::FinalError, "final_error", PerCoordKind(Q::Position), "|e_j| at the end time; per kind ‖e‖ there"),
-    family(Metric::Iae, "iae", PerKind(Q::PositionTime), "Σ ‖e‖ dt over the coordinates of the kind"),
-    family(Metric::Ise, "ise", PerKind(Q::Position2Time), "Σ ‖e‖² dt over the coordinates of the kind"),
-    family(Metric::Itae, "itae", PerKind(Q::PositionTime2), "Σ t_k ‖e‖ dt over the coordinates of the kind"),
+    family(
+        Metric::FinalError,
+        "final_error",
+        "final error",
+        PerCoordKind(Q::Position),
+        "|e_j| at the end time; per kind ‖e‖ there",
+    ),
+    family(
+        Metric::Iae,
+        "iae",
+        "integral of |error| (IAE)",
+        PerKind(Q::PositionTime),
+        "Σ ‖e‖ dt over the coordinates of the kind",
+    ),
+    family(
+        Metric::Ise,
+        "ise",
+        "integral of error² (ISE)",
+        PerKind(Q::Position2Time),
+        "Σ ‖e‖² dt over the coordinates of the kind",
+    ),
+    family(
+        Metric::Itae,
+        "itae",
+        "time-weighted |error| integral (ITAE)",
+        PerKind(Q::PositionTime2),
+        "Σ t_k ‖e‖ dt over the coordinates of the kind",
+    ),
     family(
         Metric::SettlingTime,
         "settling_time",
+        "settling time",
         PerCoordAll(Q::Time),
         "first time after which |e_j| ≤ `metrics.band` to the end (T if outside at the end); \
          overall the latest over coordinates",
     ),
-    single(Metric::SettlingCensored, "settling_censored", "flag", "1 if any coordinate is outside the band at the end"),
+    single(
+        Metric::SettlingCensored,
+        "settling_censored",
+        "not settled (flag)",
+        "flag",
+        "1 if any coordinate is outside the band at the end",
+    ),
     family(
         Metric::RecoveryTime,
         "recovery_time",
+        "recovery time",
         PerCoordAll(Q::Time),
         "per pulse, time from its onset until |e_j| enters the band and stays there until the next onset \
          (or the end); the worst over pulses, an unrecovered pulse counting T − onset; overall the worst \
          over coordinates; NaN without pulses",
-    ),
+    )
+    .headline(),
     single(
         Metric::RecoveryCensored,
         "recovery_censored",
+        "not recovered (flag)",
         "flag",
         "1 if any pulse was not recovered from; NaN without pulses",
     ),
     family(
         Metric::PeakTorque,
         "peak_torque",
+        "peak torque",
         PerCoordKind(Q::Force),
         "max |τ_j| of the applied force (torque on an angle, force on a length); per kind the max over its coordinates",
+    )
+    .headline(),
+    family(
+        Metric::RmsTorque,
+        "rms_torque",
+        "RMS torque",
+        PerCoordKind(Q::Force),
+        "√(Σ τ_j² / n); per kind √(Σ ‖τ‖² / n)",
     ),
-    family(Metric::RmsTorque, "rms_torque", PerCoordKind(Q::Force), "√(Σ τ_j² / n); per kind √(Σ ‖τ‖² / n)"),
     family(
         Metric::ControlEffort,
         "control_effort",
+        "control effort",
         PerKind(Q::Force2Time),
         "Σ ‖τ‖² dt ≈ ∫ ‖τ‖² dt over the coordinates of the kind",
-    ),
+    )
+    .headline(),
     single(
         Metric::SaturatedFraction,
         "saturated_fraction",
+        "share of steps at the torque limit",
         "1",
         "fraction of the weighted steps with any coordinate at its force limit",
     ),
     family(
         Metric::Chattering,
         "chattering",
+        "chattering (torque variation per second)",
         PerCoordKind(Q::ForceRate),
         "Σ_{k=1}^{n} |τ_j(t_k) − τ_j(t_{k−1})| / T (total variation per second, every step; comparable \
          at equal dt only); per kind the sum over its coordinates",
-    ),
+    )
+    .headline(),
     family(
         Metric::ObserverRmsError,
         "observer_rms_error",
+        "observer RMS error",
         PerCoordKind(Q::Velocity),
         "√(Σ (φ_j − φ̂_j)² / n), φ the true unmatched disturbance of the kinematic channel \
          (q̇ = x₂ + φ) and φ̂ the FTISMDO estimate; per kind on ‖φ − φ̂‖; NaN without a kinematic-channel observer",
@@ -342,6 +503,7 @@ pub const FAMILIES: &[MetricFamily] = &[
     family(
         Metric::ObserverConvergeTime,
         "observer_converge_time",
+        "observer convergence time",
         PerCoordAll(Q::Time),
         "time from t₀ until |φ_j − φ̂_j| ≤ `metrics.observer_band` for good (T − t₀ if outside at the end; 0 \
          if it never leaves the band); overall the latest over coordinates; NaN without pulses or observer",
@@ -349,31 +511,65 @@ pub const FAMILIES: &[MetricFamily] = &[
     single(
         Metric::ObserverConvergeCensored,
         "observer_converge_censored",
+        "observer not converged (flag)",
         "flag",
         "1 if any coordinate's observer error is outside its band at the end; NaN as above",
     ),
     single(
         Metric::EeRmsError,
         "ee_rms_error_m",
+        "end-effector RMS error",
         "m",
         "√(Σ ‖p_ee − p_ee,d‖² / n) of outputs `ee_{x,y,z}_m` against their reference values; NaN without them",
     ),
-    single(Metric::EeMaxError, "ee_max_error_m", "m", "max ‖p_ee − p_ee,d‖ over all samples"),
-    single(Metric::EeFinalError, "ee_final_error_m", "m", "‖p_ee − p_ee,d‖ at the end time"),
-    single(Metric::EeSettlingTime, "ee_settling_time_s", "s", "as `settling_time_s` with band `metrics.ee_band_m`"),
-    single(Metric::EeSettlingCensored, "ee_settling_censored", "flag", "1 if outside `ee_band_m` at the end"),
-    single(Metric::EeRecoveryTime, "ee_recovery_time_s", "s", "as `recovery_time_s` with band `metrics.ee_band_m`"),
-    single(Metric::EeRecoveryCensored, "ee_recovery_censored", "flag", "1 if any pulse was not recovered from"),
+    single(Metric::EeMaxError, "ee_max_error_m", "end-effector max error", "m", "max ‖p_ee − p_ee,d‖ over all samples"),
+    single(
+        Metric::EeFinalError,
+        "ee_final_error_m",
+        "end-effector final error",
+        "m",
+        "‖p_ee − p_ee,d‖ at the end time",
+    ),
+    single(
+        Metric::EeSettlingTime,
+        "ee_settling_time_s",
+        "end-effector settling time",
+        "s",
+        "as `settling_time_s` with band `metrics.ee_band_m`",
+    ),
+    single(
+        Metric::EeSettlingCensored,
+        "ee_settling_censored",
+        "end effector not settled (flag)",
+        "flag",
+        "1 if outside `ee_band_m` at the end",
+    ),
+    single(
+        Metric::EeRecoveryTime,
+        "ee_recovery_time_s",
+        "end-effector recovery time",
+        "s",
+        "as `recovery_time_s` with band `metrics.ee_band_m`",
+    ),
+    single(
+        Metric::EeRecoveryCensored,
+        "ee_recovery_censored",
+        "end effector not recovered (flag)",
+        "flag",
+        "1 if any pulse was not recovered from",
+    ),
     single(
         Metric::BaseDriftMax,
         "base_drift_max_m",
+        "max base drift",
         "m",
         "max distance of outputs `base_{x,y,z}_m` from their initial value; NaN without them",
     ),
-    single(Metric::BaseDriftFinal, "base_drift_final_m", "m", "that distance at the end time"),
+    single(Metric::BaseDriftFinal, "base_drift_final_m", "final base drift", "m", "that distance at the end time"),
     single(
         Metric::MomentumDriftRel,
         "momentum_drift_rel",
+        "relative momentum drift",
         "1",
         "max ‖h_k − h_ref‖ over conserved segments (maximal runs of samples with zero disturbance force; \
          h_ref = the segment's first sample), over the largest ‖h_k‖ of the run; NaN if the momentum is zero \
@@ -382,12 +578,14 @@ pub const FAMILIES: &[MetricFamily] = &[
     single(
         Metric::LinearMomentumDrift,
         "linear_momentum_drift_n_s",
+        "linear momentum drift",
         "N·s",
         "max ‖Δp‖ from h_ref over the same segments",
     ),
     single(
         Metric::AngularMomentumDrift,
         "angular_momentum_drift_n_m_s",
+        "angular momentum drift",
         "N·m·s",
         "max ‖ΔL‖ from h_ref over the same segments",
     ),
@@ -1025,6 +1223,30 @@ mod tests {
 
     fn names2() -> Vec<String> {
         vec!["q_1".into(), "q_2".into()]
+    }
+
+    #[test]
+    fn every_column_name_reads_back_as_its_family_coordinate_and_unit() {
+        let space: Vec<String> = ["base_x", "base_rx", "q_1"].map(String::from).to_vec();
+        for coordinates in [names2(), space] {
+            for f in FAMILIES {
+                for name in column_names(std::slice::from_ref(f), &coordinates) {
+                    let info = column_info(&name).unwrap_or_else(|| panic!("{name} unknown"));
+                    assert_eq!(info.family.stem, f.stem, "{name}");
+                    let rebuilt = match (info.coordinate, f.shape) {
+                        (_, Shape::Single) => f.stem.to_string(),
+                        (Some(c), _) => format!("{}_{c}_", f.stem),
+                        (None, _) => format!("{}_", f.stem),
+                    };
+                    assert!(name.starts_with(&rebuilt), "{name}: {info:?}");
+                }
+            }
+        }
+        let torque = column_info("peak_torque_base_x_n").unwrap();
+        assert_eq!(torque.label(), "peak torque, base_x (N)");
+        assert_eq!(column_info("control_effort_n2_m2_s").unwrap().label(), "control effort (N²·m²·s)");
+        assert!(column_info("recovery_censored").unwrap().is_flag());
+        assert!(column_info("saturation").is_none());
     }
 
     fn run(

@@ -11,7 +11,8 @@
 //!   of a set of runs, or each row as it finishes;
 //! - [`runner`]: runs a study into a results folder (the rows of [`evaluate`], streamed);
 //! - [`store`]: results folder (Parquet chunks, manifest, resume);
-//! - [`summary`]: statistics read back from the Parquet.
+//! - [`summary`]: statistics read back from the Parquet;
+//! - [`sensitivity`]: Sobol indices of a Saltelli design, read back from the Parquet.
 //!
 //! Exit codes of the commands built on it (see [`StudyError::exit_code`]):
 //! 0 = done, every run `ok`; 1 = I/O or internal error; 2 = invalid study file or
@@ -25,6 +26,7 @@ pub mod executor;
 #[cfg(any(test, feature = "mock"))]
 pub mod mock;
 pub mod runner;
+pub mod sensitivity;
 pub mod simulator;
 pub mod spec;
 pub mod store;

@@ -19,7 +19,7 @@ use std::fs;
 use std::path::Path;
 use std::sync::Arc;
 
-use arrow_array::{Array, ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray, UInt64Array};
+use arrow_array::{Array, ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::ArrowWriter;
 
@@ -46,6 +46,14 @@ pub struct RunTable {
     pub metrics: Vec<String>,
     /// Factor column names.
     pub factors: Vec<String>,
+    /// Factor paths in the study file (dotted), as `factors`.
+    pub factor_paths: Vec<String>,
+    /// Whether each factor is sampled (not a grid factor), as `factors`.
+    pub factor_sampled: Vec<bool>,
+    /// The design kind (`grid`, `random`, `lhs`, `sobol`, `saltelli`).
+    pub design: String,
+    /// The study's master seed.
+    pub master_seed: u64,
     /// Per row: run_id.
     pub run_id: Vec<u64>,
     /// Per row: scenario_id.
@@ -62,6 +70,9 @@ pub struct RunTable {
     pub factor_values: Vec<Vec<f64>>,
     /// `metric_values[m][row]`, NaN when null or the run is not ok.
     pub metric_values: Vec<Vec<f64>>,
+    /// Per row of a Saltelli design (empty otherwise): the block of `saltelli_matrix`
+    /// (0 = A, 1 = B, 2 + i = A_B^i) and `saltelli_row`.
+    pub saltelli: Vec<(u32, u32)>,
 }
 
 fn folder_err(root: &Path, reason: impl Into<String>) -> StudyError {
@@ -83,6 +94,15 @@ fn f64_column(b: &RecordBatch, name: &str) -> Option<Vec<f64>> {
     None
 }
 
+/// The block of a `saltelli_matrix` value: `A` → 0, `B` → 1, `AB<i>` → 2 + i.
+fn saltelli_block(matrix: &str) -> Option<u32> {
+    match matrix {
+        "A" => Some(0),
+        "B" => Some(1),
+        m => m.strip_prefix("AB")?.parse::<u32>().ok()?.checked_add(2),
+    }
+}
+
 impl RunTable {
     /// Read every chunk of a results folder (the columns summaries need), after checking
     /// its row set ([`store::check_row_set`]: refuses damaged, duplicate or foreign chunks).
@@ -91,12 +111,19 @@ impl RunTable {
         let m = store::read_manifest(root)?;
         let controllers = strings(&m["controllers"]);
         let metrics = strings(&m["metrics"]);
-        let factors: Vec<String> = m["factors"]
-            .as_array()
-            .map(|a| a.iter().filter_map(|f| f["column"].as_str().map(String::from)).collect())
-            .unwrap_or_default();
+        let factor_list = m["factors"].as_array().cloned().unwrap_or_default();
+        let factor_key = |key: &str| -> Vec<String> {
+            factor_list.iter().filter_map(|f| f[key].as_str().map(String::from)).collect()
+        };
+        let factors = factor_key("column");
+        let design = m["design"].as_str().unwrap_or("grid").to_string();
+        let is_saltelli = design == "saltelli";
         let mut t = RunTable {
             study_name: m["study_name"].as_str().unwrap_or("").to_string(),
+            factor_paths: factor_key("path"),
+            factor_sampled: factor_list.iter().map(|f| f["sampled"].as_bool().unwrap_or(false)).collect(),
+            design,
+            master_seed: m["master_seed"].as_u64().unwrap_or(0),
             n_runs: set.n_runs,
             missing_sample: set.missing().take(10).collect(),
             factor_values: vec![Vec::new(); factors.len()],
@@ -109,6 +136,9 @@ impl RunTable {
         let mut cols: Vec<&str> = vec!["run_id", "scenario_id", "design_point", "controller", "status"];
         cols.extend(t.factors.iter().map(String::as_str));
         cols.extend(t.metrics.iter().map(String::as_str));
+        if is_saltelli {
+            cols.extend(["saltelli_matrix", "saltelli_row"]);
+        }
         let cols: Vec<String> = cols.into_iter().map(String::from).collect();
         let col_refs: Vec<&str> = cols.iter().map(String::as_str).collect();
         let mut parts: Vec<(u64, usize, RecordBatch)> = Vec::new();
@@ -148,6 +178,14 @@ impl RunTable {
                 t.metric_values[mi]
                     .extend(v.into_iter().enumerate().map(|(i, x)| if t.ok[start + i] { x } else { f64::NAN }));
             }
+            if is_saltelli {
+                let matrix = col::<StringArray>(&b, "saltelli_matrix").ok_or_else(bad)?;
+                let row = col::<UInt32Array>(&b, "saltelli_row").ok_or_else(bad)?;
+                for i in 0..b.num_rows() {
+                    let block = saltelli_block(matrix.value(i)).ok_or_else(bad)?;
+                    t.saltelli.push((block, row.value(i)));
+                }
+            }
         }
         // rows within and across chunks are now ordered by run_id when chunks do not
         // interleave; sort fully to be safe (shards interleave).
@@ -163,6 +201,9 @@ impl RunTable {
             t.controller = order.iter().map(|&i| t.controller[i]).collect();
             t.ok = order.iter().map(|&i| t.ok[i]).collect();
             t.infeasible = order.iter().map(|&i| t.infeasible[i]).collect();
+            if is_saltelli {
+                t.saltelli = order.iter().map(|&i| t.saltelli[i]).collect();
+            }
         }
         Ok(t)
     }
@@ -425,7 +466,7 @@ fn opt(v: f64) -> Option<f64> {
     if v.is_nan() { None } else { Some(v) }
 }
 
-fn write_parquet(path: &Path, batch: &RecordBatch) -> Result<(), StudyError> {
+pub(crate) fn write_parquet(path: &Path, batch: &RecordBatch) -> Result<(), StudyError> {
     let perr = |e: &dyn std::fmt::Display| StudyError::Parquet { path: path.to_path_buf(), msg: e.to_string() };
     let io = |e| StudyError::io(path, e);
     let mut file = AtomicFile::create_for(path).map_err(io)?;
