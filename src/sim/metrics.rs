@@ -486,7 +486,7 @@ pub const FAMILIES: &[MetricFamily] = &[
     family(
         Metric::Chattering,
         "chattering",
-        "chattering (torque variation per second)",
+        "torque chattering",
         PerCoordKind(Q::ForceRate),
         "Σ_{k=1}^{n} |τ_j(t_k) − τ_j(t_{k−1})| / T (total variation per second, every step; comparable \
          at equal dt only); per kind the sum over its coordinates",
