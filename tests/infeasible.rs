@@ -155,7 +155,7 @@ fn summarize_counts_infeasible_rows_apart_from_failures() {
     let d = tmp("infeasible", "summary");
     assert_eq!(code(&run(&d, ACROSS)), 3);
     let out = d.join("out");
-    let s = detumble(&["summarize", out.to_str().unwrap(), "--no-plots"]);
+    let s = detumble(&["summarize", out.to_str().unwrap()]);
     assert_eq!(code(&s), 0, "{}", stderr(&s));
     let mut seen = 0;
     for b in read_parquet(&out.join("summary/summary.parquet")) {

@@ -59,7 +59,7 @@ fn spawn_run(study: &Path, out: &Path, extra: &[&str]) -> Child {
 }
 
 fn summarize(out: &Path) -> Output {
-    detumble(&["summarize", out.to_str().unwrap(), "--no-plots"])
+    detumble(&["summarize", out.to_str().unwrap()])
 }
 
 fn code(o: &Output) -> i32 {

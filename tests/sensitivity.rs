@@ -101,7 +101,7 @@ fn the_command_writes_the_indices_and_refuses_a_design_that_is_not_saltelli() {
     let rows = detumble::study::store::read_chunks(&[parquet], None).unwrap();
     let n: usize = rows.iter().map(|b| b.num_rows()).sum();
     // 3 sampled factors × the mock's metrics with values (settling time may have none)
-    assert!(n >= 3 * 7 && n % 3 == 0, "{n} rows");
+    assert!(n >= 3 * 7 && n.is_multiple_of(3), "{n} rows");
     let grid = dir.join("grid");
     let gstudy = root().join("tests/data/mock_grid.toml");
     // mock_grid's panic_at = 1 points end as `error` runs: exit 3

@@ -129,17 +129,10 @@ fn study_of_2400_runs_is_read_as_one_table_by_duckdb_polars_and_pyarrow_and_summ
     let s = detumble(&["summarize", out.to_str().unwrap()]);
     assert_eq!(code(&s), 0, "{}", stderr(&s));
     let sd = out.join("summary");
-    for f in [
-        "summary.parquet",
-        "paired_differences.parquet",
-        "summary.md",
-        "plots/rms_error_rad_ecdf.png",
-        "plots/rms_error_rad_ecdf.svg",
-        "plots/rms_error_rad_vs_plant_eps.png",
-        "plots/iae_rad_s_vs_controllers_weak_kd.svg",
-    ] {
+    for f in ["summary.parquet", "paired_differences.parquet", "summary.md"] {
         assert!(sd.join(f).is_file(), "{f} missing");
     }
+    assert!(!sd.join("plots").exists(), "the figures are the report's, not summarize's");
     let md = std::fs::read_to_string(sd.join("summary.md")).unwrap();
     assert!(md.contains("Paired differences") && md.contains("| rms_error_rad | stiff | 1200 |"), "{md}");
     let py = Command::new("python3")

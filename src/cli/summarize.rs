@@ -1,8 +1,7 @@
-//! `detumble summarize <results> [--out <dir>] [--no-plots]`: statistics per
-//! controller and design point, paired differences, plots, read from the Parquet
-//! files of a results folder. Writes `<out>/summary.parquet`,
-//! `<out>/paired_differences.parquet`, `<out>/summary.md` and `<out>/plots/*.{png,svg}`
-//! (default `<results>/summary/`).
+//! `detumble summarize <results> [--out <dir>]`: statistics per controller and design
+//! point, paired differences, read from the Parquet files of a results folder. Writes
+//! `<out>/summary.parquet`, `<out>/paired_differences.parquet` and `<out>/summary.md`
+//! (default `<results>/summary/`); the figures are `detumble report`'s.
 //!
 //! The row set is checked first ([`crate::study::store::check_row_set`]). Exit 0: every
 //! run of the study summarized; 3: the folder is incomplete (`n of N runs`, said on
@@ -24,9 +23,6 @@ pub struct SummarizeArgs {
     /// Output folder (default: `<results>/summary`).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Skip the plots.
-    #[arg(long)]
-    pub no_plots: bool,
 }
 
 /// Run the command; errors are printed here and mapped to exit codes.
@@ -34,9 +30,6 @@ pub fn run(args: &SummarizeArgs) -> anyhow::Result<ExitCode> {
     let out = args.out.clone().unwrap_or_else(|| args.results.join("summary"));
     let r = (|| -> Result<u8, StudyError> {
         let s = summary::summarize(&args.results, &out)?;
-        if !args.no_plots {
-            crate::report::summary_plots::plot_all(&args.results, &s, &out.join("plots"))?;
-        }
         eprintln!("summary of {} of {} runs → {}", s.n_rows, s.table.n_runs, out.display());
         Ok(match s.table.incompleteness() {
             Some(what) => {

@@ -31,7 +31,7 @@ pub enum Folder {
         /// Its path.
         path: PathBuf,
         /// Its runs.
-        table: RunTable,
+        table: Box<RunTable>,
         /// `fail_reason` per row (None when ok).
         reasons: Vec<Option<String>>,
     },
@@ -71,7 +71,7 @@ pub fn read_folder(path: &Path) -> Result<Folder, StudyError> {
         ));
     }
     let reasons = fail_reasons(path, &table)?;
-    Ok(Folder::Results { path: path.to_path_buf(), table, reasons })
+    Ok(Folder::Results { path: path.to_path_buf(), table: Box::new(table), reasons })
 }
 
 /// `fail_reason` per row of `t` (rows in run_id order).
@@ -90,7 +90,8 @@ fn fail_reasons(path: &Path, t: &RunTable) -> Result<Vec<Option<String>>, StudyE
 
 fn read_tune(path: &Path) -> Result<Folder, StudyError> {
     let json_path = path.join("tune.json");
-    let text = std::fs::read_to_string(&json_path).map_err(|e| StudyError::Io { path: json_path.clone(), source: e })?;
+    let text =
+        std::fs::read_to_string(&json_path).map_err(|e| StudyError::Io { path: json_path.clone(), source: e })?;
     let summary: serde_json::Value =
         serde_json::from_str(&text).map_err(|e| refuse(path, format!("tune.json is not valid JSON: {e}")))?;
     let history_path = path.join("history.parquet");
@@ -133,6 +134,9 @@ pub fn assemble(folders: &[Folder]) -> Vec<Block> {
     }
     r.blocks
 }
+
+/// Of a design point and controller: runs, not-ok runs by `failed` / `infeasible`, the first reason.
+type FailureCounts<'a> = (u64, BTreeMap<&'static str, u64>, Option<&'a str>);
 
 struct Report {
     blocks: Vec<Block>,
@@ -203,7 +207,7 @@ fn factor_groups(values: &[f64]) -> (Vec<f64>, Vec<usize>) {
     sorted.sort_by(f64::total_cmp);
     let edges: Vec<f64> = (1..10).map(|k| percentile(&sorted, k as f64 / 10.0)).collect();
     let group: Vec<usize> = values.iter().map(|v| edges.partition_point(|e| e < v)).collect();
-    let mut sums = vec![(0.0, 0usize); 10];
+    let mut sums = [(0.0, 0usize); 10];
     for (v, &g) in values.iter().zip(&group) {
         sums[g].0 += v;
         sums[g].1 += 1;
@@ -280,7 +284,8 @@ impl Report {
             Judged::Metric(m) => metric_label(&t.metrics[m]),
             Judged::FailureRate => "failure rate (share of feasible runs not ok)".to_string(),
         };
-        let better = |x: &Verdict| x.better().map_or_else(|| "no clear difference".to_string(), |c| t.controllers[c].clone());
+        let better =
+            |x: &Verdict| x.better().map_or_else(|| "no clear difference".to_string(), |c| t.controllers[c].clone());
         let cells = |x: &Verdict| {
             vec![
                 better(x),
@@ -466,11 +471,15 @@ impl Report {
                 charts::lines(&format!("distribution of {ml}"), &ml, "share of ok runs ≤ x", &ecdf),
             );
             self.figure(
-                format!("{ml}: box from the 25th to the 75th percentile, line at the median, whiskers at the 5th and 95th."),
+                format!(
+                    "{ml}: box from the 25th to the 75th percentile, line at the median, whiskers at the 5th and 95th."
+                ),
                 charts::boxes(&ml, &ml, &boxes),
             );
         }
-        let find = |stem: &str| metrics.iter().copied().find(|&m| column_info(&t.metrics[m]).is_some_and(|i| i.family.stem == stem));
+        let find = |stem: &str| {
+            metrics.iter().copied().find(|&m| column_info(&t.metrics[m]).is_some_and(|i| i.family.stem == stem))
+        };
         if let (Some(e), Some(u)) = (find("rms_error"), find("control_effort")) {
             let series: Vec<(String, Vec<(f64, f64)>)> = t
                 .controllers
@@ -489,21 +498,21 @@ impl Report {
             let (el, ul) = (metric_label(&t.metrics[e]), metric_label(&t.metrics[u]));
             self.figure(
                 format!("Pareto view: mean {ul} against mean {el}, one point per design and design point; the line joins the points no other beats on both."),
-                charts::pareto(&format!("effort against error"), &el, &ul, &series),
+                charts::pareto("effort against error", &el, &ul, &series),
             );
         }
     }
 
     fn failures(&mut self, dir: &str, t: &RunTable, reasons: &[Option<String>]) {
         self.heading(2, "Failure map");
-        let mut groups: BTreeMap<(u64, usize), (u64, BTreeMap<&str, u64>, Option<&str>)> = BTreeMap::new();
-        for i in 0..t.len() {
+        let mut groups: BTreeMap<(u64, usize), FailureCounts> = BTreeMap::new();
+        for (i, reason) in reasons.iter().enumerate() {
             let g = groups.entry((t.design_point[i], t.controller[i])).or_default();
             g.0 += 1;
             if !t.ok[i] {
                 let status = if t.infeasible[i] { "infeasible" } else { "failed" };
                 *g.1.entry(status).or_default() += 1;
-                g.2 = g.2.or(reasons[i].as_deref());
+                g.2 = g.2.or(reason.as_deref());
             }
         }
         let failing: Vec<_> = groups.iter().filter(|g| !g.1.1.is_empty()).collect();
@@ -581,13 +590,21 @@ impl Report {
         let names: Vec<String> = sampled.iter().map(|&f| factor_label(&t.factor_paths[f])).collect();
         for m in headline_metrics(t) {
             for c in 0..t.controllers.len() {
-                let of = |f: usize| s.iter().find(|x| x.metric == m && x.controller == c && x.factor == f && x.grid_point == 0);
-                let get = |pick: fn(&crate::study::sensitivity::SobolIndices) -> crate::study::sensitivity::Interval| {
-                    sampled.iter().map(|&f| of(f).map_or((f64::NAN, f64::NAN, f64::NAN), |x| {
-                        let i = pick(x);
-                        (i.value, i.ci95_low, i.ci95_high)
-                    })).collect::<Vec<_>>()
+                let of = |f: usize| {
+                    s.iter().find(|x| x.metric == m && x.controller == c && x.factor == f && x.grid_point == 0)
                 };
+                let get =
+                    |pick: fn(&crate::study::sensitivity::SobolIndices) -> crate::study::sensitivity::Interval| {
+                        sampled
+                            .iter()
+                            .map(|&f| {
+                                of(f).map_or((f64::NAN, f64::NAN, f64::NAN), |x| {
+                                    let i = pick(x);
+                                    (i.value, i.ci95_low, i.ci95_high)
+                                })
+                            })
+                            .collect::<Vec<_>>()
+                    };
                 let series = vec![("S1".to_string(), get(|x| x.first_order)), ("ST".to_string(), get(|x| x.total))];
                 let ml = metric_label(&t.metrics[m]);
                 self.figure(
@@ -613,7 +630,8 @@ impl Report {
         for &m in &metrics {
             let mut row = vec![metric_label(&t.metrics[m]), format!("`{}`", t.metrics[m])];
             for c in 0..t.controllers.len() {
-                let v: Vec<f64> = (0..t.len()).filter(|&i| t.controller[i] == c).map(|i| t.metric_values[m][i]).collect();
+                let v: Vec<f64> =
+                    (0..t.len()).filter(|&i| t.controller[i] == c).map(|i| t.metric_values[m][i]).collect();
                 let s = stats(&v);
                 row.push(format!("{} {} ({})", num(s.mean), ci(s.ci95_low, s.ci95_high), s.n));
             }
@@ -639,7 +657,9 @@ impl Report {
         self.heading(1, format!("Tune of `{controller}` (`{dir}`)"));
         self.text(format!(
             "{} evaluations of a budget of {}; stopped: {}.",
-            summary["evaluations"], summary["budget"], summary["stop"].as_str().unwrap_or("?")
+            summary["evaluations"],
+            summary["budget"],
+            summary["stop"].as_str().unwrap_or("?")
         ));
         let mut best = f64::INFINITY;
         let mut all = Vec::new();
@@ -673,7 +693,9 @@ impl Report {
             let name = p["path"].as_str().unwrap_or("?");
             let key = name.rsplit('.').next().unwrap_or(name);
             let value = |which: &str| {
-                summary[which].as_object().and_then(|o| o.iter().find(|(k, _)| k.ends_with(key)).map(|(_, v)| v.clone()))
+                summary[which]
+                    .as_object()
+                    .and_then(|o| o.iter().find(|(k, _)| k.ends_with(key)).map(|(_, v)| v.clone()))
             };
             let show = |v: Option<serde_json::Value>| v.and_then(|v| v.as_f64()).map_or("–".into(), num);
             table.rows.push(vec![
@@ -686,9 +708,16 @@ impl Report {
         }
         self.push(Block::Table(table));
         let est = |v: &serde_json::Value| {
-            format!("{} {}", num(v["value"].as_f64().unwrap_or(f64::NAN)), ci(v["ci95"][0].as_f64().unwrap_or(f64::NAN), v["ci95"][1].as_f64().unwrap_or(f64::NAN)))
+            format!(
+                "{} {}",
+                num(v["value"].as_f64().unwrap_or(f64::NAN)),
+                ci(v["ci95"][0].as_f64().unwrap_or(f64::NAN), v["ci95"][1].as_f64().unwrap_or(f64::NAN))
+            )
         };
-        let mut j = Table { header: ["set", "J of the start", "J of the best", "start − best"].map(String::from).to_vec(), ..Default::default() };
+        let mut j = Table {
+            header: ["set", "J of the start", "J of the best", "start − best"].map(String::from).to_vec(),
+            ..Default::default()
+        };
         for set in ["training", "validation"] {
             let s = &summary[set];
             if s.is_object() {
@@ -704,10 +733,7 @@ impl Report {
         self.heading(1, "Across the folders");
         self.text("The mean [95 % CI] of each headline metric and the failure rate per folder and design.");
         let tables: Vec<(String, &RunTable)> = folders.iter().filter_map(results_of).collect();
-        let mut table = Table {
-            header: ["folder", "controller"].map(String::from).to_vec(),
-            ..Default::default()
-        };
+        let mut table = Table { header: ["folder", "controller"].map(String::from).to_vec(), ..Default::default() };
         let mut columns: Vec<String> = Vec::new();
         for (_, t) in &tables {
             for m in headline_metrics(t) {
@@ -730,7 +756,11 @@ impl Report {
                 }
                 let feasible = rows.iter().filter(|&&i| !t.infeasible[i]).count();
                 let failed = rows.iter().filter(|&&i| !t.ok[i] && !t.infeasible[i]).count();
-                row.push(if feasible == 0 { "–".into() } else { format!("{:.2} %", 100.0 * failed as f64 / feasible as f64) });
+                row.push(if feasible == 0 {
+                    "–".into()
+                } else {
+                    format!("{:.2} %", 100.0 * failed as f64 / feasible as f64)
+                });
                 table.rows.push(row);
             }
         }

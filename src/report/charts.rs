@@ -92,7 +92,9 @@ pub fn bands(title: &str, x_label: &str, y_label: &str, series: &[Band]) -> Resu
                 .map_err(err)?
                 .label(s.name.as_str())
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
-            chart.draw_series(line.iter().map(|&p| Circle::new(p, 3, c.filled()))).map_err(err)?;
+            if line.len() <= 30 {
+                chart.draw_series(line.iter().map(|&p| Circle::new(p, 3, c.filled()))).map_err(err)?;
+            }
         }
         legend(&mut chart)
     })
@@ -112,7 +114,12 @@ where
 }
 
 /// Lines through points (ECDFs, convergence): [`bands`] without bands.
-pub fn lines(title: &str, x_label: &str, y_label: &str, series: &[(String, Vec<(f64, f64)>)]) -> Result<String, String> {
+pub fn lines(
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[(String, Vec<(f64, f64)>)],
+) -> Result<String, String> {
     let b: Vec<Band> = series
         .iter()
         .map(|(name, pts)| Band { name: name.clone(), points: pts.iter().map(|&(x, y)| (x, y, y, y)).collect() })
@@ -121,7 +128,7 @@ pub fn lines(title: &str, x_label: &str, y_label: &str, series: &[(String, Vec<(
 }
 
 /// The value of category `i` of `names` at a (rounded) axis position.
-fn category<'a>(names: &'a [String], x: f64) -> &'a str {
+fn category(names: &[String], x: f64) -> &str {
     let i = x.round();
     if (x - i).abs() < 1e-6 && i >= 0.0 { names.get(i as usize).map_or("", String::as_str) } else { "" }
 }
@@ -163,11 +170,14 @@ pub fn heatmap(
                 let (x, y) = (c as f64, r as f64);
                 let fill = diverging(v, scale);
                 chart
-                    .draw_series(std::iter::once(Rectangle::new([(x - 0.5, y - 0.5), (x + 0.5, y + 0.5)], fill.filled())))
+                    .draw_series(std::iter::once(Rectangle::new(
+                        [(x - 0.5, y - 0.5), (x + 0.5, y + 0.5)],
+                        fill.filled(),
+                    )))
                     .map_err(err)?;
                 let text = if v.is_finite() { format!("{v:.3}") } else { "–".into() };
-                let style = TextStyle::from(("sans-serif", 11).into_font())
-                    .pos(plotters::style::text_anchor::Pos::new(
+                let style =
+                    TextStyle::from(("sans-serif", 11).into_font()).pos(plotters::style::text_anchor::Pos::new(
                         plotters::style::text_anchor::HPos::Center,
                         plotters::style::text_anchor::VPos::Center,
                     ));
@@ -211,7 +221,11 @@ pub fn boxes(title: &str, y_label: &str, items: &[(String, [f64; 5])]) -> Result
             .map_err(err)?;
         for (i, (_, q)) in items.iter().enumerate() {
             let (x, c) = (i as f64, colour(i));
-            chart.draw_series(std::iter::once(Rectangle::new([(x - 0.25, q[1]), (x + 0.25, q[3])], c.mix(0.35).filled())))
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(x - 0.25, q[1]), (x + 0.25, q[3])],
+                    c.mix(0.35).filled(),
+                )))
                 .map_err(err)?;
             let segments = [
                 vec![(x - 0.25, q[2]), (x + 0.25, q[2])],
@@ -227,7 +241,12 @@ pub fn boxes(title: &str, y_label: &str, items: &[(String, [f64; 5])]) -> Result
 }
 
 /// Points per design and the Pareto front (lower-left) of all of them.
-pub fn pareto(title: &str, x_label: &str, y_label: &str, series: &[(String, Vec<(f64, f64)>)]) -> Result<String, String> {
+pub fn pareto(
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[(String, Vec<(f64, f64)>)],
+) -> Result<String, String> {
     let all = || series.iter().flat_map(|s| s.1.iter().copied());
     let (Some(xr), Some(yr)) = (range(all().map(|p| p.0)), range(all().map(|p| p.1))) else {
         return Err(format!("{title}: no finite value"));
@@ -266,12 +285,15 @@ pub fn pareto(title: &str, x_label: &str, y_label: &str, series: &[(String, Vec<
     })
 }
 
+/// An estimate and its CI: (value, low, high).
+pub type Estimate = (f64, f64, f64);
+
 /// Estimates with CI whiskers per category (Sobol indices per factor), one series per kind.
 pub fn intervals(
     title: &str,
     y_label: &str,
     categories: &[String],
-    series: &[(String, Vec<(f64, f64, f64)>)],
+    series: &[(String, Vec<Estimate>)],
 ) -> Result<String, String> {
     let ys = || series.iter().flat_map(|s| s.1.iter().flat_map(|v| [v.0, v.1, v.2]));
     let Some(yr) = range(ys().chain([0.0])) else { return Err(format!("{title}: no finite value")) };

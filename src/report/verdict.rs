@@ -79,7 +79,18 @@ pub fn headline_metrics(t: &RunTable) -> Vec<usize> {
 fn judge(a: usize, b: usize, design_point: Option<u64>, judged: Judged, pairs: &[(f64, f64)]) -> Verdict {
     let d: Vec<f64> = pairs.iter().map(|(x, y)| x - y).collect();
     let s = stats(&d);
-    let wins: f64 = pairs.iter().map(|(x, y)| if x < y { 1.0 } else if x == y { 0.5 } else { 0.0 }).sum();
+    let wins: f64 = pairs
+        .iter()
+        .map(|(x, y)| {
+            if x < y {
+                1.0
+            } else if x == y {
+                0.5
+            } else {
+                0.0
+            }
+        })
+        .sum();
     let mut ratios: Vec<f64> = match judged {
         Judged::Metric(_) => pairs.iter().filter(|p| p.1 != 0.0).map(|(x, y)| x / y).collect(),
         Judged::FailureRate => Vec::new(),
@@ -185,7 +196,8 @@ pub fn verdict_query(dir: &str, a: &str, b: &str, metrics: &[&str], per_point: b
          FROM runs x JOIN runs y ON x.scenario_id = y.scenario_id WHERE x.controller = {a} AND y.controller = {b}\n  \
          AND x.status <> 'infeasible' AND y.status <> 'infeasible')"
     );
-    let pairs = if cols.is_empty() { format!("pairs AS ({failure_pairs}") } else { format!("{metric_pairs}{failure_pairs}") };
+    let pairs =
+        if cols.is_empty() { format!("pairs AS ({failure_pairs}") } else { format!("{metric_pairs}{failure_pairs}") };
     format!(
         "{macro_}\nWITH runs AS (SELECT * FROM read_parquet('{dir}/runs/**/*.parquet')),\n{pairs}\n\
          SELECT {key}metric, count(*) AS n, avg(va - vb) AS mean_diff,\n  \

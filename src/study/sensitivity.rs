@@ -156,8 +156,7 @@ pub fn sensitivity(t: &RunTable) -> Result<Vec<SobolIndices>, StudyError> {
     let blocks = sampled.len() + 2;
     let grid = grid_points(t);
     let mut groups: BTreeMap<(usize, u64), Rows> = BTreeMap::new();
-    for i in 0..t.len() {
-        let (block, j) = t.saltelli[i];
+    for (i, &(block, j)) in t.saltelli.iter().enumerate() {
         let rows = groups.entry((t.controller[i], grid[i])).or_default();
         let cells = rows.entry(j).or_insert_with(|| vec![vec![Mean::default(); t.metrics.len()]; blocks]);
         let Some(cell) = cells.get_mut(block as usize) else { continue };
