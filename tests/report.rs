@@ -172,7 +172,8 @@ fn load_in_chromium(page: &Path) -> (String, String) {
         .output()
         .expect("chromium (Debian package `chromium`, installed by .ci/install) runs");
     let dom = String::from_utf8_lossy(&o.stdout).into_owned();
-    let check = dom.lines().find(|l| l.contains("CHECK svgs=")).unwrap_or("").to_string();
+    let check = dom.split("<pre id=\"check\">").nth(1).and_then(|r| r.split("</pre>").next()).unwrap_or("");
+    let check = check.to_string();
     (check, stderr(&o))
 }
 
