@@ -212,7 +212,7 @@ fn the_reports_of_default_and_eps_pulse_sweep_open_in_headless_chromium() {
 }
 
 #[test]
-fn two_folders_and_a_tune_folder_are_reported_together() {
+fn two_folders_are_reported_together_with_a_table_across_them() {
     let s = studies();
     let dir = tmp("report", "two");
     let out = dir.join("out");
