@@ -226,6 +226,24 @@ fn reduce_indices(y: &[f64], buckets: usize) -> Vec<usize> {
     idx
 }
 
+/// The points of a line less each one on the same pixel as the one before. The bitmap
+/// backend strokes a wide zero-length segment along an undefined normal, which draws a
+/// spike far outside the axes (across the panel's title or the next panel).
+fn distinct_pixels(
+    points: impl Iterator<Item = (f64, f64)>,
+    pixel: impl Fn(&(f64, f64)) -> (i32, i32),
+) -> Vec<(f64, f64)> {
+    let mut last = None;
+    points
+        .filter(|p| {
+            let here = Some(pixel(p));
+            let new = here != last;
+            last = here;
+            new
+        })
+        .collect()
+}
+
 /// Central finite differences dy/dt (one-sided at the ends).
 fn derivative(t: &[f64], y: &[f64]) -> Vec<f64> {
     let n = y.len();
@@ -313,13 +331,22 @@ fn draw_err<E: std::fmt::Debug>(e: E) -> String {
     format!("{e:?}")
 }
 
-/// Draw `fig` on `root` (any backend).
+/// A rectangle of pixels: x range, y range.
+type PixelRect = (std::ops::Range<i32>, std::ops::Range<i32>);
+
+/// Draw `fig` on `root` (any backend); returns each panel's plotting area in pixels.
+///
+/// On a `raster` backend a wide line is drawn segment by segment: the bitmap backend fills
+/// one polygon around a whole polyline, whose mitred corners at the sharp turns of a
+/// chattering signal reach far outside the axes. A vector backend's renderer limits its
+/// mitres itself and gets one polyline.
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
+    raster: bool,
     t: &[f64],
     pulses: &[f64],
     fig: &Figure,
-) -> Result<(), String> {
+) -> Result<Vec<PixelRect>, String> {
     root.fill(&WHITE).map_err(draw_err)?;
     let (title_area, body) = root.split_vertically(TITLE_HEIGHT);
     title_area.titled(&fig.title, FontDesc::new(FontFamily::SansSerif, 24.0, FontStyle::Bold)).map_err(draw_err)?;
@@ -329,6 +356,7 @@ fn draw<DB: DrawingBackend>(
     let (t0, t1) = if t1 > t0 { (t0, t1) } else { (t0, t0 + 1.0) };
     let xdec = tick_decimals(t1 - t0);
     let x_fmt = move |x: &f64| tick_label(*x, xdec);
+    let mut plots = Vec::with_capacity(n);
     for (p, (panel, area)) in fig.panels.iter().zip(areas).enumerate() {
         let (plot_area, legend_area) = area.split_horizontally(WIDTH - LEGEND_WIDTH);
         let (lo, hi, exp) = y_range(panel);
@@ -351,6 +379,7 @@ fn draw<DB: DrawingBackend>(
             builder.caption(title, FontDesc::new(FontFamily::SansSerif, 17.0, FontStyle::Normal));
         }
         let mut chart = builder.build_cartesian_2d(t0..t1, lo..hi).map_err(draw_err)?;
+        plots.push(chart.plotting_area().get_pixel_range());
         let mut mesh = chart.configure_mesh();
         mesh.light_line_style(RGBColor(242, 242, 242))
             .max_light_lines(2)
@@ -382,9 +411,15 @@ fn draw<DB: DrawingBackend>(
         series.sort_by_key(|s| order(s));
         for s in series {
             let idx = reduce_indices(&s.y, 1500);
-            let pts: Vec<(f64, f64)> =
-                idx.iter().filter(|&&i| s.y[i].is_finite()).map(|&i| (t[i], s.y[i] * scale)).collect();
+            let pts =
+                distinct_pixels(idx.iter().filter(|&&i| s.y[i].is_finite()).map(|&i| (t[i], s.y[i] * scale)), |p| {
+                    chart.backend_coord(p)
+                });
             match s.stroke {
+                Stroke::Solid if raster => {
+                    let style = s.color.stroke_width(2);
+                    chart.draw_series(pts.windows(2).map(|w| PathElement::new(w.to_vec(), style))).map_err(draw_err)?;
+                }
                 Stroke::Solid => {
                     chart.draw_series(LineSeries::new(pts, s.color.stroke_width(2))).map_err(draw_err)?;
                 }
@@ -427,7 +462,7 @@ fn draw<DB: DrawingBackend>(
         }
     }
     root.present().map_err(draw_err)?;
-    Ok(())
+    Ok(plots)
 }
 
 /// Per-joint panels (≤ 3 joints) or one overlaid panel (more), one series per column.
@@ -678,11 +713,11 @@ pub fn write_figures(trace: &Trace, dir: &Path) -> Result<Vec<PathBuf>, FigureEr
     for fig in figures(trace) {
         let size = (WIDTH, fig.height());
         let png = dir.join(format!("{}.png", fig.stem));
-        draw(BitMapBackend::new(&png, size).into_drawing_area(), t, &pulses, &fig)
+        draw(BitMapBackend::new(&png, size).into_drawing_area(), true, t, &pulses, &fig)
             .map_err(|reason| FigureError::Draw { path: png.clone(), reason })?;
         written.push(png);
         let svg = dir.join(format!("{}.svg", fig.stem));
-        draw(SVGBackend::new(&svg, size).into_drawing_area(), t, &pulses, &fig)
+        draw(SVGBackend::new(&svg, size).into_drawing_area(), false, t, &pulses, &fig)
             .map_err(|reason| FigureError::Draw { path: svg.clone(), reason })?;
         written.push(svg);
     }
@@ -908,6 +943,58 @@ mod tests {
                 "joint_errors",
             ],
         );
+    }
+
+    /// Every pixel of a trace's colour left of the legend strip lies inside a panel's
+    /// plotting area, give or take the 2 px of a stroke's width: no stroke reaches across
+    /// an axis or a panel title.
+    #[test]
+    fn traces_stay_inside_their_axes() {
+        ensure_fonts().unwrap();
+        for study in ["paper_2link_s1", "paper_2link_s2", "paper_space_robot_hinf"] {
+            let text = crate::study::builtin::study_text(Path::new(study)).unwrap();
+            let cfg = crate::sim::config::RunConfig::from_toml_str(&text).unwrap();
+            let controller = cfg.controllers.keys().next().unwrap();
+            let trace = crate::sim::run::run(&cfg, controller, 0, true).unwrap().trace.unwrap();
+            assert_traces_inside_axes(&trace);
+        }
+    }
+
+    fn assert_traces_inside_axes(trace: &Trace) {
+        let t = trace.column("t_s").unwrap();
+        for fig in figures(trace) {
+            let size = (WIDTH, fig.height());
+            let mut pixels = vec![0u8; 3 * (size.0 * size.1) as usize];
+            let plots =
+                draw(BitMapBackend::with_buffer(&mut pixels, size).into_drawing_area(), true, t, &[], &fig).unwrap();
+            let colours: Vec<RGBColor> = fig
+                .panels
+                .iter()
+                .flat_map(|p| &p.series)
+                .filter(|s| s.stroke == Stroke::Solid)
+                .map(|s| s.color)
+                .collect();
+            let inside = |x: i32, y: i32| {
+                plots
+                    .iter()
+                    .any(|(xs, ys)| (xs.start - 2..xs.end + 2).contains(&x) && (ys.start - 2..ys.end + 2).contains(&y))
+            };
+            let mut outside = Vec::new();
+            for (k, px) in pixels.chunks(3).enumerate() {
+                let (x, y) = ((k as u32 % size.0) as i32, (k as u32 / size.0) as i32);
+                let trace_colour = colours.iter().any(|c| (c.0, c.1, c.2) == (px[0], px[1], px[2]));
+                if trace_colour && x < (WIDTH - LEGEND_WIDTH) as i32 && !inside(x, y) {
+                    outside.push((x, y));
+                }
+            }
+            assert!(
+                outside.is_empty(),
+                "{}: {} trace pixels outside the axes, e.g. {:?}",
+                fig.stem,
+                outside.len(),
+                &outside[..outside.len().min(5)]
+            );
+        }
     }
 
     #[test]
