@@ -236,7 +236,7 @@ fn simulate_paper_s1_writes_the_trajectory_metrics_and_figures() {
     assert!((5.0..6.0).contains(&get("settling_time_q_2_s")), "{m}");
     assert!(get("final_error_rad") < 3e-4, "{m}");
     assert!((get("peak_torque_n_m") - 2.0).abs() < 1e-12, "{m}");
-    for fig in ["joint_angles", "joint_velocities", "control_torque", "observer_error"] {
+    for fig in ["fig11_joint_angles", "fig12_joint_velocities", "fig13_control_torque", "fig14_observer_error"] {
         let png = std::fs::read(out.join(format!("{fig}.png"))).unwrap_or_else(|e| panic!("{fig}.png: {e}"));
         assert!(png.starts_with(b"\x89PNG\r\n\x1a\n") && png.len() > 1000, "{fig}.png");
         let svg = std::fs::read_to_string(out.join(format!("{fig}.svg"))).unwrap_or_else(|e| panic!("{fig}.svg: {e}"));
@@ -258,7 +258,7 @@ fn simulate_of_a_paired_study_writes_one_folder_per_controller() {
             serde_json::from_str(&std::fs::read_to_string(out.join(c).join("metrics.json")).unwrap()).unwrap();
         assert_eq!(m["status"], "ok", "{c}: {m}");
         assert_eq!(m["controller"], c);
-        assert!(!out.join(c).join("joint_angles.png").exists(), "--no-figures");
+        assert!(!out.join("fig11_joint_angles.png").exists() && !out.join("figures.md").exists(), "--no-figures");
     }
 }
 

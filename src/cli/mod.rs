@@ -5,6 +5,7 @@
 //! results folder refused (another study's).
 
 pub mod dynamics;
+pub mod paper;
 pub mod run;
 pub mod simulate;
 pub mod studies;
@@ -40,6 +41,8 @@ enum Command {
     Dynamics(dynamics::DynamicsArgs),
     /// List the shipped studies (names usable wherever a study file is).
     Studies(studies::StudiesArgs),
+    /// Every simulation figure of the paper from the shipped studies, and a comparison with its claims.
+    Paper(paper::PaperArgs),
     /// Tune a controller's gains or weights on a tune file's training set, then validate the best.
     Tune(tune::TuneArgs),
 }
@@ -94,5 +97,6 @@ pub fn run(cli: Cli) -> Result<ExitCode, Failure> {
         Command::Dynamics(a) => dynamics::run(&a).map(|()| ExitCode::SUCCESS),
         Command::Studies(a) => studies::run(&a).map_err(Failure::io),
         Command::Tune(a) => tune::run(&a).map_err(Failure::io),
+        Command::Paper(a) => paper::run(&a),
     }
 }

@@ -6,10 +6,13 @@ use std::process::ExitCode;
 use anyhow::Context;
 
 use super::Failure;
+use crate::config_error::ConfigError;
 use crate::report::figures::write_figures;
+use crate::report::scenario::Scenario;
 use crate::sim::config::RunConfig;
 use crate::sim::engine::Ending;
 use crate::sim::run::RunOutput;
+use crate::sim::trace::Trace;
 use crate::study::RunStatus;
 use crate::study::builtin::study_text;
 use crate::study::spec::scenario_seed;
@@ -20,7 +23,9 @@ pub struct SimulateArgs {
     /// Study: a TOML file, or the name of a shipped study (`detumble studies` lists them); its
     /// base point is run (a `[study]` table is ignored).
     pub study: String,
-    /// Output folder; with several controllers, one sub-folder per controller.
+    /// Output folder: the figures (every controller overlaid, named after the paper figure
+    /// they reproduce, indexed in `figures.md`); with several controllers, one sub-folder
+    /// per controller for its time history and metrics.
     #[arg(long)]
     pub out: PathBuf,
     /// Run only this controller.
@@ -51,20 +56,45 @@ pub fn run(args: &SimulateArgs) -> Result<ExitCode, Failure> {
         }
         None => cfg.controllers.keys().cloned().collect(),
     };
-    let mut outputs = Vec::new();
-    for name in &names {
-        let started = std::time::Instant::now();
-        let out = crate::sim::run::run(&cfg, name, seed, true).map_err(bad_study)?;
-        eprintln!("{name}: {} in {:.2} s", describe(&out.ending), started.elapsed().as_secs_f64());
-        outputs.push((name, out));
-    }
-    let single = outputs.len() == 1;
-    for (name, out) in &outputs {
-        let dir = if single { args.out.clone() } else { args.out.join(name) };
-        write_outputs(&dir, name, out, &text, args.no_figures).map_err(Failure::io)?;
-        eprintln!("wrote {}", dir.display());
-    }
+    let outputs = simulate_runs(&cfg, &names, seed).map_err(bad_study)?;
+    write_study(&args.out, &cfg, &text, &outputs, args.no_figures).map_err(Failure::io)?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// One run with its time history per controller of `names`, its ending on stderr.
+pub fn simulate_runs(cfg: &RunConfig, names: &[String], seed: u64) -> Result<Vec<(String, RunOutput)>, ConfigError> {
+    let mut outputs = Vec::new();
+    for name in names {
+        let started = std::time::Instant::now();
+        let out = crate::sim::run::run(cfg, name, seed, true)?;
+        eprintln!("{name}: {} in {:.2} s", describe(&out.ending), started.elapsed().as_secs_f64());
+        outputs.push((name.clone(), out));
+    }
+    Ok(outputs)
+}
+
+/// Write the runs of a study into `out`: each run's `trajectory.parquet` and
+/// `metrics.json` (in `out/<controller>/` when there are several), and the figures of all
+/// controllers overlaid, with their index `figures.md`, in `out`.
+pub fn write_study(
+    out: &Path,
+    cfg: &RunConfig,
+    study: &str,
+    outputs: &[(String, RunOutput)],
+    no_figures: bool,
+) -> anyhow::Result<()> {
+    let single = outputs.len() == 1;
+    for (name, run) in outputs {
+        let dir = if single { out.to_path_buf() } else { out.join(name) };
+        write_outputs(&dir, name, run, study)?;
+    }
+    let traces: Vec<(&str, &Trace)> =
+        outputs.iter().filter_map(|(name, run)| Some((name.as_str(), run.trace.as_ref()?))).collect();
+    if !no_figures && !traces.is_empty() {
+        write_figures(&traces, &Scenario::of(cfg), out).context("writing figures")?;
+    }
+    eprintln!("wrote {}", out.display());
+    Ok(())
 }
 
 /// `[study] seed` of a study text, 0 when absent (the text has been parsed already).
@@ -81,7 +111,7 @@ fn describe(ending: &Ending) -> String {
     }
 }
 
-fn write_outputs(dir: &Path, name: &str, out: &RunOutput, study: &str, no_figures: bool) -> anyhow::Result<()> {
+fn write_outputs(dir: &Path, name: &str, out: &RunOutput, study: &str) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let (status, failure) = RunStatus::of_ending(&out.ending);
     let mut m = serde_json::Map::new();
@@ -100,9 +130,6 @@ fn write_outputs(dir: &Path, name: &str, out: &RunOutput, study: &str, no_figure
             ("detumble.version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
         ];
         trace.write_parquet(&dir.join("trajectory.parquet"), &meta).context("writing trajectory.parquet")?;
-        if !no_figures {
-            write_figures(trace, dir).context("writing figures")?;
-        }
     }
     Ok(())
 }

@@ -24,6 +24,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::{FontStyle, register_font};
 
+use super::scenario::{PaperScenario, Scenario};
 use crate::sim::trace::Trace;
 
 /// Why figures could not be written.
@@ -66,7 +67,7 @@ fn ensure_fonts() -> Result<(), FigureError> {
 }
 
 /// The tab10 palette.
-const PALETTE: [RGBColor; 10] = [
+pub(super) const PALETTE: [RGBColor; 10] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
@@ -108,10 +109,12 @@ struct Panel {
 
 #[derive(Debug, Clone)]
 struct Figure {
+    /// What it shows (`joint_angles`); the file name adds the paper's figure number.
     stem: String,
     title: String,
     panels: Vec<Panel>,
-    /// Mark the disturbance pulses (not on plots of the plan, which ignores them).
+    /// Mark the disturbance pulses (not on plots of the plan, which ignores them and is the
+    /// same for every controller).
     markers: bool,
 }
 
@@ -229,10 +232,7 @@ fn reduce_indices(y: &[f64], buckets: usize) -> Vec<usize> {
 /// The points of a line less each one on the same pixel as the one before. The bitmap
 /// backend strokes a wide zero-length segment along an undefined normal, which draws a
 /// spike far outside the axes (across the panel's title or the next panel).
-fn distinct_pixels(
-    points: impl Iterator<Item = (f64, f64)>,
-    pixel: impl Fn(&(f64, f64)) -> (i32, i32),
-) -> Vec<(f64, f64)> {
+pub(super) fn distinct_pixels<P>(points: impl Iterator<Item = P>, pixel: impl Fn(&P) -> (i32, i32)) -> Vec<P> {
     let mut last = None;
     points
         .filter(|p| {
@@ -321,14 +321,26 @@ fn y_range(panel: &Panel) -> (f64, f64, i32) {
     (lo, hi, exp)
 }
 
-const WIDTH: u32 = 1100;
+pub(super) const WIDTH: u32 = 1100;
 const PANEL_HEIGHT: u32 = 300;
-const TITLE_HEIGHT: u32 = 50;
+pub(super) const TITLE_HEIGHT: u32 = 74;
 const LEGEND_WIDTH: u32 = 170;
 const OVERLAY_HEIGHT: u32 = 440;
 
-fn draw_err<E: std::fmt::Debug>(e: E) -> String {
+pub(super) fn draw_err<E: std::fmt::Debug>(e: E) -> String {
     format!("{e:?}")
+}
+
+/// The figure's title in bold and, below it, the scenario's caption.
+pub(super) fn draw_title<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    title: &str,
+    caption: &str,
+) -> Result<(), String> {
+    let (top, bottom) = area.split_vertically(42);
+    top.titled(title, FontDesc::new(FontFamily::SansSerif, 24.0, FontStyle::Bold)).map_err(draw_err)?;
+    bottom.titled(caption, FontDesc::new(FontFamily::SansSerif, 14.0, FontStyle::Normal)).map_err(draw_err)?;
+    Ok(())
 }
 
 /// A rectangle of pixels: x range, y range.
@@ -346,10 +358,11 @@ fn draw<DB: DrawingBackend>(
     t: &[f64],
     pulses: &[f64],
     fig: &Figure,
+    caption: &str,
 ) -> Result<Vec<PixelRect>, String> {
     root.fill(&WHITE).map_err(draw_err)?;
     let (title_area, body) = root.split_vertically(TITLE_HEIGHT);
-    title_area.titled(&fig.title, FontDesc::new(FontFamily::SansSerif, 24.0, FontStyle::Bold)).map_err(draw_err)?;
+    draw_title(&title_area, &fig.title, caption)?;
     let n = fig.panels.len().max(1);
     let areas = body.split_evenly((n, 1));
     let (t0, t1) = (t[0], *t.last().unwrap());
@@ -693,35 +706,181 @@ fn figures(trace: &Trace) -> Vec<Figure> {
         // (ab_glyph does not place combining accents: no φ̂ in the text.)
         out.extend(joint_figure(
             "observer_error",
-            "Observer estimation error",
+            "Observer estimation error φ − φ_hat",
             "φ − φ_hat (rad/s)",
             obs,
             Stroke::Solid,
         ));
+        // The estimate against the true lumped disturbance φ1 of q̇ = x2 + φ1.
+        let panels: Vec<Panel> = joints
+            .iter()
+            .enumerate()
+            .filter_map(|(i, c)| {
+                let phi = col(format!("phi_{}", c.label))?;
+                let hat = col(format!("phi_hat_{}", c.label))?;
+                hat.iter().any(|x| x.is_finite()).then(|| Panel {
+                    title: Some(c.display()),
+                    y_label: "φ (rad/s)".into(),
+                    series: vec![
+                        Series { label: "φ_hat".into(), y: hat, color: PALETTE[i % 10], stroke: Stroke::Solid },
+                        Series { label: "true φ".into(), y: phi, color: RGBColor(30, 30, 30), stroke: Stroke::Dashed },
+                    ],
+                })
+            })
+            .collect();
+        if !panels.is_empty() {
+            out.push(Figure {
+                stem: "observer_estimate".into(),
+                title: "Observer estimate φ_hat and the true lumped disturbance φ".into(),
+                panels,
+                markers: true,
+            });
+        }
     }
     out
 }
 
-/// Write the figures that apply to `trace` into `dir` (created if needed), each as
-/// `<name>.png` (1100 px wide) and `<name>.svg`; returns the files written.
-pub fn write_figures(trace: &Trace, dir: &Path) -> Result<Vec<PathBuf>, FigureError> {
-    ensure_fonts()?;
-    let t = trace.column("t_s").filter(|t| !t.is_empty()).ok_or(FigureError::EmptyTrace)?;
-    std::fs::create_dir_all(dir).map_err(|source| FigureError::Io { path: dir.to_path_buf(), source })?;
-    let pulses = pulse_onsets(trace, t);
-    let mut written = Vec::new();
-    for fig in figures(trace) {
-        let size = (WIDTH, fig.height());
-        let png = dir.join(format!("{}.png", fig.stem));
-        draw(BitMapBackend::new(&png, size).into_drawing_area(), true, t, &pulses, &fig)
-            .map_err(|reason| FigureError::Draw { path: png.clone(), reason })?;
-        written.push(png);
-        let svg = dir.join(format!("{}.svg", fig.stem));
-        draw(SVGBackend::new(&svg, size).into_drawing_area(), false, t, &pulses, &fig)
-            .map_err(|reason| FigureError::Draw { path: svg.clone(), reason })?;
-        written.push(svg);
+/// The paper's figure a figure reproduces, by its stem and the study's scenario.
+fn paper_figure(stem: &str, paper: PaperScenario) -> Option<u8> {
+    let two_link = |k: u8| Some(if paper == PaperScenario::S1 { 11 } else { 15 } + k);
+    match (paper, stem) {
+        (PaperScenario::SpaceRobot, "ee_path" | "ee_position") => Some(3),
+        (PaperScenario::SpaceRobot, "ee_velocity") => Some(4),
+        (PaperScenario::SpaceRobot, "plan_joint_angles") => Some(5),
+        (PaperScenario::SpaceRobot, "plan_joint_rates") => Some(6),
+        (PaperScenario::SpaceRobot, "plan_joint_accelerations") => Some(7),
+        (PaperScenario::SpaceRobot, "joint_torques") => Some(8),
+        (PaperScenario::SpaceRobot, "joint_errors") => Some(9),
+        (PaperScenario::SpaceRobot, _) => None,
+        (_, "joint_angles") => two_link(0),
+        (_, "joint_velocities") => two_link(1),
+        (_, "control_torque") => two_link(2),
+        (_, "observer_error" | "observer_estimate") => two_link(3),
+        _ => None,
     }
+}
+
+/// A figure file's stem: `fig11_joint_angles` for a paper figure, else the figure's stem.
+fn file_stem(stem: &str, paper: Option<u8>) -> String {
+    paper.map_or_else(|| stem.to_string(), |n| format!("fig{n:02}_{stem}"))
+}
+
+/// One figure per stem over several runs (`(controller, figures)`, in order). A panel of
+/// at most two lines per run (a joint's angle; applied and commanded torque; a plan and
+/// its actual value) overlays the runs, one colour per controller and the plan once; a
+/// panel of many lines (seven joints) is repeated per controller, titled by it. Figures
+/// of the plan are the same for every controller and drawn once.
+fn overlay(runs: &[(&str, Vec<Figure>)]) -> Vec<Figure> {
+    let Some((_, first)) = runs.first() else { return Vec::new() };
+    if runs.len() == 1 {
+        return first.clone();
+    }
+    let solid = |p: &Panel| p.series.iter().filter(|s| s.stroke != Stroke::Dashed).count();
+    first
+        .iter()
+        .map(|fig| {
+            let same: Vec<(&str, &Figure)> =
+                runs.iter().filter_map(|(n, figs)| Some((*n, figs.iter().find(|f| f.stem == fig.stem)?))).collect();
+            let panels = if !fig.markers {
+                fig.panels.clone()
+            } else if fig.panels.iter().all(|p| solid(p) <= 2) {
+                (0..fig.panels.len()).map(|i| overlay_panel(&same, i)).collect()
+            } else {
+                same.iter()
+                    .flat_map(|(name, f)| {
+                        f.panels.iter().map(move |p| Panel {
+                            title: Some(p.title.as_ref().map_or_else(|| name.to_string(), |t| format!("{name}: {t}"))),
+                            ..p.clone()
+                        })
+                    })
+                    .collect()
+            };
+            Figure { panels, ..fig.clone() }
+        })
+        .collect()
+}
+
+/// Panel `i` of every run on one panel: each run's lines in its controller's colour,
+/// labelled by the controller, the dashed plan (the same for all) once.
+fn overlay_panel(same: &[(&str, &Figure)], i: usize) -> Panel {
+    let mut series = Vec::new();
+    for (k, (name, fig)) in same.iter().enumerate() {
+        let Some(panel) = fig.panels.get(i) else { continue };
+        for s in &panel.series {
+            let label = match s.stroke {
+                Stroke::Dashed if k > 0 => continue,
+                Stroke::Dashed => s.label.clone(),
+                Stroke::Solid => name.to_string(),
+                Stroke::Faint => format!("{name} ({})", s.label),
+            };
+            let color = if s.stroke == Stroke::Dashed { s.color } else { PALETTE[k % 10] };
+            series.push(Series { label, color, ..s.clone() });
+        }
+    }
+    Panel { series, ..same[0].1.panels[i].clone() }
+}
+
+/// Write the figures of one study's runs (`(controller, trace)`; several controllers are
+/// overlaid) into `dir` (created if needed), each as `<file>.png` (1100 px wide) and
+/// `<file>.svg`, named after the paper figure it reproduces (`fig11_joint_angles`), the
+/// scenario in every title, and `figures.md`, the index of files and paper figures.
+/// Returns the files written.
+pub fn write_figures(runs: &[(&str, &Trace)], scenario: &Scenario, dir: &Path) -> Result<Vec<PathBuf>, FigureError> {
+    ensure_fonts()?;
+    let t = runs
+        .iter()
+        .filter_map(|(_, tr)| tr.column("t_s"))
+        .max_by_key(|t| t.len())
+        .filter(|t| !t.is_empty())
+        .ok_or(FigureError::EmptyTrace)?;
+    std::fs::create_dir_all(dir).map_err(|source| FigureError::Io { path: dir.to_path_buf(), source })?;
+    let pulses = pulse_onsets(runs[0].1, t);
+    let per_run: Vec<(&str, Vec<Figure>)> = runs.iter().map(|(name, tr)| (*name, figures(tr))).collect();
+    let mut written = Vec::new();
+    let mut index = Vec::new();
+    if runs[0].1.column("ref_ee_x_m").is_some() {
+        let stem = file_stem("ee_path", paper_figure("ee_path", scenario.paper));
+        let title = "End-effector path in space: plan and actual";
+        let (png, svg) = (dir.join(format!("{stem}.png")), dir.join(format!("{stem}.svg")));
+        let size = (WIDTH, 800);
+        super::path3d::draw(BitMapBackend::new(&png, size).into_drawing_area(), true, runs, title, &scenario.caption)
+            .map_err(|reason| FigureError::Draw { path: png.clone(), reason })?;
+        super::path3d::draw(SVGBackend::new(&svg, size).into_drawing_area(), false, runs, title, &scenario.caption)
+            .map_err(|reason| FigureError::Draw { path: svg.clone(), reason })?;
+        written.extend([png, svg]);
+        index.push((stem, paper_figure("ee_path", scenario.paper), title.to_string()));
+    }
+    for fig in overlay(&per_run) {
+        let paper = paper_figure(&fig.stem, scenario.paper);
+        let stem = file_stem(&fig.stem, paper);
+        let size = (WIDTH, fig.height());
+        let png = dir.join(format!("{stem}.png"));
+        draw(BitMapBackend::new(&png, size).into_drawing_area(), true, t, &pulses, &fig, &scenario.caption)
+            .map_err(|reason| FigureError::Draw { path: png.clone(), reason })?;
+        let svg = dir.join(format!("{stem}.svg"));
+        draw(SVGBackend::new(&svg, size).into_drawing_area(), false, t, &pulses, &fig, &scenario.caption)
+            .map_err(|reason| FigureError::Draw { path: svg.clone(), reason })?;
+        written.extend([png, svg]);
+        index.push((stem, paper, fig.title.clone()));
+    }
+    let path = dir.join("figures.md");
+    crate::atomic_write::write_file(&path, figure_index(&index, scenario).as_bytes())
+        .map_err(|source| FigureError::Io { path: path.clone(), source })?;
+    written.push(path);
     Ok(written)
+}
+
+/// `figures.md`: which file is which paper figure.
+fn figure_index(figures: &[(String, Option<u8>, String)], scenario: &Scenario) -> String {
+    let mut s = format!(
+        "# Figures\n\nScenario: {}\n\n| file (.png, .svg) | paper | shows |\n|---|---|---|\n",
+        scenario.caption
+    );
+    for (stem, paper, title) in figures {
+        let paper = paper.map_or_else(|| "— (ours)".to_string(), |n| format!("Fig. {n}"));
+        s.push_str(&format!("| `{stem}` | {paper} | {title} |\n"));
+    }
+    s
 }
 
 #[cfg(test)]
@@ -841,9 +1000,10 @@ mod tests {
         Trace::new(names, data).unwrap()
     }
 
-    fn check(trace: &Trace, dir: &str, expected: &[&str]) {
+    fn check(trace: &Trace, paper: PaperScenario, dir: &str, expected: &[&str]) {
         let dir = std::env::temp_dir().join(format!("detumble_fig_{}_{}", dir, std::process::id()));
-        let files = write_figures(trace, &dir).unwrap();
+        let scenario = Scenario { paper, caption: "a test".into() };
+        let files = write_figures(&[("ctrl", trace)], &scenario, &dir).unwrap();
         for stem in expected {
             for ext in ["png", "svg"] {
                 let p = dir.join(format!("{stem}.{ext}"));
@@ -852,7 +1012,9 @@ mod tests {
                 assert!(len > 15_000, "{} is only {len} bytes", p.display());
             }
         }
-        assert_eq!(files.len(), 2 * expected.len());
+        assert_eq!(files.len(), 2 * expected.len() + 1);
+        let index = std::fs::read_to_string(dir.join("figures.md")).unwrap();
+        assert!(expected.iter().all(|stem| index.contains(&format!("`{stem}`"))), "{index}");
         if std::env::var_os("DETUMBLE_KEEP_FIGURES").is_none() {
             std::fs::remove_dir_all(&dir).unwrap();
         } else {
@@ -862,23 +1024,36 @@ mod tests {
 
     #[test]
     fn two_link_figures_are_written() {
-        check(&two_link_trace(), "2link", &["joint_angles", "joint_velocities", "control_torque", "observer_error"]);
+        check(
+            &two_link_trace(),
+            PaperScenario::S2,
+            "2link",
+            &[
+                "fig15_joint_angles",
+                "fig16_joint_velocities",
+                "fig17_control_torque",
+                "fig18_observer_error",
+                "fig18_observer_estimate",
+            ],
+        );
     }
 
     #[test]
     fn space_robot_figures_are_written() {
         check(
             &space_trace(),
+            PaperScenario::SpaceRobot,
             "space",
             &[
-                "ee_position",
-                "ee_velocity",
+                "fig03_ee_path",
+                "fig03_ee_position",
+                "fig04_ee_velocity",
                 "ee_error",
-                "plan_joint_angles",
-                "plan_joint_rates",
-                "plan_joint_accelerations",
-                "joint_torques",
-                "joint_errors",
+                "fig05_plan_joint_angles",
+                "fig06_plan_joint_rates",
+                "fig07_plan_joint_accelerations",
+                "fig08_joint_torques",
+                "fig09_joint_errors",
             ],
         );
     }
@@ -930,17 +1105,19 @@ mod tests {
         assert_eq!(pulse_onsets(&trace, trace.column("t_s").unwrap()), vec![1.0]);
         check(
             &trace,
+            PaperScenario::SpaceRobot,
             "recorded_space",
             &[
-                "ee_position",
-                "ee_velocity",
+                "fig03_ee_path",
+                "fig03_ee_position",
+                "fig04_ee_velocity",
                 "ee_error",
                 "base_pose",
-                "plan_joint_angles",
-                "plan_joint_rates",
-                "plan_joint_accelerations",
-                "joint_torques",
-                "joint_errors",
+                "fig05_plan_joint_angles",
+                "fig06_plan_joint_rates",
+                "fig07_plan_joint_accelerations",
+                "fig08_joint_torques",
+                "fig09_joint_errors",
             ],
         );
     }
@@ -965,8 +1142,8 @@ mod tests {
         for fig in figures(trace) {
             let size = (WIDTH, fig.height());
             let mut pixels = vec![0u8; 3 * (size.0 * size.1) as usize];
-            let plots =
-                draw(BitMapBackend::with_buffer(&mut pixels, size).into_drawing_area(), true, t, &[], &fig).unwrap();
+            let plots = draw(BitMapBackend::with_buffer(&mut pixels, size).into_drawing_area(), true, t, &[], &fig, "")
+                .unwrap();
             let colours: Vec<RGBColor> = fig
                 .panels
                 .iter()
@@ -997,10 +1174,42 @@ mod tests {
         }
     }
 
+    /// Two controllers: a joint's panel holds one line per controller, labelled by it, the
+    /// plan is drawn once, and seven joints' shared panel is repeated per controller.
+    #[test]
+    fn controllers_are_overlaid_on_one_figure() {
+        let (two, space) = (two_link_trace(), space_trace());
+        let figs = |tr: &Trace| figures(tr);
+        let two_link = overlay(&[("a", figs(&two)), ("b", figs(&two))]);
+        let angles = two_link.iter().find(|f| f.stem == "joint_angles").unwrap();
+        for panel in &angles.panels {
+            let labels: Vec<&str> = panel.series.iter().map(|s| s.label.as_str()).collect();
+            assert_eq!(labels, ["a", "b"]);
+            assert_ne!(panel.series[0].color, panel.series[1].color);
+        }
+        let estimate = two_link.iter().find(|f| f.stem == "observer_estimate").unwrap();
+        let labels: Vec<&str> = estimate.panels[0].series.iter().map(|s| s.label.as_str()).collect();
+        assert_eq!(labels, ["a", "true φ", "b"]);
+        let space = overlay(&[("a", figs(&space)), ("b", figs(&space))]);
+        let errors = space.iter().find(|f| f.stem == "joint_errors").unwrap();
+        let titles: Vec<Option<&str>> = errors.panels.iter().map(|p| p.title.as_deref()).collect();
+        assert_eq!(titles, [Some("a"), Some("b")]);
+        let plan = space.iter().find(|f| f.stem == "plan_joint_angles").unwrap();
+        assert_eq!(plan.panels.len(), 1);
+        assert_eq!(plan.panels[0].series.len(), 7);
+        let position = space.iter().find(|f| f.stem == "ee_position").unwrap();
+        let labels: Vec<&str> = position.panels[0].series.iter().map(|s| s.label.as_str()).collect();
+        assert_eq!(labels, ["a", "plan", "b"]);
+    }
+
     #[test]
     fn an_empty_trace_is_an_error() {
         let tr = Trace::new(vec!["t_s".into()], vec![vec![]]).unwrap();
-        assert!(matches!(write_figures(&tr, &std::env::temp_dir()), Err(FigureError::EmptyTrace)));
+        let scenario = Scenario { paper: PaperScenario::S1, caption: String::new() };
+        assert!(matches!(
+            write_figures(&[("ctrl", &tr)], &scenario, &std::env::temp_dir()),
+            Err(FigureError::EmptyTrace)
+        ));
     }
 
     #[test]

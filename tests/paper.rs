@@ -1,0 +1,115 @@
+//! `detumble paper`: every simulation figure of the paper (Figs 3–9, 11–18) from the
+//! built-in studies in one command, each figure a valid PNG and SVG, the index and the
+//! comparison page with its claims table. The whole command takes about 6 s on 2 cores.
+
+mod common;
+use common::{detumble, tmp};
+
+use std::path::Path;
+use std::process::Command;
+
+/// The files each study's folder must hold, after the paper figure they reproduce.
+const EXPECTED: &[(&str, &[&str])] = &[
+    (
+        "paper_space_robot_hinf",
+        &[
+            "fig03_ee_path",
+            "fig03_ee_position",
+            "fig04_ee_velocity",
+            "fig05_plan_joint_angles",
+            "fig06_plan_joint_rates",
+            "fig07_plan_joint_accelerations",
+            "fig08_joint_torques",
+            "fig09_joint_errors",
+        ],
+    ),
+    (
+        "paper_2link_s1",
+        &[
+            "fig11_joint_angles",
+            "fig12_joint_velocities",
+            "fig13_control_torque",
+            "fig14_observer_error",
+            "fig14_observer_estimate",
+        ],
+    ),
+    (
+        "paper_2link_s2",
+        &[
+            "fig15_joint_angles",
+            "fig16_joint_velocities",
+            "fig17_control_torque",
+            "fig18_observer_error",
+            "fig18_observer_estimate",
+        ],
+    ),
+];
+
+/// A PNG whose chunks all carry a valid CRC, IHDR first (1100 px wide), image data, IEND last.
+fn assert_png(path: &Path) {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "{}: no PNG signature", path.display());
+    let (mut at, mut kinds, mut data) = (8, Vec::new(), 0);
+    while at + 12 <= bytes.len() {
+        let len = u32::from_be_bytes(bytes[at..at + 4].try_into().unwrap()) as usize;
+        let body = &bytes[at + 4..at + 8 + len];
+        let crc = u32::from_be_bytes(bytes[at + 8 + len..at + 12 + len].try_into().unwrap());
+        assert_eq!(crc32fast::hash(body), crc, "{}: bad CRC in a {:?} chunk", path.display(), &body[..4]);
+        let kind = String::from_utf8_lossy(&body[..4]).into_owned();
+        if kind == "IHDR" {
+            assert_eq!(u32::from_be_bytes(body[4..8].try_into().unwrap()), 1100, "{}: width", path.display());
+        }
+        if kind == "IDAT" {
+            data += len;
+        }
+        kinds.push(kind);
+        at += 12 + len;
+    }
+    assert_eq!(at, bytes.len(), "{}: trailing bytes", path.display());
+    assert_eq!(kinds.first().map(String::as_str), Some("IHDR"), "{}", path.display());
+    assert_eq!(kinds.last().map(String::as_str), Some("IEND"), "{}", path.display());
+    assert!(data > 10_000, "{}: only {data} bytes of image data", path.display());
+}
+
+/// Every SVG parses as XML (Python's parser) and draws lines.
+fn assert_svgs(paths: &[String]) {
+    let script = r#"
+import sys, xml.etree.ElementTree as ET
+for p in sys.argv[1:]:
+    root = ET.parse(p).getroot()
+    assert root.tag.endswith("svg"), p
+    assert len([e for e in root.iter() if e.tag.endswith("polyline")]) > 10, p
+"#;
+    let o = Command::new("python3").arg("-c").arg(script).args(paths).output().expect("python3");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
+fn paper_regenerates_every_figure_and_the_comparison() {
+    let d = tmp("paper", "all");
+    let out = d.join("out");
+    let o = detumble(&["paper", "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let index = std::fs::read_to_string(out.join("figures.md")).unwrap();
+    let mut svgs = Vec::new();
+    for (study, stems) in EXPECTED {
+        for stem in *stems {
+            assert_png(&out.join(study).join(format!("{stem}.png")));
+            svgs.push(out.join(study).join(format!("{stem}.svg")).to_string_lossy().into_owned());
+            assert!(index.contains(&format!("`{stem}`")), "figures.md does not list {stem}");
+        }
+    }
+    assert_svgs(&svgs);
+    for n in (3..=9).chain(11..=18) {
+        assert!(index.contains(&format!("| Fig. {n} |")), "figures.md has no Fig. {n}");
+    }
+    let cmp = std::fs::read_to_string(out.join("comparison.md")).unwrap();
+    assert!(cmp.contains("| claim | paper Fig. | ours | verdict |"), "{cmp}");
+    for claim in ["0.5 s", "limited to 2 N·m", "finite time", "law = \"printed\"", "coupling = \"printed\"", "R1 = 30"]
+    {
+        assert!(cmp.contains(claim), "comparison.md lacks {claim:?}:\n{cmp}");
+    }
+    // Our numbers, computed in the run: S1's settling times as docs/paper.md states them.
+    assert!(cmp.contains("after 6.01 s (q1) and 5.48 s (q2)"), "{cmp}");
+    assert!(cmp.contains("smallest feasible γ"), "{cmp}");
+}
