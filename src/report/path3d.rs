@@ -7,8 +7,11 @@ use plotters::prelude::*;
 use super::figures::{PALETTE, TITLE_HEIGHT, distinct_pixels, draw_err, draw_title};
 use crate::sim::trace::Trace;
 
+/// A point in space (m).
+type Point = (f64, f64, f64);
+
 /// The path of the columns `<prefix>x_m`, `<prefix>y_m`, `<prefix>z_m`, if all exist.
-fn path(trace: &Trace, prefix: &str) -> Option<Vec<(f64, f64, f64)>> {
+fn path(trace: &Trace, prefix: &str) -> Option<Vec<Point>> {
     let [x, y, z] = ["x", "y", "z"].map(|a| trace.column(&format!("{prefix}ee_{a}_m")));
     let (x, y, z) = (x?, y?, z?);
     Some(
@@ -20,8 +23,8 @@ fn path(trace: &Trace, prefix: &str) -> Option<Vec<(f64, f64, f64)>> {
 }
 
 /// Axis ranges holding every point, padded by 8 % and at least 0.1 m wide.
-fn ranges(paths: &[&[(f64, f64, f64)]]) -> [std::ops::Range<f64>; 3] {
-    let axis = |f: &dyn Fn(&(f64, f64, f64)) -> f64| {
+fn ranges(paths: &[&[Point]]) -> [std::ops::Range<f64>; 3] {
+    let axis = |f: &dyn Fn(&Point) -> f64| {
         let (lo, hi) = paths
             .iter()
             .flat_map(|p| p.iter())
@@ -47,9 +50,8 @@ pub(super) fn draw<DB: DrawingBackend>(
     let (title_area, body) = root.split_vertically(TITLE_HEIGHT);
     draw_title(&title_area, title, caption)?;
     let plan = runs.first().and_then(|(_, tr)| path(tr, "ref_")).unwrap_or_default();
-    let actual: Vec<(&str, Vec<(f64, f64, f64)>)> =
-        runs.iter().filter_map(|(name, tr)| Some((*name, path(tr, "")?))).collect();
-    let mut all: Vec<&[(f64, f64, f64)]> = actual.iter().map(|(_, p)| p.as_slice()).collect();
+    let actual: Vec<(&str, Vec<Point>)> = runs.iter().filter_map(|(name, tr)| Some((*name, path(tr, "")?))).collect();
+    let mut all: Vec<&[Point]> = actual.iter().map(|(_, p)| p.as_slice()).collect();
     all.push(&plan);
     let [x, y, z] = ranges(&all);
     // plotters' vertical axis is its second: (x, z, y) puts z up.
@@ -67,10 +69,10 @@ pub(super) fn draw<DB: DrawingBackend>(
         .max_light_lines(2)
         .draw()
         .map_err(draw_err)?;
-    let to_chart = |p: &(f64, f64, f64)| (p.0, p.2, p.1);
-    let pixel = |p: &(f64, f64, f64)| chart.as_coord_spec().translate(p);
+    let to_chart = |p: &Point| (p.0, p.2, p.1);
+    let pixel = |p: &Point| chart.as_coord_spec().translate(p);
     let plan_pts = distinct_pixels(plan.iter().map(to_chart), pixel);
-    let lines: Vec<(String, RGBColor, Vec<(f64, f64, f64)>)> = actual
+    let lines: Vec<(String, RGBColor, Vec<Point>)> = actual
         .iter()
         .enumerate()
         .map(|(k, (name, p))| {
