@@ -11,5 +11,7 @@ pub mod assemble;
 pub mod charts;
 pub mod document;
 pub mod figures;
+mod path3d;
+pub mod scenario;
 pub mod summary_plots;
 pub mod verdict;
