@@ -11,6 +11,7 @@ pub mod studies;
 pub mod summarize;
 pub mod tune;
 pub mod validate;
+pub mod worst_case;
 
 use std::process::ExitCode;
 
@@ -42,6 +43,8 @@ enum Command {
     Studies(studies::StudiesArgs),
     /// Tune a controller's gains or weights on a tune file's training set, then validate the best.
     Tune(tune::TuneArgs),
+    /// Search a study's scenario box for the scenario where a controller does worst.
+    WorstCase(worst_case::WorstCaseArgs),
 }
 
 /// The exit code of a study command: its own code on success; on error, the message on
@@ -94,5 +97,6 @@ pub fn run(cli: Cli) -> Result<ExitCode, Failure> {
         Command::Dynamics(a) => dynamics::run(&a).map(|()| ExitCode::SUCCESS),
         Command::Studies(a) => studies::run(&a).map_err(Failure::io),
         Command::Tune(a) => tune::run(&a).map_err(Failure::io),
+        Command::WorstCase(a) => worst_case::run(&a).map_err(Failure::io),
     }
 }

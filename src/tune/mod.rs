@@ -14,7 +14,9 @@
 //! - [`history`]: `history.parquet`, one row per evaluation (the checkpoint);
 //! - [`evaluator`]: candidates evaluated on the study engine, in memory;
 //! - [`file`]: a tune file (a study file plus `[tune]`), checked whole;
-//! - [`run`]: the tune job and what it leaves in its output folder.
+//! - [`run`]: the tune job and what it leaves in its output folder;
+//! - [`worst_case`]: the same search over a study's scenario box, for the scenario where
+//!   one controller does worst (`detumble worst-case`).
 
 pub mod evaluator;
 pub mod file;
@@ -24,6 +26,7 @@ pub mod run;
 pub mod search;
 pub mod space;
 pub mod spec;
+pub mod worst_case;
 
 use crate::config_error::ConfigError;
 use crate::study::{EXIT_FOLDER_REFUSED, EXIT_INTERNAL, EXIT_INVALID, StudyError};

@@ -12,7 +12,12 @@
 //! - Particle swarm: the population is the start plus uniform points of the cube, with
 //!   velocities uniform in [−1, 1]ᵈ, from a Xoshiro256++ RNG seeded by (seed, start); the
 //!   population is evaluated as one batch per iteration. It stops at `max_iterations`.
+//! - Polish ([`super::spec::Search::polish`]): after the starts, a Nelder–Mead start
+//!   (numbered `starts`) from the best feasible evaluation so far, as above but with the
+//!   polish's settings (a swarm's best refined).
 //! - Budget: a batch larger than what is left is cut to it, and the tune stops.
+//! - Stop rule ([`Tuner::stopping_at`]): after each batch, a row the rule accepts ends the
+//!   search (a requirement violated: a falsification needs no more evaluations).
 //! - History: one [`HistoryRow`] per evaluation (index, start, iteration — 0 for the
 //!   initial points, then the solver's iteration from 1 —, physical parameters, the
 //!   evaluation, the solver's cost). The best is the feasible row of least cost (the
@@ -39,7 +44,7 @@ use rand_xoshiro::rand_core::{RngCore, SeedableRng};
 use super::TuneError;
 use super::objective::{Evaluation, Objective};
 use super::space::fold;
-use super::spec::{Method, TuneSpec};
+use super::spec::{Method, Polish, TuneSpec};
 use crate::study::design::splitmix64;
 
 /// Evaluates candidates: the study engine behind a tune, or a test double.
@@ -76,6 +81,8 @@ pub enum StopReason {
     MaxIterations,
     /// The evaluation budget is spent.
     Budget,
+    /// The stop rule accepted an evaluation (see [`Tuner::stopping_at`]).
+    Reached,
     /// Another termination reported by argmin.
     Solver(String),
 }
@@ -86,6 +93,7 @@ impl fmt::Display for StopReason {
             StopReason::Converged => write!(f, "converged (sd of the simplex costs below tolerance)"),
             StopReason::MaxIterations => write!(f, "maximum number of iterations reached"),
             StopReason::Budget => write!(f, "evaluation budget spent"),
+            StopReason::Reached => write!(f, "stop rule reached (a requirement violated)"),
             StopReason::Solver(s) => write!(f, "solver stopped: {s}"),
         }
     }
@@ -123,15 +131,20 @@ impl TuneOutcome {
 /// Called with the whole history after every batch evaluated (the checkpoint).
 pub type Checkpoint<'a> = dyn FnMut(&[HistoryRow]) -> Result<(), TuneError> + 'a;
 
+/// Accepts the evaluation that ends a search early.
+pub type StopRule<'r> = dyn Fn(&HistoryRow) -> bool + 'r;
+
 /// A tune: its validated spec and the evaluator of its candidates.
 pub struct Tuner<'a> {
     spec: &'a TuneSpec,
     evaluator: &'a dyn CandidateEvaluator,
+    stop: Option<&'a StopRule<'a>>,
 }
 
 /// Why the ledger stopped answering.
 enum Halt {
     Budget,
+    Reached,
     Error(TuneError),
 }
 
@@ -153,7 +166,12 @@ struct Position {
 impl<'a> Tuner<'a> {
     /// A tune of `spec` whose candidates `evaluator` evaluates.
     pub fn new(spec: &'a TuneSpec, evaluator: &'a dyn CandidateEvaluator) -> Self {
-        Tuner { spec, evaluator }
+        Tuner { spec, evaluator, stop: None }
+    }
+
+    /// End the search after the first batch holding a row that `rule` accepts.
+    pub fn stopping_at(self, rule: &'a StopRule<'a>) -> Self {
+        Tuner { stop: Some(rule), ..self }
     }
 
     /// Run the search from `start` (physical values), replaying `recorded` (a history
@@ -172,14 +190,28 @@ impl<'a> Tuner<'a> {
             let before = ledger.borrow().rows.len();
             let stop = match self.spec.search.method {
                 Method::NelderMead { sd_tolerance, initial_step } => {
-                    self.nelder_mead(&ledger, s as u32, &u0, sd_tolerance, initial_step)?
+                    let settings =
+                        Polish { sd_tolerance, initial_step, max_iterations: self.spec.search.max_iterations };
+                    self.nelder_mead(&ledger, s as u32, &u0, &settings)?
                 }
                 Method::ParticleSwarm { particles } => self.particle_swarm(&ledger, s as u32, u0, particles)?,
             };
-            let evaluations = (ledger.borrow().rows.len() - before) as u64;
-            starts.push(StartOutcome { stop: stop.clone(), evaluations });
-            if stop == StopReason::Budget {
+            starts.push(StartOutcome { stop: stop.clone(), evaluations: (ledger.borrow().rows.len() - before) as u64 });
+            if matches!(stop, StopReason::Budget | StopReason::Reached) {
                 break;
+            }
+        }
+        let stopped =
+            matches!(starts.last(), Some(StartOutcome { stop: StopReason::Budget | StopReason::Reached, .. }));
+        if let Some(polish) = self.spec.search.polish.filter(|_| !stopped) {
+            let (before, best) = {
+                let rows = &ledger.borrow().rows;
+                (rows.len(), best_feasible(rows, &self.spec.objective).map(|b| rows[b].parameters.clone()))
+            };
+            if let Some(best) = best {
+                let stop =
+                    self.nelder_mead(&ledger, self.spec.search.starts as u32, &self.spec.space.unit(&best)?, &polish)?;
+                starts.push(StartOutcome { stop, evaluations: (ledger.borrow().rows.len() - before) as u64 });
             }
         }
         let ledger = ledger.into_inner();
@@ -206,19 +238,19 @@ impl<'a> Tuner<'a> {
         ledger: &RefCell<Ledger>,
         start: u32,
         u0: &[f64],
-        sd_tolerance: f64,
-        step: f64,
+        settings: &Polish,
     ) -> Result<StopReason, TuneError> {
         let left = self.spec.search.budget - ledger.borrow().rows.len() as u64;
         if left < self.spec.space.dim() as u64 + 1 {
             return Ok(StopReason::Budget);
         }
-        let solver =
-            NelderMead::new(initial_simplex(u0, step)).with_sd_tolerance(sd_tolerance).map_err(solver_error)?;
+        let solver = NelderMead::new(initial_simplex(u0, settings.initial_step))
+            .with_sd_tolerance(settings.sd_tolerance)
+            .map_err(solver_error)?;
         let problem = StartProblem::new(self, ledger, start, true);
         let observer = IterationClock(problem.iteration.clone());
         let result = Executor::new(problem, solver)
-            .configure(|s| s.max_iters(self.spec.search.max_iterations))
+            .configure(|s| s.max_iters(settings.max_iterations))
             .add_observer(observer, ObserverMode::Always)
             .run();
         stop_reason(ledger, result.map(|r| r.state.get_termination_reason().cloned()))
@@ -281,6 +313,7 @@ fn stop_reason(
 ) -> Result<StopReason, TuneError> {
     match ledger.borrow_mut().halt.take() {
         Some(Halt::Budget) => Ok(StopReason::Budget),
+        Some(Halt::Reached) => Ok(StopReason::Reached),
         Some(Halt::Error(e)) => Err(e),
         None => match result.map_err(solver_error)? {
             Some(TerminationReason::SolverConverged) => Ok(StopReason::Converged),
@@ -326,6 +359,9 @@ impl Ledger<'_> {
                 self.push(tuner, at, parameters, evaluation);
             }
             (self.checkpoint)(&self.rows).map_err(Halt::Error)?;
+        }
+        if tuner.stop.is_some_and(|rule| self.rows[before..].iter().any(rule)) {
+            return Err(Halt::Reached);
         }
         if self.rows.len() - before < n {
             return Err(Halt::Budget);

@@ -85,6 +85,20 @@ pub struct Search {
     pub seed: u64,
     /// Solver iterations per start (≥ 1).
     pub max_iterations: u64,
+    /// A Nelder–Mead polish from the best of all starts, after them (None: no polish; a
+    /// tune file has none, a worst-case search polishes its swarm's best).
+    pub polish: Option<Polish>,
+}
+
+/// The Nelder–Mead polish of [`Search::polish`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Polish {
+    /// Stop when the sd of the simplex's costs is below this (≥ 0).
+    pub sd_tolerance: f64,
+    /// Initial simplex edge, a fraction of the box in (0, 1].
+    pub initial_step: f64,
+    /// Its iterations (≥ 1).
+    pub max_iterations: u64,
 }
 
 /// Largest number of starts (Sobol points of `sobol_burley`).
@@ -370,6 +384,7 @@ fn search(s: &RawSearch) -> Result<Search, ConfigError> {
         starts: s.starts,
         seed: s.seed,
         max_iterations: s.max_iterations.unwrap_or(s.budget),
+        polish: None,
     };
     search.validate()?;
     Ok(search)

@@ -1,0 +1,119 @@
+//! `detumble worst-case <study> --controller NAME (--metric M | --require EXPR) [--budget N]
+//! [--seed S] --out DIR [--threads N]`: search the box of a study's scenario factors for the
+//! scenario where one controller does worst (docs/worst-case.md; the search and the outputs
+//! are [`crate::tune::worst_case`]'s). Rerun with the same command, a killed search resumes
+//! from its `history.parquet`.
+//!
+//! Tells on stderr: a progress line at most every 10 s (evaluations done/budget, worst so
+//! far), and a final line with the worst found and the Sobol sample's.
+//!
+//! Exit codes: 0 = done (a violated requirement is a finding, in `worst_case.json`); 1 =
+//! I/O or internal error; 2 = invalid study or arguments (the message names the key or the
+//! argument; nothing written); 4 = the history in `--out` belongs to another search.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use crate::study::builtin::study_text;
+use crate::study::{EXIT_OK, StudyError, load_study_text};
+use crate::tune::TuneError;
+use crate::tune::search::HistoryRow;
+use crate::tune::worst_case::{Goal, WorstCase, WorstCaseReport, run_worst_case};
+
+/// Seconds between progress lines.
+const PROGRESS_EVERY: Duration = Duration::from_secs(10);
+
+/// Arguments of `worst-case`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct WorstCaseArgs {
+    /// Study file (or the name of a shipped study) whose scenario factors span the box.
+    pub study: PathBuf,
+    /// The controller whose worst case is searched.
+    #[arg(long)]
+    pub controller: String,
+    /// Metric to maximise (a metric column of the study).
+    #[arg(long, required_unless_present = "require", conflicts_with = "require")]
+    pub metric: Option<String>,
+    /// Requirement `metric<=bound` (e.g. `recovery_time_s<=10`): minimise its margin, stop
+    /// at the first violation.
+    #[arg(long)]
+    pub require: Option<String>,
+    /// Evaluations (scenarios) of the search, ≥ 1; each runs the study's replicates.
+    #[arg(long, default_value_t = 200)]
+    pub budget: u64,
+    /// Seed of the search (start points, the swarm) and of the Sobol comparison.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output folder: created, or resumed when it holds this search's history.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Worker threads (default: number of CPUs).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// Run the command; errors are printed here and mapped to the exit codes above.
+pub fn run(args: &WorstCaseArgs) -> anyhow::Result<ExitCode> {
+    Ok(match inner(args) {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    })
+}
+
+fn inner(args: &WorstCaseArgs) -> Result<u8, TuneError> {
+    if args.threads == Some(0) {
+        return Err(StudyError::Arg { arg: "--threads".into(), reason: "must be ≥ 1".into() }.into());
+    }
+    let goal = match (&args.metric, &args.require) {
+        (Some(m), _) => Goal::Metric(m.clone()),
+        (None, Some(r)) => Goal::requirement(r)?,
+        (None, None) => unreachable!("clap requires --metric or --require"),
+    };
+    let (study, exec) = load_study_text(&study_text(&args.study)?)?;
+    let problem = WorstCase::new(study, &args.controller, goal, args.budget, args.seed)?;
+    let t0 = Instant::now();
+    let mut last = Instant::now();
+    let mut progress = |rows: &[HistoryRow]| {
+        if last.elapsed() >= PROGRESS_EVERY {
+            last = Instant::now();
+            eprintln!("progress: {}/{} evaluations, {}", rows.len(), args.budget, worst_text(&problem, rows));
+        }
+    };
+    let report = run_worst_case(&problem, exec.as_ref(), &args.out, args.threads, &mut progress)?;
+    eprintln!("{}", final_line(&problem, &report, t0.elapsed(), args));
+    Ok(EXIT_OK)
+}
+
+/// `worst <metric> = … at evaluation i`, or that none was scored.
+fn worst_text(problem: &WorstCase, rows: &[HistoryRow]) -> String {
+    let Some(r) = problem.worst(rows).map(|i| &rows[i]) else {
+        return "no scenario scored".into();
+    };
+    let what = match problem.value(&r.evaluation) {
+        Some(v) if !problem.breaks(&r.evaluation) => format!("worst {} = {v}", problem.goal.metric()),
+        Some(v) => format!("BREAKS {}: {} = {v}", problem.controller_name(), problem.goal.metric()),
+        None => {
+            format!("BREAKS {}: {}", problem.controller_name(), r.evaluation.status.reason().unwrap_or("runs failed"))
+        }
+    };
+    format!("{what} at evaluation {}", r.index)
+}
+
+fn final_line(problem: &WorstCase, report: &WorstCaseReport, elapsed: Duration, args: &WorstCaseArgs) -> String {
+    let o = &report.outcome;
+    format!(
+        "worst case of {}: {} ({} evaluations, {} replayed, {:.1} s, {}); equal-budget Sobol sample: {} → {}",
+        problem.controller_name(),
+        worst_text(problem, &o.history),
+        o.history.len(),
+        report.replayed,
+        elapsed.as_secs_f64(),
+        o.stop,
+        worst_text(problem, &report.sobol),
+        args.out.display()
+    )
+}
