@@ -1,6 +1,7 @@
 //! Studies and tune files shipped in `studies/` and compiled into the binary, so that a name
 //! works wherever a file does (`detumble simulate paper_2link_s2`, `detumble run default`,
-//! `detumble tune tune_backstepping_2link --out t`).
+//! `detumble tune tune_backstepping_2link --out t`,
+//! `detumble worst-case worst_case_backstepping_2link --controller backstepping …`).
 
 use std::io::Read;
 use std::path::Path;
@@ -19,6 +20,8 @@ pub const BUILTIN: &[(&str, &str)] = &[
     ("paper_space_robot_forms", include_str!("../../studies/paper_space_robot_forms.toml")),
     ("backstepping_space_robot", include_str!("../../studies/backstepping_space_robot.toml")),
     ("space_robot_free_floating", include_str!("../../studies/space_robot_free_floating.toml")),
+    ("worst_case_backstepping_2link", include_str!("../../studies/worst_case_backstepping_2link.toml")),
+    ("worst_case_hinf_space_robot", include_str!("../../studies/worst_case_hinf_space_robot.toml")),
 ];
 
 /// Built-in tune files (a study plus `[tune]`, for `detumble tune`) by name.
