@@ -461,3 +461,28 @@ impl WorstCase {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_requirement_is_metric_le_bound_and_anything_else_names_require() {
+        let goal = Goal::requirement(" recovery_time_s <= 10 ").unwrap();
+        assert_eq!(goal, Goal::Requirement { metric: "recovery_time_s".into(), upper: 10.0 });
+        for bad in ["recovery_time_s<10", "recovery_time_s<=ten", "recovery_time_s<=inf"] {
+            let e = Goal::requirement(bad).unwrap_err();
+            assert!(matches!(e, StudyError::Arg { ref arg, .. } if arg == "--require"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_swarm_leaves_about_a_third_of_the_budget_to_the_polish() {
+        let s = search_settings(300, 0, 3);
+        let Method::ParticleSwarm { particles } = s.method else { panic!("{s:?}") };
+        let swarm = STARTS as u64 * particles as u64 * (s.max_iterations + 1);
+        assert_eq!((particles, s.max_iterations), (16, 5));
+        assert!(swarm <= 200 && swarm > 150, "{swarm}");
+        assert!(s.polish.is_some());
+    }
+}
