@@ -36,6 +36,7 @@ use super::search::{CandidateEvaluator, HistoryRow, TuneOutcome, Tuner};
 use super::space::{Form, Parameter, ParameterSpace, Scale};
 use super::spec::{Method, Polish, Search, TuneSpec};
 use crate::atomic_write;
+use crate::config_error::ConfigError;
 use crate::study::design::{FactorKind, splitmix64};
 use crate::study::evaluate::{Job, evaluate_jobs, thread_pool};
 use crate::study::spec::{Study, set_path, toml_error};
@@ -124,7 +125,7 @@ fn scenario_box(study: &Study) -> Result<(Vec<usize>, Vec<Parameter>), StudyErro
     let mut parameters = Vec::new();
     for (i, f) in study.factors.iter().enumerate() {
         let key = format!("study.factors[{i}]");
-        let refuse = |reason: String| StudyError::Config(crate::config_error::ConfigError::new(&key, reason));
+        let refuse = |reason: String| StudyError::Config(ConfigError::new(&key, reason));
         if !(f.path.starts_with("plant.") || f.path.starts_with("scenario.")) {
             return Err(refuse(format!(
                 "`{}` is not a scenario factor: a worst-case box sweeps plant.… and scenario.… keys only",
@@ -133,8 +134,9 @@ fn scenario_box(study: &Study) -> Result<(Vec<usize>, Vec<Parameter>), StudyErro
         }
         let (lower, upper, scale) = match &f.kind {
             FactorKind::Grid { values } => {
-                let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
-                (lo, values.iter().copied().fold(f64::NEG_INFINITY, f64::max), Scale::Linear)
+                let (lo, hi) =
+                    values.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+                (lo, hi, Scale::Linear)
             }
             FactorKind::Uniform { low, high } => (*low, *high, Scale::Linear),
             FactorKind::LogUniform { low, high } => (*low, *high, Scale::Log),
@@ -151,7 +153,7 @@ fn scenario_box(study: &Study) -> Result<(Vec<usize>, Vec<Parameter>), StudyErro
         }
     }
     if parameters.is_empty() {
-        return Err(StudyError::Config(crate::config_error::ConfigError::new(
+        return Err(StudyError::Config(ConfigError::new(
             "study.factors",
             "no scenario factor with a range: a worst-case search needs a box (e.g. plant.eps uniform in [0, 1])",
         )));
