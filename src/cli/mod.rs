@@ -14,6 +14,7 @@ pub mod studies;
 pub mod summarize;
 pub mod tune;
 pub mod validate;
+pub mod worst_case;
 
 use std::process::ExitCode;
 
@@ -51,6 +52,8 @@ enum Command {
     Paper(paper::PaperArgs),
     /// Tune a controller's gains or weights on a tune file's training set, then validate the best.
     Tune(tune::TuneArgs),
+    /// Search a study's scenario box for the scenario where a controller does worst.
+    WorstCase(worst_case::WorstCaseArgs),
 }
 
 /// The exit code of a study command: its own code on success; on error, the message on
@@ -106,5 +109,6 @@ pub fn run(cli: Cli) -> Result<ExitCode, Failure> {
         Command::Studies(a) => studies::run(&a).map_err(Failure::io),
         Command::Tune(a) => tune::run(&a).map_err(Failure::io),
         Command::Paper(a) => paper::run(&a),
+        Command::WorstCase(a) => worst_case::run(&a).map_err(Failure::io),
     }
 }
