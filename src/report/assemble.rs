@@ -9,6 +9,7 @@
 //! A folder is refused (exit 4, nothing written) when it is not a results or tune folder,
 //! holds no run, is incomplete or has damaged, duplicate or foreign chunks.
 
+use crate::study::summary::fmt as num;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -166,17 +167,6 @@ pub fn factor_label(path: &str) -> String {
     };
     let name = if parent.is_empty() { words } else { format!("{parent} {words}") };
     if unit.is_empty() { name } else { format!("{name} ({unit})") }
-}
-
-/// A number as `0.1234`, `1.234e-5`, `–` when undefined.
-pub fn num(v: f64) -> String {
-    if v.is_nan() {
-        "–".into()
-    } else if v == 0.0 || (v.abs() >= 1e-3 && v.abs() < 1e5) {
-        format!("{v:.4}")
-    } else {
-        format!("{v:.3e}")
-    }
 }
 
 fn ci(lo: f64, hi: f64) -> String {

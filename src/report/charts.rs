@@ -6,6 +6,7 @@
 use std::sync::Once;
 
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 const SIZE: (u32, u32) = (820, 470);
@@ -53,6 +54,22 @@ fn svg(draw: impl FnOnce(&Area) -> Result<(), String>) -> Result<String, String>
     Ok(s)
 }
 
+/// The chart every figure of the report draws on: its title, margins and label areas.
+fn chart_2d<'a, 'b>(
+    root: &'a Area<'b>,
+    title: &str,
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+) -> Result<ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>, String> {
+    ChartBuilder::on(root)
+        .caption(title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(80)
+        .build_cartesian_2d(x, y)
+        .map_err(err)
+}
+
 fn err(e: impl std::fmt::Display) -> String {
     e.to_string()
 }
@@ -72,13 +89,7 @@ pub fn bands(title: &str, x_label: &str, y_label: &str, series: &[Band]) -> Resu
     let ys = || series.iter().flat_map(|s| s.points.iter().flat_map(|p| [p.1, p.2, p.3]));
     let (Some(xr), Some(yr)) = (range(xs()), range(ys())) else { return Err(format!("{title}: no finite value")) };
     svg(|root| {
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 18))
-            .margin(12)
-            .x_label_area_size(45)
-            .y_label_area_size(80)
-            .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
-            .map_err(err)?;
+        let mut chart = chart_2d(root, title, xr.0..xr.1, yr.0..yr.1)?;
         chart.configure_mesh().x_desc(x_label).y_desc(y_label).label_style(("sans-serif", 13)).draw().map_err(err)?;
         for (i, s) in series.iter().enumerate() {
             let c = colour(i);
@@ -144,13 +155,7 @@ pub fn heatmap(
     let scale = z.iter().flatten().filter(|v| v.is_finite()).fold(0.0_f64, |m, v| m.max(v.abs()));
     svg(|root| {
         let (nx, ny) = (xs.len() as f64, ys.len() as f64);
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 18))
-            .margin(12)
-            .x_label_area_size(45)
-            .y_label_area_size(80)
-            .build_cartesian_2d(-0.5..nx - 0.5, -0.5..ny - 0.5)
-            .map_err(err)?;
+        let mut chart = chart_2d(root, title, -0.5..nx - 0.5, -0.5..ny - 0.5)?;
         let fx = |x: &f64| category(xs, *x).to_string();
         let fy = |y: &f64| category(ys, *y).to_string();
         chart
@@ -203,13 +208,7 @@ pub fn boxes(title: &str, y_label: &str, items: &[(String, [f64; 5])]) -> Result
     let Some(yr) = range(items.iter().flat_map(|b| b.1)) else { return Err(format!("{title}: no finite value")) };
     let names: Vec<String> = items.iter().map(|b| b.0.clone()).collect();
     svg(|root| {
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 18))
-            .margin(12)
-            .x_label_area_size(45)
-            .y_label_area_size(80)
-            .build_cartesian_2d(-0.5..items.len() as f64 - 0.5, yr.0..yr.1)
-            .map_err(err)?;
+        let mut chart = chart_2d(root, title, -0.5..items.len() as f64 - 0.5, yr.0..yr.1)?;
         let fx = |x: &f64| category(&names, *x).to_string();
         chart
             .configure_mesh()
@@ -260,13 +259,7 @@ pub fn pareto(
         }
     }
     svg(|root| {
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 18))
-            .margin(12)
-            .x_label_area_size(45)
-            .y_label_area_size(80)
-            .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
-            .map_err(err)?;
+        let mut chart = chart_2d(root, title, xr.0..xr.1, yr.0..yr.1)?;
         chart.configure_mesh().x_desc(x_label).y_desc(y_label).label_style(("sans-serif", 13)).draw().map_err(err)?;
         for (i, (name, p)) in series.iter().enumerate() {
             let c = colour(i);
@@ -298,13 +291,7 @@ pub fn intervals(
     let ys = || series.iter().flat_map(|s| s.1.iter().flat_map(|v| [v.0, v.1, v.2]));
     let Some(yr) = range(ys().chain([0.0])) else { return Err(format!("{title}: no finite value")) };
     svg(|root| {
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 18))
-            .margin(12)
-            .x_label_area_size(45)
-            .y_label_area_size(80)
-            .build_cartesian_2d(-0.5..categories.len() as f64 - 0.5, yr.0..yr.1)
-            .map_err(err)?;
+        let mut chart = chart_2d(root, title, -0.5..categories.len() as f64 - 0.5, yr.0..yr.1)?;
         let fx = |x: &f64| category(categories, *x).to_string();
         chart
             .configure_mesh()

@@ -27,6 +27,8 @@ use plotters::style::{FontStyle, register_font};
 use super::scenario::{PaperScenario, Scenario};
 use crate::sim::trace::Trace;
 
+mod path3d;
+
 /// Why figures could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum FigureError {
@@ -843,9 +845,9 @@ pub fn write_figures(runs: &[(&str, &Trace)], scenario: &Scenario, dir: &Path) -
         let title = "End-effector path in space: plan and actual";
         let (png, svg) = (dir.join(format!("{stem}.png")), dir.join(format!("{stem}.svg")));
         let size = (WIDTH, 800);
-        super::path3d::draw(BitMapBackend::new(&png, size).into_drawing_area(), true, runs, title, &scenario.caption)
+        path3d::draw(BitMapBackend::new(&png, size).into_drawing_area(), true, runs, title, &scenario.caption)
             .map_err(|reason| FigureError::Draw { path: png.clone(), reason })?;
-        super::path3d::draw(SVGBackend::new(&svg, size).into_drawing_area(), false, runs, title, &scenario.caption)
+        path3d::draw(SVGBackend::new(&svg, size).into_drawing_area(), false, runs, title, &scenario.caption)
             .map_err(|reason| FigureError::Draw { path: svg.clone(), reason })?;
         written.extend([png, svg]);
         index.push((stem, paper_figure("ee_path", scenario.paper), title.to_string()));

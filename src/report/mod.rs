@@ -11,7 +11,6 @@ pub mod assemble;
 pub mod charts;
 pub mod document;
 pub mod figures;
-mod path3d;
 pub mod scenario;
 pub mod summary_plots;
 pub mod verdict;

@@ -494,7 +494,8 @@ fn percent(rate: f64) -> String {
     if rate.is_nan() { "–".into() } else { format!("{:.2} %", 100.0 * rate) }
 }
 
-fn fmt(v: f64) -> String {
+/// A number as `0.1234`, `1.234e-5`, `–` when undefined (the tables of summaries and reports).
+pub fn fmt(v: f64) -> String {
     if v.is_nan() {
         "–".into()
     } else if v == 0.0 || (v.abs() >= 1e-3 && v.abs() < 1e5) {

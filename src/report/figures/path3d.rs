@@ -4,7 +4,7 @@
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::figures::{PALETTE, TITLE_HEIGHT, distinct_pixels, draw_err, draw_title};
+use super::{PALETTE, TITLE_HEIGHT, distinct_pixels, draw_err, draw_title};
 use crate::sim::trace::Trace;
 
 /// A point in space (m).
@@ -38,7 +38,7 @@ fn ranges(paths: &[&[Point]]) -> [std::ops::Range<f64>; 3] {
 
 /// Draw the plan (dashed black, of the first run) and each run's path (`(controller,
 /// trace)`) on `root`, with r_A and r_B marked; on a `raster` backend wide lines go segment
-/// by segment (see [`super::figures`]).
+/// by segment (see [`super`]).
 pub(super) fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     raster: bool,
