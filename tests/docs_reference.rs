@@ -169,6 +169,7 @@ fn hinf_full() -> ControllerConfig {
         q2: Some(Weight::Scalar(400.0)),
         r: Some(Weight::Scalar(0.5)),
         gamma: Some(3.0),
+        k: Some(vec![vec![-30.0, 0.0, -10.0, 0.0], vec![0.0, -30.0, 0.0, -10.0]]),
     })
 }
 
@@ -389,6 +390,7 @@ fn resolved_defaults() -> BTreeMap<String, toml::Value> {
         q2: Some(scalar_weight(&d.q2)),
         r: Some(scalar_weight(&d.r)),
         gamma: Some(d.gamma),
+        k: None,
     });
     let mut out = BTreeMap::new();
     for (c, keys) in [
@@ -578,8 +580,10 @@ fn study_files(dir: &Path) -> Vec<PathBuf> {
 #[test]
 fn every_key_of_every_shipped_study_is_documented() {
     let mut documented: BTreeSet<String> = study_file_rows().into_iter().map(|r| r.key).collect();
-    // a tune file's `[tune]` table is documented in docs/tune-file.md
+    // a tune file's `[tune]` table is documented in docs/tune-file.md, a synth file's
+    // `[synth]` in docs/synth-file.md
     documented.extend(key_rows(&read_doc("tune-file.md")).into_iter().map(|r| r.key));
+    documented.extend(key_rows(&read_doc("synth-file.md")).into_iter().map(|r| r.key));
     let files = [study_files(&root().join("studies")), study_files(&root().join("tests/data"))].concat();
     assert!(files.len() >= 10, "{files:?}");
     let mut missing = BTreeSet::new();

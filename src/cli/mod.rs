@@ -9,6 +9,7 @@ pub mod run;
 pub mod simulate;
 pub mod studies;
 pub mod summarize;
+pub mod synth;
 pub mod tune;
 pub mod validate;
 
@@ -42,6 +43,8 @@ enum Command {
     Studies(studies::StudiesArgs),
     /// Tune a controller's gains or weights on a tune file's training set, then validate the best.
     Tune(tune::TuneArgs),
+    /// Polytopic state-feedback H∞ synthesis by LMIs: synth.json and the gain as TOML.
+    Synth(synth::SynthArgs),
 }
 
 /// The exit code of a study command: its own code on success; on error, the message on
@@ -94,5 +97,6 @@ pub fn run(cli: Cli) -> Result<ExitCode, Failure> {
         Command::Dynamics(a) => dynamics::run(&a).map(|()| ExitCode::SUCCESS),
         Command::Studies(a) => studies::run(&a).map_err(Failure::io),
         Command::Tune(a) => tune::run(&a).map_err(Failure::io),
+        Command::Synth(a) => synth::run(&a),
     }
 }

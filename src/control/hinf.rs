@@ -19,6 +19,9 @@
 //!   CARE solution for A = [[0, 0], [I, 0]], B = [I; 0] ([`crate::control::care`]).
 //! - `paper-literal` (eq. 12 with eq. 60): τ = H0 (q̈_d + u) + C0 q̇_d,
 //!   u = −R⁻¹ (T11 q̃̇ + T12 q̃).
+//! - `lmi`: the computed-torque law with a given state-feedback gain, u = K [q̃̇; q̃]
+//!   (`k`, n × 2n, e.g. from `detumble synth`, [`crate::control::lmi`]): on the nominal
+//!   plant the error system is the one it was synthesised for. The weights and γ are unused.
 //!
 //! The torque low-pass filter of the paper is the closed loop's, not this controller's.
 
@@ -44,6 +47,8 @@ pub enum HinfForm {
     ComputedTorque,
     /// What eq. 12 with eq. 60's gains computes (reproduces the paper).
     PaperLiteral,
+    /// Computed torque with a given (LMI-synthesised) gain `k`.
+    Lmi,
 }
 
 /// How T11, T12, K are factored from R̃, Q1, Q2.
@@ -140,6 +145,10 @@ pub struct HinfParams {
     /// Attenuation level γ (dimensionless, > √λ_max(R)). Default 1.9.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gamma: Option<f64>,
+    /// State-feedback gain K of `form = "lmi"`, u = K [q̃̇; q̃] (per s², per s), n rows of
+    /// 2n values (the `k` of `detumble synth`'s gain.toml). Required by that form, refused by the others.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub k: Option<Vec<Vec<f64>>>,
 }
 
 /// The resolved design matrices (n × n each).
@@ -165,6 +174,8 @@ pub struct HinfDesign {
     pub t12: DMatrix<f64>,
     /// K = T11ᵀ R̃ T12 (symmetric positive definite for `johansson`).
     pub k: DMatrix<f64>,
+    /// The state-feedback gain of `lmi` (n × 2n), checked: A + B K Hurwitz on the nominal plant.
+    pub lmi_gain: Option<DMatrix<f64>>,
 }
 
 fn sym_sqrt(m: &DMatrix<f64>) -> DMatrix<f64> {
@@ -254,8 +265,39 @@ impl HinfParams {
                 ));
             }
         }
-        Ok(HinfDesign { form, factor, gamma, q1, q2, r, r_tilde, t11, t12, k })
+        let lmi_gain = lmi_gain(self.k.as_deref(), form, &key("k"), n)?;
+        Ok(HinfDesign { form, factor, gamma, q1, q2, r, r_tilde, t11, t12, k, lmi_gain })
     }
+}
+
+/// The gain `k` of `form = "lmi"`: n rows of 2n finite values, and u = K x stabilising the
+/// nominal error system, the double integrator A = [[0, 0], [I, 0]], B = [I; 0].
+fn lmi_gain(k: Option<&[Vec<f64>]>, form: HinfForm, key: &str, n: usize) -> Result<Option<DMatrix<f64>>, ConfigError> {
+    let rows = match (k, form) {
+        (None, HinfForm::Lmi) => return Err(ConfigError::new(key, "missing: form = \"lmi\" needs the gain (n rows of 2n values)")),
+        (None, _) => return Ok(None),
+        (Some(_), f) if f != HinfForm::Lmi => return Err(ConfigError::new(key, "only for form = \"lmi\"")),
+        (Some(rows), _) => rows,
+    };
+    check::length(key, rows.len(), n)?;
+    for (i, row) in rows.iter().enumerate() {
+        check::length(&format!("{key}[{i}]"), row.len(), 2 * n)?;
+    }
+    let gain = DMatrix::from_fn(n, 2 * n, |i, j| rows[i][j]);
+    if gain.iter().any(|x| !x.is_finite()) {
+        return Err(ConfigError::new(key, "must be finite"));
+    }
+    let mut closed = DMatrix::<f64>::zeros(2 * n, 2 * n);
+    closed.view_mut((n, 0), (n, n)).fill_with_identity();
+    closed.view_mut((0, 0), (n, 2 * n)).copy_from(&gain);
+    let abscissa = crate::control::lmi::analysis::spectral_abscissa(&closed);
+    if !(abscissa < 0.0) {
+        return Err(ConfigError::new(
+            key,
+            format!("does not stabilise the nominal error system (largest real part of an eigenvalue of A + B K: {abscissa:.4} 1/s)"),
+        ));
+    }
+    Ok(Some(gain))
 }
 
 impl HinfDesign {
@@ -360,6 +402,11 @@ impl<const N: usize, P: Plant<N>> Hinf<N, P> {
                 let p12 = to_static::<N>(&p.view((0, N), (N, N)).into_owned());
                 (r_inv * p11, r_inv * p12)
             }
+            HinfForm::Lmi => {
+                // u = K [q̃̇; q̃] = −(kv q̃̇ + kp q̃)
+                let gain = design.lmi_gain.as_ref().expect("checked by design()");
+                (-to_static::<N>(&gain.columns(0, N).into_owned()), -to_static::<N>(&gain.columns(N, N).into_owned()))
+            }
         };
         Ok(Hinf { form: design.form, nominal, t11, t12, t11_inv, lambda, r_inv, kv, kp, design })
     }
@@ -422,7 +469,7 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Hinf<N, P> {
                 let y = solve_inertia(&h, &(u - c * s));
                 h * (r.a - self.lambda * e_dot + self.t11_inv * y) + c * meas.v
             }
-            HinfForm::ComputedTorque => {
+            HinfForm::ComputedTorque | HinfForm::Lmi => {
                 let u = -(self.kv * e_dot + self.kp * e);
                 h * (r.a + u) + c * meas.v
             }

@@ -11,6 +11,7 @@ pub mod design;
 pub mod differentiator;
 pub mod hinf;
 pub mod joint_space;
+pub mod lmi;
 pub mod observer;
 
 use nalgebra::SVector;
