@@ -16,7 +16,7 @@ fn main() {
         let mut best = f64::INFINITY;
         let mut last = None;
         for _ in 0..reps {
-            let syn = synthesise(&file.polytope);
+            let syn = synthesise(&file.polytope, file.pole_radius_rad_s);
             best = best.min(syn.solve_time_s);
             last = Some(syn);
         }

@@ -102,7 +102,7 @@ fn full_information_synthesis_matches_riccati_gamma_iteration() {
         d11: m(3, 1, &[0.0, 0.0, 0.0]),
         d12: m(3, 1, &[0.0, 0.0, r.sqrt()]),
     };
-    let syn = synthesise(&Polytope::new(vec![vertex.clone()]).unwrap());
+    let syn = synthesise(&Polytope::new(vec![vertex.clone()]).unwrap(), None);
     assert_eq!(syn.status, Status::Optimal);
     let gamma = syn.gamma.unwrap();
     eprintln!("γ_LMI = {gamma}, γ_Riccati = {hi}, iterations {}, {:.1} ms", syn.iterations, syn.solve_time_s * 1e3);
@@ -123,7 +123,7 @@ fn unstable_uncontrollable_mode_is_infeasible() {
         d11: m(3, 1, &[0.0, 0.0, 0.0]),
         d12: m(3, 1, &[0.0, 0.0, 1.0]),
     };
-    let syn = synthesise(&Polytope::new(vec![vertex]).unwrap());
+    let syn = synthesise(&Polytope::new(vec![vertex]).unwrap(), None);
     assert_eq!(syn.status, Status::Infeasible);
     assert!(syn.gamma.is_none() && syn.k.is_none());
 }

@@ -39,7 +39,7 @@ pub fn run(args: &SynthArgs) -> Result<ExitCode, Failure> {
         .map_err(Failure::input)?;
     let file = SynthFile::from_toml_str(&text)
         .map_err(|e| Failure::input(anyhow::anyhow!("{}: {e}", args.synth.display())))?;
-    let syn = synthesise(&file.polytope);
+    let syn = synthesise(&file.polytope, file.pole_radius_rad_s);
     let check = syn.k.as_ref().and_then(|k| file.check_grid(k));
     let ok = syn.status == Status::Optimal && check.as_ref().is_none_or(|c| syn.gamma.is_some_and(|g| c.passed(g)));
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display())).map_err(Failure::io)?;

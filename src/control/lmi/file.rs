@@ -76,6 +76,7 @@ struct RawSynth {
     q1: Option<Weight>,
     q2: Option<Weight>,
     r: Option<Weight>,
+    pole_radius_rad_s: Option<f64>,
     grid: Option<GridSpec>,
 }
 
@@ -107,6 +108,8 @@ pub enum Generated {
 pub struct SynthFile {
     /// The polytope to synthesise over.
     pub polytope: Polytope,
+    /// Radius of the disc of the closed-loop poles (1/s), if bounded.
+    pub pole_radius_rad_s: Option<f64>,
     /// For a generated problem: its family, weights and check grid.
     pub generated: Option<(Generated, ErrorWeights, GridSpec)>,
 }
@@ -131,6 +134,10 @@ impl SynthFile {
 
 impl RawSynth {
     fn resolve(self) -> Result<SynthFile, ConfigError> {
+        let pole_radius_rad_s = self.pole_radius_rad_s;
+        if let Some(rho) = pole_radius_rad_s {
+            check::positive("synth.pole_radius_rad_s", rho)?;
+        }
         let unused = |present: bool, key: &str| {
             if present {
                 Err(ConfigError::new(format!("synth.{key}"), format!("not a key of problem = {:?}", self.problem)))
@@ -150,7 +157,7 @@ impl RawSynth {
             ] {
                 unused(present, key)?;
             }
-            return Ok(SynthFile { polytope: explicit_polytope(&self.vertices)?, generated: None });
+            return Ok(SynthFile { polytope: explicit_polytope(&self.vertices)?, pole_radius_rad_s, generated: None });
         }
         unused(!self.vertices.is_empty(), "vertices")?;
         let grid = self.grid.unwrap_or_default();
@@ -184,7 +191,7 @@ impl RawSynth {
                 (Generated::SpaceRobot { scale }, scaling_polytope(n, scale, &weights))
             }
         };
-        Ok(SynthFile { polytope, generated: Some((generated, weights, grid)) })
+        Ok(SynthFile { polytope, pole_radius_rad_s, generated: Some((generated, weights, grid)) })
     }
 }
 

@@ -11,6 +11,12 @@
 //!
 //! affine in (X, W, γ); minimise γ, then K = W X⁻¹. Every system in the convex hull of
 //! the vertices then has ‖T_zw‖∞ < γ with the common P = X⁻¹ (quadratic stability).
+//!
+//! The infimum of γ is often reached only as K grows without bound (X → singular): with
+//! a matched disturbance it is √λ_max(R) on the nominal plant, approached by infinite
+//! gain. A pole region bounds the gain: with a radius ρ (1/s), the LMI
+//! [[−ρ X, Aᵢ X + B2ᵢ W], [·, −ρ X]] ≺ 0 at every vertex puts the closed-loop eigenvalues
+//! of the whole polytope in the disc |λ| < ρ (Chilali & Gahinet 1996), with the same X.
 
 use nalgebra::DMatrix;
 
@@ -112,11 +118,11 @@ pub struct Synthesis {
 /// strict solution scales to them), an infeasible polytope is infeasible by a clear
 /// certificate. The γ problem is feasible iff this is (for γ large the rest of the LMI
 /// is dominated by its (1, 1) block).
-pub fn quadratic_stabilisability(polytope: &Polytope) -> Status {
-    stabilisability_problem(polytope).solve().status
+pub fn quadratic_stabilisability(polytope: &Polytope, pole_radius: Option<f64>) -> Status {
+    stabilisability_problem(polytope, pole_radius).solve().status
 }
 
-fn stabilisability_problem(polytope: &Polytope) -> Problem {
+fn stabilisability_problem(polytope: &Polytope, pole_radius: Option<f64>) -> Problem {
     let v0 = &polytope.vertices[0];
     let mut prob = Problem::new();
     let x = prob.symmetric(v0.a.nrows());
@@ -124,14 +130,33 @@ fn stabilisability_problem(polytope: &Polytope) -> Problem {
     for v in &polytope.vertices {
         prob.negative((&(&v.a * &x) + &(&v.b2 * &w)).sym(), 1.0);
     }
+    add_pole_disc(&mut prob, polytope, &x, &w, pole_radius, 1.0);
     prob.positive(x, 1.0);
     prob
 }
 
-/// Minimise γ over the polytope (see the module doc); first
-/// [`quadratic_stabilisability`], whose `infeasible` is the answer.
-pub fn synthesise(polytope: &Polytope) -> Synthesis {
-    let pre = stabilisability_problem(polytope).solve();
+/// [[−ρ X, Aᵢ X + B2ᵢ W], [·, −ρ X]] ⪯ −margin I at every vertex (homogeneous in X, W).
+fn add_pole_disc(
+    prob: &mut Problem,
+    polytope: &Polytope,
+    x: &AffineMatrix,
+    w: &AffineMatrix,
+    radius: Option<f64>,
+    margin: f64,
+) {
+    let Some(rho) = radius else { return };
+    let minus_rho_x = &(DMatrix::identity(x.nrows(), x.nrows()) * -rho) * x;
+    for v in &polytope.vertices {
+        let ax_bw = &(&v.a * x) + &(&v.b2 * w);
+        prob.negative(AffineMatrix::symmetric_block(&[vec![minus_rho_x.clone(), ax_bw], vec![minus_rho_x.clone()]]), margin);
+    }
+}
+
+/// Minimise γ over the polytope, with the closed-loop poles in the disc of `pole_radius`
+/// (1/s) if given (see the module doc); first [`quadratic_stabilisability`] (with the
+/// same disc), whose `infeasible` is the answer.
+pub fn synthesise(polytope: &Polytope, pole_radius: Option<f64>) -> Synthesis {
+    let pre = stabilisability_problem(polytope, pole_radius).solve();
     if pre.status != Status::Optimal {
         let (iterations, solve_time_s) = (pre.iterations, pre.solve_time_s);
         return Synthesis { status: pre.status, gamma: None, k: None, x: None, iterations, solve_time_s };
@@ -153,6 +178,7 @@ pub fn synthesise(polytope: &Polytope) -> Synthesis {
         ]);
         prob.negative(lmi, SYNTHESIS_MARGIN);
     }
+    add_pole_disc(&mut prob, polytope, &x, &w, pole_radius, SYNTHESIS_MARGIN);
     prob.positive(x.clone(), SYNTHESIS_MARGIN);
     prob.minimise(gamma.clone());
     let sol = prob.solve();
