@@ -234,7 +234,10 @@ fn in_convex_hull(g: &DMatrix<f64>, corners: &[DMatrix<f64>]) -> bool {
 #[test]
 fn two_link_polytope_contains_its_family() {
     let params = TwoLinkParams::default();
-    let w = ErrorWeights { q: DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(&[1.0, 1.0, 900.0, 900.0])), r: DMatrix::identity(2, 2) };
+    let w = ErrorWeights {
+        q: DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(&[1.0, 1.0, 900.0, 900.0])),
+        r: DMatrix::identity(2, 2),
+    };
     let eps = [0.0, 1.0];
     let poly = two_link_polytope(&params, eps, &w).unwrap();
     let v0 = &poly.vertices()[0];

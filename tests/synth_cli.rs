@@ -23,7 +23,8 @@ fn read_json(p: &std::path::Path) -> Value {
 fn synth_2link_writes_gamma_gain_and_a_passing_grid_check() {
     let d = tmp("synth", "two_link");
     let out = d.join("out");
-    let o = detumble(&["synth", root().join("studies/synth_2link.toml").to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let o =
+        detumble(&["synth", root().join("studies/synth_2link.toml").to_str().unwrap(), "--out", out.to_str().unwrap()]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     let j = read_json(&out.join("synth.json"));
     assert_eq!(j["status"], "optimal");
@@ -55,12 +56,24 @@ fn malformed_synth_files_exit_2_naming_the_key_and_write_nothing() {
         ("[synth]\nproblem = \"two-link\"\neps = [0.0, 2.0]\n", "synth.eps[1]"),
         ("[synth]\nproblem = \"two-link\"\neps = [0.0, 1.0]\nq2 = -1.0\n", "synth.q2"),
         ("[synth]\nproblem = \"two-link\"\neps = [0.0, 1.0]\nscale = [1.0, 2.0]\n", "synth.scale"),
-        ("[synth]\nproblem = \"two-link\"\neps = [0.0, 1.0]\ngamma = 3.0\n", "synth"),
+        ("[synth]\nproblem = \"two-link\"\neps = [0.0, 1.0]\ngamma = 3.0\n", "synth.gamma"),
         ("[synth]\nproblem = \"magic\"\n", "synth.problem"),
         ("[synth]\nproblem = \"explicit\"\n", "synth.vertices"),
-        (&format!("[synth]\nproblem = \"explicit\"\n[[synth.vertices]]\n{vertex}[[synth.vertices]]\n{}", vertex.replace("b2 = [[0.0], [1.0]]", "b2 = [[0.0, 1.0], [1.0, 0.0]]")), "synth.vertices[1].b2"),
-        (&format!("[synth]\nproblem = \"explicit\"\n[[synth.vertices]]\n{}", vertex.replace("a = [[0.0, 1.0], [-1.0, -1.0]]", "a = [[0.0, 1.0], [-1.0]]")), "synth.vertices[0].a[1]"),
-        (&format!("[synth]\nproblem = \"explicit\"\n[[synth.vertices]]\n{vertex}e = 1\n"), "synth.vertices[0]"),
+        (
+            &format!(
+                "[synth]\nproblem = \"explicit\"\n[[synth.vertices]]\n{vertex}[[synth.vertices]]\n{}",
+                vertex.replace("b2 = [[0.0], [1.0]]", "b2 = [[0.0, 1.0], [1.0, 0.0]]")
+            ),
+            "synth.vertices[1].b2",
+        ),
+        (
+            &format!(
+                "[synth]\nproblem = \"explicit\"\n[[synth.vertices]]\n{}",
+                vertex.replace("a = [[0.0, 1.0], [-1.0, -1.0]]", "a = [[0.0, 1.0], [-1.0]]")
+            ),
+            "synth.vertices[0].a[1]",
+        ),
+        (&format!("[synth]\nproblem = \"explicit\"\n[[synth.vertices]]\n{vertex}e = 1\n"), "synth.vertices[0].e"),
     ];
     for (i, (text, key)) in cases.iter().enumerate() {
         let file = d.join(format!("bad{i}.toml"));
@@ -68,7 +81,11 @@ fn malformed_synth_files_exit_2_naming_the_key_and_write_nothing() {
         let out = d.join(format!("out{i}"));
         let o = detumble(&["synth", file.to_str().unwrap(), "--out", out.to_str().unwrap()]);
         assert_eq!(code(&o), 2, "case {i}: {}", stderr(&o));
-        assert!(stderr(&o).contains(&format!("{key}:")) || stderr(&o).contains(&format!("{key} ")), "case {i}: expected key {key}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains(&format!("{key}:")) || stderr(&o).contains(&format!("{key} ")),
+            "case {i}: expected key {key}: {}",
+            stderr(&o)
+        );
         assert!(!out.exists(), "case {i}: something written");
     }
 }
@@ -108,7 +125,7 @@ fn lmi_form_gain_is_checked_at_validation() {
     let d = tmp("synth", "gain_check");
     let base = std::fs::read_to_string(root().join("studies/lmi_vs_closed_form_2link.toml")).unwrap();
     let start = base.find("k = [").expect("the study has a gain");
-    let end = start + base[start..].find("]]").unwrap() + 2;
+    let end = start + base[start..].find("\n]\n").unwrap() + 2;
     for (i, (gain, reason)) in [
         ("k = [[1.0, 0.0, 1.0, 0.0]]", "needs 2 values"),
         ("k = [[1.0, 0.0, 1.0, 0.0], [0.0, 1.0, 0.0, 1.0]]", "does not stabilise"),
@@ -121,6 +138,10 @@ fn lmi_form_gain_is_checked_at_validation() {
         std::fs::write(&file, format!("{}{gain}{}", &base[..start], &base[end..])).unwrap();
         let o = detumble(&["validate", file.to_str().unwrap()]);
         assert_eq!(code(&o), 2, "case {i}: {}", stderr(&o));
-        assert!(stderr(&o).contains("controllers.hinf_lmi.k") && stderr(&o).contains(reason), "case {i}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains("controllers.hinf_lmi.k") && stderr(&o).contains(reason),
+            "case {i}: {}",
+            stderr(&o)
+        );
     }
 }

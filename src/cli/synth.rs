@@ -42,7 +42,9 @@ pub fn run(args: &SynthArgs) -> Result<ExitCode, Failure> {
     let syn = synthesise(&file.polytope, file.pole_radius_rad_s);
     let check = syn.k.as_ref().and_then(|k| file.check_grid(k));
     let ok = syn.status == Status::Optimal && check.as_ref().is_none_or(|c| syn.gamma.is_some_and(|g| c.passed(g)));
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display())).map_err(Failure::io)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))
+        .map_err(Failure::io)?;
     let report = synth_json(&file, &syn, check.as_ref());
     let json = serde_json::to_string_pretty(&report).expect("JSON values serialise") + "\n";
     write_file(&args.out.join("synth.json"), json.as_bytes()).context("writing synth.json").map_err(Failure::io)?;
@@ -106,13 +108,12 @@ fn summary_line(syn: &Synthesis, check: Option<&GridCheck>, out: &std::path::Pat
         (s, _) => s.name().to_string(),
     };
     let grid = check.map_or(String::new(), |c| match c.worst_norm {
-        Some(w) => format!("; grid check: {} points, worst norm {w:.6}, max Re λ {:.4}", c.points, c.max_real_eigenvalue),
-        None => format!("; grid check: {} points, UNSTABLE somewhere (max Re λ {:.4})", c.points, c.max_real_eigenvalue),
+        Some(w) => {
+            format!("; grid check: {} points, worst norm {w:.6}, max Re λ {:.4}", c.points, c.max_real_eigenvalue)
+        }
+        None => {
+            format!("; grid check: {} points, UNSTABLE somewhere (max Re λ {:.4})", c.points, c.max_real_eigenvalue)
+        }
     });
-    format!(
-        "synth: {head}{grid}; {} iterations, {:.1} ms → {}",
-        syn.iterations,
-        syn.solve_time_s * 1e3,
-        out.display()
-    )
+    format!("synth: {head}{grid}; {} iterations, {:.1} ms → {}", syn.iterations, syn.solve_time_s * 1e3, out.display())
 }

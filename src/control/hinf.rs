@@ -274,7 +274,9 @@ impl HinfParams {
 /// nominal error system, the double integrator A = [[0, 0], [I, 0]], B = [I; 0].
 fn lmi_gain(k: Option<&[Vec<f64>]>, form: HinfForm, key: &str, n: usize) -> Result<Option<DMatrix<f64>>, ConfigError> {
     let rows = match (k, form) {
-        (None, HinfForm::Lmi) => return Err(ConfigError::new(key, "missing: form = \"lmi\" needs the gain (n rows of 2n values)")),
+        (None, HinfForm::Lmi) => {
+            return Err(ConfigError::new(key, "missing: form = \"lmi\" needs the gain (n rows of 2n values)"));
+        }
         (None, _) => return Ok(None),
         (Some(_), f) if f != HinfForm::Lmi => return Err(ConfigError::new(key, "only for form = \"lmi\"")),
         (Some(rows), _) => rows,
@@ -294,7 +296,9 @@ fn lmi_gain(k: Option<&[Vec<f64>]>, form: HinfForm, key: &str, n: usize) -> Resu
     if !(abscissa < 0.0) {
         return Err(ConfigError::new(
             key,
-            format!("does not stabilise the nominal error system (largest real part of an eigenvalue of A + B K: {abscissa:.4} 1/s)"),
+            format!(
+                "does not stabilise the nominal error system (largest real part of an eigenvalue of A + B K: {abscissa:.4} 1/s)"
+            ),
         ));
     }
     Ok(Some(gain))

@@ -182,9 +182,7 @@ impl AffineMatrix {
         let k = upper.len();
         let rows: Vec<Vec<AffineMatrix>> = (0..k)
             .map(|i| {
-                (0..k)
-                    .map(|j| if j >= i { upper[i][j - i].clone() } else { upper[j][i - j].transpose() })
-                    .collect()
+                (0..k).map(|j| if j >= i { upper[i][j - i].clone() } else { upper[j][i - j].transpose() }).collect()
             })
             .collect();
         Self::block(&rows)
@@ -223,7 +221,11 @@ impl Sub for &AffineMatrix {
 impl Neg for &AffineMatrix {
     type Output = AffineMatrix;
     fn neg(self) -> AffineMatrix {
-        AffineMatrix { nrows: self.nrows, ncols: self.ncols, entries: self.entries.iter().map(|e| e.scaled(-1.0)).collect() }
+        AffineMatrix {
+            nrows: self.nrows,
+            ncols: self.ncols,
+            entries: self.entries.iter().map(|e| e.scaled(-1.0)).collect(),
+        }
     }
 }
 
@@ -257,7 +259,10 @@ mod tests {
         assert_eq!(e.sym().value(&x), &ev + ev.transpose());
         assert_eq!((&e - &e).value(&x), DMatrix::zeros(2, 2));
         let z = AffineMatrix::zeros(2, 1);
-        let b = AffineMatrix::symmetric_block(&[vec![e.sym(), z.clone()], vec![AffineMatrix::constant(&DMatrix::from_element(1, 1, 7.0))]]);
+        let b = AffineMatrix::symmetric_block(&[
+            vec![e.sym(), z.clone()],
+            vec![AffineMatrix::constant(&DMatrix::from_element(1, 1, 7.0))],
+        ]);
         let bv = b.value(&x);
         assert_eq!(bv.shape(), (3, 3));
         assert_eq!(bv.view((0, 0), (2, 2)), ev.clone() + ev.transpose());

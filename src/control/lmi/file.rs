@@ -183,9 +183,8 @@ impl RawSynth {
                 for (present, key) in [(self.eps.is_some(), "eps"), (self.plant.is_some(), "plant")] {
                     unused(present, key)?;
                 }
-                let scale = self
-                    .scale
-                    .ok_or_else(|| ConfigError::new("synth.scale", "missing: the scale range [lo, hi]"))?;
+                let scale =
+                    self.scale.ok_or_else(|| ConfigError::new("synth.scale", "missing: the scale range [lo, hi]"))?;
                 range("synth.scale", scale, 0.0, f64::INFINITY)?;
                 check::positive("synth.scale", scale[0])?;
                 (Generated::SpaceRobot { scale }, scaling_polytope(n, scale, &weights))
@@ -239,7 +238,10 @@ fn explicit_polytope(raw: &[RawVertex]) -> Result<Polytope, ConfigError> {
     Polytope::new(vertices).map_err(|e| {
         ConfigError::new(
             format!("synth.vertices[{}].{}", e.vertex, e.matrix),
-            format!("is {}×{}, needs {}×{} (from vertex 0's a, b1, b2, c1)", e.got.0, e.got.1, e.required.0, e.required.1),
+            format!(
+                "is {}×{}, needs {}×{} (from vertex 0's a, b1, b2, c1)",
+                e.got.0, e.got.1, e.required.0, e.required.1
+            ),
         )
     })
 }
@@ -251,7 +253,10 @@ fn matrix(key: &str, rows: &[Vec<f64>]) -> Result<DMatrix<f64>, ConfigError> {
         return Err(ConfigError::new(key, "must be a non-empty array of non-empty rows"));
     }
     if let Some(i) = rows.iter().position(|r| r.len() != ncols) {
-        return Err(ConfigError::new(format!("{key}[{i}]"), format!("needs {ncols} values, like row 0 (got {})", rows[i].len())));
+        return Err(ConfigError::new(
+            format!("{key}[{i}]"),
+            format!("needs {ncols} values, like row 0 (got {})", rows[i].len()),
+        ));
     }
     if rows.iter().flatten().any(|x| !x.is_finite()) {
         return Err(ConfigError::new(key, "must be finite"));

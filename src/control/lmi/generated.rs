@@ -102,10 +102,12 @@ pub fn two_link_gain_box(params: &TwoLinkParams, eps: [f64; 2]) -> Option<(DMatr
 pub fn box_corners(lo: &DMatrix<f64>, hi: &DMatrix<f64>) -> Vec<DMatrix<f64>> {
     let k = lo.len();
     (0..1usize << k)
-        .map(|bits| DMatrix::from_fn(lo.nrows(), lo.ncols(), |i, j| {
-            let idx = i + j * lo.nrows();
-            if bits >> idx & 1 == 1 { hi[(i, j)] } else { lo[(i, j)] }
-        }))
+        .map(|bits| {
+            DMatrix::from_fn(lo.nrows(), lo.ncols(), |i, j| {
+                let idx = i + j * lo.nrows();
+                if bits >> idx & 1 == 1 { hi[(i, j)] } else { lo[(i, j)] }
+            })
+        })
         .collect()
 }
 

@@ -169,11 +169,8 @@ impl Problem {
             q[i] = c;
         }
         let p = CscMatrix::zeros((self.n_vars, self.n_vars));
-        let settings = DefaultSettingsBuilder::default()
-            .verbose(false)
-            .max_threads(1)
-            .build()
-            .expect("fixed settings are valid");
+        let settings =
+            DefaultSettingsBuilder::default().verbose(false).max_threads(1).build().expect("fixed settings are valid");
         let mut solver = match DefaultSolver::new(&p, &q, &a, &b, &cones, settings) {
             Ok(s) => s,
             Err(e) => {
@@ -221,8 +218,13 @@ fn assert_symmetric(f: &AffineMatrix) {
         for i in 0..j {
             let (u, l) = (f.entry(i, j), f.entry(j, i));
             let diff = (u.constant - l.constant).abs()
-                + u.terms().iter().chain(l.terms()).map(|&(v, _)| (coefficient(u, v) - coefficient(l, v)).abs()).sum::<f64>();
-            let size = u.constant.abs() + l.constant.abs() + u.terms().iter().chain(l.terms()).map(|t| t.1.abs()).sum::<f64>();
+                + u.terms()
+                    .iter()
+                    .chain(l.terms())
+                    .map(|&(v, _)| (coefficient(u, v) - coefficient(l, v)).abs())
+                    .sum::<f64>();
+            let size =
+                u.constant.abs() + l.constant.abs() + u.terms().iter().chain(l.terms()).map(|t| t.1.abs()).sum::<f64>();
             assert!(diff <= SYMMETRY_TOL * size.max(1.0), "LMI not symmetric at ({i}, {j})");
         }
     }

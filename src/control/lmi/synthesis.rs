@@ -148,7 +148,10 @@ fn add_pole_disc(
     let minus_rho_x = &(DMatrix::identity(x.nrows(), x.nrows()) * -rho) * x;
     for v in &polytope.vertices {
         let ax_bw = &(&v.a * x) + &(&v.b2 * w);
-        prob.negative(AffineMatrix::symmetric_block(&[vec![minus_rho_x.clone(), ax_bw], vec![minus_rho_x.clone()]]), margin);
+        prob.negative(
+            AffineMatrix::symmetric_block(&[vec![minus_rho_x.clone(), ax_bw], vec![minus_rho_x.clone()]]),
+            margin,
+        );
     }
 }
 
