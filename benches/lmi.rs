@@ -1,6 +1,7 @@
 //! Solve time of the polytopic H∞ synthesis (clarabel) on the shipped generated problems:
 //! the 2-link arm over ε ∈ [0, 1] (16 vertices, 4 states) and the 13-DOF space robot over
-//! a common mass and inertia scale (2 vertices, 26 states). Best of a few solves.
+//! a common mass and inertia scale (2 vertices; its 26 states decouple into 13 identical
+//! 2-state problems, solved as one). Best of a few solves.
 //!
 //! `cargo bench --bench lmi` (plain `Instant` loop, `harness = false`).
 

@@ -145,3 +145,37 @@ fn lmi_form_gain_is_checked_at_validation() {
         );
     }
 }
+
+#[test]
+fn synth_space_robot_solves_one_coordinate_and_writes_the_13_dof_gain() {
+    let d = tmp("synth", "space_robot");
+    let out = d.join("out");
+    let file = root().join("studies/synth_space_robot.toml");
+    let o = detumble(&["synth", file.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let j = read_json(&out.join("synth.json"));
+    let k: Vec<Vec<f64>> = serde_json::from_value(j["k"].clone()).unwrap();
+    assert_eq!((k.len(), k[0].len()), (13, 26));
+    let (kv, kp) = (k[0][0], k[0][13]);
+    assert!(kv < 0.0 && kp < 0.0);
+    for (i, row) in k.iter().enumerate() {
+        for (c, x) in row.iter().enumerate() {
+            let expected = if c == i {
+                kv
+            } else if c == i + 13 {
+                kp
+            } else {
+                0.0
+            };
+            assert_eq!(*x, expected, "K[{i}][{c}]");
+        }
+    }
+    assert!(j["grid_check"]["worst_norm"].as_f64().unwrap() <= j["gamma"].as_f64().unwrap());
+    // a matrix weight would couple the coordinates: refused
+    let text = std::fs::read_to_string(&file).unwrap().replace("q1 = 1.0", &format!("q1 = {:?}", vec![1.0; 13]));
+    let bad = d.join("bad.toml");
+    std::fs::write(&bad, text).unwrap();
+    let o = detumble(&["synth", bad.to_str().unwrap(), "--out", d.join("bad_out").to_str().unwrap()]);
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("synth.q1: must be a number"), "{}", stderr(&o));
+}

@@ -41,14 +41,15 @@ pub fn run(args: &SynthArgs) -> Result<ExitCode, Failure> {
         .map_err(|e| Failure::input(anyhow::anyhow!("{}: {e}", args.synth.display())))?;
     let syn = synthesise(&file.polytope, file.pole_radius_rad_s);
     let check = syn.k.as_ref().and_then(|k| file.check_grid(k));
+    let gain = syn.k.as_ref().map(|k| file.gain(k));
     let ok = syn.status == Status::Optimal && check.as_ref().is_none_or(|c| syn.gamma.is_some_and(|g| c.passed(g)));
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))
         .map_err(Failure::io)?;
-    let report = synth_json(&file, &syn, check.as_ref());
+    let report = synth_json(&file, &syn, gain.as_ref(), check.as_ref());
     let json = serde_json::to_string_pretty(&report).expect("JSON values serialise") + "\n";
     write_file(&args.out.join("synth.json"), json.as_bytes()).context("writing synth.json").map_err(Failure::io)?;
-    if let (Some(k), Some(gamma)) = (&syn.k, syn.gamma) {
+    if let (Some(k), Some(gamma)) = (&gain, syn.gamma) {
         let toml = gain_toml(k, gamma, &args.synth);
         write_file(&args.out.join("gain.toml"), toml.as_bytes()).context("writing gain.toml").map_err(Failure::io)?;
     }
@@ -60,7 +61,7 @@ fn rows(m: &DMatrix<f64>) -> Vec<Vec<f64>> {
     m.row_iter().map(|r| r.iter().copied().collect()).collect()
 }
 
-fn synth_json(file: &SynthFile, syn: &Synthesis, check: Option<&GridCheck>) -> Value {
+fn synth_json(file: &SynthFile, syn: &Synthesis, gain: Option<&DMatrix<f64>>, check: Option<&GridCheck>) -> Value {
     let message = match &syn.status {
         Status::NumericalFailure(words) => Value::from(words.as_str()),
         _ => Value::Null,
@@ -80,7 +81,7 @@ fn synth_json(file: &SynthFile, syn: &Synthesis, check: Option<&GridCheck>) -> V
         "status": syn.status.name(),
         "solver_message": message,
         "gamma": syn.gamma,
-        "k": syn.k.as_ref().map(rows),
+        "k": gain.map(rows),
         "vertices": file.polytope.vertices().len(),
         "solve_time_s": syn.solve_time_s,
         "iterations": syn.iterations,

@@ -96,7 +96,10 @@ pub enum Generated {
         /// The ε range.
         eps: [f64; 2],
     },
-    /// The space robot over the scale range.
+    /// The space robot over the scale range, with scalar weights: G = I/s and Q, R
+    /// multiples of I make the error system 13 identical copies of one coordinate's, so the
+    /// polytope, the synthesis (the same γ_min, by symmetry and convexity) and the grid
+    /// check are those of one coordinate, and K = [k_v I, k_p I].
     SpaceRobot {
         /// The scale range [s_lo, s_hi].
         scale: [f64; 2],
@@ -116,6 +119,8 @@ pub struct SynthFile {
 
 /// Largest ε range of the 2-link arm (the model's ε is in [0, 1]).
 const EPS_RANGE: [f64; 2] = [0.0, 1.0];
+/// Coordinates of the space robot.
+const SPACE_ROBOT_DOF: usize = 13;
 /// Largest number of grid points of a check.
 const MAX_GRID_POINTS: usize = 1_000_000;
 
@@ -163,7 +168,16 @@ impl RawSynth {
         let grid = self.grid.unwrap_or_default();
         check_points("synth.grid.range_points", grid.range_points)?;
         check_points("synth.grid.angle_points", grid.angle_points)?;
-        let n = if self.problem == ProblemKind::TwoLink { 2 } else { 13 };
+        // the space robot's problem is 13 identical copies of one coordinate's: solved on one
+        let n = if self.problem == ProblemKind::TwoLink { 2 } else { 1 };
+        if self.problem == ProblemKind::SpaceRobot {
+            for (w, key) in [(&self.q1, "q1"), (&self.q2, "q2"), (&self.r, "r")] {
+                if matches!(w, Some(w) if !matches!(w, Weight::Scalar(_))) {
+                    let reason = "must be a number (× I) for problem = \"space-robot\", which decouples into 13 identical one-coordinate problems";
+                    return Err(ConfigError::new(format!("synth.{key}"), reason));
+                }
+            }
+        }
         let weights = weights(&self, n)?;
         let (generated, polytope) = match self.problem {
             ProblemKind::TwoLink => {
@@ -276,10 +290,22 @@ impl SynthFile {
                 .map(|(at, g)| (at.to_vec(), g))
                 .collect(),
             Generated::SpaceRobot { scale } => linspace(scale[0], scale[1], grid.range_points)
-                .map(|s| (vec![s], DMatrix::identity(13, 13) / s))
+                .map(|s| (vec![s], DMatrix::from_element(1, 1, 1.0 / s)))
                 .collect(),
         };
         Some(grid_check(points.iter().map(|(at, g)| (at.as_slice(), g)), k, weights))
+    }
+
+    /// The plant's gain from the synthesised one: [k_v I, k_p I] (13 × 26) for the space
+    /// robot (solved on one coordinate), `k` itself otherwise.
+    pub fn gain(&self, k: &DMatrix<f64>) -> DMatrix<f64> {
+        match &self.generated {
+            Some((Generated::SpaceRobot { .. }, ..)) => {
+                let n = SPACE_ROBOT_DOF;
+                DMatrix::from_fn(n, 2 * n, |i, j| if j % n == i { k[(0, j / n)] } else { 0.0 })
+            }
+            _ => k.clone(),
+        }
     }
 
     /// Names of the grid coordinates of [`SynthFile::check_grid`].

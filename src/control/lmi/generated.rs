@@ -12,7 +12,8 @@
 //! of G's four entries over ε in its range and q2 − q1 in [0, π] (the bounds from a grid,
 //! widened by [`BOX_PAD`] of each range), 16 vertices. The space robot with every mass and
 //! inertia scaled by s ∈ [s_lo, s_hi]: M = s M0, G = I/s, exactly the segment between
-//! the vertices G = I/s_hi and G = I/s_lo (2 vertices).
+//! the vertices G = I/s_hi and G = I/s_lo (2 vertices; with scalar weights solved on
+//! one coordinate, see [`crate::control::lmi::file::Generated`]).
 
 use nalgebra::DMatrix;
 
