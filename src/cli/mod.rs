@@ -12,6 +12,7 @@ pub mod sensitivity;
 pub mod simulate;
 pub mod studies;
 pub mod summarize;
+pub mod synth;
 pub mod tune;
 pub mod validate;
 pub mod worst_case;
@@ -54,6 +55,8 @@ enum Command {
     Tune(tune::TuneArgs),
     /// Search a study's scenario box for the scenario where a controller does worst.
     WorstCase(worst_case::WorstCaseArgs),
+    /// Polytopic state-feedback H∞ synthesis by LMIs: synth.json and the gain as TOML.
+    Synth(synth::SynthArgs),
 }
 
 /// The exit code of a study command: its own code on success; on error, the message on
@@ -110,5 +113,6 @@ pub fn run(cli: Cli) -> Result<ExitCode, Failure> {
         Command::Tune(a) => tune::run(&a).map_err(Failure::io),
         Command::Paper(a) => paper::run(&a),
         Command::WorstCase(a) => worst_case::run(&a).map_err(Failure::io),
+        Command::Synth(a) => synth::run(&a),
     }
 }
