@@ -11,7 +11,7 @@
 use std::time::Instant;
 
 use super::TuneError;
-use super::objective::{Evaluation, RunValues};
+use super::objective::{Evaluation, Objective, RunValues};
 use super::search::CandidateEvaluator;
 use super::space::{ParameterSpace, Setting};
 use super::spec::TuneSpec;
@@ -108,22 +108,10 @@ impl<'a> EngineEvaluator<'a> {
         Ok(self.runs_of(&[x.to_vec()])?.pop().expect("one candidate"))
     }
 
-    /// The training runs of each candidate, or why it cannot be built: the runs of every
-    /// buildable candidate in one parallel call ([`evaluate_jobs`]).
+    /// The training runs of each candidate, or why it cannot be built.
     fn runs_of(&self, xs: &[Vec<f64>]) -> Result<Vec<Result<RunValues, String>>, StudyError> {
         let built: Vec<Result<Study, String>> = xs.iter().map(|x| self.candidate(x)).collect();
-        let jobs: Vec<Job> = built.iter().flatten().map(|study| Job { study, run_ids: &self.run_ids }).collect();
-        let mut rows = evaluate_jobs(self.exec, &jobs, self.pool)?.into_iter();
-        Ok(built
-            .iter()
-            .map(|b| {
-                let (study, rows) = (b.as_ref()?, rows.next().expect("a job per built candidate"));
-                match rows.iter().find(|r| r.status == RunStatus::Infeasible) {
-                    Some(r) => Err(r.fail_reason.clone().unwrap_or_else(|| "infeasible".into())),
-                    None => Ok(run_values(study, &rows, self.controller)),
-                }
-            })
-            .collect())
+        batch_runs(self.exec, self.pool, &built, &self.run_ids, self.controller)
     }
 
     /// The training study with the candidate `x` set, or why the executor refuses it.
@@ -145,16 +133,49 @@ impl CandidateEvaluator for EngineEvaluator<'_> {
     fn evaluate(&self, candidates: &[Vec<f64>]) -> Result<Vec<Evaluation>, TuneError> {
         let t0 = Instant::now();
         let runs = self.runs_of(candidates)?;
-        let wall_s = t0.elapsed().as_secs_f64() / candidates.len().max(1) as f64;
-        let n = self.run_ids.len() as u64;
-        Ok(runs
-            .into_iter()
-            .map(|r| match r {
-                Ok(values) => self.spec.objective.evaluate(&values, wall_s),
-                Err(reason) => Evaluation::infeasible(reason, n, wall_s),
-            })
-            .collect())
+        Ok(scores(&self.spec.objective, runs, self.run_ids.len() as u64, t0))
     }
+}
+
+/// The runs `run_ids` of controller `controller` of each built candidate study, all in one
+/// parallel call ([`evaluate_jobs`]); a candidate that could not be built keeps its reason,
+/// one with an `infeasible` run takes that run's.
+pub fn batch_runs(
+    exec: &dyn Executor,
+    pool: &rayon::ThreadPool,
+    built: &[Result<Study, String>],
+    run_ids: &[u64],
+    controller: usize,
+) -> Result<Vec<Result<RunValues, String>>, StudyError> {
+    let jobs: Vec<Job> = built.iter().flatten().map(|study| Job { study, run_ids }).collect();
+    let mut rows = evaluate_jobs(exec, &jobs, pool)?.into_iter();
+    Ok(built
+        .iter()
+        .map(|b| {
+            let (study, rows) = (b.as_ref().map_err(Clone::clone)?, rows.next().expect("a job per built candidate"));
+            match rows.iter().find(|r| r.status == RunStatus::Infeasible) {
+                Some(r) => Err(r.fail_reason.clone().unwrap_or_else(|| "infeasible".into())),
+                None => Ok(run_values(study, &rows, controller)),
+            }
+        })
+        .collect())
+}
+
+/// The evaluation of each candidate's runs (of `n_runs` each) by `objective`, the wall time
+/// since `t0` shared out evenly.
+pub fn scores(
+    objective: &Objective,
+    runs: Vec<Result<RunValues, String>>,
+    n_runs: u64,
+    t0: Instant,
+) -> Vec<Evaluation> {
+    let wall_s = t0.elapsed().as_secs_f64() / runs.len().max(1) as f64;
+    runs.into_iter()
+        .map(|r| match r {
+            Ok(values) => objective.evaluate(&values, wall_s),
+            Err(reason) => Evaluation::infeasible(reason, n_runs, wall_s),
+        })
+        .collect()
 }
 
 #[cfg(test)]

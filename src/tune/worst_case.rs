@@ -29,7 +29,7 @@ use std::time::Instant;
 use serde_json::json;
 
 use super::TuneError;
-use super::evaluator::run_values;
+use super::evaluator::{batch_runs, scores};
 use super::history::{HistoryLayout, read_history, write_history};
 use super::objective::{Evaluation, Objective, Penalty, Statistic, Status, Term};
 use super::search::{CandidateEvaluator, HistoryRow, TuneOutcome, Tuner};
@@ -38,7 +38,7 @@ use super::spec::{Method, Polish, Search, TuneSpec};
 use crate::atomic_write;
 use crate::config_error::ConfigError;
 use crate::study::design::{FactorKind, splitmix64};
-use crate::study::evaluate::{Job, evaluate_jobs, thread_pool};
+use crate::study::evaluate::thread_pool;
 use crate::study::spec::{Study, set_path, toml_error};
 use crate::study::{Executor, StudyError};
 
@@ -335,19 +335,8 @@ impl CandidateEvaluator for ScenarioEvaluator<'_> {
         let c = self.problem.controller;
         let run_ids: Vec<u64> =
             (0..self.problem.study.replicates).map(|r| r * self.problem.study.n_controllers() + c as u64).collect();
-        let jobs: Vec<Job> = built.iter().flatten().map(|study| Job { study, run_ids: &run_ids }).collect();
-        let mut rows = evaluate_jobs(self.exec, &jobs, self.pool)?.into_iter();
-        let wall_s = t0.elapsed().as_secs_f64() / candidates.len().max(1) as f64;
-        let objective = &self.problem.spec.objective;
-        Ok(built
-            .iter()
-            .map(|b| match b {
-                Ok(study) => {
-                    objective.evaluate(&run_values(study, &rows.next().expect("a job per scenario"), c), wall_s)
-                }
-                Err(reason) => Evaluation::infeasible(reason.clone(), run_ids.len() as u64, wall_s),
-            })
-            .collect())
+        let runs = batch_runs(self.exec, self.pool, &built, &run_ids, c)?;
+        Ok(scores(&self.problem.spec.objective, runs, run_ids.len() as u64, t0))
     }
 }
 
