@@ -108,6 +108,7 @@ fn layout() -> HistoryLayout {
     HistoryLayout {
         parameters: vec!["controllers.pd.kp".into(), "controllers.pd.kd".into()],
         constraints: vec!["max(peak_torque_n_m)".into()],
+        problem: String::new(),
     }
 }
 
@@ -221,6 +222,23 @@ fn a_tune_improves_on_its_start_and_best_toml_reproduces_its_validation() {
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     assert!(stderr(&o).contains("(25 replayed)"), "{}", stderr(&o));
     assert_eq!(std::fs::read(out.join("tune.json")).unwrap(), before);
+}
+
+#[test]
+fn the_history_of_a_tune_on_other_draws_is_refused_not_replayed() {
+    // same parameters, start and objective (same columns and first candidates), another plant:
+    // its recorded costs are not this tune's
+    let d = tmp("tune_cli", "other_problem");
+    let out = d.join("out");
+    let first = write(&d, &tune_text(4, ""));
+    assert_eq!(tune(&first, &out, &[]).status.code(), Some(0));
+    let before = std::fs::read(out.join("history.parquet")).unwrap();
+    let other = d.join("other.toml");
+    std::fs::write(&other, tune_text(4, "").replace("omega_rad_s = 2.0", "omega_rad_s = 2.5")).unwrap();
+    let o = tune(&other, &out, &[]);
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+    assert!(stderr(&o).contains("the history of another problem"), "{}", stderr(&o));
+    assert_eq!(std::fs::read(out.join("history.parquet")).unwrap(), before, "the history is untouched");
 }
 
 #[test]

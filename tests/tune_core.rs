@@ -282,7 +282,8 @@ fn a_recorded_history_of_another_tune_is_refused() {
     assert!(evaluator.asked().is_empty());
     let path = tempdir().join("history.parquet");
     write_history(&path, &HistoryLayout::of(&s), &recorded).unwrap();
-    let one_parameter = HistoryLayout { parameters: vec!["controllers.t.a".into()], constraints: vec![] };
+    let one_parameter =
+        HistoryLayout { parameters: vec!["controllers.t.a".into()], constraints: vec![], problem: String::new() };
     assert!(matches!(read_history(&path, &one_parameter), Err(TuneError::History { .. })));
 }
 

@@ -15,6 +15,7 @@ use std::sync::Arc;
 use arrow_array::{ArrayRef, Float64Array, RecordBatch, RecordBatchReader, StringArray, UInt32Array, UInt64Array};
 use arrow_schema::{DataType, Field, Schema, SchemaRef};
 use parquet::arrow::ArrowWriter;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::basic::Compression;
 use parquet::file::properties::WriterProperties;
 
@@ -26,19 +27,37 @@ use crate::atomic_write;
 use crate::study::StudyError;
 use crate::study::store::{col, open_chunk};
 
-/// The variable columns of a tune's history: its coordinates and constraints.
+/// The variable columns of a tune's history (its coordinates and constraints) and what
+/// its candidates are evaluated on.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HistoryLayout {
     /// One column per coordinate.
     pub parameters: Vec<String>,
     /// One column per constraint.
     pub constraints: Vec<String>,
+    /// What the candidates are evaluated on (e.g. the training study's hash and the tuned
+    /// controller), kept as the file's `detumble.problem` metadata: a history of another
+    /// problem with the same columns is refused, not replayed. Empty (here or in the file,
+    /// e.g. a history written before the key existed): not checked.
+    pub problem: String,
 }
+
+/// The history file's metadata key of [`HistoryLayout::problem`].
+const PROBLEM_KEY: &str = "detumble.problem";
 
 impl HistoryLayout {
     /// The layout of `spec`'s history.
     pub fn of(spec: &TuneSpec) -> Self {
-        HistoryLayout { parameters: spec.space.coordinate_names(), constraints: spec.objective.constraint_names() }
+        HistoryLayout {
+            parameters: spec.space.coordinate_names(),
+            constraints: spec.objective.constraint_names(),
+            problem: String::new(),
+        }
+    }
+
+    /// The layout of `spec`'s history on `problem` (see [`HistoryLayout::problem`]).
+    pub fn of_problem(spec: &TuneSpec, problem: impl Into<String>) -> Self {
+        HistoryLayout { problem: problem.into(), ..Self::of(spec) }
     }
 
     fn schema(&self) -> SchemaRef {
@@ -57,7 +76,8 @@ impl HistoryLayout {
         fields.push(Field::new("failed_runs", DataType::UInt64, false));
         fields.push(f64_field("cost", false));
         fields.push(f64_field("wall_time_s", false));
-        Arc::new(Schema::new(fields))
+        let metadata = std::collections::HashMap::from([(PROBLEM_KEY.to_string(), self.problem.clone())]);
+        Arc::new(Schema::new_with_metadata(fields, metadata))
     }
 }
 
@@ -111,6 +131,17 @@ pub fn read_history(path: &Path, layout: &HistoryLayout) -> Result<Vec<HistoryRo
     let reader = open_chunk(path, None)?;
     let expected = layout.schema();
     let names = |s: &Schema| s.fields().iter().map(|f| f.name().clone()).collect::<Vec<_>>();
+    let problem = recorded_problem(path)?;
+    if !layout.problem.is_empty() && !problem.is_empty() && problem != layout.problem {
+        return Err(TuneError::History {
+            index: 0,
+            reason: format!(
+                "{}: the history of another problem ({problem:?}), this one is {:?}",
+                path.display(),
+                layout.problem
+            ),
+        });
+    }
     if names(&reader.schema()) != names(&expected) {
         return Err(TuneError::History {
             index: 0,
@@ -128,6 +159,13 @@ pub fn read_history(path: &Path, layout: &HistoryLayout) -> Result<Vec<HistoryRo
         rows.extend(batch_rows(&batch, layout).map_err(|e| parquet_error(path, e))?);
     }
     Ok(rows)
+}
+
+/// The `detumble.problem` a history file was written for ("" if none).
+fn recorded_problem(path: &Path) -> Result<String, TuneError> {
+    let file = std::fs::File::open(path).map_err(|e| TuneError::Study(StudyError::io(path, e)))?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| parquet_error(path, e))?;
+    Ok(builder.schema().metadata().get(PROBLEM_KEY).cloned().unwrap_or_default())
 }
 
 fn batch_rows(b: &RecordBatch, layout: &HistoryLayout) -> Result<Vec<HistoryRow>, String> {

@@ -90,7 +90,8 @@ pub fn search(
     progress: &mut dyn FnMut(&[HistoryRow]),
 ) -> Result<(TuneOutcome, usize), TuneError> {
     std::fs::create_dir_all(out).map_err(|e| StudyError::io(out, e))?;
-    let layout = HistoryLayout::of(&file.spec);
+    let problem = format!("tune of {} on study {}", file.controller_name(), file.training.hash);
+    let layout = HistoryLayout::of_problem(&file.spec, problem);
     let history = out.join("history.parquet");
     let recorded = if history.exists() { read_history(&history, &layout)? } else { Vec::new() };
     let replayed = recorded.len();

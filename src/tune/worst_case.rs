@@ -368,7 +368,9 @@ pub fn run_worst_case(
 ) -> Result<WorstCaseReport, TuneError> {
     let pool = thread_pool(threads)?;
     std::fs::create_dir_all(out).map_err(|e| StudyError::io(out, e))?;
-    let layout = HistoryLayout::of(&problem.spec);
+    let name = &problem.study.controllers[problem.controller];
+    let fingerprint = format!("worst case of {name} for {:?} on study {}", problem.goal, problem.study.hash);
+    let layout = HistoryLayout::of_problem(&problem.spec, fingerprint);
     let history = out.join("history.parquet");
     let recorded = if history.exists() { read_history(&history, &layout)? } else { Vec::new() };
     let replayed = recorded.len();
