@@ -23,12 +23,10 @@ use std::sync::Arc;
 
 use arrow_array::{ArrayRef, Float64Array, RecordBatch, StringArray, UInt64Array};
 use arrow_schema::{DataType, Field, Schema};
-use rand::{RngExt, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 
 use super::StudyError;
 use super::design::splitmix64;
-use super::summary::{RunTable, percentile, write_parquet};
+use super::summary::{RunTable, bootstrap_ci95, write_parquet};
 
 /// Bootstrap resamples of each CI.
 pub const BOOTSTRAP_RESAMPLES: usize = 1000;
@@ -103,26 +101,12 @@ pub fn sobol_intervals(ya: &[f64], yb: &[f64], yab: &[Vec<f64>], seed: u64) -> V
     let n = ya.len();
     let all: Vec<usize> = (0..n).collect();
     let point = sobol_estimates(&all, ya, yb, yab);
-    let mut rng = ChaCha8Rng::seed_from_u64(splitmix64(seed ^ BOOTSTRAP_SALT));
-    let mut draws: Vec<Vec<(f64, f64)>> = vec![Vec::with_capacity(BOOTSTRAP_RESAMPLES); yab.len()];
-    let mut idx = vec![0; n];
-    for _ in 0..BOOTSTRAP_RESAMPLES {
-        idx.iter_mut().for_each(|j| *j = rng.random_range(0..n));
-        for (d, e) in draws.iter_mut().zip(sobol_estimates(&idx, ya, yb, yab)) {
-            d.push(e);
-        }
-    }
-    let interval = |value: f64, mut v: Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        Interval { value, ci95_low: percentile(&v, 0.025), ci95_high: percentile(&v, 0.975) }
-    };
-    point
-        .into_iter()
-        .zip(draws)
-        .map(|((s1, st), d)| {
-            (interval(s1, d.iter().map(|x| x.0).collect()), interval(st, d.iter().map(|x| x.1).collect()))
-        })
-        .collect()
+    // per resample: S1 and ST of every factor, interleaved
+    let stat =
+        |idx: &[usize]| Some(sobol_estimates(idx, ya, yb, yab).into_iter().flat_map(|(s1, st)| [s1, st]).collect());
+    let ci = bootstrap_ci95(n, BOOTSTRAP_RESAMPLES, splitmix64(seed ^ BOOTSTRAP_SALT), stat);
+    let interval = |value: f64, (low, high): (f64, f64)| Interval { value, ci95_low: low, ci95_high: high };
+    point.into_iter().zip(ci.chunks(2)).map(|((s1, st), c)| (interval(s1, c[0]), interval(st, c[1]))).collect()
 }
 
 /// The grid point of every row: the ordinal of its grid factors' values, in design-point order.

@@ -22,6 +22,8 @@ use std::sync::Arc;
 use arrow_array::{Array, ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::ArrowWriter;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 use super::StudyError;
 use super::executor::RunStatus;
@@ -284,6 +286,36 @@ pub fn percentile(sorted: &[f64], q: f64) -> f64 {
     let h = (sorted.len() - 1) as f64 * q;
     let (lo, hi) = (h.floor() as usize, h.ceil() as usize);
     sorted[lo] + (h - lo as f64) * (sorted[hi] - sorted[lo])
+}
+
+/// 95 % percentile-bootstrap intervals (type 7 percentiles 2.5 % and 97.5 %) of the
+/// components of `stat` over n items: `resamples` resamples of the item indices with
+/// replacement, drawn from `ChaCha8Rng::seed_from_u64(seed)`; `stat` gets one resample's
+/// indices and returns its components, or declines it (None). One (low, high) per
+/// component; none if every resample was declined.
+pub fn bootstrap_ci95(
+    n: usize,
+    resamples: usize,
+    seed: u64,
+    stat: impl Fn(&[usize]) -> Option<Vec<f64>>,
+) -> Vec<(f64, f64)> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut idx = vec![0; n];
+    let mut draws: Vec<Vec<f64>> = Vec::new();
+    for _ in 0..resamples {
+        idx.iter_mut().for_each(|i| *i = rng.random_range(0..n));
+        if let Some(values) = stat(&idx) {
+            draws.resize_with(values.len(), || Vec::with_capacity(resamples));
+            draws.iter_mut().zip(values).for_each(|(d, v)| d.push(v));
+        }
+    }
+    draws
+        .into_iter()
+        .map(|mut d| {
+            d.sort_by(f64::total_cmp);
+            (percentile(&d, 0.025), percentile(&d, 0.975))
+        })
+        .collect()
 }
 
 /// Statistics of the finite values of `v` (summed in the given order: deterministic).

@@ -32,11 +32,8 @@
 
 use std::collections::BTreeMap;
 
-use rand::{RngExt, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-
 use crate::config_error::ConfigError;
-use crate::study::summary::{percentile, student_t_quantile};
+use crate::study::summary::{self, percentile, student_t_quantile};
 
 /// Number of bootstrap resamples of a CI.
 pub const BOOTSTRAP_RESAMPLES: usize = 2000;
@@ -254,18 +251,13 @@ pub fn mean_ci95(values: &[f64]) -> Interval {
     Interval { low: mean - half, high: mean + half }
 }
 
-/// The 95 % percentile-bootstrap interval of `stat` over n runs: `stat` gets the run
-/// indices of one resample (with replacement) and may decline (None) a resample.
+/// The 95 % percentile-bootstrap interval of `stat` over n runs ([`BOOTSTRAP_RESAMPLES`]
+/// resamples, [`summary::bootstrap_ci95`]): `stat` gets the run indices of one resample
+/// (with replacement) and may decline (None) a resample.
 pub fn bootstrap_ci95(n: usize, seed: u64, stat: impl Fn(&[usize]) -> Option<f64>) -> Interval {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut idx = vec![0; n];
-    let mut values = Vec::with_capacity(BOOTSTRAP_RESAMPLES);
-    for _ in 0..BOOTSTRAP_RESAMPLES {
-        idx.iter_mut().for_each(|i| *i = rng.random_range(0..n));
-        values.extend(stat(&idx));
-    }
-    let s = sorted(&values);
-    Interval { low: percentile(&s, 0.025), high: percentile(&s, 0.975) }
+    let ci = summary::bootstrap_ci95(n, BOOTSTRAP_RESAMPLES, seed, |idx| stat(idx).map(|v| vec![v]));
+    let (low, high) = ci.first().copied().unwrap_or((f64::NAN, f64::NAN));
+    Interval { low, high }
 }
 
 impl Objective {
