@@ -26,7 +26,7 @@ How it is used: `cargo bench --bench per_run -- 2-link --python [--numpy]` runs
 it once (per path) and reports the ratio cpu_s(Python) / cpu_s(Rust) for the same
 work, a figure that does not depend on the machine (as much as an absolute time
 does); with --no-noise --trajectory it is the short-horizon cross-check of the
-Rust run in tests/two_link_paper.rs (the scalar path agrees to the bit for about
+Rust run in tests/it/two_link_paper.rs (the scalar path agrees to the bit for about
 half a second, then drifts apart through the sgn terms, from round-off alone).
 
 With --numpy it runs the same model as a "numpy per-step implementation", the way

@@ -8,7 +8,7 @@
 //! The acceptance figures of the §3.1 studies (filter cost, recovery after the impulse
 //! with mass uncertainty, free-floating momentum conservation, backstepping on this
 //! plant) are asserted through the product's run path, on the study files themselves,
-//! in `tests/space_robot_studies.rs`.
+//! in `tests/it/space_robot_studies.rs`.
 
 use std::sync::Arc;
 

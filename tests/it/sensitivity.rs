@@ -2,8 +2,7 @@
 //! analytic indices of the Ishigami function, run through the study engine on a test
 //! executor, and the command on a mock Saltelli study.
 
-mod common;
-use common::{detumble, root, tmp};
+use crate::common::{detumble, root, tmp};
 
 use std::f64::consts::PI;
 

@@ -1,8 +1,7 @@
 //! Integration tests of the study engine, driving the `detumble` binary on the
 //! mock executor (`plant.kind = "mock"`). One test binary (fast linking).
 
-mod common;
-use common::{bin, detumble, root, tmp};
+use crate::common::{bin, detumble, root, tmp};
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

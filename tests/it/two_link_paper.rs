@@ -13,8 +13,8 @@ use detumble::sim::config::RunConfig;
 use detumble::sim::engine::Ending;
 use detumble::sim::run::{RunOutput, run};
 
-const S1: &str = include_str!("../studies/paper_2link_s1.toml");
-const S2: &str = include_str!("../studies/paper_2link_s2.toml");
+const S1: &str = include_str!("../../studies/paper_2link_s1.toml");
+const S2: &str = include_str!("../../studies/paper_2link_s2.toml");
 
 /// The same scenario with a second controller, `printed`: the paper preset with eq. 50's
 /// signs (controller tables are the last tables of the study files).

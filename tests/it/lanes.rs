@@ -10,7 +10,7 @@ use detumble::study::spec::Study;
 use detumble::study::store::{Shard, canonical_rows};
 use detumble::study::{Executor, RunOutcome};
 
-const S2: &str = include_str!("../studies/paper_2link_s2.toml");
+const S2: &str = include_str!("../../studies/paper_2link_s2.toml");
 
 /// S2 shortened to `duration_s`, with `edits` (pairs of text replacements) applied.
 fn s2(duration_s: f64, edits: &[(&str, &str)]) -> RunConfig {
@@ -110,7 +110,7 @@ impl Executor for Altered {
 
 /// The paired study of `study_sim.rs`: ε × pulse amplitude × 2 noise replicates × {backstepping,
 /// H∞} = 40 runs of 2 s, the controllers interleaved run by run.
-const PAIRED: &str = include_str!("data/sim_paired_short.toml");
+const PAIRED: &str = include_str!("../data/sim_paired_short.toml");
 
 #[test]
 fn a_paired_study_in_lanes_writes_the_rows_of_its_runs_alone_for_any_split() {

@@ -4,8 +4,7 @@
 //! its first violation; and the command on the mock plant and on the 2-link arm: outputs,
 //! `detumble run` / `simulate` of `worst.toml`, bad input refused with exit 2.
 
-mod common;
-use common::{detumble, tmp};
+use crate::common::{detumble, tmp};
 
 use std::path::Path;
 
@@ -296,7 +295,7 @@ fn bad_input_exits_2_naming_the_key_and_writes_nothing() {
 #[test]
 fn worst_toml_of_the_two_link_arm_runs_with_simulate_figures_included() {
     let t = tmp("worst_case", "sim");
-    let study = detumble::study::builtin::study_text(&common::root().join("tests/data/sim_paired_short.toml")).unwrap();
+    let study = detumble::study::builtin::study_text(&crate::common::root().join("tests/data/sim_paired_short.toml")).unwrap();
     let study = write(&t, "s.toml", &study);
     let out = t.join("out");
     let o = detumble(&[

@@ -3,8 +3,7 @@
 //! instead of 16, otherwise the shipped study) loaded in headless Chromium, and the folders
 //! it refuses. DuckDB and Chromium are required (`.ci/install`): a missing one fails.
 
-mod common;
-use common::{detumble, root, tmp};
+use crate::common::{detumble, root, tmp};
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -2,8 +2,7 @@
 //! synth file refused (exit 2, the key named, nothing written), an infeasible problem
 //! (exit 3, status without numbers), and the `lmi` controller in the comparison study.
 
-mod common;
-use common::{detumble, root, tmp};
+use crate::common::{detumble, root, tmp};
 
 use serde_json::Value;
 

@@ -7,8 +7,7 @@
 //! Needs `python3` with `pin` (Pinocchio) and `numpy`; it FAILS if they are
 //! missing (`PYTHON` overrides the interpreter).
 
-mod common;
-use common::Rng;
+use crate::common::Rng;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

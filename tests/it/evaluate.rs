@@ -2,8 +2,7 @@
 //! (any thread count, any subset in any order, SIMD lanes included), catches panics,
 //! runs a candidate's overrides, and prepares each design point once, not once per run.
 
-mod common;
-use common::{Rng, tmp};
+use crate::common::{Rng, tmp};
 
 use std::any::Any;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -64,7 +63,7 @@ band_rad = 0.05
 "#;
 
 /// The paired 2-link study of `lanes.rs` (40 runs of 2 s; backstepping runs share lanes).
-const PAIRED: &str = include_str!("data/sim_paired_short.toml");
+const PAIRED: &str = include_str!("../data/sim_paired_short.toml");
 
 /// A row as a string, floats as their bits, without the wall time.
 fn key(r: &RunRow) -> String {

@@ -1,8 +1,7 @@
 //! Physics and consistency tests of the rigid-body dynamics engine
 //! (`detumble::model::multibody`).
 
-mod common;
-use common::Rng;
+use crate::common::Rng;
 
 use std::path::PathBuf;
 

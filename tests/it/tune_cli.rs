@@ -3,8 +3,7 @@
 //! convergence plot), `detumble run best.toml` reproducing validation/, resume from a
 //! truncated history, and the same history on 1 and 2 threads.
 
-mod common;
-use common::{detumble, tmp};
+use crate::common::{detumble, tmp};
 
 use std::path::{Path, PathBuf};
 use std::process::Output;
@@ -289,7 +288,7 @@ fn a_tune_killed_at_three_points_and_rerun_ends_as_an_uninterrupted_one() {
     let (full, killed) = (d.join("full"), d.join("killed"));
     assert_eq!(tune(&file, &full, &[]).status.code(), Some(0));
     for k in [2, 6, 11] {
-        let mut child = std::process::Command::new(common::bin())
+        let mut child = std::process::Command::new(crate::common::bin())
             .args(["tune", file.to_str().unwrap(), "--out", killed.to_str().unwrap()])
             .stdin(std::process::Stdio::null())
             .stderr(std::process::Stdio::null())

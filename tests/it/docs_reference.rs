@@ -10,7 +10,6 @@
 //!   needed where it says.
 //! - `docs/README.md` indexes every page, and no file of the repository points outside it.
 
-mod common;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -33,7 +32,7 @@ use detumble::study::design::DesignKind;
 use detumble::study::spec::{Bounds, FactorSpec, NormalSpec, Spacing, StudySection};
 use serde_json::Value;
 
-use common::{detumble, root, tmp};
+use crate::common::{detumble, root, tmp};
 
 fn read_doc(name: &str) -> String {
     let path = root().join("docs").join(name);

@@ -3,8 +3,7 @@
 //! documented column exists, and so do the manifest and Parquet metadata keys it lists.
 //! Also `detumble studies` and the README's studies table, which read the study files.
 
-mod common;
-use common::{detumble, root, tmp};
+use crate::common::{detumble, root, tmp};
 
 use std::collections::BTreeSet;
 

@@ -4,8 +4,7 @@
 //! itself (a fixed γ below its bound) still refuses the study. Drives the `detumble` binary
 //! on the real 2-link arm (runs of 0.2 s: well under a second in all).
 
-mod common;
-use common::{detumble, tmp};
+use crate::common::{detumble, tmp};
 
 use std::fs::File;
 use std::path::Path;
@@ -17,7 +16,7 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 
 /// γ of `hinf` swept over [5.0, 5.4, 5.5, 6.0] across its bound √30 = 5.477, 2 replicates,
 /// controllers `backstepping` and `hinf`: 16 runs, 4 of them infeasible.
-const ACROSS: &str = include_str!("data/sim_gamma_across_bound.toml");
+const ACROSS: &str = include_str!("../data/sim_gamma_across_bound.toml");
 
 fn code(o: &Output) -> i32 {
     o.status.code().expect("exit code")

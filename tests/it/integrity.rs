@@ -3,8 +3,7 @@
 //! temporary files after a full disk, prompt chunks, logs in batch, capped threads, and
 //! run-time failures reported as themselves. Drives the `detumble` binary on the mock plant.
 
-mod common;
-use common::{bin, detumble, tmp};
+use crate::common::{bin, detumble, tmp};
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};

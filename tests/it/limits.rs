@@ -3,8 +3,7 @@
 //! the limit, before anything is written; I/O failures exit 1; `simulate` and `run`
 //! report a run's ending the same way. One test binary (fast linking).
 
-mod common;
-use common::{detumble, tmp};
+use crate::common::{detumble, tmp};
 
 use std::path::{Path, PathBuf};
 use std::process::Output;

@@ -2,8 +2,7 @@
 //! built-in studies in one command, each figure a valid PNG and SVG, the index and the
 //! comparison page with its claims table. The whole command takes about 6 s on 2 cores.
 
-mod common;
-use common::{detumble, tmp};
+use crate::common::{detumble, tmp};
 
 use std::path::Path;
 use std::process::Command;

@@ -6,8 +6,7 @@
 //!
 //! Budget: a few seconds of CPU in all (2 s runs for the study, one 50 s run for S1).
 
-mod common;
-use common::{detumble, root, tmp};
+use crate::common::{detumble, root, tmp};
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -33,7 +32,7 @@ fn python(script: &str, args: &[&str]) -> Output {
 /// × {backstepping (paper), H∞ computed-torque (paper weights)} = 5 × 2 × 2 × 2 = 40 runs
 /// of 2 s, one pulse on both joints at 0.5 s, noise ±1e−2 N·m (large enough that the
 /// replicates differ).
-const PAIRED: &str = include_str!("data/sim_paired_short.toml");
+const PAIRED: &str = include_str!("../data/sim_paired_short.toml");
 
 const N_PAIRED: u64 = 40;
 
