@@ -27,7 +27,8 @@ use crate::study::builtin::study_text;
 use crate::study::{EXIT_OK, EXIT_RUNS_FAILED, StudyError};
 use crate::tune::TuneError;
 use crate::tune::file::TuneFile;
-use crate::tune::run::{TuneReport, run_tune};
+use crate::tune::robust::Round;
+use crate::tune::run::{Progress, TuneReport, run_tune};
 use crate::tune::search::{HistoryRow, TuneOutcome, best_feasible};
 
 /// Arguments of `tune`.
@@ -77,11 +78,19 @@ fn inner(args: &TuneArgs) -> Result<u8, TuneError> {
     let terminal = std::io::stderr().is_terminal();
     let every = Duration::from_secs_f64(args.progress_secs);
     let mut lines = ProgressLines { every, last: Instant::now(), first: None };
-    let mut progress = |rows: &[HistoryRow]| {
-        bar.set_position(rows.len() as u64);
-        bar.set_message(best_text(&file, rows));
-        if !terminal && let Some(eta) = lines.due(rows.len(), budget) {
-            eprintln!("progress: {}, ETA {eta}", status_line(&file, rows, budget));
+    let robust = file.robust.is_some();
+    let mut progress = |p: Progress| match p {
+        Progress::Evaluations { round, rows } => {
+            let head = if robust { format!("round {round}: ") } else { String::new() };
+            bar.set_position(rows.len() as u64);
+            bar.set_message(format!("{head}{}", best_text(&file, rows)));
+            if !terminal && let Some(eta) = lines.due(rows.len(), budget) {
+                eprintln!("progress: {head}{}, ETA {eta}", status_line(&file, rows, budget));
+            }
+        }
+        Progress::Round(r) => {
+            bar.suspend(|| eprintln!("{}", round_line(r)));
+            lines.first = None;
         }
     };
     let report = run_tune(&file, exec.as_ref(), &args.out, args.threads, &mut progress);
@@ -126,6 +135,21 @@ impl ProgressLines {
     }
 }
 
+/// `round r: best J = …; worst case … (set's worst …, gap …): added | converged | last`.
+fn round_line(r: &Round) -> String {
+    let best = r.tune.best_row().map_or("no feasible candidate".into(), |b| format!("best J = {}", b.cost));
+    let found = match (r.found, r.breaks) {
+        (_, true) => "a scenario that breaks the controller".to_string(),
+        (Some(v), false) => format!("worst case {v}"),
+        (None, false) => "no scored scenario".to_string(),
+    };
+    let what = if r.added { "added to the set" } else { "not added" };
+    format!(
+        "round {}: {best} over the training set + {} worst case(s); {found} (set's worst {}, gap {}): {what}",
+        r.round, r.scenarios, r.set_worst, r.gap
+    )
+}
+
 fn final_line(file: &TuneFile, report: &TuneReport, elapsed: Duration, args: &TuneArgs) -> String {
     let o = &report.outcome;
     let head = format!(
@@ -136,6 +160,10 @@ fn final_line(file: &TuneFile, report: &TuneReport, elapsed: Duration, args: &Tu
         elapsed.as_secs_f64(),
         o.stop
     );
+    let head = match &report.robust {
+        Some(r) => format!("{head}; robust: {} round(s), {}", r.rounds.len(), r.stop),
+        None => head,
+    };
     match &report.validation {
         Some(v) => format!(
             "{head}; validation: start J = {}, best J = {}, start − best = {} (95 % CI [{}, {}]), {} → {}",

@@ -305,6 +305,38 @@ fn lmi_gain(k: Option<&[Vec<f64>]>, form: HinfForm, key: &str, n: usize) -> Resu
 }
 
 impl HinfDesign {
+    /// The gains (kv, kp) of u = −(kv q̃̇ + kp q̃): R⁻¹ T11, R⁻¹ T12 for `johansson` and
+    /// `paper-literal`, R⁻¹ P11, R⁻¹ P12 of the CARE solution for `computed-torque`, −K's
+    /// two halves for `lmi`.
+    pub fn feedback(&self) -> Result<(DMatrix<f64>, DMatrix<f64>), String> {
+        let n = self.q1.nrows();
+        let r_inv = self.r.clone().try_inverse().ok_or("R singular")?;
+        Ok(match self.form {
+            HinfForm::Johansson | HinfForm::PaperLiteral => (&r_inv * &self.t11, &r_inv * &self.t12),
+            HinfForm::ComputedTorque => {
+                let p = self.computed_torque_riccati().map_err(|e| e.to_string())?;
+                (&r_inv * p.view((0, 0), (n, n)), &r_inv * p.view((0, n), (n, n)))
+            }
+            HinfForm::Lmi => {
+                let gain = self.lmi_gain.as_ref().expect("checked by design()");
+                (-gain.columns(0, n), -gain.columns(n, n))
+            }
+        })
+    }
+
+    /// The state feedback u = K [q̃̇; q̃] (n × 2n) of the outer loop, for the forms where it
+    /// is linear (`computed-torque`, `paper-literal`, `lmi`: the acceleration command of a
+    /// computed-torque law); `None` for `johansson`, whose command depends on H(q).
+    pub fn linear_gain(&self) -> Option<Result<DMatrix<f64>, String>> {
+        if self.form == HinfForm::Johansson {
+            return None;
+        }
+        Some(self.feedback().map(|(kv, kp)| {
+            let n = kv.nrows();
+            DMatrix::from_fn(n, 2 * n, |i, j| if j < n { -kv[(i, j)] } else { -kp[(i, j - n)] })
+        }))
+    }
+
     /// The stabilising CARE solution (2n × 2n) of the double integrator
     /// A = [[0, 0], [I, 0]], B = [I; 0] with Q = diag(Q1, Q2) and S = B R̃ Bᵀ.
     pub fn computed_torque_riccati(&self) -> Result<DMatrix<f64>, crate::control::care::CareError> {
@@ -397,21 +429,8 @@ impl<const N: usize, P: Plant<N>> Hinf<N, P> {
         let t11_inv = t11.try_inverse().ok_or_else(|| ConfigError::new(whole, "T11 singular"))?;
         let lambda = t11_inv * t12;
         let r_inv = to_static::<N>(&design.r).try_inverse().ok_or_else(|| ConfigError::new(whole, "R singular"))?;
-        let (kv, kp) = match design.form {
-            HinfForm::Johansson => (r_inv * t11, r_inv * t12),
-            HinfForm::PaperLiteral => (r_inv * t11, r_inv * t12),
-            HinfForm::ComputedTorque => {
-                let p = design.computed_torque_riccati().map_err(|e| ConfigError::new(whole, e.to_string()))?;
-                let p11 = to_static::<N>(&p.view((0, 0), (N, N)).into_owned());
-                let p12 = to_static::<N>(&p.view((0, N), (N, N)).into_owned());
-                (r_inv * p11, r_inv * p12)
-            }
-            HinfForm::Lmi => {
-                // u = K [q̃̇; q̃] = −(kv q̃̇ + kp q̃)
-                let gain = design.lmi_gain.as_ref().expect("checked by design()");
-                (-to_static::<N>(&gain.columns(0, N).into_owned()), -to_static::<N>(&gain.columns(N, N).into_owned()))
-            }
-        };
+        let (kv, kp) = design.feedback().map_err(|reason| ConfigError::new(whole, reason))?;
+        let (kv, kp) = (to_static::<N>(&kv), to_static::<N>(&kp));
         Ok(Hinf { form: design.form, nominal, t11, t12, t11_inv, lambda, r_inv, kv, kp, design })
     }
 

@@ -30,6 +30,7 @@ pub const BUILTIN_TUNES: &[(&str, &str)] = &[
     ("tune_backstepping_2link", include_str!("../../studies/tune_backstepping_2link.toml")),
     ("tune_hinf_2link", include_str!("../../studies/tune_hinf_2link.toml")),
     ("tune_hinf_space_robot", include_str!("../../studies/tune_hinf_space_robot.toml")),
+    ("tune_robust_backstepping_2link", include_str!("../../studies/tune_robust_backstepping_2link.toml")),
 ];
 
 /// Largest study file: the shipped studies have a few KiB; a larger file is data, not a study.

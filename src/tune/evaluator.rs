@@ -2,7 +2,8 @@
 //! study with the tuned controller's parameters set ([`Study::with_overrides`]), and its
 //! runs are that controller's runs of the study (every candidate meets the same draws:
 //! the runs' seeds are their scenarios'), executed in memory by [`evaluate`] on all
-//! workers of the pool; a batch of candidates (a swarm's population) in one call.
+//! workers of the pool; a batch of candidates (a swarm's population) in one call. A robust
+//! tune adds its worst-case scenarios as further run sets ([`EngineEvaluator::with_scenarios`]).
 //!
 //! A candidate whose document the executor refuses (a value out of its range, γ not
 //! above its bound, …) or whose runs end `infeasible` is [`Evaluation::infeasible`] with
@@ -11,6 +12,8 @@
 use std::time::Instant;
 
 use super::TuneError;
+use super::analysis::{Analysis, with_norm};
+use super::file::TuneFile;
 use super::objective::{Evaluation, Objective, RunValues};
 use super::search::CandidateEvaluator;
 use super::space::{ParameterSpace, Setting};
@@ -80,14 +83,29 @@ pub fn run_values(study: &Study, rows: &[RunRow], controller: usize) -> RunValue
     RunValues { ok: mine.iter().map(|r| r.status == RunStatus::Ok).collect(), metrics }
 }
 
-/// A tune's candidates evaluated on the training study.
+/// A tune's candidates evaluated on the training study and, in a robust tune, on each
+/// worst-case scenario found so far (one study each): J is then the largest of the sets'
+/// ([`Objective::evaluate_sets`]).
 pub struct EngineEvaluator<'a> {
-    study: &'a Study,
+    sets: Vec<RunSet<'a>>,
     exec: &'a dyn Executor,
     spec: &'a TuneSpec,
     controller: usize,
-    run_ids: Vec<u64>,
     pool: &'a rayon::ThreadPool,
+    analysis: Option<&'a Analysis>,
+}
+
+/// A study and the runs of the tuned controller in it.
+struct RunSet<'a> {
+    study: &'a Study,
+    run_ids: Vec<u64>,
+}
+
+impl<'a> RunSet<'a> {
+    fn new(study: &'a Study, controller: usize) -> Self {
+        let run_ids = (0..study.n_runs()).filter(|&id| study.run_info(id).controller == controller).collect();
+        RunSet { study, run_ids }
+    }
 }
 
 impl<'a> EngineEvaluator<'a> {
@@ -99,31 +117,71 @@ impl<'a> EngineEvaluator<'a> {
         controller: usize,
         pool: &'a rayon::ThreadPool,
     ) -> Self {
-        let run_ids = (0..study.n_runs()).filter(|&id| study.run_info(id).controller == controller).collect();
-        EngineEvaluator { study, exec, spec, controller, run_ids, pool }
+        EngineEvaluator { sets: vec![RunSet::new(study, controller)], exec, spec, controller, pool, analysis: None }
     }
 
-    /// The training runs of the candidate `x`, or why it cannot be built.
-    pub fn runs(&self, x: &[f64]) -> Result<Result<RunValues, String>, StudyError> {
+    /// The candidates of a tune file on its training study, with its analysis metric.
+    pub fn of(file: &'a TuneFile, exec: &'a dyn Executor, pool: &'a rayon::ThreadPool) -> Self {
+        let evaluator = EngineEvaluator::new(&file.training, exec, &file.spec, file.controller, pool);
+        EngineEvaluator { analysis: file.analysis.as_ref(), ..evaluator }
+    }
+
+    /// The same, each candidate also run on every study of `scenarios` (of the same
+    /// controllers: worst-case scenarios of the training study).
+    pub fn with_scenarios(self, scenarios: &'a [Study]) -> Self {
+        let mut sets = self.sets;
+        sets.extend(scenarios.iter().map(|s| RunSet::new(s, self.controller)));
+        EngineEvaluator { sets, ..self }
+    }
+
+    /// The runs of the candidate `x` on each set (the training set first), or why it
+    /// cannot be built.
+    pub fn runs(&self, x: &[f64]) -> Result<Result<Vec<RunValues>, String>, StudyError> {
         Ok(self.runs_of(&[x.to_vec()])?.pop().expect("one candidate"))
     }
 
-    /// The training runs of each candidate, or why it cannot be built.
-    fn runs_of(&self, xs: &[Vec<f64>]) -> Result<Vec<Result<RunValues, String>>, StudyError> {
-        let built: Vec<Result<Study, String>> = xs.iter().map(|x| self.candidate(x)).collect();
-        batch_runs(self.exec, self.pool, &built, &self.run_ids, self.controller)
+    /// The runs of each candidate on each set, or why it cannot be built.
+    fn runs_of(&self, xs: &[Vec<f64>]) -> Result<Vec<Result<Vec<RunValues>, String>>, StudyError> {
+        let built: Vec<Result<Vec<Study>, String>> =
+            xs.iter().map(|x| self.sets.iter().map(|set| self.candidate(set.study, x)).collect()).collect();
+        // the analysis first: a candidate without a norm is not run
+        let norms: Vec<Result<Option<f64>, String>> = built.iter().map(|b| self.norm(b.as_ref()?)).collect();
+        let built: Vec<Result<Vec<Study>, String>> =
+            built.into_iter().zip(&norms).map(|(b, n)| n.clone().and(b)).collect();
+        let run_ids: Vec<&[u64]> = self.sets.iter().map(|set| set.run_ids.as_slice()).collect();
+        let runs = batch_runs(self.exec, self.pool, &built, &run_ids, self.controller)?;
+        Ok(runs
+            .into_iter()
+            .zip(norms)
+            .map(|(r, norm)| match norm {
+                Ok(Some(norm)) => r.map(|sets| sets.into_iter().map(|set| with_norm(set, norm)).collect()),
+                _ => r,
+            })
+            .collect())
     }
 
-    /// The training study with the candidate `x` set, or why the executor refuses it.
-    fn candidate(&self, x: &[f64]) -> Result<Study, String> {
-        let name = &self.study.controllers[self.controller];
-        let set = overrides(&self.spec.space, &self.study.base, x, name, name);
+    /// The analysis metric of a built candidate (its training study first), if the tune
+    /// has one, or why it has none.
+    fn norm(&self, studies: &[Study]) -> Result<Option<f64>, String> {
+        let name = &self.sets[0].study.controllers[self.controller];
+        self.analysis.map(|a| a.norm(&studies[0], name)).transpose()
+    }
+
+    /// `study` with the candidate `x` set, or why the executor refuses it.
+    fn candidate(&self, study: &Study, x: &[f64]) -> Result<Study, String> {
+        let name = &study.controllers[self.controller];
+        let set = overrides(&self.spec.space, &study.base, x, name, name);
         let set: Vec<(&str, toml::Value)> = set.iter().map(|(p, v)| (p.as_str(), v.clone())).collect();
-        let candidate = self.study.with_overrides(&set).map_err(|e| e.to_string())?;
+        let candidate = study.with_overrides(&set).map_err(|e| e.to_string())?;
         for p in 0..candidate.design.n_points() as u64 {
             self.exec.validate(&candidate.resolved_doc(p)).map_err(|e| e.to_string())?;
         }
         Ok(candidate)
+    }
+
+    /// The number of runs of a candidate (over all sets).
+    fn n_runs(&self) -> u64 {
+        self.sets.iter().map(|set| set.run_ids.len() as u64).sum()
     }
 }
 
@@ -133,46 +191,49 @@ impl CandidateEvaluator for EngineEvaluator<'_> {
     fn evaluate(&self, candidates: &[Vec<f64>]) -> Result<Vec<Evaluation>, TuneError> {
         let t0 = Instant::now();
         let runs = self.runs_of(candidates)?;
-        Ok(scores(&self.spec.objective, runs, self.run_ids.len() as u64, t0))
+        Ok(scores(&self.spec.objective, runs, self.n_runs(), t0))
     }
 }
 
-/// The runs `run_ids` of controller `controller` of each built candidate study, all in one
-/// parallel call ([`evaluate_jobs`]); a candidate that could not be built keeps its reason,
-/// one with an `infeasible` run takes that run's.
+/// For each built candidate (one study per run set), the runs `run_ids[k]` of controller
+/// `controller` of its k-th study, all in one parallel call ([`evaluate_jobs`]); a
+/// candidate that could not be built keeps its reason, one with an `infeasible` run takes
+/// that run's.
 pub fn batch_runs(
     exec: &dyn Executor,
     pool: &rayon::ThreadPool,
-    built: &[Result<Study, String>],
-    run_ids: &[u64],
+    built: &[Result<Vec<Study>, String>],
+    run_ids: &[&[u64]],
     controller: usize,
-) -> Result<Vec<Result<RunValues, String>>, StudyError> {
-    let jobs: Vec<Job> = built.iter().flatten().map(|study| Job { study, run_ids }).collect();
+) -> Result<Vec<Result<Vec<RunValues>, String>>, StudyError> {
+    let jobs: Vec<Job> =
+        built.iter().flatten().flat_map(|studies| studies.iter().zip(run_ids).map(|(study, &ids)| Job { study, run_ids: ids })).collect();
     let mut rows = evaluate_jobs(exec, &jobs, pool)?.into_iter();
     Ok(built
         .iter()
         .map(|b| {
-            let (study, rows) = (b.as_ref().map_err(Clone::clone)?, rows.next().expect("a job per built candidate"));
-            match rows.iter().find(|r| r.status == RunStatus::Infeasible) {
-                Some(r) => Err(r.fail_reason.clone().unwrap_or_else(|| "infeasible".into())),
-                None => Ok(run_values(study, &rows, controller)),
+            let studies = b.as_ref().map_err(Clone::clone)?;
+            let sets: Vec<Vec<RunRow>> = rows.by_ref().take(studies.len()).collect();
+            if let Some(r) = sets.iter().flatten().find(|r| r.status == RunStatus::Infeasible) {
+                return Err(r.fail_reason.clone().unwrap_or_else(|| "infeasible".into()));
             }
+            Ok(studies.iter().zip(&sets).map(|(study, rows)| run_values(study, rows, controller)).collect())
         })
         .collect())
 }
 
-/// The evaluation of each candidate's runs (of `n_runs` each) by `objective`, the wall time
-/// since `t0` shared out evenly.
+/// The evaluation of each candidate's run sets (of `n_runs` runs in all) by `objective`,
+/// the wall time since `t0` shared out evenly.
 pub fn scores(
     objective: &Objective,
-    runs: Vec<Result<RunValues, String>>,
+    runs: Vec<Result<Vec<RunValues>, String>>,
     n_runs: u64,
     t0: Instant,
 ) -> Vec<Evaluation> {
     let wall_s = t0.elapsed().as_secs_f64() / runs.len().max(1) as f64;
     runs.into_iter()
         .map(|r| match r {
-            Ok(values) => objective.evaluate(&values, wall_s),
+            Ok(sets) => objective.evaluate_sets(&sets, wall_s),
             Err(reason) => Evaluation::infeasible(reason, n_runs, wall_s),
         })
         .collect()

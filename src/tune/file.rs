@@ -8,12 +8,16 @@
 //! draws: `[tune.validation]` sets `study.seed` and optionally `study.replicates` and
 //! `study.samples`. Its study file (`best.toml`) holds the tuned controller, named
 //! `<name>_tuned`, next to the starting one, `<name>`, and no other controller: the run
-//! is a paired comparison (common random numbers).
+//! is a paired comparison (common random numbers); a robust tune (`[tune.robust]`,
+//! [`super::robust`]) adds the plain tune's best, `<name>_plain`.
 
 use serde::Deserialize;
 
 use super::TuneError;
 use super::evaluator::{overrides, value_at};
+use super::analysis::{Analysis, METRIC as ANALYSIS_METRIC, with_norm};
+use super::objective::RunValues;
+use super::robust::{Robust, worst_case_of};
 use super::space::Form;
 use super::spec::{Slot, TuneSpec};
 use crate::config_error::ConfigError;
@@ -44,11 +48,20 @@ pub struct TuneFile {
     pub start: Vec<f64>,
     /// The validation set.
     pub validation: Validation,
+    /// `[tune.robust]`: tune in rounds against a growing worst-case set (None: a plain tune).
+    pub robust: Option<Robust>,
+    /// `[tune.analysis]`: each candidate's closed-loop H∞ norm, a metric of its runs.
+    pub analysis: Option<Analysis>,
 }
 
 /// The key of the tuned controller's copy in `best.toml`.
 pub fn tuned_name(controller: &str) -> String {
     format!("{controller}_tuned")
+}
+
+/// The key of the plain tune's best in a robust tune's `best.toml`.
+pub fn plain_name(controller: &str) -> String {
+    format!("{controller}_plain")
 }
 
 fn cfg(key: impl Into<String>, reason: impl Into<String>) -> TuneError {
@@ -63,18 +76,30 @@ impl TuneFile {
             return Err(cfg("tune", "missing [tune] table (a tune file is a study file plus [tune])"));
         };
         let validation = validation(tune.remove("validation"))?;
+        let robust = tune.remove("robust");
+        let analysis = tune.remove("analysis");
         let study_text = toml::to_string(&doc).map_err(|e| StudyError::Toml(e.to_string()))?;
         let (training, exec) = load_study_text(&study_text)?;
         let resolve = |path: &str| slot(&training, path);
-        let spec = TuneSpec::from_value(&toml::Value::Table(tune), &resolve, &training.metric_names)?;
+        let mut metrics = training.metric_names.clone();
+        metrics.extend(analysis.is_some().then(|| ANALYSIS_METRIC.to_string()));
+        let spec = TuneSpec::from_value(&toml::Value::Table(tune), &resolve, &metrics)?;
         let controller = tuned_controller(&training, &spec)?;
+        let name = &training.controllers[controller];
+        let analysis = analysis.map(|v| Analysis::from_value(v, &training, name)).transpose()?;
         let start = start_point(&training, &spec);
         spec.space.unit(&start)?;
         if validation.seed == training.seed {
             return Err(cfg("tune.validation.seed", format!("must differ from study.seed ({})", training.seed)));
         }
-        let file = TuneFile { training, spec, controller, start, validation };
-        Study::load(&file.best_study_text(&file.start)?, exec.as_ref())?;
+        let default_metric = spec.objective.terms()[0].metric.clone();
+        let robust = robust.map(|v| Robust::from_value(v, &default_metric, &training.metric_names)).transpose()?;
+        let file = TuneFile { training, spec, controller, start, validation, robust, analysis };
+        if let Some(robust) = &file.robust {
+            worst_case_of(&file, robust, &file.start, 0)?;
+        }
+        let plain = file.robust.as_ref().map(|_| file.start.as_slice());
+        Study::load(&file.best_study_text(&file.start, plain)?, exec.as_ref())?;
         Ok((file, exec))
     }
 
@@ -83,18 +108,40 @@ impl TuneFile {
         &self.training.controllers[self.controller]
     }
 
-    /// `best.toml`: the validation study with the controller at `x` as `<name>_tuned`
-    /// next to the starting `<name>`.
-    pub fn best_study_text(&self, x: &[f64]) -> Result<String, TuneError> {
+    /// The training study with the tuned controller at `x`.
+    pub fn candidate_study(&self, x: &[f64]) -> Result<Study, TuneError> {
         let name = self.controller_name();
+        let set = overrides(&self.spec.space, &self.training.base, x, name, name);
+        let set: Vec<(&str, toml::Value)> = set.iter().map(|(p, v)| (p.as_str(), v.clone())).collect();
+        Ok(self.training.with_overrides(&set)?)
+    }
+
+    /// `runs` of the candidate `x` with its analysis metric, when the tune has one.
+    pub fn with_analysis(&self, runs: RunValues, x: &[f64]) -> Result<RunValues, TuneError> {
+        let Some(analysis) = &self.analysis else { return Ok(runs) };
+        let norm = analysis.norm(&self.candidate_study(x)?, self.controller_name()).unwrap_or(f64::NAN);
+        Ok(with_norm(runs, norm))
+    }
+
+    /// `best.toml`: the validation study with the controller at `x` as `<name>_tuned`
+    /// next to the starting `<name>` and, for a robust tune, the plain tune's best `plain`
+    /// as `<name>_plain`.
+    pub fn best_study_text(&self, x: &[f64], plain: Option<&[f64]>) -> Result<String, TuneError> {
+        let name = self.controller_name();
+        let designs: Vec<(String, &[f64])> =
+            plain.map(|p| (plain_name(name), p)).into_iter().chain([(tuned_name(name), x)]).collect();
         let mut doc = self.training.base.clone();
         let controllers =
             doc.get_mut("controllers").and_then(toml::Value::as_table_mut).expect("a study has controllers");
         let original = controllers[name].clone();
         controllers.retain(|k, _| k == name);
-        controllers.insert(tuned_name(name), original);
-        for (path, value) in overrides(&self.spec.space, &self.training.base, x, name, &tuned_name(name)) {
-            set_path(&mut doc, &path, value);
+        for (copy, _) in &designs {
+            controllers.insert(copy.clone(), original.clone());
+        }
+        for (copy, x) in &designs {
+            for (path, value) in overrides(&self.spec.space, &self.training.base, x, name, copy) {
+                set_path(&mut doc, &path, value);
+            }
         }
         let mut study: toml::Table =
             toml::from_str(&self.training.text).map_err(|e| toml_error(&self.training.text, &e))?;

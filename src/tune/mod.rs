@@ -7,6 +7,7 @@
 //! schedules candidates, records every evaluation and resumes from that record is another
 //! ([`search::Tuner`]).
 //!
+//! - [`analysis`]: `[tune.analysis]`, a candidate's closed-loop H∞ norm (LMI) as a metric;
 //! - [`space`]: the parameter space (paths, bounds, scales) and its map to the unit cube;
 //! - [`objective`]: statistics over a candidate's runs, constraints, the penalty, CIs;
 //! - [`spec`]: the `[tune]` table of a tune file, validated once into typed values;
@@ -15,13 +16,16 @@
 //! - [`evaluator`]: candidates evaluated on the study engine, in memory;
 //! - [`file`]: a tune file (a study file plus `[tune]`), checked whole;
 //! - [`run`]: the tune job and what it leaves in its output folder;
+//! - [`robust`]: robust (minimax) tuning in rounds against a growing worst-case set;
 //! - [`worst_case`]: the same search over a study's scenario box, for the scenario where
 //!   one controller does worst (`detumble worst-case`).
 
+pub mod analysis;
 pub mod evaluator;
 pub mod file;
 pub mod history;
 pub mod objective;
+pub mod robust;
 pub mod run;
 pub mod search;
 pub mod space;

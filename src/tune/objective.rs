@@ -25,6 +25,10 @@
 //! offset/2 and ranks worse than every feasible one; no cost is infinite. Violating
 //! candidates rank among themselves by V (and J).
 //!
+//! Over several run sets (a robust tune: the training set and each worst-case scenario,
+//! [`Objective::evaluate_sets`]), J is the largest of the sets' J (minimax), while the
+//! constraints and the failure rate are taken over all their runs together.
+//!
 //! CIs (95 %): Student's t for an objective that is one `mean` term; otherwise a
 //! percentile bootstrap over runs ([`BOOTSTRAP_RESAMPLES`] resamples, a seeded ChaCha8
 //! RNG, so the interval is deterministic). A paired difference resamples the same run
@@ -104,6 +108,20 @@ pub struct RunValues {
     pub ok: Vec<bool>,
     /// Per metric, run i's value (any value where the run did not end ok).
     pub metrics: BTreeMap<String, Vec<f64>>,
+}
+
+impl RunValues {
+    /// The runs of `sets` one after the other (each set holds the same metrics).
+    pub fn concat(sets: &[RunValues]) -> RunValues {
+        let mut all = RunValues::default();
+        for set in sets {
+            all.ok.extend(&set.ok);
+            for (name, values) in &set.metrics {
+                all.metrics.entry(name.clone()).or_default().extend(values);
+            }
+        }
+        all
+    }
 }
 
 /// The outcome of a candidate. Not an error: a status.
@@ -336,6 +354,29 @@ impl Objective {
         Evaluation { status, objective, constraints, runs: runs.ok.len() as u64, failed_runs, wall_time_s }
     }
 
+    /// Score a candidate from several run sets (module docs): J the largest of the sets'
+    /// (a set whose J cannot be computed, for want of a run ended ok, counts through the
+    /// failure rate only), the constraints and the failure rate over all runs.
+    pub fn evaluate_sets(&self, sets: &[RunValues], wall_time_s: f64) -> Evaluation {
+        let mut e = self.evaluate(&RunValues::concat(sets), wall_time_s);
+        if e.status != Status::Scored || sets.len() < 2 {
+            return e;
+        }
+        let mut worst = f64::NEG_INFINITY;
+        for set in sets.iter().filter(|set| set.ok.contains(&true)) {
+            let all: Vec<usize> = (0..set.ok.len()).collect();
+            match self.objective_on(set, &all) {
+                Ok(j) => worst = worst.max(j),
+                Err(reason) => {
+                    (e.status, e.objective, e.constraints) = (Status::Failed { reason }, f64::NAN, Vec::new());
+                    return e;
+                }
+            }
+        }
+        e.objective = worst;
+        e
+    }
+
     /// J over the runs `idx` (a resample may repeat runs), or why it has none.
     fn objective_on(&self, runs: &RunValues, idx: &[usize]) -> Result<f64, String> {
         let mut j = 0.0;
@@ -452,6 +493,28 @@ mod tests {
     fn objective(statistic: Statistic, constraints: Vec<Constraint>) -> Objective {
         let term = Term { metric: "m".into(), statistic, weight: 1.0 };
         Objective::new(vec![term], constraints, 0.0, Penalty::default()).unwrap()
+    }
+
+    #[test]
+    fn over_several_sets_j_is_the_largest_sets_and_the_constraints_see_every_run() {
+        let cap = |upper| Constraint { metric: "m".into(), statistic: Statistic::Max, upper };
+        let o = objective(Statistic::Mean, vec![cap(10.0)]);
+        let (training, worst) = (runs(&[1.0, 2.0, 3.0], &[true; 3]), runs(&[6.0], &[true]));
+        let e = o.evaluate_sets(&[training.clone(), worst.clone()], 0.0);
+        // J = max(mean 2 of the training set, 6 of the worst case), not the union's mean 3
+        assert_eq!((e.status.clone(), e.objective, e.runs), (Status::Scored, 6.0, 4));
+        assert_eq!(e.constraints, vec![6.0]);
+        // one set: the plain evaluation
+        assert_eq!(o.evaluate_sets(std::slice::from_ref(&training), 0.0), o.evaluate(&training, 0.0));
+        // a worst case above a constraint's bound makes the candidate violate it
+        let tight = objective(Statistic::Mean, vec![cap(5.0)]);
+        assert!(!tight.feasible(&tight.evaluate_sets(&[training.clone(), worst], 0.0)));
+        assert!(tight.feasible(&tight.evaluate_sets(std::slice::from_ref(&training), 0.0)));
+        // a worst case whose only run failed: no J of its own, counted as a failure
+        let failed = runs(&[f64::NAN], &[false]);
+        let e = o.evaluate_sets(&[training, failed], 0.0);
+        assert_eq!((e.objective, e.failed_runs), (2.0, 1));
+        assert!(!o.feasible(&e));
     }
 
     #[test]

@@ -12,33 +12,42 @@
 //!
 //! The convergence plot is the command's (`crate::cli::tune`: figures are a layer above).
 //!
+//! A robust tune ([`super::robust`]) searches in rounds, each in `round-<r>/`; its best is
+//! the last round's, `best.toml` also holds the plain tune's best (round 0's), `tune.json`
+//! gets a `robust` section (the per-round table, and the plain and robust designs' worst
+//! over every worst case found) and `rounds.parquet` the per-round table.
+//!
 //! A rerun of a finished tune replays its whole history (no evaluation), and finds its
 //! validation folder complete (no run).
 
 use std::path::Path;
+use std::sync::Arc;
 
 use super::TuneError;
 use super::evaluator::EngineEvaluator;
-use super::file::{TuneFile, tuned_name};
+use super::file::{TuneFile, plain_name, tuned_name};
 use super::history::{HistoryLayout, read_history, write_history};
 use super::objective::{Estimate, Evaluation, RunValues};
+use super::robust::{Round, RobustOutcome, run_rounds, worst_over};
 use super::search::{HistoryRow, TuneOutcome, Tuner};
 use crate::atomic_write;
 use crate::study::evaluate::thread_pool;
 use crate::study::runner::{RunOptions, run_study};
 use crate::study::spec::Study;
-use crate::study::summary::{RunTable, summarize};
+use crate::study::summary::{RunTable, summarize, write_parquet};
 use crate::study::{Executor, StudyError};
 
 /// What a finished tune found.
 #[derive(Debug, Clone)]
 pub struct TuneReport {
-    /// The search.
+    /// The search (of a robust tune: its last round).
     pub outcome: TuneOutcome,
-    /// Evaluations replayed from an earlier run's history.
+    /// Evaluations replayed from an earlier run's history (over all rounds).
     pub replayed: usize,
     /// The validation comparison (None: no candidate was feasible).
     pub validation: Option<Comparison>,
+    /// The rounds of a robust tune.
+    pub robust: Option<RobustOutcome>,
 }
 
 /// Start and best on the validation set.
@@ -54,30 +63,65 @@ pub struct Comparison {
     pub start_check: Evaluation,
     /// The best's evaluation on the validation set: does it keep the constraints there?
     pub best_check: Evaluation,
+    /// A robust tune's plain best (round 0's) on the validation set: J and its runs.
+    pub plain: Option<(Estimate, RunValues)>,
+    /// The best's runs.
+    pub best_runs: RunValues,
+}
+
+/// What a tune reports while it runs.
+pub enum Progress<'a> {
+    /// The history of the current round's search (a plain tune has one round, 0), after
+    /// each evaluated batch.
+    Evaluations {
+        /// The round, from 0.
+        round: u32,
+        /// Its history so far.
+        rows: &'a [HistoryRow],
+    },
+    /// A robust tune's round has finished.
+    Round(&'a Round),
 }
 
 /// Run the tune of `file` into `out` on `threads` workers; `progress` is called with the
-/// history after every evaluated batch.
+/// history after every evaluated batch, and after each round of a robust tune.
 pub fn run_tune(
     file: &TuneFile,
     exec: &dyn Executor,
     out: &Path,
     threads: Option<usize>,
-    progress: &mut dyn FnMut(&[HistoryRow]),
+    progress: &mut dyn FnMut(Progress),
 ) -> Result<TuneReport, TuneError> {
     let pool = thread_pool(threads)?;
-    let (outcome, replayed) = search(file, exec, out, &pool, progress)?;
-    let Some(best) = outcome.best_row() else {
-        write_json(out, &summary_json(file, &outcome, None, None))?;
-        return Ok(TuneReport { outcome, replayed, validation: None });
+    let (outcome, replayed, robust) = match &file.robust {
+        None => {
+            let (outcome, replayed) = search(file, exec, out, &pool, &mut |rows| {
+                progress(Progress::Evaluations { round: 0, rows })
+            })?;
+            (outcome, replayed, None)
+        }
+        Some(spec) => {
+            let rounds = run_rounds(file, spec, exec, out, &pool, progress)?;
+            let replayed = rounds.rounds.iter().map(|r| r.replayed).sum();
+            (rounds.last().clone(), replayed, Some(rounds))
+        }
     };
-    let evaluator = EngineEvaluator::new(&file.training, exec, &file.spec, file.controller, &pool);
+    let Some(best) = outcome.best_row() else {
+        write_json(out, &summary_json(file, &outcome, None, None, None))?;
+        return Ok(TuneReport { outcome, replayed, validation: None, robust });
+    };
+    let evaluator = EngineEvaluator::of(file, exec, &pool);
     let training = training_estimates(file, &evaluator, &best.parameters)?;
-    let text = file.best_study_text(&best.parameters)?;
+    let plain = robust.as_ref().and_then(RobustOutcome::plain_best).map(|p| p.parameters.as_slice());
+    let text = file.best_study_text(&best.parameters, plain)?;
     write_file(&out.join("best.toml"), text.as_bytes())?;
-    let validation = validate(file, exec, &text, &out.join("validation"), threads)?;
-    write_json(out, &summary_json(file, &outcome, Some(training), Some(&validation)))?;
-    Ok(TuneReport { outcome, replayed, validation: Some(validation) })
+    let validation = validate(file, exec, &text, &out.join("validation"), threads, &best.parameters, plain)?;
+    let robust_json = match &robust {
+        Some(r) => Some(robust_json(file, exec, &pool, r, &best.parameters, &validation, out)?),
+        None => None,
+    };
+    write_json(out, &summary_json(file, &outcome, Some(training), Some(&validation), robust_json))?;
+    Ok(TuneReport { outcome, replayed, validation: Some(validation), robust })
 }
 
 /// The search of a tune (no validation) into `out`'s `history.parquet`, resumed from it
@@ -89,14 +133,27 @@ pub fn search(
     pool: &rayon::ThreadPool,
     progress: &mut dyn FnMut(&[HistoryRow]),
 ) -> Result<(TuneOutcome, usize), TuneError> {
-    std::fs::create_dir_all(out).map_err(|e| StudyError::io(out, e))?;
     let problem = format!("tune of {} on study {}", file.controller_name(), file.training.hash);
+    let evaluator = EngineEvaluator::of(file, exec, pool);
+    search_over(file, &evaluator, problem, out, &file.start, progress)
+}
+
+/// The search of `file`'s tune by `evaluator` from `start` into `dir`'s
+/// `history.parquet`, resumed from it when it records the same `problem`.
+pub fn search_over(
+    file: &TuneFile,
+    evaluator: &EngineEvaluator,
+    problem: String,
+    dir: &Path,
+    start: &[f64],
+    progress: &mut dyn FnMut(&[HistoryRow]),
+) -> Result<(TuneOutcome, usize), TuneError> {
+    std::fs::create_dir_all(dir).map_err(|e| StudyError::io(dir, e))?;
     let layout = HistoryLayout::of_problem(&file.spec, problem);
-    let history = out.join("history.parquet");
+    let history = dir.join("history.parquet");
     let recorded = if history.exists() { read_history(&history, &layout)? } else { Vec::new() };
     let replayed = recorded.len();
-    let evaluator = EngineEvaluator::new(&file.training, exec, &file.spec, file.controller, pool);
-    let outcome = Tuner::new(&file.spec, &evaluator).run(&file.start, recorded, &mut |rows| {
+    let outcome = Tuner::new(&file.spec, evaluator).run(start, recorded, &mut |rows| {
         write_history(&history, &layout, rows)?;
         progress(rows);
         Ok(())
@@ -127,7 +184,7 @@ fn training_estimates(
 ) -> Result<(Estimate, Estimate), TuneError> {
     let estimate = |x: &[f64]| -> Result<Estimate, TuneError> {
         let runs = evaluator.runs(x)?.map_err(|r| TuneError::Solver(format!("candidate {x:?}: {r}")))?;
-        estimate(file, &runs)
+        estimate(file, &runs[0])
     };
     Ok((estimate(&file.start)?, estimate(best)?))
 }
@@ -137,19 +194,29 @@ fn estimate(file: &TuneFile, runs: &RunValues) -> Result<Estimate, TuneError> {
 }
 
 /// Run `best.toml` into `folder` (resumed if there), summarize it, and compare the
-/// starting and the tuned controller on it.
+/// starting and the tuned controller (at `best`) on it, and a robust tune's `plain` best.
 fn validate(
     file: &TuneFile,
     exec: &dyn Executor,
     text: &str,
     folder: &Path,
     threads: Option<usize>,
+    best: &[f64],
+    plain: Option<&[f64]>,
 ) -> Result<Comparison, TuneError> {
     let study = Study::load(text, exec)?;
     run_study(&study, exec, folder, &RunOptions { threads, ..RunOptions::default() })?;
     let summary = summarize(folder, &folder.join("summary"))?;
     let name = file.controller_name();
-    let (start, best) = (table_values(&summary.table, name)?, table_values(&summary.table, &tuned_name(name))?);
+    let runs = |controller: &str, x: &[f64]| file.with_analysis(table_values(&summary.table, controller)?, x);
+    let (start, best) = (runs(name, &file.start)?, runs(&tuned_name(name), best)?);
+    let plain = match plain {
+        Some(x) => {
+            let runs = runs(&plain_name(name), x)?;
+            Some((estimate(file, &runs)?, runs))
+        }
+        None => None,
+    };
     let objective = &file.spec.objective;
     Ok(Comparison {
         start: estimate(file, &start)?,
@@ -157,6 +224,8 @@ fn validate(
         difference: objective.paired_difference(&start, &best, ci_seed(file)).map_err(TuneError::Solver)?,
         start_check: objective.evaluate(&start, 0.0),
         best_check: objective.evaluate(&best, 0.0),
+        plain,
+        best_runs: best,
     })
 }
 
@@ -192,6 +261,7 @@ fn summary_json(
     outcome: &TuneOutcome,
     training: Option<(Estimate, Estimate)>,
     validation: Option<&Comparison>,
+    robust: Option<serde_json::Value>,
 ) -> serde_json::Value {
     let best = outcome.best_row();
     let bounds: Vec<serde_json::Value> = file
@@ -226,7 +296,105 @@ fn summary_json(
         "stop": outcome.stop.to_string(),
         "evaluations": outcome.history.len(),
         "budget": file.spec.search.budget,
+        "robust": robust,
     })
+}
+
+/// The mean of `metric` over the ok runs (NaN: none ok).
+fn ok_mean(runs: &RunValues, metric: &str) -> f64 {
+    let v: Vec<f64> = runs.ok.iter().zip(&runs.metrics[metric]).filter(|(ok, _)| **ok).map(|(_, v)| *v).collect();
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+/// A number for JSON: null when not finite.
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+/// The `robust` section of `tune.json`, and `rounds.parquet`: the per-round table; the
+/// plain (round 0's) and the robust (last round's) bests' worst over every worst case
+/// found, and their objective and `metric` mean on the validation set.
+fn robust_json(
+    file: &TuneFile,
+    exec: &dyn Executor,
+    pool: &rayon::ThreadPool,
+    rounds: &RobustOutcome,
+    best: &[f64],
+    validation: &Comparison,
+    out: &Path,
+) -> Result<serde_json::Value, TuneError> {
+    let spec = file.robust.as_ref().expect("a robust tune");
+    write_rounds(&out.join("rounds.parquet"), rounds)?;
+    let table: Vec<serde_json::Value> = rounds.rounds.iter().map(|r| round_json(rounds, r)).collect();
+    let plain = rounds.plain_best().expect("a robust tune with a best has a plain best");
+    let worst = |x: &[f64]| worst_over(file, spec, exec, pool, &rounds.found, x);
+    let (plain_worst, robust_worst) = (worst(&plain.parameters)?, worst(best)?);
+    let (plain_j, plain_runs) = validation.plain.as_ref().expect("a robust tune's validation has the plain best");
+    let (plain_mean, robust_mean) = (ok_mean(plain_runs, &spec.metric), ok_mean(&validation.best_runs, &spec.metric));
+    let design = |w: &super::robust::SetWorst, j: &Estimate, mean: f64| {
+        serde_json::json!({
+            "worst_over_found": finite(w.value),
+            "failed_runs_over_found": w.failed_runs,
+            "validation_objective": estimate_json(j),
+            "validation_mean": finite(mean),
+        })
+    };
+    Ok(serde_json::json!({
+        "metric": spec.metric,
+        "tolerance": spec.tolerance,
+        "rounds_max": spec.rounds,
+        "worst_case_budget": spec.budget,
+        "stop": rounds.stop,
+        "rounds": table,
+        "worst_cases_found": rounds.found.len(),
+        "plain": design(&plain_worst, plain_j, plain_mean),
+        "robust": design(&robust_worst, &validation.best, robust_mean),
+        "validation_mean_ratio": finite(robust_mean / plain_mean),
+    }))
+}
+
+/// One row of the per-round table.
+fn round_json(rounds: &RobustOutcome, r: &Round) -> serde_json::Value {
+    let best = r.tune.best_row();
+    let scenario: serde_json::Map<String, serde_json::Value> =
+        rounds.factors.iter().zip(&r.scenario).map(|(n, v)| (n.clone(), serde_json::json!(v))).collect();
+    serde_json::json!({
+        "round": r.round,
+        "scenarios_in_set": r.scenarios,
+        "tune_evaluations": r.tune.history.len(),
+        "objective": best.map(|b| b.evaluation.objective),
+        "set_worst": finite(r.set_worst),
+        "worst_case": finite(r.found.unwrap_or(f64::NAN)),
+        "worst_case_evaluations": r.worst_case.as_ref().map(|w| w.outcome.history.len()),
+        "breaks": r.breaks,
+        "gap": if r.gap == f64::INFINITY { serde_json::json!("inf") } else { serde_json::json!(finite(r.gap)) },
+        "scenario": scenario,
+        "added": r.added,
+    })
+}
+
+/// `rounds.parquet`: one row per round (the columns of [`round_json`], the scenario's
+/// factors by path).
+fn write_rounds(path: &Path, rounds: &RobustOutcome) -> Result<(), TuneError> {
+    use arrow_array::{ArrayRef, BooleanArray, Float64Array, RecordBatch, UInt32Array, UInt64Array};
+    let rs = &rounds.rounds;
+    let f64s = |f: &dyn Fn(&Round) -> f64| Arc::new(Float64Array::from_iter(rs.iter().map(|r| Some(f(r)).filter(|v| !v.is_nan())))) as ArrayRef;
+    let mut columns: Vec<(String, ArrayRef)> = vec![
+        ("round".into(), Arc::new(UInt32Array::from_iter_values(rs.iter().map(|r| r.round)))),
+        ("scenarios_in_set".into(), Arc::new(UInt64Array::from_iter_values(rs.iter().map(|r| r.scenarios as u64)))),
+        ("tune_evaluations".into(), Arc::new(UInt64Array::from_iter_values(rs.iter().map(|r| r.tune.history.len() as u64)))),
+        ("objective".into(), f64s(&|r| r.tune.best_row().map_or(f64::NAN, |b| b.evaluation.objective))),
+        ("set_worst".into(), f64s(&|r| r.set_worst)),
+        ("worst_case".into(), f64s(&|r| r.found.unwrap_or(f64::NAN))),
+        ("gap".into(), f64s(&|r| r.gap)),
+        ("breaks".into(), Arc::new(BooleanArray::from_iter(rs.iter().map(|r| Some(r.breaks))))),
+        ("added".into(), Arc::new(BooleanArray::from_iter(rs.iter().map(|r| Some(r.added))))),
+    ];
+    for (k, name) in rounds.factors.iter().enumerate() {
+        columns.push((name.clone(), f64s(&|r| r.scenario.get(k).copied().unwrap_or(f64::NAN))));
+    }
+    let batch = RecordBatch::try_from_iter(columns).map_err(|e| TuneError::Solver(format!("rounds table: {e}")))?;
+    Ok(write_parquet(path, &batch)?)
 }
 
 /// Each constraint's statistic on the validation set, for the start and the best.

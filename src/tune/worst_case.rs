@@ -330,12 +330,12 @@ impl CandidateEvaluator for ScenarioEvaluator<'_> {
     /// batch's shared out evenly.
     fn evaluate(&self, candidates: &[Vec<f64>]) -> Result<Vec<Evaluation>, TuneError> {
         let t0 = Instant::now();
-        let built: Vec<Result<Study, String>> =
-            candidates.iter().map(|x| self.candidate(x)).collect::<Result<_, _>>()?;
+        let built: Vec<Result<Vec<Study>, String>> =
+            candidates.iter().map(|x| Ok(self.candidate(x)?.map(|s| vec![s]))).collect::<Result<_, StudyError>>()?;
         let c = self.problem.controller;
         let run_ids: Vec<u64> =
             (0..self.problem.study.replicates).map(|r| r * self.problem.study.n_controllers() + c as u64).collect();
-        let runs = batch_runs(self.exec, self.pool, &built, &run_ids, c)?;
+        let runs = batch_runs(self.exec, self.pool, &built, &[&run_ids], c)?;
         Ok(scores(&self.problem.spec.objective, runs, run_ids.len() as u64, t0))
     }
 }
@@ -367,6 +367,23 @@ pub fn run_worst_case(
     progress: &mut dyn FnMut(&[HistoryRow]),
 ) -> Result<WorstCaseReport, TuneError> {
     let pool = thread_pool(threads)?;
+    let (outcome, replayed) = search_into(problem, exec, out, &pool, progress)?;
+    let sobol = problem.sobol_sample(exec, &pool, outcome.history.len() as u64)?;
+    let sobol_worst = problem.worst(&sobol);
+    let report = WorstCaseReport { worst: problem.worst(&outcome.history), outcome, replayed, sobol, sobol_worst };
+    write_outputs(problem, &report, out)?;
+    Ok(report)
+}
+
+/// The search of `problem` into `out`'s `history.parquet` (resumed from it when there):
+/// the outcome and the evaluations replayed.
+pub fn search_into(
+    problem: &WorstCase,
+    exec: &dyn Executor,
+    out: &Path,
+    pool: &rayon::ThreadPool,
+    progress: &mut dyn FnMut(&[HistoryRow]),
+) -> Result<(TuneOutcome, usize), TuneError> {
     std::fs::create_dir_all(out).map_err(|e| StudyError::io(out, e))?;
     let name = &problem.study.controllers[problem.controller];
     let fingerprint = format!("worst case of {name} for {:?} on study {}", problem.goal, problem.study.hash);
@@ -374,23 +391,24 @@ pub fn run_worst_case(
     let history = out.join("history.parquet");
     let recorded = if history.exists() { read_history(&history, &layout)? } else { Vec::new() };
     let replayed = recorded.len();
-    let outcome = problem.search(exec, &pool, recorded, &mut |rows| {
+    let outcome = problem.search(exec, pool, recorded, &mut |rows| {
         write_history(&history, &layout, rows)?;
         progress(rows);
         Ok(())
     })?;
     write_history(&history, &layout, &outcome.history)?;
-    let sobol = problem.sobol_sample(exec, &pool, outcome.history.len() as u64)?;
-    let (worst, sobol_worst) = (problem.worst(&outcome.history), problem.worst(&sobol));
-    let report = WorstCaseReport { outcome, replayed, worst, sobol, sobol_worst };
+    Ok((outcome, replayed))
+}
+
+/// `worst.toml` (when there is a worst scenario) and `worst_case.json` of `report`.
+pub fn write_outputs(problem: &WorstCase, report: &WorstCaseReport, out: &Path) -> Result<(), TuneError> {
     if let Some(w) = report.worst {
         let name = format!("{} (worst case of {})", problem.study.section.name, problem.controller_name());
         let text = problem.scenario_text(&report.outcome.history[w].parameters, Some(&name))?;
         write_file(&out.join("worst.toml"), text.as_bytes())?;
     }
-    let json = serde_json::to_string_pretty(&problem.report_json(&report)).expect("JSON values serialise") + "\n";
-    write_file(&out.join("worst_case.json"), json.as_bytes())?;
-    Ok(report)
+    let json = serde_json::to_string_pretty(&problem.report_json(report)).expect("JSON values serialise") + "\n";
+    write_file(&out.join("worst_case.json"), json.as_bytes())
 }
 
 fn write_file(path: &Path, bytes: &[u8]) -> Result<(), TuneError> {

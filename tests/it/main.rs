@@ -26,6 +26,8 @@ mod study_slurm;
 mod synth_cli;
 mod tune_cli;
 mod tune_core;
+mod tune_analysis;
 mod tune_parameters;
+mod tune_robust;
 mod two_link_paper;
 mod worst_case;

@@ -9,7 +9,7 @@ use detumble::model::multibody::*;
 use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
 
 impl Rng {
-    fn vec(&mut self, n: usize, scale: f64) -> DVector<f64> {
+    fn dvec(&mut self, n: usize, scale: f64) -> DVector<f64> {
         DVector::from_fn(n, |_, _| self.next() * scale)
     }
 }
@@ -32,7 +32,7 @@ fn models() -> Vec<(&'static str, MultibodyModel)> {
 }
 
 fn random_q(model: &MultibodyModel, rng: &mut Rng) -> DVector<f64> {
-    let mut q = rng.vec(model.nq(), 1.5);
+    let mut q = rng.dvec(model.nq(), 1.5);
     if model.is_floating() {
         normalize_config(model, q.as_mut_slice());
     }
@@ -70,8 +70,8 @@ fn rnea_crba_aba_are_consistent() {
         let mut data = MultibodyData::new(&model);
         for _ in 0..5 {
             let q = random_q(&model, &mut rng);
-            let v = rng.vec(model.nv(), 1.0);
-            let a = rng.vec(model.nv(), 1.0);
+            let v = rng.dvec(model.nv(), 1.0);
+            let a = rng.dvec(model.nv(), 1.0);
             let m = crba(&model, &mut data, q.as_slice()).clone();
             let h = bias_forces(&model, &mut data, q.as_slice(), v.as_slice()).clone();
             let tau = rnea(&model, &mut data, q.as_slice(), v.as_slice(), a.as_slice()).clone();
@@ -79,7 +79,7 @@ fn rnea_crba_aba_are_consistent() {
             assert!(relv(&lhs, &tau) < 1e-12, "{name}: M a + h != RNEA: {}", relv(&lhs, &tau));
             let qdd = aba(&model, &mut data, q.as_slice(), v.as_slice(), tau.as_slice()).clone();
             assert!(relv(&qdd, &a) < 1e-10, "{name}: ABA(RNEA(a)) != a: {}", relv(&qdd, &a));
-            let tau2 = rng.vec(model.nv(), 3.0);
+            let tau2 = rng.dvec(model.nv(), 3.0);
             let qdd2 = aba(&model, &mut data, q.as_slice(), v.as_slice(), tau2.as_slice()).clone();
             let expect = m.clone().cholesky().unwrap().solve(&(&tau2 - &h));
             assert!(relv(&qdd2, &expect) < 1e-10, "{name}: ABA != M⁻¹(τ − h): {}", relv(&qdd2, &expect));
@@ -94,7 +94,7 @@ fn coriolis_matrix_reproduces_bias_and_mdot_minus_2c_is_skew() {
         let mut data = MultibodyData::new(&model);
         for _ in 0..4 {
             let q = random_q(&model, &mut rng);
-            let v = rng.vec(model.nv(), 1.0);
+            let v = rng.dvec(model.nv(), 1.0);
             let c = coriolis_matrix(&model, &mut data, q.as_slice(), v.as_slice()).clone();
             let h = bias_forces(&model, &mut data, q.as_slice(), v.as_slice()).clone();
             let cv = &c * &v;
@@ -123,7 +123,7 @@ fn crba_is_the_hessian_of_kinetic_energy() {
     for (name, model) in models() {
         let mut data = MultibodyData::new(&model);
         let q = random_q(&model, &mut rng);
-        let v0 = rng.vec(model.nv(), 1.0);
+        let v0 = rng.dvec(model.nv(), 1.0);
         let m = crba(&model, &mut data, q.as_slice()).clone();
         let nv = model.nv();
         let hstep = 0.5;
@@ -186,7 +186,7 @@ fn free_floating_robot_conserves_momentum_and_energy() {
     let q0 = random_q(&model, &mut rng);
     // joint rates up to 0.3 rad/s, base up to 0.03 m/s and rad/s (RK4's own
     // truncation error grows as (rate · dt)⁴: at 0.5 rad/s it reaches ~1e-10)
-    let mut v0 = rng.vec(model.nv(), 0.3);
+    let mut v0 = rng.dvec(model.nv(), 0.3);
     for k in 0..6 {
         v0[k] *= 0.1;
     }
@@ -216,7 +216,7 @@ fn results_do_not_lose_precision_far_from_the_origin() {
     let mut data = MultibodyData::new(&model);
     let mut rng = Rng(13);
     let q = random_q(&model, &mut rng);
-    let v = rng.vec(model.nv(), 1.0);
+    let v = rng.dvec(model.nv(), 1.0);
     let mut far = q.clone();
     far[0] += 1.0e4;
     far[1] -= 2.0e4;
@@ -272,7 +272,7 @@ fn end_effector_twist_is_generalized_jacobian_times_joint_rates_under_zero_momen
     let mut rng = Rng(7);
     for _ in 0..3 {
         let q = random_q(&model, &mut rng);
-        let qdm = rng.vec(7, 1.0);
+        let qdm = rng.dvec(7, 1.0);
         let m = crba(&model, &mut data, q.as_slice()).clone();
         let hbb = m.view((0, 0), (6, 6)).into_owned();
         let hbm = m.view((0, 6), (6, 7)).into_owned();
@@ -308,7 +308,7 @@ fn frame_jacobian_matches_finite_differences() {
         let mut data = MultibodyData::new(&model);
         let frame = model.frame_id(if name.starts_with("panda") { "panda_leftfinger" } else { "ee" }).unwrap();
         let q = random_q(&model, &mut rng);
-        let v = rng.vec(model.nv(), 1.0);
+        let v = rng.dvec(model.nv(), 1.0);
         let mut j = DMatrix::zeros(6, model.nv());
         frame_jacobian(&model, &mut data, q.as_slice(), frame, &mut j);
         let twist = &j * &v;
@@ -345,8 +345,8 @@ fn urdf_and_dh_space_robot_agree() {
         };
         for _ in 0..5 {
             let q = random_q(&a, &mut rng);
-            let v = rng.vec(a.nv(), 1.0);
-            let acc = rng.vec(a.nv(), 1.0);
+            let v = rng.dvec(a.nv(), 1.0);
+            let acc = rng.dvec(a.nv(), 1.0);
             let (q, v, acc) = (q.as_slice(), v.as_slice(), acc.as_slice());
             close(crba(&a, &mut da, q), crba(&b, &mut db, q), "M");
             closev(bias_forces(&a, &mut da, q, v), bias_forces(&b, &mut db, q, v), "h");
@@ -429,7 +429,7 @@ fn configuration_operations() {
     let m = MultibodyModel::space_robot(RootJoint::Floating);
     let mut rng = Rng(11);
     let q = random_q(&m, &mut rng);
-    let v = rng.vec(m.nv(), 1.0);
+    let v = rng.dvec(m.nv(), 1.0);
     let dt = 1e-3;
     let mut q1 = DVector::zeros(m.nq());
     integrate_config(&m, q.as_slice(), v.as_slice(), dt, q1.as_mut_slice());
@@ -633,8 +633,8 @@ fn algorithms_do_not_allocate() {
         let mut data = MultibodyData::new(&model);
         let mut rng = Rng(12);
         let q = random_q(&model, &mut rng);
-        let v = rng.vec(model.nv(), 1.0);
-        let a = rng.vec(model.nv(), 1.0);
+        let v = rng.dvec(model.nv(), 1.0);
+        let a = rng.dvec(model.nv(), 1.0);
         let mut jac = DMatrix::zeros(6, model.nv());
         let mut qd = vec![0.0; model.nq()];
         let mut q1 = vec![0.0; model.nq()];

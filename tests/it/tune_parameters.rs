@@ -134,7 +134,7 @@ fn moves_the_runs(text: &str, moved: &[f64]) {
     let pool = thread_pool(Some(2)).unwrap();
     let evaluator = EngineEvaluator::new(&file.training, exec.as_ref(), &file.spec, file.controller, &pool);
     let runs = |x: &[f64]| evaluator.runs(x).unwrap().unwrap_or_else(|why| panic!("infeasible {x:?}: {why}\n{text}"));
-    let (start, other) = (runs(&file.start), runs(moved));
+    let (start, other) = (runs(&file.start).remove(0), runs(moved).remove(0));
     assert!(start.ok.iter().all(|&ok| ok), "the start's runs are not ok\n{text}");
     assert!(other.ok.iter().all(|&ok| ok), "{moved:?}: runs not ok\n{text}");
     let same = start.metrics.iter().all(|(m, v)| {
