@@ -27,8 +27,8 @@ use crate::study::builtin::study_text;
 use crate::study::{EXIT_OK, EXIT_RUNS_FAILED, StudyError};
 use crate::tune::TuneError;
 use crate::tune::file::TuneFile;
-use crate::tune::robust::Round;
-use crate::tune::run::{Progress, TuneReport, run_tune};
+use crate::tune::robust::{Progress, Round};
+use crate::tune::run::{TuneReport, run_tune};
 use crate::tune::search::{HistoryRow, TuneOutcome, best_feasible};
 
 /// Arguments of `tune`.

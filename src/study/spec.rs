@@ -284,6 +284,13 @@ fn lookup<'a>(doc: &'a toml::Table, path: &str) -> Result<&'a toml::Value, Strin
     }
 }
 
+/// The value at a dotted path of a document, if any.
+pub fn value_at<'a>(doc: &'a toml::Table, path: &str) -> Option<&'a toml::Value> {
+    let (head, rest) = path.split_once('.').unwrap_or((path, ""));
+    let v = doc.get(head)?;
+    if rest.is_empty() { Some(v) } else { value_at(v.as_table()?, rest) }
+}
+
 /// Set the value at a dotted path whose tables exist (checked by the study's load, or by
 /// [`Study::with_overrides`]).
 pub fn set_path(doc: &mut toml::Table, path: &str, value: toml::Value) {

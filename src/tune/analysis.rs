@@ -15,12 +15,11 @@
 
 use nalgebra::DMatrix;
 
-use super::evaluator::value_at;
 use super::objective::RunValues;
 use crate::config_error::ConfigError;
 use crate::control::design::ControllerConfig;
 use crate::control::lmi::file::{Generated, SynthFile};
-use crate::study::spec::Study;
+use crate::study::spec::{Study, value_at};
 
 /// The metric column of the analysis.
 pub const METRIC: &str = "closed_loop_hinf_norm";
@@ -67,7 +66,9 @@ impl Analysis {
         match analysis.config(study, controller).and_then(|c| form(&c)) {
             Ok(crate::control::hinf::HinfForm::Johansson) => Err(cfg(
                 "tune.analysis",
-                format!("{key} has form \"johansson\", whose command depends on H(q): no linear gain to analyse (use computed-torque, paper-literal or lmi)"),
+                format!(
+                    "{key} has form \"johansson\", whose command depends on H(q): no linear gain to analyse (use computed-torque, paper-literal or lmi)"
+                ),
             )),
             Ok(_) => Ok(analysis),
             Err(reason) => Err(cfg("tune.analysis", format!("{key}: {reason}"))),
@@ -113,7 +114,9 @@ impl Analysis {
         let n = k.nrows();
         let one = DMatrix::from_row_slice(1, 2, &[k[(0, 0)], k[(0, n)]]);
         if (self.synth.gain(&one) - k).amax() > 1e-12 * k.amax() {
-            return Err("the gain is not [k_v I, k_p I]: the space-robot analysis needs Q1, Q2, R multiples of I".into());
+            return Err(
+                "the gain is not [k_v I, k_p I]: the space-robot analysis needs Q1, Q2, R multiples of I".into()
+            );
         }
         Ok(one)
     }

@@ -13,13 +13,12 @@ use std::time::Instant;
 
 use super::TuneError;
 use super::analysis::{Analysis, with_norm};
-use super::file::TuneFile;
 use super::objective::{Evaluation, Objective, RunValues};
 use super::search::CandidateEvaluator;
 use super::space::{ParameterSpace, Setting};
 use super::spec::TuneSpec;
 use crate::study::evaluate::{Job, evaluate_jobs};
-use crate::study::spec::Study;
+use crate::study::spec::{Study, value_at};
 use crate::study::store::RunRow;
 use crate::study::{Executor, RunStatus, StudyError};
 
@@ -41,13 +40,6 @@ fn scaled(v: &toml::Value, s: f64) -> toml::Value {
         toml::Value::Array(a) => toml::Value::Array(a.iter().map(|x| scaled(x, s)).collect()),
         other => other.clone(),
     }
-}
-
-/// The value at a dotted path of a document, if any.
-pub fn value_at<'a>(doc: &'a toml::Table, path: &str) -> Option<&'a toml::Value> {
-    let (head, rest) = path.split_once('.').unwrap_or((path, ""));
-    let v = doc.get(head)?;
-    if rest.is_empty() { Some(v) } else { value_at(v.as_table()?, rest) }
 }
 
 /// The (path, value) overrides of the candidate at physical coordinates `x`, the paths
@@ -120,10 +112,9 @@ impl<'a> EngineEvaluator<'a> {
         EngineEvaluator { sets: vec![RunSet::new(study, controller)], exec, spec, controller, pool, analysis: None }
     }
 
-    /// The candidates of a tune file on its training study, with its analysis metric.
-    pub fn of(file: &'a TuneFile, exec: &'a dyn Executor, pool: &'a rayon::ThreadPool) -> Self {
-        let evaluator = EngineEvaluator::new(&file.training, exec, &file.spec, file.controller, pool);
-        EngineEvaluator { analysis: file.analysis.as_ref(), ..evaluator }
+    /// The same, with the analysis metric of `analysis` (a tune file's `[tune.analysis]`).
+    pub fn with_analysis(self, analysis: Option<&'a Analysis>) -> Self {
+        EngineEvaluator { analysis, ..self }
     }
 
     /// The same, each candidate also run on every study of `scenarios` (of the same
@@ -145,7 +136,8 @@ impl<'a> EngineEvaluator<'a> {
         let built: Vec<Result<Vec<Study>, String>> =
             xs.iter().map(|x| self.sets.iter().map(|set| self.candidate(set.study, x)).collect()).collect();
         // the analysis first: a candidate without a norm is not run
-        let norms: Vec<Result<Option<f64>, String>> = built.iter().map(|b| self.norm(b.as_ref()?)).collect();
+        let norms: Vec<Result<Option<f64>, String>> =
+            self.pool.install(|| built.iter().map(|b| self.norm(b.as_ref()?)).collect());
         let built: Vec<Result<Vec<Study>, String>> =
             built.into_iter().zip(&norms).map(|(b, n)| n.clone().and(b)).collect();
         let run_ids: Vec<&[u64]> = self.sets.iter().map(|set| set.run_ids.as_slice()).collect();
@@ -206,8 +198,11 @@ pub fn batch_runs(
     run_ids: &[&[u64]],
     controller: usize,
 ) -> Result<Vec<Result<Vec<RunValues>, String>>, StudyError> {
-    let jobs: Vec<Job> =
-        built.iter().flatten().flat_map(|studies| studies.iter().zip(run_ids).map(|(study, &ids)| Job { study, run_ids: ids })).collect();
+    let jobs: Vec<Job> = built
+        .iter()
+        .flatten()
+        .flat_map(|studies| studies.iter().zip(run_ids).map(|(study, &ids)| Job { study, run_ids: ids }))
+        .collect();
     let mut rows = evaluate_jobs(exec, &jobs, pool)?.into_iter();
     Ok(built
         .iter()

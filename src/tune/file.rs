@@ -14,14 +14,17 @@
 use serde::Deserialize;
 
 use super::TuneError;
-use super::evaluator::{overrides, value_at};
 use super::analysis::{Analysis, METRIC as ANALYSIS_METRIC, with_norm};
+use super::evaluator::EngineEvaluator;
+use super::evaluator::overrides;
 use super::objective::RunValues;
-use super::robust::{Robust, worst_case_of};
 use super::space::Form;
+use super::spec::Robust;
 use super::spec::{Slot, TuneSpec};
+use super::worst_case::{Goal, WorstCase};
 use crate::config_error::ConfigError;
-use crate::study::spec::{Study, set_path, toml_error};
+use crate::study::design::splitmix64;
+use crate::study::spec::{Study, set_path, toml_error, value_at};
 use crate::study::{Executor, StudyError, load_study_text};
 
 /// `[tune.validation]`.
@@ -96,7 +99,7 @@ impl TuneFile {
         let robust = robust.map(|v| Robust::from_value(v, &default_metric, &training.metric_names)).transpose()?;
         let file = TuneFile { training, spec, controller, start, validation, robust, analysis };
         if let Some(robust) = &file.robust {
-            worst_case_of(&file, robust, &file.start, 0)?;
+            file.worst_case(robust, &file.start, 0)?;
         }
         let plain = file.robust.as_ref().map(|_| file.start.as_slice());
         Study::load(&file.best_study_text(&file.start, plain)?, exec.as_ref())?;
@@ -114,6 +117,21 @@ impl TuneFile {
         let set = overrides(&self.spec.space, &self.training.base, x, name, name);
         let set: Vec<(&str, toml::Value)> = set.iter().map(|(p, v)| (p.as_str(), v.clone())).collect();
         Ok(self.training.with_overrides(&set)?)
+    }
+
+    /// The evaluator of candidates on the training study, with the analysis metric.
+    pub fn evaluator<'a>(&'a self, exec: &'a dyn Executor, pool: &'a rayon::ThreadPool) -> EngineEvaluator<'a> {
+        EngineEvaluator::new(&self.training, exec, &self.spec, self.controller, pool)
+            .with_analysis(self.analysis.as_ref())
+    }
+
+    /// The worst-case problem of a robust tune's round `round` for the candidate `x`: the
+    /// training study's box, `robust.metric` maximised, the search seeded by the tune's
+    /// seed and the round.
+    pub fn worst_case(&self, robust: &Robust, x: &[f64], round: u32) -> Result<WorstCase, TuneError> {
+        let seed = splitmix64(self.spec.search.seed ^ (u64::from(round) << 32 | 0x0b_057));
+        let goal = Goal::Metric(robust.metric.clone());
+        Ok(WorstCase::new(self.candidate_study(x)?, self.controller_name(), goal, robust.budget, seed)?)
     }
 
     /// `runs` of the candidate `x` with its analysis metric, when the tune has one.

@@ -15,12 +15,14 @@
 //! - [`history`]: `history.parquet`, one row per evaluation (the checkpoint);
 //! - [`evaluator`]: candidates evaluated on the study engine, in memory;
 //! - [`file`]: a tune file (a study file plus `[tune]`), checked whole;
+//! - [`checkpoint`]: a search resumed from its `history.parquet`;
 //! - [`run`]: the tune job and what it leaves in its output folder;
 //! - [`robust`]: robust (minimax) tuning in rounds against a growing worst-case set;
 //! - [`worst_case`]: the same search over a study's scenario box, for the scenario where
 //!   one controller does worst (`detumble worst-case`).
 
 pub mod analysis;
+pub mod checkpoint;
 pub mod evaluator;
 pub mod file;
 pub mod history;

@@ -18,73 +18,28 @@
 
 use std::path::Path;
 
-use serde::Deserialize;
-
 use super::TuneError;
-use super::evaluator::EngineEvaluator;
+use super::checkpoint::search_over;
 use super::file::TuneFile;
-use super::run::{Progress, search_over};
 use super::objective::RunValues;
 use super::search::{HistoryRow, TuneOutcome};
-use super::worst_case::{Goal, WorstCase, WorstCaseReport, search_into, write_outputs};
-use crate::config_error::ConfigError;
-use crate::study::design::splitmix64;
-use crate::study::spec::Study;
+use super::spec::Robust;
+use super::worst_case::{WorstCaseReport, search_into, write_outputs};
 use crate::study::Executor;
+use crate::study::spec::Study;
 
-/// Largest number of rounds.
-pub const MAX_ROUNDS: u32 = 100;
-
-/// `[tune.robust]`, validated.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Robust {
-    /// Rounds at most (≥ 1): tunes, each followed by a worst-case search.
-    pub rounds: u32,
-    /// Stop when the worst case beats the set's worst by at most this (the metric's unit).
-    pub tolerance: f64,
-    /// Evaluations of each worst-case search (≥ 1).
-    pub budget: u64,
-    /// The metric the worst-case search maximises (default: the objective's first term's).
-    pub metric: String,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawRobust {
-    rounds: u32,
-    tolerance: f64,
-    budget: u64,
-    metric: Option<String>,
-}
-
-fn cfg(key: &str, reason: impl Into<String>) -> ConfigError {
-    ConfigError::new(format!("tune.robust.{key}"), reason)
-}
-
-impl Robust {
-    /// Parse `[tune.robust]`; `default_metric` is the objective's first term's, `metrics`
-    /// the study's metric columns.
-    pub fn from_value(v: toml::Value, default_metric: &str, metrics: &[String]) -> Result<Robust, ConfigError> {
-        let raw: RawRobust = serde_path_to_error::deserialize(v).map_err(|e| {
-            let path = e.path().to_string();
-            let key = if path == "." { "tune.robust".to_string() } else { format!("tune.robust.{path}") };
-            ConfigError::new(key, e.into_inner().message().trim().to_string())
-        })?;
-        if !(1..=MAX_ROUNDS).contains(&raw.rounds) {
-            return Err(cfg("rounds", format!("must be in 1..={MAX_ROUNDS} (got {})", raw.rounds)));
-        }
-        if !(raw.tolerance.is_finite() && raw.tolerance >= 0.0) {
-            return Err(cfg("tolerance", format!("must be ≥ 0 and finite, in the metric's unit (got {})", raw.tolerance)));
-        }
-        if raw.budget == 0 {
-            return Err(cfg("budget", "must be ≥ 1 evaluation (got 0)"));
-        }
-        let metric = raw.metric.unwrap_or_else(|| default_metric.to_string());
-        if !metrics.contains(&metric) {
-            return Err(cfg("metric", format!("unknown metric `{metric}` (the study's: {})", metrics.join(", "))));
-        }
-        Ok(Robust { rounds: raw.rounds, tolerance: raw.tolerance, budget: raw.budget, metric })
-    }
+/// What a tune reports while it runs.
+pub enum Progress<'a> {
+    /// The history of the current round's search (a plain tune has one round, 0), after
+    /// each evaluated batch.
+    Evaluations {
+        /// The round, from 0.
+        round: u32,
+        /// Its history so far.
+        rows: &'a [HistoryRow],
+    },
+    /// A robust tune's round has finished.
+    Round(&'a Round),
 }
 
 /// One round of a robust tune.
@@ -140,13 +95,6 @@ impl RobustOutcome {
     }
 }
 
-/// The worst-case problem of candidate `x` in round `round`.
-pub fn worst_case_of(file: &TuneFile, robust: &Robust, x: &[f64], round: u32) -> Result<WorstCase, TuneError> {
-    let seed = splitmix64(file.spec.search.seed ^ (u64::from(round) << 32 | 0x0b_057));
-    let goal = Goal::Metric(robust.metric.clone());
-    Ok(WorstCase::new(file.candidate_study(x)?, file.controller_name(), goal, robust.budget, seed)?)
-}
-
 /// The largest `metric` among the ok runs of `sets` (−∞ when none is ok).
 pub fn largest(sets: &[RunValues], metric: &str) -> f64 {
     sets.iter()
@@ -165,11 +113,11 @@ pub fn run_rounds(
 ) -> Result<RobustOutcome, TuneError> {
     let (mut set, mut found, mut rounds) = (Vec::<Study>::new(), Vec::new(), Vec::new());
     let mut start = file.start.clone();
-    let factors = worst_case_of(file, robust, &start, 0)?.spec.space.coordinate_names();
+    let factors = file.worst_case(robust, &start, 0)?.spec.space.coordinate_names();
     let stop = loop {
         let r = rounds.len() as u32;
         let dir = out.join(format!("round-{r}"));
-        let evaluator = EngineEvaluator::of(file, exec, pool).with_scenarios(&set);
+        let evaluator = file.evaluator(exec, pool).with_scenarios(&set);
         let n_set = set.len();
         let hashes: Vec<&str> = set.iter().map(|s| s.hash.as_str()).collect();
         let problem = format!(
@@ -186,9 +134,10 @@ pub fn run_rounds(
             progress(Progress::Round(&rounds[r as usize]));
             break format!("round {r} found no feasible candidate");
         };
-        let runs = evaluator.runs(&best)?.map_err(|reason| TuneError::Solver(format!("best of round {r}: {reason}")))?;
+        let runs =
+            evaluator.runs(&best)?.map_err(|reason| TuneError::Solver(format!("best of round {r}: {reason}")))?;
         let set_worst = largest(&runs, &robust.metric);
-        let problem = worst_case_of(file, robust, &best, r)?;
+        let problem = file.worst_case(robust, &best, r)?;
         let (outcome, wc_replayed) = search_into(&problem, exec, &dir.join("worst_case"), pool, &mut |_| {})?;
         let worst = problem.worst(&outcome.history);
         let report = WorstCaseReport { worst, outcome, replayed: wc_replayed, sobol: Vec::new(), sobol_worst: None };
@@ -272,7 +221,7 @@ pub fn worst_over(
     scenarios: &[Study],
     x: &[f64],
 ) -> Result<SetWorst, TuneError> {
-    let evaluator = EngineEvaluator::of(file, exec, pool).with_scenarios(scenarios);
+    let evaluator = file.evaluator(exec, pool).with_scenarios(scenarios);
     let runs = evaluator.runs(x)?.map_err(|reason| TuneError::Solver(format!("candidate {x:?}: {reason}")))?;
     let found = &runs[1..];
     let failed_runs = found.iter().flat_map(|s| &s.ok).filter(|ok| !**ok).count() as u64;

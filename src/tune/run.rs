@@ -24,12 +24,12 @@ use std::path::Path;
 use std::sync::Arc;
 
 use super::TuneError;
+use super::checkpoint::search_over;
 use super::evaluator::EngineEvaluator;
 use super::file::{TuneFile, plain_name, tuned_name};
-use super::history::{HistoryLayout, read_history, write_history};
 use super::objective::{Estimate, Evaluation, RunValues};
-use super::robust::{Round, RobustOutcome, run_rounds, worst_over};
-use super::search::{HistoryRow, TuneOutcome, Tuner};
+use super::robust::{Progress, RobustOutcome, Round, run_rounds, worst_over};
+use super::search::{HistoryRow, TuneOutcome};
 use crate::atomic_write;
 use crate::study::evaluate::thread_pool;
 use crate::study::runner::{RunOptions, run_study};
@@ -69,20 +69,6 @@ pub struct Comparison {
     pub best_runs: RunValues,
 }
 
-/// What a tune reports while it runs.
-pub enum Progress<'a> {
-    /// The history of the current round's search (a plain tune has one round, 0), after
-    /// each evaluated batch.
-    Evaluations {
-        /// The round, from 0.
-        round: u32,
-        /// Its history so far.
-        rows: &'a [HistoryRow],
-    },
-    /// A robust tune's round has finished.
-    Round(&'a Round),
-}
-
 /// Run the tune of `file` into `out` on `threads` workers; `progress` is called with the
 /// history after every evaluated batch, and after each round of a robust tune.
 pub fn run_tune(
@@ -95,9 +81,8 @@ pub fn run_tune(
     let pool = thread_pool(threads)?;
     let (outcome, replayed, robust) = match &file.robust {
         None => {
-            let (outcome, replayed) = search(file, exec, out, &pool, &mut |rows| {
-                progress(Progress::Evaluations { round: 0, rows })
-            })?;
+            let (outcome, replayed) =
+                search(file, exec, out, &pool, &mut |rows| progress(Progress::Evaluations { round: 0, rows }))?;
             (outcome, replayed, None)
         }
         Some(spec) => {
@@ -110,7 +95,7 @@ pub fn run_tune(
         write_json(out, &summary_json(file, &outcome, None, None, None))?;
         return Ok(TuneReport { outcome, replayed, validation: None, robust });
     };
-    let evaluator = EngineEvaluator::of(file, exec, &pool);
+    let evaluator = file.evaluator(exec, &pool);
     let training = training_estimates(file, &evaluator, &best.parameters)?;
     let plain = robust.as_ref().and_then(RobustOutcome::plain_best).map(|p| p.parameters.as_slice());
     let text = file.best_study_text(&best.parameters, plain)?;
@@ -134,32 +119,8 @@ pub fn search(
     progress: &mut dyn FnMut(&[HistoryRow]),
 ) -> Result<(TuneOutcome, usize), TuneError> {
     let problem = format!("tune of {} on study {}", file.controller_name(), file.training.hash);
-    let evaluator = EngineEvaluator::of(file, exec, pool);
+    let evaluator = file.evaluator(exec, pool);
     search_over(file, &evaluator, problem, out, &file.start, progress)
-}
-
-/// The search of `file`'s tune by `evaluator` from `start` into `dir`'s
-/// `history.parquet`, resumed from it when it records the same `problem`.
-pub fn search_over(
-    file: &TuneFile,
-    evaluator: &EngineEvaluator,
-    problem: String,
-    dir: &Path,
-    start: &[f64],
-    progress: &mut dyn FnMut(&[HistoryRow]),
-) -> Result<(TuneOutcome, usize), TuneError> {
-    std::fs::create_dir_all(dir).map_err(|e| StudyError::io(dir, e))?;
-    let layout = HistoryLayout::of_problem(&file.spec, problem);
-    let history = dir.join("history.parquet");
-    let recorded = if history.exists() { read_history(&history, &layout)? } else { Vec::new() };
-    let replayed = recorded.len();
-    let outcome = Tuner::new(&file.spec, evaluator).run(start, recorded, &mut |rows| {
-        write_history(&history, &layout, rows)?;
-        progress(rows);
-        Ok(())
-    })?;
-    write_history(&history, &layout, &outcome.history)?;
-    Ok((outcome, replayed))
 }
 
 fn write_file(path: &Path, bytes: &[u8]) -> Result<(), TuneError> {
@@ -378,11 +339,16 @@ fn round_json(rounds: &RobustOutcome, r: &Round) -> serde_json::Value {
 fn write_rounds(path: &Path, rounds: &RobustOutcome) -> Result<(), TuneError> {
     use arrow_array::{ArrayRef, BooleanArray, Float64Array, RecordBatch, UInt32Array, UInt64Array};
     let rs = &rounds.rounds;
-    let f64s = |f: &dyn Fn(&Round) -> f64| Arc::new(Float64Array::from_iter(rs.iter().map(|r| Some(f(r)).filter(|v| !v.is_nan())))) as ArrayRef;
+    let f64s = |f: &dyn Fn(&Round) -> f64| {
+        Arc::new(Float64Array::from_iter(rs.iter().map(|r| Some(f(r)).filter(|v| !v.is_nan())))) as ArrayRef
+    };
     let mut columns: Vec<(String, ArrayRef)> = vec![
         ("round".into(), Arc::new(UInt32Array::from_iter_values(rs.iter().map(|r| r.round)))),
         ("scenarios_in_set".into(), Arc::new(UInt64Array::from_iter_values(rs.iter().map(|r| r.scenarios as u64)))),
-        ("tune_evaluations".into(), Arc::new(UInt64Array::from_iter_values(rs.iter().map(|r| r.tune.history.len() as u64)))),
+        (
+            "tune_evaluations".into(),
+            Arc::new(UInt64Array::from_iter_values(rs.iter().map(|r| r.tune.history.len() as u64))),
+        ),
         ("objective".into(), f64s(&|r| r.tune.best_row().map_or(f64::NAN, |b| b.evaluation.objective))),
         ("set_worst".into(), f64s(&|r| r.set_worst)),
         ("worst_case".into(), f64s(&|r| r.found.unwrap_or(f64::NAN))),

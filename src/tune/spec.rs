@@ -389,3 +389,64 @@ fn search(s: &RawSearch) -> Result<Search, ConfigError> {
     search.validate()?;
     Ok(search)
 }
+
+/// Largest number of rounds.
+pub const MAX_ROUNDS: u32 = 100;
+
+/// `[tune.robust]`, validated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Robust {
+    /// Rounds at most (≥ 1): tunes, each followed by a worst-case search.
+    pub rounds: u32,
+    /// Stop when the worst case beats the set's worst by at most this (the metric's unit).
+    pub tolerance: f64,
+    /// Evaluations of each worst-case search (≥ 1).
+    pub budget: u64,
+    /// The metric the worst-case search maximises (default: the objective's first term's).
+    pub metric: String,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRobust {
+    rounds: u32,
+    tolerance: f64,
+    budget: u64,
+    metric: Option<String>,
+}
+
+fn robust_cfg(key: &str, reason: impl Into<String>) -> ConfigError {
+    ConfigError::new(format!("tune.robust.{key}"), reason)
+}
+
+impl Robust {
+    /// Parse `[tune.robust]`; `default_metric` is the objective's first term's, `metrics`
+    /// the study's metric columns.
+    pub fn from_value(v: toml::Value, default_metric: &str, metrics: &[String]) -> Result<Robust, ConfigError> {
+        let raw: RawRobust = serde_path_to_error::deserialize(v).map_err(|e| {
+            let path = e.path().to_string();
+            let key = if path == "." { "tune.robust".to_string() } else { format!("tune.robust.{path}") };
+            ConfigError::new(key, e.into_inner().message().trim().to_string())
+        })?;
+        if !(1..=MAX_ROUNDS).contains(&raw.rounds) {
+            return Err(robust_cfg("rounds", format!("must be in 1..={MAX_ROUNDS} (got {})", raw.rounds)));
+        }
+        if !(raw.tolerance.is_finite() && raw.tolerance >= 0.0) {
+            return Err(robust_cfg(
+                "tolerance",
+                format!("must be ≥ 0 and finite, in the metric's unit (got {})", raw.tolerance),
+            ));
+        }
+        if raw.budget == 0 {
+            return Err(robust_cfg("budget", "must be ≥ 1 evaluation (got 0)"));
+        }
+        let metric = raw.metric.unwrap_or_else(|| default_metric.to_string());
+        if !metrics.contains(&metric) {
+            return Err(robust_cfg(
+                "metric",
+                format!("unknown metric `{metric}` (the study's: {})", metrics.join(", ")),
+            ));
+        }
+        Ok(Robust { rounds: raw.rounds, tolerance: raw.tolerance, budget: raw.budget, metric })
+    }
+}

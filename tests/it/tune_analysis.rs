@@ -12,10 +12,10 @@ use std::path::Path;
 use detumble::control::design::ControllerConfig;
 use detumble::control::lmi::generated::two_link_grid;
 use detumble::model::two_link::TwoLinkParams;
-use nalgebra::{Complex, DMatrix};
 use detumble::tune::analysis::Analysis;
 use detumble::tune::file::TuneFile;
 use detumble::tune::history::{HistoryLayout, read_history};
+use nalgebra::{Complex, DMatrix};
 
 /// A tune of the H∞ weights Q1, Q2 (computed-torque form) of the 2-link arm on two short
 /// runs, J = the mean RMS error, with `tail` appended (constraints, `[tune.analysis]`).
@@ -169,7 +169,8 @@ fn a_tune_bounded_by_the_norm_keeps_the_bound_on_every_feasible_candidate() {
     let norm_at = |x: &[f64]| analysis.norm(&file.candidate_study(x).unwrap(), "hinf").unwrap();
     // a bound just above the start's norm: the start is feasible, larger gains may not be
     let bound = 1.001 * norm_at(&file.start);
-    let constraint = format!("[[tune.constraints]]\nmetric = \"closed_loop_hinf_norm\"\nstatistic = \"max\"\nupper = {bound}\n");
+    let constraint =
+        format!("[[tune.constraints]]\nmetric = \"closed_loop_hinf_norm\"\nstatistic = \"max\"\nupper = {bound}\n");
     let path = d.join("tune.toml");
     std::fs::write(&path, tune_text("computed-torque", [0.0, 1.0], &constraint)).unwrap();
     let out = d.join("out");
@@ -184,7 +185,12 @@ fn a_tune_bounded_by_the_norm_keeps_the_bound_on_every_feasible_candidate() {
     assert_eq!(rows.len(), 12);
     for r in &rows {
         let norm = r.evaluation.constraints[0];
-        assert_eq!(norm, norm_at(&r.parameters), "evaluation {}: the column is the analysis of its parameters", r.index);
+        assert_eq!(
+            norm,
+            norm_at(&r.parameters),
+            "evaluation {}: the column is the analysis of its parameters",
+            r.index
+        );
         if file.spec.objective.feasible(&r.evaluation) {
             assert!(norm <= bound, "evaluation {}", r.index);
         }
@@ -210,12 +216,15 @@ fn bad_analysis_input_exits_2_naming_the_key() {
     let d = tmp("tune_analysis", "bad");
     refused(&d, "johansson", &tune_text("johansson", [0.0, 1.0], ""), "tune.analysis");
     refused(&d, "eps", &tune_text("computed-torque", [0.0, 1.5], ""), "tune.analysis.eps[1]");
-    let space = tune_text("computed-torque", [0.0, 1.0], "").replace("problem = \"two-link\"\neps = [0.0, 1.0]", "problem = \"space-robot\"\nscale = [1.0, 1.2]");
+    let space = tune_text("computed-torque", [0.0, 1.0], "")
+        .replace("problem = \"two-link\"\neps = [0.0, 1.0]", "problem = \"space-robot\"\nscale = [1.0, 1.2]");
     refused(&d, "plant", &space, "tune.analysis.problem");
-    let unknown = tune_text("computed-torque", [0.0, 1.0], "").replace("[tune.analysis.grid]", "bogus = 1\n[tune.analysis.grid]");
+    let unknown =
+        tune_text("computed-torque", [0.0, 1.0], "").replace("[tune.analysis.grid]", "bogus = 1\n[tune.analysis.grid]");
     refused(&d, "unknown", &unknown, "tune.analysis");
     // the analysis metric without [tune.analysis]
-    let text = tune_text("computed-torque", [0.0, 1.0], "").replace("metric = \"rms_error_rad\"", "metric = \"closed_loop_hinf_norm\"");
+    let text = tune_text("computed-torque", [0.0, 1.0], "")
+        .replace("metric = \"rms_error_rad\"", "metric = \"closed_loop_hinf_norm\"");
     let metric = text[..text.find("[tune.analysis]").unwrap()].to_string();
     refused(&d, "metric", &metric, "tune.objective[0].metric");
 }

@@ -134,7 +134,8 @@ fn history(dir: &Path) -> Vec<HistoryRow> {
 /// best.toml and the validation rows.
 fn outputs(out: &Path) -> String {
     let rounds = json(out)["robust"]["rounds"].as_array().unwrap().len();
-    let histories: Vec<String> = (0..rounds).map(|r| format!("{:?}", history(&out.join(format!("round-{r}"))))).collect();
+    let histories: Vec<String> =
+        (0..rounds).map(|r| format!("{:?}", history(&out.join(format!("round-{r}"))))).collect();
     let read = |f: &str| std::fs::read_to_string(out.join(f)).unwrap();
     format!(
         "{histories:?}\n{}\n{}\n{:?}",
@@ -225,7 +226,8 @@ fn a_robust_tune_is_the_same_on_1_and_2_threads_and_when_killed_and_rerun() {
     assert_eq!(tune(&file, &two, &["--threads", "2"]).status.code(), Some(0));
     assert_eq!(outputs(&one), outputs(&two));
     // kill inside round 0's tune, inside its worst-case search, and inside round 1
-    let points = [("round-0/history.parquet", 5), ("round-0/worst_case/history.parquet", 3), ("round-1/history.parquet", 4)];
+    let points =
+        [("round-0/history.parquet", 5), ("round-0/worst_case/history.parquet", 3), ("round-1/history.parquet", 4)];
     let mut killed_at = Vec::new();
     for (file_name, rows) in points {
         let mut child = Command::new(bin())

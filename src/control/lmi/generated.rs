@@ -16,6 +16,7 @@
 //! one coordinate, see [`crate::control::lmi::file::Generated`]).
 
 use nalgebra::DMatrix;
+use rayon::prelude::*;
 
 use super::analysis::{StateSpace, hinf_norm_brl, spectral_abscissa};
 use super::synthesis::{Polytope, Vertex};
@@ -155,11 +156,17 @@ pub fn grid_check<'a>(
     let mut check =
         GridCheck { points: 0, max_real_eigenvalue: f64::NEG_INFINITY, worst_norm: Some(0.0), worst_at: Vec::new() };
     let mut worst = (f64::NEG_INFINITY, f64::NEG_INFINITY);
-    for (at, g) in grid {
-        let v = error_vertex(g, w);
-        let closed = StateSpace { a: &v.a + &v.b2 * k, b: v.b1.clone(), c: &v.c1 + &v.d12 * k, d: v.d11.clone() };
-        let abscissa = spectral_abscissa(&closed.a);
-        let norm = hinf_norm_brl(&closed).gamma;
+    // each point's solve on the current rayon pool, then the reduction in grid order
+    let grid: Vec<(&[f64], &DMatrix<f64>)> = grid.collect();
+    let solved: Vec<(f64, Option<f64>)> = grid
+        .par_iter()
+        .map(|(_, g)| {
+            let v = error_vertex(g, w);
+            let closed = StateSpace { a: &v.a + &v.b2 * k, b: v.b1.clone(), c: &v.c1 + &v.d12 * k, d: v.d11.clone() };
+            (spectral_abscissa(&closed.a), hinf_norm_brl(&closed).gamma)
+        })
+        .collect();
+    for (&(at, _), (abscissa, norm)) in grid.iter().zip(solved) {
         check.points += 1;
         check.max_real_eigenvalue = check.max_real_eigenvalue.max(abscissa);
         check.worst_norm = check.worst_norm.zip(norm).map(|(a, b)| a.max(b));
