@@ -465,21 +465,25 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Hinf<N, P> {
     fn command(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, _x: &[f64]) -> SVector<f64, N> {
         let e = self.nominal.config_error(meas.q, &r.q);
         let e_dot = meas.v - r.v;
-        let (h, c) = self.nominal.mass_and_coriolis(meas.q, &meas.v);
+        let (q, v) = (meas.q, &meas.v);
+        // H0 x + C0 w through the nominal model's inverse dynamics (one recursive pass on
+        // a multibody plant: no C matrix is formed)
         match self.form {
             HinfForm::Johansson => {
                 let s = self.t11 * e_dot + self.t12 * e;
                 let u = -(self.r_inv * s);
-                let y = solve_inertia(&h, &(u - c * s));
-                h * (r.a - self.lambda * e_dot + self.t11_inv * y) + c * meas.v
+                let h = self.nominal.mass_matrix(q);
+                let c_s = self.nominal.inertial_force(q, v, &SVector::zeros(), &s);
+                let y = solve_inertia(&h, &(u - c_s));
+                self.nominal.inertial_force(q, v, &(r.a - self.lambda * e_dot + self.t11_inv * y), v)
             }
             HinfForm::ComputedTorque | HinfForm::Lmi => {
                 let u = -(self.kv * e_dot + self.kp * e);
-                h * (r.a + u) + c * meas.v
+                self.nominal.inertial_force(q, v, &(r.a + u), v)
             }
             HinfForm::PaperLiteral => {
                 let u = -(self.kv * e_dot + self.kp * e);
-                h * (r.a + u) + c * r.v
+                self.nominal.inertial_force(q, v, &(r.a + u), &r.v)
             }
         }
     }

@@ -34,6 +34,12 @@ pub trait Plant<const N: usize, T: Real = f64>: Send {
     fn mass_and_coriolis(&mut self, q: &[T], v: &SVector<T, N>) -> (SMatrix<T, N, N>, SMatrix<T, N, N>) {
         (self.mass_matrix(q), self.coriolis_matrix(q, v))
     }
+    /// H(q) a + C(q, v) w (N·m / N), C of [`Plant::coriolis_matrix`]: the inverse dynamics
+    /// for w = v, C(q, v) w alone for a = 0; plants with a recursive pass override it.
+    fn inertial_force(&mut self, q: &[T], v: &SVector<T, N>, a: &SVector<T, N>, w: &SVector<T, N>) -> SVector<T, N> {
+        let (h, c) = self.mass_and_coriolis(q, v);
+        h * a + c * w
+    }
     /// Forward dynamics v̇ = H⁻¹(τ − C v), and the lanes whose mass matrix is not
     /// positive definite (e.g. the printed 2-link coupling); their v̇ is NaN.
     fn acceleration(&mut self, q: &[T], v: &SVector<T, N>, tau: &SVector<T, N>) -> (SVector<T, N>, LaneMask);

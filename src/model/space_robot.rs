@@ -269,6 +269,18 @@ impl Plant<NV> for SpaceRobot {
         SMatrix::<f64, NV, NV>::from_fn(|i, j| c[(i, j)])
     }
 
+    /// One RNEA-like pass ([`mb::mass_coriolis_product`]), no matrix formed.
+    fn inertial_force(
+        &mut self,
+        q: &[f64],
+        v: &SVector<f64, NV>,
+        a: &SVector<f64, NV>,
+        w: &SVector<f64, NV>,
+    ) -> SVector<f64, NV> {
+        let tau = mb::mass_coriolis_product(&self.model, &mut self.data, q, v.as_slice(), a.as_slice(), w.as_slice());
+        SVector::<f64, NV>::from_column_slice(tau.as_slice())
+    }
+
     fn acceleration(
         &mut self,
         q: &[f64],
@@ -547,6 +559,18 @@ mod tests {
         let hdot = (robot.mass_matrix(&qp) - robot.mass_matrix(&qm)) / (2.0 * dt);
         let n = hdot - c * 2.0;
         assert!((n + n.transpose()).norm() < 1e-6 * hdot.norm().max(1.0), "{:e}", (n + n.transpose()).norm());
+    }
+
+    /// The recursive H a + C w is the trait's matrix default, for w ≠ v.
+    #[test]
+    fn inertial_force_is_mass_times_a_plus_coriolis_times_w() {
+        let mut robot = SpaceRobot::paper(SpaceRobotMode::FreeFlying);
+        let (q, v) = sample_state();
+        let a = SVector::<f64, NV>::from_fn(|i, _| (i as f64 * 0.7).cos());
+        let w = SVector::<f64, NV>::from_fn(|i, _| 0.3 - 0.04 * i as f64);
+        let expect = robot.mass_matrix(&q) * a + robot.coriolis_matrix(&q, &v) * w;
+        let got = robot.inertial_force(&q, &v, &a, &w);
+        assert!((got - expect).norm() < 1e-12 * expect.norm(), "{:e}", (got - expect).norm());
     }
 
     #[test]

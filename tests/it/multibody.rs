@@ -117,6 +117,31 @@ fn coriolis_matrix_reproduces_bias_and_mdot_minus_2c_is_skew() {
     }
 }
 
+/// M a + C(q, v) w in one pass against the matrices, for w unrelated to v, and RNEA's τ
+/// for w = v; floating and fixed roots, chain and tree (the Panda's prismatic fingers).
+#[test]
+fn mass_coriolis_product_matches_the_matrices() {
+    let mut rng = Rng(13);
+    for (name, model) in models() {
+        let mut data = MultibodyData::new(&model);
+        for _ in 0..5 {
+            let q = random_q(&model, &mut rng);
+            let (v, a, w) = (rng.vec(model.nv(), 1.0), rng.vec(model.nv(), 1.0), rng.vec(model.nv(), 1.0));
+            let (qs, vs) = (q.as_slice(), v.as_slice());
+            let m = crba(&model, &mut data, qs).clone();
+            let c = coriolis_matrix(&model, &mut data, qs, vs).clone();
+            let expect = &m * &a + &c * &w;
+            let got = mass_coriolis_product(&model, &mut data, qs, vs, a.as_slice(), w.as_slice()).clone();
+            assert!(relv(&got, &expect) < 1e-12, "{name}: M a + C w: {:.2e}", relv(&got, &expect));
+            let cw = mass_coriolis_product(&model, &mut data, qs, vs, &vec![0.0; model.nv()], w.as_slice()).clone();
+            assert!(relv(&cw, &(&c * &w)) < 1e-12, "{name}: C w: {:.2e}", relv(&cw, &(&c * &w)));
+            let tau = rnea(&model, &mut data, qs, vs, a.as_slice()).clone();
+            let same = mass_coriolis_product(&model, &mut data, qs, vs, a.as_slice(), vs).clone();
+            assert!(relv(&same, &tau) < 1e-14, "{name}: w = v is not RNEA: {:.2e}", relv(&same, &tau));
+        }
+    }
+}
+
 #[test]
 fn crba_is_the_hessian_of_kinetic_energy() {
     let mut rng = Rng(4);
@@ -650,6 +675,7 @@ fn algorithms_do_not_allocate() {
         bias_forces(&model, &mut data, q, v);
         aba(&model, &mut data, q, v, a);
         coriolis_matrix(&model, &mut data, q, v);
+        mass_coriolis_product(&model, &mut data, q, v, a, v);
         let _ = center_of_mass(&model, &mut data, q);
         let _ = momentum(&model, &mut data, q, v);
         let _ = kinetic_energy(&model, &mut data, q, v);

@@ -10,6 +10,8 @@
 //!
 //! * `crba`: composite-rigid-body algorithm, `M(q)`.
 //! * `rnea`: recursive Newton–Euler, `τ = M(q) v̇ + h(q, v)`; `bias_forces` = `h = C v`.
+//! * `mass_coriolis_product`: `M(q) a + C(q, v) w` for any `w`, `C` the matrix below,
+//!   in one RNEA-like pass (no matrix is formed; RNEA's τ when `w = v`).
 //! * `aba`: articulated-body algorithm, `v̇ = M⁻¹ (τ − h)`.
 //! * `coriolis_matrix`: `C(q, v) = Σ_k J_kᵀ (I_k J̇_k + B_k J_k)` with world-frame
 //!   body Jacobians `J_k` and `B_k = ½ (v_k ×* I_k − I_k v_k × + (I_k v_k) ×̄*)`,
@@ -40,6 +42,8 @@ pub struct MultibodyData {
     pub a: Vec<Motion>,
     /// Body force (RNEA), body coordinates.
     pub f: Vec<Force>,
+    /// Body twist for the second velocity `w` of `mass_coriolis_product`, body coordinates.
+    vw: Vec<Motion>,
     /// Composite inertias (CRBA), world frame at the world origin.
     pub ycrb: Vec<InertiaOrigin>,
     /// Joint motion subspace (1-DOF joints), world frame at the world origin.
@@ -88,6 +92,7 @@ impl MultibodyData {
             v: vec![Motion::ZERO; nb],
             a: vec![Motion::ZERO; nb],
             f: vec![Force::ZERO; nb],
+            vw: vec![Motion::ZERO; nb],
             ycrb: vec![InertiaOrigin::from_inertia(&Inertia::ZERO); nb],
             s_w: vec![Motion::ZERO; nb],
             mass_matrix: DMatrix::zeros(nv, nv),
@@ -251,13 +256,12 @@ pub(crate) fn fill_frame_jacobian(model: &MultibodyModel, o_m: &[Se3], frame: Fr
     }
 }
 
-/// Body twist of the free root in body coordinates from our `v`, and the
-/// velocity-product part of its body acceleration, `Ṫ v = (−ω_b × v_b, 0)`.
+/// Body twist of the free root in body coordinates from our `v`: `T v`.
 #[inline(always)]
-fn free_root_velocity(rot: &Matrix3<f64>, v: &[f64]) -> (Motion, Motion) {
+fn free_root_velocity(rot: &Matrix3<f64>, v: &[f64]) -> Motion {
     let lin = rot.tr_mul(&Vector3::new(v[0], v[1], v[2]));
     let ang = rot.tr_mul(&Vector3::new(v[3], v[4], v[5]));
-    (Motion { lin, ang }, Motion { lin: -ang.cross(&lin), ang: Vector3::zeros() })
+    Motion { lin, ang }
 }
 
 /// Inverse dynamics (RNEA): `τ = M(q) a + h(q, v)` into `data.tau` (no gravity).
@@ -269,62 +273,114 @@ pub fn rnea<'a>(
     a: &[f64],
 ) -> &'a DVector<f64> {
     check_sizes(model, q, &[v, a]);
-    rnea_impl(model, data, q, v, Some(a));
+    rnea_impl(model, data, q, v, None, Some(a));
     &data.tau
 }
 
 /// Bias forces `h(q, v) = C(q, v) v` (RNEA with zero acceleration) into `data.tau`.
 pub fn bias_forces<'a>(model: &MultibodyModel, data: &'a mut MultibodyData, q: &[f64], v: &[f64]) -> &'a DVector<f64> {
     check_sizes(model, q, &[v]);
-    rnea_impl(model, data, q, v, None);
+    rnea_impl(model, data, q, v, None, None);
     &data.tau
 }
 
+/// `M(q) a + C(q, v) w` into `data.tau`, with `C` the Coriolis matrix of
+/// [`coriolis_matrix`] (`Ṁ − 2C` skew-symmetric), in one pass and without forming
+/// either matrix.
+///
+/// `C(q, v) w = Σ_k J_kᵀ (I_k J̇_k w + B_k J_k w)` (Echeandia & Wensing 2021, eq. 18–22)
+/// is evaluated as the RNEA evaluates `C v`: in body coordinates, body `k`'s twist
+/// `u_k = J_k w` and `J̇_k w` recurse outwards (`J̇_k w = X_k J̇_{λ(k)} w + v_k × S_k w_k`,
+/// `v_k × ·` the derivative of the world-frame motion subspace), the body force
+/// `f_k = I_k (a_k − ½ v_k × u_k) + ½ (v_k ×* I_k u_k + u_k ×* I_k v_k)` (that is,
+/// `I_k a_k + B_k u_k`, `a_k` including `J_k a`) accumulates inwards and is projected
+/// on the joint axes. For `w = v` it is [`rnea`]'s τ, to rounding.
+pub fn mass_coriolis_product<'a>(
+    model: &MultibodyModel,
+    data: &'a mut MultibodyData,
+    q: &[f64],
+    v: &[f64],
+    a: &[f64],
+    w: &[f64],
+) -> &'a DVector<f64> {
+    check_sizes(model, q, &[v, a, w]);
+    rnea_impl(model, data, q, v, Some(w), Some(a));
+    &data.tau
+}
+
+/// Velocity-product part of the free root's body acceleration for a second velocity
+/// with body twist `u`: `J̇_root w = (v_lin × u_ang, 0)` in body coordinates (the
+/// world-aligned root columns `(p × e_k, e_k)` change at `(ṗ × e_k, 0)`); `Ṫ v` for `u = v`.
 #[inline(always)]
-fn rnea_impl(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v: &[f64], a: Option<&[f64]>) {
+fn free_root_bias(v: &Motion, u: &Motion) -> Motion {
+    Motion { lin: v.lin.cross(&u.ang), ang: Vector3::zeros() }
+}
+
+/// The RNEA's passes: `M(q) a + C(q, v) w` with `w = v` when `w` is `None` (the plain
+/// RNEA) and `a = 0` when `a` is `None`.
+#[inline(always)]
+fn rnea_impl(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v: &[f64], w: Option<&[f64]>, a: Option<&[f64]>) {
     let nb = model.bodies.len();
     for i in 0..nb {
         let b = &model.bodies[i];
         let x = joint_transform(model, i, q);
         data.li_m[i] = x;
-        let (vi, ai) = match b.joint {
+        let (vi, ui, ai) = match b.joint {
             JointKind::Free => {
-                let (vb, mut ab) = free_root_velocity(&x.rot, &v[b.iv..b.iv + 6]);
+                let vb = free_root_velocity(&x.rot, &v[b.iv..b.iv + 6]);
+                let ub = w.map_or(vb, |w| free_root_velocity(&x.rot, &w[b.iv..b.iv + 6]));
+                let mut ab = free_root_bias(&vb, &ub);
                 if let Some(a) = a {
                     ab.lin += x.rot.tr_mul(&Vector3::new(a[b.iv], a[b.iv + 1], a[b.iv + 2]));
                     ab.ang += x.rot.tr_mul(&Vector3::new(a[b.iv + 3], a[b.iv + 4], a[b.iv + 5]));
                 }
-                (vb, ab)
+                (vb, ub, ab)
             }
             JointKind::Revolute { axis } | JointKind::Prismatic { axis } => {
                 let revolute = matches!(b.joint, JointKind::Revolute { .. });
-                let (vp, ap) = match b.parent {
-                    Some(p) => (x.act_inv_motion(&data.v[p]), x.act_inv_motion(&data.a[p])),
-                    None => (Motion::ZERO, Motion::ZERO),
+                let (vp, up, ap) = match b.parent {
+                    Some(p) => (
+                        x.act_inv_motion(&data.v[p]),
+                        w.map_or(Motion::ZERO, |_| x.act_inv_motion(&data.vw[p])),
+                        x.act_inv_motion(&data.a[p]),
+                    ),
+                    None => (Motion::ZERO, Motion::ZERO, Motion::ZERO),
                 };
-                let w = axis * v[b.iv];
+                let sv = axis * v[b.iv];
+                let sw = w.map_or(sv, |w| axis * w[b.iv]);
                 let acc = a.map_or(0.0, |a| a[b.iv]);
                 let mut vi = vp;
+                let mut ui = up;
                 let mut ai = ap;
                 if revolute {
-                    vi.ang += w;
+                    vi.ang += sv;
+                    ui.ang += sw;
                     ai.ang += axis * acc;
-                    // v × (0, w)
-                    ai.lin += vi.lin.cross(&w);
-                    ai.ang += vi.ang.cross(&w);
+                    // v × (0, S w)
+                    ai.lin += vi.lin.cross(&sw);
+                    ai.ang += vi.ang.cross(&sw);
                 } else {
-                    vi.lin += w;
+                    vi.lin += sv;
+                    ui.lin += sw;
                     ai.lin += axis * acc;
-                    // v × (w, 0)
-                    ai.lin += vi.ang.cross(&w);
+                    // v × (S w, 0)
+                    ai.lin += vi.ang.cross(&sw);
                 }
-                (vi, ai)
+                (vi, if w.is_some() { ui } else { vi }, ai)
             }
         };
         data.v[i] = vi;
         data.a[i] = ai;
         let iner = &b.inertia;
-        data.f[i] = iner.act(&ai) + vi.cross_force(&iner.act(&vi));
+        let iv = iner.act(&vi);
+        data.f[i] = match w {
+            None => iner.act(&ai) + vi.cross_force(&iv),
+            Some(_) => {
+                data.vw[i] = ui;
+                // I a + B u, B u = ½ (v ×* I u − I (v × u) + u ×* I v)
+                iner.act(&(ai - vi.cross(&ui) * 0.5)) + (vi.cross_force(&iner.act(&ui)) + ui.cross_force(&iv)) * 0.5
+            }
+        };
     }
     for i in (0..nb).rev() {
         let b = &model.bodies[i];
@@ -454,8 +510,8 @@ pub fn aba<'a>(
         data.li_m[i] = x;
         let (vi, ci) = match b.joint {
             JointKind::Free => {
-                let (vb, cb) = free_root_velocity(&x.rot, &v[b.iv..b.iv + 6]);
-                root_bias = cb;
+                let vb = free_root_velocity(&x.rot, &v[b.iv..b.iv + 6]);
+                root_bias = free_root_bias(&vb, &vb);
                 (vb, Motion::ZERO)
             }
             JointKind::Revolute { axis } | JointKind::Prismatic { axis } => {
@@ -724,7 +780,7 @@ fn body_velocities(model: &MultibodyModel, data: &mut MultibodyData, v: &[f64]) 
     for i in 0..model.bodies.len() {
         let b = &model.bodies[i];
         data.v[i] = match b.joint {
-            JointKind::Free => free_root_velocity(&data.li_m[i].rot, &v[b.iv..b.iv + 6]).0,
+            JointKind::Free => free_root_velocity(&data.li_m[i].rot, &v[b.iv..b.iv + 6]),
             JointKind::Revolute { axis } | JointKind::Prismatic { axis } => {
                 let mut vi = match b.parent {
                     Some(p) => data.li_m[i].act_inv_motion(&data.v[p]),

@@ -7,7 +7,7 @@
 //!   links merged into their parent), root fixed or floating (6 DOF).
 //! * [`urdf`], [`dh`], [`space_robot`]: model sources.
 //! * [`algorithms`]: forward kinematics, frame Jacobian, CRBA, RNEA, ABA,
-//!   Coriolis matrix, centre of mass, momentum, kinetic energy.
+//!   Coriolis matrix and its products M a + C w, centre of mass, momentum, kinetic energy.
 //! * [`floating`]: generalized inertia H* and Jacobian J* of a free-floating
 //!   arm; configuration rate, integration and difference.
 //!
@@ -34,7 +34,7 @@ pub mod urdf;
 
 pub use algorithms::{
     MultibodyData, aba, bias_forces, center_of_mass, coriolis_matrix, crba, forward_kinematics, frame_jacobian,
-    frame_pose, frame_se3, kinetic_energy, momentum, rnea,
+    frame_pose, frame_se3, kinetic_energy, mass_coriolis_product, momentum, rnea,
 };
 pub use floating::{
     config_difference, config_difference_into, config_rate, generalized_inertia, generalized_jacobian,
