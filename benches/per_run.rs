@@ -4,14 +4,21 @@
 //! `cargo bench --bench per_run` prints CPU seconds per run (the thread's time on CPU from
 //! /proc/thread-self/schedstat) and nanoseconds per right-hand-side evaluation
 //! (4 per RK4 step), best of several repetitions: for a run alone, and, for S2, per run
-//! of four run in the SIMD lanes of one closed loop (as a study runs them, seeds 0–3). With `--python` (and `--numpy`), it also
+//! of four run in the SIMD lanes of one closed loop (as a study runs them, seeds 0–3).
+//! For §3.1 it also prints, measured in the same process on the same clock, one ABA of
+//! the true plant plus one CRBA of the nominal model (the evaluation's essential
+//! dynamics), the evaluation's cost as a multiple of it (issue 20's target: ≤ 2.5), and
+//! the share of the run spent planning the reference (CLIK, before the loop). With `--python` (and `--numpy`), it also
 //! runs the scalar pure-Python (and the numpy per-step) implementation of S2
 //! (`scripts/reference_2link.py`, the same work) once, and prints the ratio of CPU times
 //! and what the issue's target (0.15 s where these take 16 s and 197 s) is on this machine.
 
 use std::hint::black_box;
 
-use detumble::sim::config::RunConfig;
+use detumble::model::Plant;
+use detumble::model::multibody::{MultibodyData, aba, crba};
+use detumble::model::space_robot::{SpaceRobot, SpaceRobotParams};
+use detumble::sim::config::{PlantConfig, ReferenceConfig, RunConfig};
 use detumble::sim::run::{run, run_lanes};
 
 /// CPU time of the calling thread (s), from /proc/thread-self/schedstat (ns on CPU).
@@ -40,9 +47,63 @@ fn bench(name: &str, path: &str, reps: usize) -> f64 {
             cfg.scenario.n_steps(),
             best / evals * 1e9
         );
+        if let PlantConfig::SpaceRobot(p) = &cfg.plant {
+            let essential_us = essential_dynamics_us(p);
+            let per_eval_us = best / evals * 1e6;
+            println!(
+                "{name} [{controller}]: {per_eval_us:.2} µs per evaluation = {:.2}x one ABA (true plant) + one CRBA \
+                 (nominal) = {essential_us:.2} µs (target ≤ 2.5x: {}); run {best:.3} s CPU",
+                per_eval_us / essential_us,
+                if per_eval_us <= 2.5 * essential_us { "met" } else { "not met" }
+            );
+            if let ReferenceConfig::EePath(path) = &cfg.scenario.reference {
+                let plan_s = best_cpu_seconds(reps, || {
+                    black_box(SpaceRobot::nominal(p).plan(path, cfg.scenario.dt_s, cfg.scenario.duration_s).expect("plan"));
+                });
+                println!(
+                    "{name} [{controller}]: of which planning the reference {plan_s:.3} s ({:.2} µs per evaluation), \
+                     the closed loop {:.2} µs per evaluation ({:.2}x)",
+                    plan_s / evals * 1e6,
+                    (best - plan_s) / evals * 1e6,
+                    (best - plan_s) / evals * 1e6 / essential_us
+                );
+            }
+        }
         fastest = fastest.min(best);
     }
     fastest
+}
+
+/// Best CPU seconds of `reps` calls of `f`.
+fn best_cpu_seconds(reps: usize, mut f: impl FnMut()) -> f64 {
+    (0..reps.max(1))
+        .map(|_| {
+            let c0 = cpu_seconds();
+            f();
+            cpu_seconds() - c0
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// CPU µs of one ABA of the true plant plus one CRBA of the nominal model of `p` (the
+/// multibody algorithms alone, as `cargo bench --bench dynamics` times them), at the
+/// neutral configuration with a nonzero velocity and force; best of 20 batches.
+fn essential_dynamics_us(p: &SpaceRobotParams) -> f64 {
+    let (true_plant, nominal) = (SpaceRobot::true_plant(p), SpaceRobot::nominal(p));
+    let (mt, mn) = (true_plant.model(), nominal.model());
+    let (mut dt, mut dn) = (MultibodyData::new(mt), MultibodyData::new(mn));
+    let mut q = vec![0.0; true_plant.nq()];
+    true_plant.neutral_config(&mut q);
+    let v: Vec<f64> = (0..mt.nv()).map(|i| 0.2 - 0.03 * i as f64).collect();
+    let tau: Vec<f64> = (0..mt.nv()).map(|i| 1.0 - 0.1 * i as f64).collect();
+    let calls = 20_000;
+    let batch = best_cpu_seconds(20, || {
+        for _ in 0..calls {
+            black_box(aba(mt, &mut dt, black_box(&q), black_box(&v), black_box(&tau)));
+            black_box(crba(mn, &mut dn, black_box(&q)));
+        }
+    });
+    batch / calls as f64 * 1e6
 }
 
 /// Best CPU seconds per run of four runs of the study at `path` (its first controller,
@@ -100,7 +161,7 @@ fn reference_seconds(r: &Reference) -> f64 {
 }
 
 /// `cargo bench --bench per_run [-- <filter>] [--reps <n>] [--python] [--numpy]`: only
-/// the runs whose name contains the filter, best of n repetitions (default 5 for S2, 1 for
+/// the runs whose name contains the filter, best of n repetitions (default 5 for S2, 3 for
 /// §3.1); `--python` and `--numpy` add the reference S2 runs (the numpy one takes minutes).
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -113,7 +174,7 @@ fn main() {
         .unwrap_or_default();
     let runs = [
         ("2-link S2 (50 s)", "studies/paper_2link_s2.toml", 5),
-        ("space robot §3.1 (15 s)", "studies/paper_space_robot_hinf.toml", 1),
+        ("space robot §3.1 (15 s)", "studies/paper_space_robot_hinf.toml", 3),
     ];
     for (i, (name, path, default_reps)) in runs.into_iter().enumerate().filter(|(_, r)| r.0.contains(filter.as_str())) {
         let alone = bench(name, path, reps.unwrap_or(default_reps));

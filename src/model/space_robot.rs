@@ -220,6 +220,13 @@ impl SpaceRobot {
         SMatrix::<f64, 6, NV>::from_fn(|i, j| self.jac[(i, j)])
     }
 
+    /// End-effector position (m), rotation and Jacobian, from one forward kinematics.
+    pub fn ee_kinematics(&mut self, q: &[f64]) -> (Vector3<f64>, Matrix3<f64>, SMatrix<f64, 6, NV>) {
+        let j = self.ee_jacobian(q);
+        let x = mb::frame_se3(&self.model, &self.data, self.ee);
+        (x.trans, x.rot, j)
+    }
+
     /// Generalized inertia H* (7 × 7) of the free-floating arm.
     pub fn generalized_inertia(&mut self, q: &[f64]) -> SMatrix<f64, 7, 7> {
         let h = mb::generalized_inertia(&self.model, &mut self.data, q);
@@ -357,8 +364,7 @@ impl Plant<NV> for SpaceRobot {
     }
 
     fn outputs(&mut self, q: &[f64], v: &SVector<f64, NV>, out: &mut [f64]) {
-        let j = self.ee_jacobian(q);
-        let x = mb::frame_se3(&self.model, &self.data, self.ee).trans;
+        let (x, _, j) = self.ee_kinematics(q);
         let xd = j.fixed_rows::<3>(0) * v;
         out[..3].copy_from_slice(x.as_slice());
         out[3..6].copy_from_slice(xd.as_slice());

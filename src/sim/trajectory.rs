@@ -210,12 +210,14 @@ impl<const N: usize> Reference<N> for TabulatedReference<N> {
     }
 }
 
+/// End-effector position (m, world), orientation (world ← end effector) and world-aligned
+/// 6×M Jacobian [linear; angular].
+pub type EeKinematics<const M: usize> = (Vector3<f64>, Matrix3<f64>, SMatrix<f64, 6, M>);
+
 /// Forward kinematics of an M-joint arm whose base is held at its desired pose.
 pub trait ArmKinematics<const M: usize> {
-    /// End-effector position (m, world) and orientation (world ← end effector).
-    fn ee_pose(&mut self, q: &SVector<f64, M>) -> (Vector3<f64>, Matrix3<f64>);
-    /// World-aligned 6×M Jacobian [linear; angular] of the end effector.
-    fn ee_jacobian(&mut self, q: &SVector<f64, M>) -> SMatrix<f64, 6, M>;
+    /// End-effector pose and Jacobian at `q`, from one pass of forward kinematics.
+    fn ee_kinematics(&mut self, q: &SVector<f64, M>) -> EeKinematics<M>;
 }
 
 /// The paper's end-effector path and its CLIK gains (§3.1).
@@ -382,12 +384,17 @@ pub fn pose_error(x_d: &Vector3<f64>, x: &Vector3<f64>, r: &Matrix3<f64>) -> Vec
     Vector6::new(x_d.x - x.x, x_d.y - x.y, x_d.z - x.z, w.x, w.y, w.z)
 }
 
-/// J⁺ = Jᵀ (J Jᵀ)⁻¹ and √det(J Jᵀ), or `None` at a singularity.
-pub fn pseudo_inverse<const M: usize>(j: &SMatrix<f64, 6, M>) -> Option<(SMatrix<f64, M, 6>, f64)> {
-    let jjt = j * j.transpose();
-    let chol = jjt.cholesky()?;
-    let det = chol.l().diagonal().product();
-    Some((j.transpose() * chol.inverse(), det))
+/// The resolved rate J⁺ y + (I − J⁺J) z with J⁺ = Jᵀ (J Jᵀ)⁻¹, computed as
+/// z + Jᵀ (J Jᵀ)⁻¹ (y − J z) (one Cholesky solve, no inverse formed), and the
+/// manipulability √det(J Jᵀ); `None` at a singularity.
+pub fn resolved_rate<const M: usize>(
+    j: &SMatrix<f64, 6, M>,
+    y: &Vector6<f64>,
+    z: &SVector<f64, M>,
+) -> Option<(SVector<f64, M>, f64)> {
+    let chol = (j * j.transpose()).cholesky()?;
+    let manipulability = chol.l_dirty().diagonal().product();
+    Some((z + j.tr_mul(&chol.solve(&(y - j * z))), manipulability))
 }
 
 /// Newton on the 6-D pose error at r_A with identity orientation, to 1e−12.
@@ -399,14 +406,13 @@ pub fn refine_initial<const M: usize, K: ArmKinematics<M>>(
     let x_d = Vector3::from(params.start_m);
     let mut err = f64::INFINITY;
     for it in 0..50 {
-        let (x, r) = kin.ee_pose(&q);
+        let (x, r, j) = kin.ee_kinematics(&q);
         let e = pose_error(&x_d, &x, &r);
         err = e.norm();
         if err < 1e-12 {
             return Ok(q);
         }
-        let (jp, _) = pseudo_inverse(&kin.ee_jacobian(&q)).ok_or(PlanError::Singular { t_s: 0.0 })?;
-        q += jp * e;
+        q += resolved_rate(&j, &e, &SVector::zeros()).ok_or(PlanError::Singular { t_s: 0.0 })?.0;
         if it > 40 {
             break;
         }
@@ -423,16 +429,15 @@ fn clik_rate<const M: usize, K: ArmKinematics<M>>(
     q: &SVector<f64, M>,
 ) -> Result<(SVector<f64, M>, Vector6<f64>, f64), PlanError> {
     let (x_d, xd_dot, _) = params.ee_point(t);
-    let (x, r) = kin.ee_pose(q);
+    let (x, r, j) = kin.ee_kinematics(q);
     let e = pose_error(&x_d, &x, &r);
     if !(e.norm() < 1e-4) {
         return Err(PlanError::LostTrack { t_s: t, error: e.norm() });
     }
-    let j = kin.ee_jacobian(q);
-    let (jp, manip) = pseudo_inverse(&j).ok_or(PlanError::Singular { t_s: t })?;
     let ff = Vector6::new(xd_dot.x, xd_dot.y, xd_dot.z, 0.0, 0.0, 0.0);
-    let null = SMatrix::<f64, M, M>::identity() - jp * j;
-    Ok((jp * (ff + e * params.k_e) + null * ((q0 - q) * params.k0), e, manip))
+    let (rate, manip) =
+        resolved_rate(&j, &(ff + e * params.k_e), &((q0 - q) * params.k0)).ok_or(PlanError::Singular { t_s: t })?;
+    Ok((rate, e, manip))
 }
 
 /// Plan the joint path by CLIK, tabulated at `step_s / 2` over `duration_s` (at least
@@ -534,18 +539,14 @@ impl<const M: usize> DhChain<M> {
 }
 
 impl<const M: usize> ArmKinematics<M> for DhChain<M> {
-    fn ee_pose(&mut self, q: &SVector<f64, M>) -> (Vector3<f64>, Matrix3<f64>) {
-        let (_, _, p, r) = self.chain(q);
-        (p, r)
-    }
-    fn ee_jacobian(&mut self, q: &SVector<f64, M>) -> SMatrix<f64, 6, M> {
-        let (z, o, p, _) = self.chain(q);
+    fn ee_kinematics(&mut self, q: &SVector<f64, M>) -> EeKinematics<M> {
+        let (z, o, p, r) = self.chain(q);
         let mut j = SMatrix::<f64, 6, M>::zeros();
         for i in 0..M {
             j.fixed_view_mut::<3, 1>(0, i).copy_from(&z[i].cross(&(p - o[i])));
             j.fixed_view_mut::<3, 1>(3, i).copy_from(&z[i]);
         }
-        j
+        (p, r, j)
     }
 }
 
@@ -588,11 +589,10 @@ impl SpaceRobot {
                     return Err(PlanError::LostTrack { t_s: t, error: e.norm() });
                 }
                 let js = robot.generalized_jacobian(q);
-                let (jp, _) = pseudo_inverse(&js).ok_or(PlanError::Singular { t_s: t })?;
                 let ff = nalgebra::Vector6::new(xd_dot.x, xd_dot.y, xd_dot.z, 0.0, 0.0, 0.0);
                 let qm = SVector::<f64, 7>::from_fn(|i, _| q[7 + i]);
-                let null = SMatrix::<f64, 7, 7>::identity() - jp * js;
-                let vm = jp * (ff + e * path.k_e) + null * ((q0_m - qm) * path.k0);
+                let (vm, _) = resolved_rate(&js, &(ff + e * path.k_e), &((q0_m - qm) * path.k0))
+                    .ok_or(PlanError::Singular { t_s: t })?;
                 let hm = robot.mass_matrix(q);
                 let v = full_map(&base_map(&hm)) * vm;
                 let mut dq = [0.0; NQ];
@@ -637,14 +637,10 @@ const MAX_PLAN_ERROR: f64 = 1e-4;
 
 /// The arm's kinematics with the base held at its desired pose (for the planner).
 impl ArmKinematics<7> for SpaceRobot {
-    fn ee_pose(&mut self, q: &SVector<f64, 7>) -> (Vector3<f64>, Matrix3<f64>) {
+    fn ee_kinematics(&mut self, q: &SVector<f64, 7>) -> EeKinematics<7> {
         let qs = self.config_with_joints(q.as_slice());
-        SpaceRobot::ee_pose(self, &qs)
-    }
-
-    fn ee_jacobian(&mut self, q: &SVector<f64, 7>) -> SMatrix<f64, 6, 7> {
-        let qs = self.config_with_joints(q.as_slice());
-        SpaceRobot::ee_jacobian(self, &qs).fixed_columns::<7>(6).into_owned()
+        let (p, r, j) = SpaceRobot::ee_kinematics(self, &qs);
+        (p, r, j.fixed_columns::<7>(6).into_owned())
     }
 }
 
@@ -711,13 +707,12 @@ mod tests {
     fn jacobian_matches_finite_differences() {
         let mut arm = DhChain::paper_arm();
         let q = SVector::<f64, 7>::from_column_slice(&PathParams::default().q0_rad);
-        let j = arm.ee_jacobian(&q);
-        let (p0, r0) = arm.ee_pose(&q);
+        let (p0, r0, j) = arm.ee_kinematics(&q);
         let h = 1e-6;
         for i in 0..7 {
             let mut qp = q;
             qp[i] += h;
-            let (p, r) = arm.ee_pose(&qp);
+            let (p, r, _) = arm.ee_kinematics(&qp);
             let dp = (p - p0) / h;
             let w = rotation_log(&(r * r0.transpose())) / h;
             assert!((dp - j.fixed_view::<3, 1>(0, i)).norm() < 1e-5);
@@ -740,7 +735,7 @@ mod tests {
         assert!(plan.max_position_error_m < 1e-6 && plan.max_orientation_error_rad < 1e-6);
         assert!(plan.min_manipulability > 1.0);
         // The final pose: r_B.
-        let (x, _) = arm.ee_pose(plan.q.last().unwrap());
+        let (x, _, _) = arm.ee_kinematics(plan.q.last().unwrap());
         assert!((x - Vector3::new(5.0, -2.0, 1.0)).norm() < 1e-6);
         // Velocities and accelerations against finite differences of the positions.
         let dt = plan.dt;
@@ -758,7 +753,7 @@ mod tests {
         // The hold: the end effector is at rest; the joints still drift in the null space
         // (k0 pulls towards q0 with a 1 s time constant).
         let q_end = plan.q.last().unwrap();
-        let ee_rate = arm.ee_jacobian(q_end) * plan.v.last().unwrap();
+        let ee_rate = arm.ee_kinematics(q_end).2 * plan.v.last().unwrap();
         eprintln!(
             "at t = 15 s: |J q̇| {:.2e}, max |q̇| {:.2e} rad/s (null-space drift)",
             ee_rate.norm(),
@@ -819,11 +814,9 @@ mod tests {
         let mut robot = SpaceRobot::paper(SpaceRobotMode::FreeFlying);
         let mut dh = DhChain::paper_arm();
         let q = SVector::<f64, 7>::from_column_slice(&PathParams::default().q0_rad);
-        let (p1, r1) = ArmKinematics::ee_pose(&mut robot, &q);
-        let (p2, r2) = dh.ee_pose(&q);
+        let (p1, r1, j1) = ArmKinematics::ee_kinematics(&mut robot, &q);
+        let (p2, r2, j2) = dh.ee_kinematics(&q);
         assert!((p1 - p2).norm() < 1e-12 && (r1 - r2).norm() < 1e-12, "{p1:?} vs {p2:?}");
-        let j1 = ArmKinematics::ee_jacobian(&mut robot, &q);
-        let j2 = dh.ee_jacobian(&q);
         assert!((j1 - j2).norm() < 1e-12);
     }
 
