@@ -765,6 +765,44 @@ mod tests {
         }
     }
 
+    /// On the space robot, the law through the recursive H0 x + C0 w
+    /// ([`Plant::inertial_force`]) is the law written with the 13 × 13 matrices H0, C0.
+    #[test]
+    fn forms_on_the_space_robot_match_the_matrix_law() {
+        use crate::model::space_robot::{SpaceRobot, SpaceRobotMode};
+        let mut rnd = lcg(17);
+        for form in [HinfForm::Johansson, HinfForm::ComputedTorque, HinfForm::PaperLiteral] {
+            let mut plant = SpaceRobot::paper(SpaceRobotMode::FreeFlying);
+            let params = HinfParams { form: Some(form), ..HinfParams::paper() };
+            let mut ctrl = Hinf::<13, _>::new(&params, plant.clone()).unwrap();
+            let mut q0 = [0.0; 14];
+            plant.neutral_config(&mut q0);
+            for _ in 0..3 {
+                let (mut q, mut rq) = ([0.0; 14], [0.0; 14]);
+                plant.retract(&q0, &SVector::<f64, 13>::from_fn(|_, _| 0.4 * rnd()), &mut q);
+                plant.retract(&q, &SVector::<f64, 13>::from_fn(|_, _| 0.05 * rnd()), &mut rq);
+                let v = SVector::<f64, 13>::from_fn(|_, _| rnd());
+                let r = RefPoint { q: rq.to_vec(), v: SVector::from_fn(|_, _| rnd()), a: SVector::from_fn(|_, _| rnd()) };
+                let tau = ctrl.command(&Measurement { t: 0.0, q: &q, v }, &r, &[]);
+                let (h, c) = (plant.mass_matrix(&q), plant.coriolis_matrix(&q, &v));
+                let (e, ed) = (plant.config_error(&q, &rq), v - r.v);
+                let (kv, kp) = ctrl.gains();
+                let u = -(kv * ed + kp * e);
+                let expected = match form {
+                    HinfForm::Johansson => {
+                        let s = ctrl.sliding_variable(&e, &ed);
+                        let y = h.cholesky().unwrap().solve(&(-(ctrl.r_inv * s) - c * s));
+                        h * (r.a - ctrl.lambda * ed + ctrl.t11_inv * y) + c * v
+                    }
+                    HinfForm::PaperLiteral => h * (r.a + u) + c * r.v,
+                    _ => h * (r.a + u) + c * v,
+                };
+                let rel = (tau - expected).norm() / expected.norm();
+                assert!(rel < 1e-12, "{form:?}: relative difference {rel:e}");
+            }
+        }
+    }
+
     /// On the nominal model the computed-torque and paper-literal laws give q̃̈ = u.
     #[test]
     fn computed_torque_and_paper_literal_error_dynamics() {
