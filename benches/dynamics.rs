@@ -1,4 +1,5 @@
-//! µs per CRBA, RNEA and ABA call for the 13-DOF floating space robot and
+//! µs per CRBA, RNEA and ABA call (and per Coriolis matrix and per M a + C w pass,
+//! `mass_coriolis_product`) for the 13-DOF floating space robot and
 //! 7-DOF fixed-base arms (the space robot's arm, the Franka Panda), with
 //! Pinocchio's figures alongside when `python3` with `pin` is available
 //! (measured through its Python bindings, so they include the call overhead).
@@ -71,8 +72,11 @@ fn bench(label: &str, model: &MultibodyModel, urdf: Option<PathBuf>) {
     let t_cor = per_call_us(n / 10, || {
         black_box(coriolis_matrix(model, &mut data, black_box(q), black_box(v)));
     });
+    let t_mcw = per_call_us(n, || {
+        black_box(mass_coriolis_product(model, &mut data, black_box(q), black_box(v), black_box(a), black_box(a)));
+    });
     println!(
-        "{label:<40} nv={:>2}  CRBA {t_crba:6.3} µs  RNEA {t_rnea:6.3} µs  ABA {t_aba:6.3} µs  (Coriolis matrix {t_cor:6.3} µs)",
+        "{label:<40} nv={:>2}  CRBA {t_crba:6.3} µs  RNEA {t_rnea:6.3} µs  ABA {t_aba:6.3} µs  (Coriolis matrix {t_cor:6.3} µs, M a + C w {t_mcw:6.3} µs)",
         model.nv()
     );
     if let Some(p) = urdf.and_then(|u| pinocchio(&u, model.is_floating())) {

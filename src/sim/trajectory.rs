@@ -384,17 +384,12 @@ pub fn pose_error(x_d: &Vector3<f64>, x: &Vector3<f64>, r: &Matrix3<f64>) -> Vec
     Vector6::new(x_d.x - x.x, x_d.y - x.y, x_d.z - x.z, w.x, w.y, w.z)
 }
 
-/// The resolved rate J⁺ y + (I − J⁺J) z with J⁺ = Jᵀ (J Jᵀ)⁻¹, computed as
-/// z + Jᵀ (J Jᵀ)⁻¹ (y − J z) (one Cholesky solve, no inverse formed), and the
-/// manipulability √det(J Jᵀ); `None` at a singularity.
-pub fn resolved_rate<const M: usize>(
-    j: &SMatrix<f64, 6, M>,
-    y: &Vector6<f64>,
-    z: &SVector<f64, M>,
-) -> Option<(SVector<f64, M>, f64)> {
-    let chol = (j * j.transpose()).cholesky()?;
-    let manipulability = chol.l_dirty().diagonal().product();
-    Some((z + j.tr_mul(&chol.solve(&(y - j * z))), manipulability))
+/// J⁺ = Jᵀ (J Jᵀ)⁻¹ and √det(J Jᵀ), or `None` at a singularity.
+pub fn pseudo_inverse<const M: usize>(j: &SMatrix<f64, 6, M>) -> Option<(SMatrix<f64, M, 6>, f64)> {
+    let jjt = j * j.transpose();
+    let chol = jjt.cholesky()?;
+    let det = chol.l().diagonal().product();
+    Some((j.transpose() * chol.inverse(), det))
 }
 
 /// Newton on the 6-D pose error at r_A with identity orientation, to 1e−12.
@@ -412,7 +407,8 @@ pub fn refine_initial<const M: usize, K: ArmKinematics<M>>(
         if err < 1e-12 {
             return Ok(q);
         }
-        q += resolved_rate(&j, &e, &SVector::zeros()).ok_or(PlanError::Singular { t_s: 0.0 })?.0;
+        let (jp, _) = pseudo_inverse(&j).ok_or(PlanError::Singular { t_s: 0.0 })?;
+        q += jp * e;
         if it > 40 {
             break;
         }
@@ -434,10 +430,10 @@ fn clik_rate<const M: usize, K: ArmKinematics<M>>(
     if !(e.norm() < 1e-4) {
         return Err(PlanError::LostTrack { t_s: t, error: e.norm() });
     }
+    let (jp, manip) = pseudo_inverse(&j).ok_or(PlanError::Singular { t_s: t })?;
     let ff = Vector6::new(xd_dot.x, xd_dot.y, xd_dot.z, 0.0, 0.0, 0.0);
-    let (rate, manip) =
-        resolved_rate(&j, &(ff + e * params.k_e), &((q0 - q) * params.k0)).ok_or(PlanError::Singular { t_s: t })?;
-    Ok((rate, e, manip))
+    let null = SMatrix::<f64, M, M>::identity() - jp * j;
+    Ok((jp * (ff + e * params.k_e) + null * ((q0 - q) * params.k0), e, manip))
 }
 
 /// Plan the joint path by CLIK, tabulated at `step_s / 2` over `duration_s` (at least
@@ -589,10 +585,11 @@ impl SpaceRobot {
                     return Err(PlanError::LostTrack { t_s: t, error: e.norm() });
                 }
                 let js = robot.generalized_jacobian(q);
+                let (jp, _) = pseudo_inverse(&js).ok_or(PlanError::Singular { t_s: t })?;
                 let ff = nalgebra::Vector6::new(xd_dot.x, xd_dot.y, xd_dot.z, 0.0, 0.0, 0.0);
                 let qm = SVector::<f64, 7>::from_fn(|i, _| q[7 + i]);
-                let (vm, _) = resolved_rate(&js, &(ff + e * path.k_e), &((q0_m - qm) * path.k0))
-                    .ok_or(PlanError::Singular { t_s: t })?;
+                let null = SMatrix::<f64, 7, 7>::identity() - jp * js;
+                let vm = jp * (ff + e * path.k_e) + null * ((q0_m - qm) * path.k0);
                 let hm = robot.mass_matrix(q);
                 let v = full_map(&base_map(&hm)) * vm;
                 let mut dq = [0.0; NQ];
