@@ -58,7 +58,9 @@ fn bench(name: &str, path: &str, reps: usize) -> f64 {
             );
             if let ReferenceConfig::EePath(path) = &cfg.scenario.reference {
                 let plan_s = best_cpu_seconds(reps, || {
-                    black_box(SpaceRobot::nominal(p).plan(path, cfg.scenario.dt_s, cfg.scenario.duration_s).expect("plan"));
+                    black_box(
+                        SpaceRobot::nominal(p).plan(path, cfg.scenario.dt_s, cfg.scenario.duration_s).expect("plan"),
+                    );
                 });
                 println!(
                     "{name} [{controller}]: of which planning the reference {plan_s:.3} s ({:.2} µs per evaluation), \

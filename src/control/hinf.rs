@@ -782,7 +782,8 @@ mod tests {
                 plant.retract(&q0, &SVector::<f64, 13>::from_fn(|_, _| 0.4 * rnd()), &mut q);
                 plant.retract(&q, &SVector::<f64, 13>::from_fn(|_, _| 0.05 * rnd()), &mut rq);
                 let v = SVector::<f64, 13>::from_fn(|_, _| rnd());
-                let r = RefPoint { q: rq.to_vec(), v: SVector::from_fn(|_, _| rnd()), a: SVector::from_fn(|_, _| rnd()) };
+                let r =
+                    RefPoint { q: rq.to_vec(), v: SVector::from_fn(|_, _| rnd()), a: SVector::from_fn(|_, _| rnd()) };
                 let tau = ctrl.command(&Measurement { t: 0.0, q: &q, v }, &r, &[]);
                 let (h, c) = (plant.mass_matrix(&q), plant.coriolis_matrix(&q, &v));
                 let (e, ed) = (plant.config_error(&q, &rq), v - r.v);

@@ -319,7 +319,14 @@ fn free_root_bias(v: &Motion, u: &Motion) -> Motion {
 /// The RNEA's passes: `M(q) a + C(q, v) w` with `w = v` when `w` is `None` (the plain
 /// RNEA) and `a = 0` when `a` is `None`.
 #[inline(always)]
-fn rnea_impl(model: &MultibodyModel, data: &mut MultibodyData, q: &[f64], v: &[f64], w: Option<&[f64]>, a: Option<&[f64]>) {
+fn rnea_impl(
+    model: &MultibodyModel,
+    data: &mut MultibodyData,
+    q: &[f64],
+    v: &[f64],
+    w: Option<&[f64]>,
+    a: Option<&[f64]>,
+) {
     let nb = model.bodies.len();
     for i in 0..nb {
         let b = &model.bodies[i];
