@@ -484,21 +484,25 @@ impl<const N: usize, P: Plant<N>> Controller<N> for Hinf<N, P> {
     fn command(&mut self, meas: &Measurement<N>, r: &RefPoint<N>, _x: &[f64]) -> SVector<f64, N> {
         let e = self.nominal.config_error(meas.q, &r.q);
         let e_dot = meas.v - r.v;
-        let (h, c) = self.nominal.mass_and_coriolis(meas.q, &meas.v);
+        let (q, v) = (meas.q, &meas.v);
+        // H0 x + C0 w through the nominal model's inverse dynamics (one recursive pass on
+        // a multibody plant: no C matrix is formed)
         match self.form {
             HinfForm::Johansson => {
                 let s = self.t11 * e_dot + self.t12 * e;
                 let u = -(self.r_inv * s);
-                let y = solve_inertia(&h, &(u - c * s));
-                h * (r.a - self.lambda * e_dot + self.t11_inv * y) + c * meas.v
+                let h = self.nominal.mass_matrix(q);
+                let c_s = self.nominal.inertial_force(q, v, &SVector::zeros(), &s);
+                let y = solve_inertia(&h, &(u - c_s));
+                self.nominal.inertial_force(q, v, &(r.a - self.lambda * e_dot + self.t11_inv * y), v)
             }
             HinfForm::ComputedTorque | HinfForm::Lmi => {
                 let u = -(self.kv * e_dot + self.kp * e);
-                h * (r.a + u) + c * meas.v
+                self.nominal.inertial_force(q, v, &(r.a + u), v)
             }
             HinfForm::PaperLiteral => {
                 let u = -(self.kv * e_dot + self.kp * e);
-                h * (r.a + u) + c * r.v
+                self.nominal.inertial_force(q, v, &(r.a + u), &r.v)
             }
         }
     }
@@ -777,6 +781,45 @@ mod tests {
             let u = -(ctrl.r_inv * s);
             let lhs = plant.mass_matrix(&q) * s_dot + plant.coriolis_matrix(&q, &v) * s;
             assert!((lhs - u).norm() < 1e-10 * u.norm().max(1.0), "{:e}", (lhs - u).norm());
+        }
+    }
+
+    /// On the space robot, the law through the recursive H0 x + C0 w
+    /// ([`Plant::inertial_force`]) is the law written with the 13 × 13 matrices H0, C0.
+    #[test]
+    fn forms_on_the_space_robot_match_the_matrix_law() {
+        use crate::model::space_robot::{SpaceRobot, SpaceRobotMode};
+        let mut rnd = lcg(17);
+        for form in [HinfForm::Johansson, HinfForm::ComputedTorque, HinfForm::PaperLiteral] {
+            let mut plant = SpaceRobot::paper(SpaceRobotMode::FreeFlying);
+            let params = HinfParams { form: Some(form), ..HinfParams::paper() };
+            let mut ctrl = Hinf::<13, _>::new(&params, plant.clone()).unwrap();
+            let mut q0 = [0.0; 14];
+            plant.neutral_config(&mut q0);
+            for _ in 0..3 {
+                let (mut q, mut rq) = ([0.0; 14], [0.0; 14]);
+                plant.retract(&q0, &SVector::<f64, 13>::from_fn(|_, _| 0.4 * rnd()), &mut q);
+                plant.retract(&q, &SVector::<f64, 13>::from_fn(|_, _| 0.05 * rnd()), &mut rq);
+                let v = SVector::<f64, 13>::from_fn(|_, _| rnd());
+                let r =
+                    RefPoint { q: rq.to_vec(), v: SVector::from_fn(|_, _| rnd()), a: SVector::from_fn(|_, _| rnd()) };
+                let tau = ctrl.command(&Measurement { t: 0.0, q: &q, v }, &r, &[]);
+                let (h, c) = (plant.mass_matrix(&q), plant.coriolis_matrix(&q, &v));
+                let (e, ed) = (plant.config_error(&q, &rq), v - r.v);
+                let (kv, kp) = ctrl.gains();
+                let u = -(kv * ed + kp * e);
+                let expected = match form {
+                    HinfForm::Johansson => {
+                        let s = ctrl.sliding_variable(&e, &ed);
+                        let y = h.cholesky().unwrap().solve(&(-(ctrl.r_inv * s) - c * s));
+                        h * (r.a - ctrl.lambda * ed + ctrl.t11_inv * y) + c * v
+                    }
+                    HinfForm::PaperLiteral => h * (r.a + u) + c * r.v,
+                    _ => h * (r.a + u) + c * v,
+                };
+                let rel = (tau - expected).norm() / expected.norm();
+                assert!(rel < 1e-12, "{form:?}: relative difference {rel:e}");
+            }
         }
     }
 
