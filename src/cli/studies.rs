@@ -68,10 +68,10 @@ fn tune_line(name: &str, text: &str) -> Result<String, TuneError> {
     let validation = Study::load(&file.best_study_text(&file.start, None)?, exec.as_ref())?;
     let draws = validation.n_runs() / validation.controllers.len() as u64;
     let robust = file.robust.as_ref().map_or(String::new(), |r| {
-        format!(" (robust: up to {} rounds, each + a {}-evaluation worst-case search)", r.rounds, r.budget)
+        format!(" per round (robust: up to {} rounds, each + a {}-evaluation worst-case search)", r.rounds, r.budget)
     });
     Ok(format!(
-        "{name} — {description} · tune of {}: {} evaluations{robust} of {runs} training runs, {draws} validation draws · {}",
+        "{name} — {description} · tune of {}: {} evaluations of {runs} training runs{robust}, {draws} validation draws · {}",
         file.controller_name(),
         file.spec.search.budget,
         run_time(text).unwrap_or("run time not stated")
