@@ -9,9 +9,11 @@
 //! floating base, position, unit quaternion and joints); generalised velocity `v`
 //! and forces are `SVector<f64, N>`.
 
+pub mod fixed_arm;
 pub mod multibody;
 pub mod space_robot;
 pub mod two_link;
+pub mod urdf_plant;
 
 use nalgebra::{SMatrix, SVector, Vector3};
 

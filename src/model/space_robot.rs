@@ -160,15 +160,30 @@ pub struct SpaceRobot {
     jac: DMatrix<f64>,
     /// Desired base configuration [p | quaternion], where the planner holds the base.
     base_ref: [f64; 7],
+    /// Joints of the neutral configuration (rad).
+    neutral_joints: [f64; 7],
 }
 
 impl SpaceRobot {
-    /// A plant over `model` (floating root, 7 joints, frame `ee`).
+    /// A plant over `model` (floating root, 7 joints, frame `ee`), neutral joints at the
+    /// paper's q0.
     pub fn new(model: MultibodyModel, mode: SpaceRobotMode) -> Self {
-        assert!(model.nv() == NV && model.nq() == NQ, "space robot needs nv = 13");
         let ee = model.frame_id("ee").expect("frame `ee`");
+        Self::with_end_effector(model, mode, ee, PAPER_Q0_RAD)
+    }
+
+    /// A plant over `model` (floating root, 7 joints) with end effector `ee` and neutral
+    /// joints `neutral_joints` (rad).
+    pub fn with_end_effector(
+        model: MultibodyModel,
+        mode: SpaceRobotMode,
+        ee: FrameId,
+        neutral_joints: [f64; 7],
+    ) -> Self {
+        assert!(model.nv() == NV && model.nq() == NQ, "space robot needs nv = 13");
         let data = MultibodyData::new(&model);
-        SpaceRobot { model, data, ee, mode, jac: DMatrix::zeros(6, NV), base_ref: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0] }
+        let base_ref = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+        SpaceRobot { model, data, ee, mode, jac: DMatrix::zeros(6, NV), base_ref, neutral_joints }
     }
 
     /// The nominal plant of validated parameters.
@@ -253,10 +268,11 @@ impl Plant<NV> for SpaceRobot {
         n
     }
 
-    /// Base at the origin with identity attitude, joints at the paper's q0 (at r_A).
+    /// Base at the origin with identity attitude, joints at the neutral joints (the
+    /// paper's q0, at r_A, unless built otherwise).
     fn neutral_config(&self, q: &mut [f64]) {
         q[..7].copy_from_slice(&self.base_ref);
-        q[7..].copy_from_slice(&PAPER_Q0_RAD);
+        q[7..].copy_from_slice(&self.neutral_joints);
     }
 
     fn mass_matrix(&mut self, q: &[f64]) -> SMatrix<f64, NV, NV> {

@@ -2,6 +2,7 @@
 //! figures' titles (plant, ε, the pulses, the impulse).
 
 use crate::model::space_robot::SpaceRobotMode;
+use crate::model::urdf_plant::UrdfBase;
 use crate::sim::config::{PlantConfig, RunConfig};
 use crate::sim::disturbance::{DisturbanceConfig, PulseConfig};
 
@@ -41,6 +42,19 @@ impl Scenario {
                     SpaceRobotMode::FreeFloating => "free-floating",
                 };
                 let mut parts = vec![format!("§3.1 space robot, {mode}")];
+                if p.mass_factor != 1.0 || p.inertia_factor != 1.0 {
+                    parts.push(format!("arm mass ×{}, inertia ×{}", p.mass_factor, p.inertia_factor));
+                }
+                (PaperScenario::SpaceRobot, parts)
+            }
+            PlantConfig::Urdf(p) => {
+                let name = p.urdf.file_name().map_or_else(|| p.urdf.display().to_string(), |n| n.to_string_lossy().into());
+                let base = match p.base {
+                    UrdfBase::Fixed => "fixed base",
+                    UrdfBase::FreeFlying => "free-flying base",
+                    UrdfBase::FreeFloating => "free-floating base",
+                };
+                let mut parts = vec![format!("{name}, {base}")];
                 if p.mass_factor != 1.0 || p.inertia_factor != 1.0 {
                     parts.push(format!("arm mass ×{}, inertia ×{}", p.mass_factor, p.inertia_factor));
                 }

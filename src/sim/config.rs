@@ -14,15 +14,17 @@ use crate::control::design::ControllerConfig;
 use crate::integrator::Method;
 use crate::model::space_robot::{SpaceRobotMode, SpaceRobotParams};
 use crate::model::two_link::TwoLinkParams;
+use crate::model::urdf_plant::UrdfParams;
 use crate::sim::disturbance::{Channel, DisturbanceConfig, MeasurementErrorConfig};
 use crate::sim::metrics::MetricsConfig;
-use crate::sim::trajectory::PathParams;
+use crate::sim::run::sampled_mass_bound;
+use crate::sim::trajectory::{JointQuinticParams, PathParams};
 
 /// One closed-loop setting: a plant, a scenario, named controllers and metric thresholds.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RunConfig {
-    /// The plant (`kind = "two-link"` or `"space-robot"`).
+    /// The plant (`kind = "two-link"`, `"space-robot"` or `"urdf"`).
     pub plant: PlantConfig,
     /// Duration, step, disturbances, reference, initial state.
     pub scenario: ScenarioConfig,
@@ -41,33 +43,58 @@ pub enum PlantConfig {
     TwoLink(TwoLinkParams),
     /// The 13-DOF space robot of §3.1 (Table 1).
     SpaceRobot(SpaceRobotParams),
+    /// Any URDF arm, on a fixed or a floating base.
+    Urdf(UrdfParams),
 }
 
 impl PlantConfig {
     /// Number of coordinates the controllers act on: all of them, but for a free-floating
-    /// space robot only the 7 joints (its base is unactuated).
-    pub fn controlled_dof(&self) -> usize {
+    /// base only the joints (the base is unactuated).
+    pub fn controlled_dof(&self) -> Result<usize, ConfigError> {
+        Ok(if self.free_floating() { self.joints()? } else { self.dof()? })
+    }
+
+    /// Whether the base floats unactuated.
+    pub fn free_floating(&self) -> bool {
         match self {
-            PlantConfig::SpaceRobot(p) if p.mode == SpaceRobotMode::FreeFloating => 7,
-            other => other.dof(),
+            PlantConfig::TwoLink(_) => false,
+            PlantConfig::SpaceRobot(p) => p.mode == SpaceRobotMode::FreeFloating,
+            PlantConfig::Urdf(p) => p.base == crate::model::urdf_plant::UrdfBase::FreeFloating,
         }
     }
 
     /// sup_q ‖M_true(q) − M0(q)‖₂ (kg·m²) where it is known in closed form: the 2-link
-    /// arm's at its ε (eq. 66); the default of backstepping's β1.
+    /// arm's at its ε (eq. 66); the default of backstepping's β1 (a URDF plant's is
+    /// sampled along its reference: [`crate::sim::run::sampled_mass_bound`]).
     pub fn mass_uncertainty_bound(&self) -> Option<f64> {
         match self {
             PlantConfig::TwoLink(p) => Some(p.delta_m_norm_bound()),
-            PlantConfig::SpaceRobot(_) => None,
+            PlantConfig::SpaceRobot(_) | PlantConfig::Urdf(_) => None,
         }
     }
 
     /// Number of generalised coordinates.
-    pub fn dof(&self) -> usize {
+    pub fn dof(&self) -> Result<usize, ConfigError> {
         match self {
-            PlantConfig::TwoLink(_) => 2,
-            PlantConfig::SpaceRobot(_) => 13,
+            PlantConfig::TwoLink(_) => Ok(2),
+            PlantConfig::SpaceRobot(_) => Ok(13),
+            PlantConfig::Urdf(p) => p.dof("plant"),
         }
+    }
+
+    /// Number of joints (the generalised coordinates but a floating base's six).
+    pub fn joints(&self) -> Result<usize, ConfigError> {
+        let floating = match self {
+            PlantConfig::TwoLink(_) => false,
+            PlantConfig::SpaceRobot(_) => true,
+            PlantConfig::Urdf(p) => p.floating(),
+        };
+        Ok(self.dof()? - if floating { 6 } else { 0 })
+    }
+
+    /// Length of the configuration vector (a floating base's quaternion has 4 entries).
+    pub fn nq(&self) -> Result<usize, ConfigError> {
+        Ok(self.dof()? + usize::from(self.joints()? != self.dof()?))
     }
 }
 
@@ -85,6 +112,8 @@ pub enum ReferenceConfig {
     },
     /// The end-effector path A → B of §3.1 with closed-loop inverse kinematics.
     EePath(PathParams),
+    /// A joint-space quintic between two joint configurations.
+    JointQuintic(JointQuinticParams),
 }
 
 fn default_dt() -> f64 {
@@ -233,7 +262,7 @@ impl RunConfig {
                 e.into_inner().message().trim().to_string(),
             )
         })?;
-        cfg.fill_plant_defaults();
+        cfg.fill_plant_defaults()?;
         Ok(cfg)
     }
 
@@ -247,14 +276,23 @@ impl RunConfig {
     }
 
     /// Controller settings whose default comes from the plant: backstepping's β1 is the
-    /// plant's mass-uncertainty bound where one is known (so that it follows ε).
-    fn fill_plant_defaults(&mut self) {
-        let bound = self.plant.mass_uncertainty_bound();
+    /// plant's mass-uncertainty bound where one is known (so that it follows ε), or, on a
+    /// URDF plant, the bound sampled along the reference ([`sampled_mass_bound`]).
+    fn fill_plant_defaults(&mut self) -> Result<(), ConfigError> {
+        let unset = |c: &ControllerConfig| matches!(c, ControllerConfig::Backstepping(b) if b.beta1.is_none());
+        let bound = match &self.plant {
+            PlantConfig::Urdf(_) if self.controllers.values().any(unset) => {
+                self.validate_but_controllers()?;
+                Some(sampled_mass_bound(self)?)
+            }
+            other => other.mass_uncertainty_bound(),
+        };
         for c in self.controllers.values_mut() {
             if let ControllerConfig::Backstepping(b) = c {
                 b.beta1 = b.beta1.or(bound);
             }
         }
+        Ok(())
     }
 
     /// Every check: [`RunConfig::validate_but_controllers`], then every controller's.
@@ -265,22 +303,21 @@ impl RunConfig {
 
     /// Every check of plant, scenario and metrics, and that there is a controller.
     fn validate_but_controllers(&self) -> Result<(), ConfigError> {
-        let n = self.plant.dof();
-        let nq = match &self.plant {
-            PlantConfig::TwoLink(p) => {
-                p.validate("plant")?;
-                2
+        match &self.plant {
+            PlantConfig::TwoLink(p) => p.validate("plant")?,
+            PlantConfig::SpaceRobot(p) => p.validate("plant")?,
+            PlantConfig::Urdf(p) => p.validate("plant")?,
+        }
+        self.scenario.validate(self.plant.dof()?, self.plant.nq()?)?;
+        match &self.scenario.reference {
+            ReferenceConfig::EePath(_) if matches!(self.plant, PlantConfig::TwoLink(_)) => {
+                return Err(ConfigError::new(
+                    "scenario.reference.kind",
+                    "ee_path needs plant.kind = \"space-robot\" or \"urdf\"",
+                ));
             }
-            PlantConfig::SpaceRobot(p) => {
-                p.validate("plant")?;
-                14
-            }
-        };
-        self.scenario.validate(n, nq)?;
-        if matches!(self.scenario.reference, ReferenceConfig::EePath(_))
-            && !matches!(self.plant, PlantConfig::SpaceRobot(_))
-        {
-            return Err(ConfigError::new("scenario.reference.kind", "ee_path needs plant.kind = \"space-robot\""));
+            ReferenceConfig::JointQuintic(q) => q.validate("scenario.reference", self.plant.joints()?)?,
+            _ => {}
         }
         if self.controllers.is_empty() {
             return Err(ConfigError::new("controllers", "at least one controller is needed"));
@@ -297,7 +334,7 @@ impl RunConfig {
         match self.controllers.get(name) {
             None => Err(ConfigError::new("controllers", format!("no controller named {name:?}"))),
             Some(ControllerConfig::Backstepping(b)) => b.validate(&prefix),
-            Some(ControllerConfig::Hinf(h)) => h.validate(&prefix, self.plant.controlled_dof()),
+            Some(ControllerConfig::Hinf(h)) => h.validate(&prefix, self.plant.controlled_dof()?),
         }
     }
 }

@@ -28,14 +28,16 @@ use crate::control::joint_space::JointSpace;
 use crate::control::{Controller, RefPoint};
 use crate::lane::{F64x4, Real};
 use crate::model::Plant;
+use crate::model::fixed_arm::FixedArm;
 use crate::model::space_robot::{GeneralizedArm, SpaceRobot, SpaceRobotMode};
 use crate::model::two_link::TwoLink;
+use crate::model::urdf_plant::UrdfPlants;
 use crate::sim::config::{PlantConfig, ReferenceConfig, RunConfig, ScenarioConfig};
 use crate::sim::disturbance::{Disturbances, MeasurementErrors};
 use crate::sim::engine::{Actuator, ClosedLoop, Ending, Numerics, RunInputs, StepObserver, simulate_lanes};
 use crate::sim::metrics::{FAMILIES, MetricsAccumulator, column_names};
 use crate::sim::trace::{Trace, TraceRecorder};
-use crate::sim::trajectory::{Reference, Rest};
+use crate::sim::trajectory::{JointQuintic, PathPlanner, Reference, Rest};
 
 /// What one run produced.
 #[derive(Debug)]
@@ -69,39 +71,164 @@ pub fn run(cfg: &RunConfig, controller: &str, scenario_seed: u64, with_trace: bo
         ));
     }
     let key = format!("controllers.{controller}");
-    let one = [cfg];
-    let seeds = [scenario_seed];
-    let mut outputs = match &cfg.plant {
+    let out = match &cfg.plant {
         PlantConfig::TwoLink(p) => {
-            let reference = rest_reference::<2, _>(&cfg.scenario.reference, &TwoLink::nominal(p));
-            let controller = Design::new(ctrl, TwoLink::nominal(p), &key)?;
-            run_plant(TwoLink::true_plant(p), controller, vec![reference], &one, &seeds, with_trace, |_, _, _| {})
+            let nominal = TwoLink::nominal(p);
+            let reference = reference::<2, _>(cfg, &nominal, None)?;
+            let controller = Design::new(ctrl, nominal, &key)?;
+            run_one(TwoLink::true_plant(p), controller, reference, cfg, scenario_seed, with_trace, |_, _, _| {})
         }
         PlantConfig::SpaceRobot(p) => {
-            let nominal = SpaceRobot::nominal(p);
-            let reference: Arc<dyn Reference<13>> = match &cfg.scenario.reference {
-                ReferenceConfig::EePath(path) => Arc::new(
-                    nominal
-                        .plan(path, cfg.scenario.dt_s, cfg.scenario.duration_s)
-                        .map_err(|e| ConfigError::new("scenario.reference", e.to_string()))?,
-                ),
-                other => rest_reference::<13, _>(other, &nominal),
+            run_floating(SpaceRobot::nominal(p), SpaceRobot::true_plant(p), cfg, ctrl, &key, scenario_seed, with_trace)?
+        }
+        PlantConfig::Urdf(p) => {
+            let mut out = match p.build("plant")? {
+                UrdfPlants::Fixed6(nominal, truth) => run_fixed(nominal, truth, cfg, ctrl, &key, scenario_seed, with_trace)?,
+                UrdfPlants::Fixed7(nominal, truth) => run_fixed(nominal, truth, cfg, ctrl, &key, scenario_seed, with_trace)?,
+                UrdfPlants::Floating(nominal, truth) => {
+                    run_floating(nominal, truth, cfg, ctrl, &key, scenario_seed, with_trace)?
+                }
             };
-            let true_plant = SpaceRobot::true_plant(p);
-            let references = vec![reference];
-            match p.mode {
-                SpaceRobotMode::FreeFlying => {
-                    let controller = Design::new(ctrl, nominal, &key)?;
-                    run_plant(true_plant, controller, references, &one, &seeds, with_trace, |_, _, _| {})
-                }
-                SpaceRobotMode::FreeFloating => {
-                    let controller = JointSpace::new(Design::<7, _>::new(ctrl, GeneralizedArm::new(nominal), &key)?);
-                    run_plant(true_plant, controller, references, &one, &seeds, with_trace, zero_momentum)
-                }
-            }
+            let beta1 = match ctrl {
+                ControllerConfig::Backstepping(b) => b.beta1.unwrap_or(f64::NAN),
+                ControllerConfig::Hinf(_) => f64::NAN,
+            };
+            out.metrics.push((BETA1_COLUMN.to_string(), beta1));
+            out
         }
     };
-    Ok(outputs.pop().expect("one run"))
+    Ok(out)
+}
+
+/// Result column of a URDF plant: the β1 (kg·m²) of a backstepping run (NaN for H∞), the
+/// study's value or the bound sampled along the reference ([`sampled_mass_bound`]).
+pub const BETA1_COLUMN: &str = "beta1_kg_m2";
+
+/// One run on a fixed-base arm.
+fn run_fixed<const N: usize>(
+    nominal: FixedArm<N>,
+    truth: FixedArm<N>,
+    cfg: &RunConfig,
+    ctrl: &ControllerConfig,
+    key: &str,
+    seed: u64,
+    with_trace: bool,
+) -> Result<RunOutput, ConfigError> {
+    let reference = reference::<N, _>(cfg, &nominal, Some(&nominal))?;
+    let controller = Design::new(ctrl, nominal, key)?;
+    Ok(run_one(truth, controller, reference, cfg, seed, with_trace, |_, _, _| {}))
+}
+
+/// One run on the space robot, or on a URDF arm on a floating base: the whole robot under
+/// a free-flying design, or the joints under a free-floating one (see the module docs).
+fn run_floating(
+    nominal: SpaceRobot,
+    truth: SpaceRobot,
+    cfg: &RunConfig,
+    ctrl: &ControllerConfig,
+    key: &str,
+    seed: u64,
+    with_trace: bool,
+) -> Result<RunOutput, ConfigError> {
+    let reference = reference::<13, _>(cfg, &nominal, Some(&nominal))?;
+    Ok(match nominal.mode() {
+        SpaceRobotMode::FreeFlying => {
+            let controller = Design::new(ctrl, nominal, key)?;
+            run_one(truth, controller, reference, cfg, seed, with_trace, |_, _, _| {})
+        }
+        SpaceRobotMode::FreeFloating => {
+            let controller = JointSpace::new(Design::<7, _>::new(ctrl, GeneralizedArm::new(nominal), key)?);
+            run_one(truth, controller, reference, cfg, seed, with_trace, zero_momentum)
+        }
+    })
+}
+
+/// [`run_plant`] of one run (f64).
+fn run_one<const N: usize, P: Plant<N>, C: Controller<N>>(
+    truth: P,
+    controller: C,
+    reference: Arc<dyn Reference<N>>,
+    cfg: &RunConfig,
+    seed: u64,
+    with_trace: bool,
+    adjust_v0: impl Fn(&P, &[f64], &mut SVector<f64, N>),
+) -> RunOutput {
+    let mut outputs = run_plant(truth, controller, vec![reference], &[cfg], &[seed], with_trace, adjust_v0);
+    outputs.pop().expect("one run")
+}
+
+/// The reference of `cfg` on the (nominal) `plant`; `planner` plans an end-effector path
+/// (the configuration check refuses one on a plant without).
+fn reference<const N: usize, P: Plant<N>>(
+    cfg: &RunConfig,
+    plant: &P,
+    planner: Option<&dyn PathPlanner<N>>,
+) -> Result<Arc<dyn Reference<N>>, ConfigError> {
+    let sc = &cfg.scenario;
+    Ok(match &sc.reference {
+        ReferenceConfig::EePath(path) => {
+            let planner = planner.ok_or_else(|| ConfigError::new("scenario.reference.kind", "ee_path is not available on this plant"))?;
+            Arc::new(planner.plan_path(path, sc.dt_s, sc.duration_s).map_err(|e| ConfigError::new("scenario.reference", e.to_string()))?)
+        }
+        ReferenceConfig::JointQuintic(p) => {
+            let mut q = vec![0.0; plant.nq()];
+            plant.neutral_config(&mut q);
+            Arc::new(JointQuintic::new(p, &q[..plant.nq() - p.start_rad.len()]))
+        }
+        other => rest_reference::<N, _>(other, plant),
+    })
+}
+
+/// Number of configurations [`sampled_mass_bound`] evaluates along a reference.
+pub const BOUND_SAMPLES: usize = 201;
+
+/// β1 of a URDF plant: max ‖M_true(q) − M0(q)‖₂ (kg·m²) over [`BOUND_SAMPLES`]
+/// configurations evenly spaced in time along the reference (of the model the controller
+/// designs on: H* of the joints for a free-floating base). A sampled sup: below the
+/// true sup between the samples by at most the variation of ‖ΔM‖ over 1/200 of the run.
+pub fn sampled_mass_bound(cfg: &RunConfig) -> Result<f64, ConfigError> {
+    let PlantConfig::Urdf(p) = &cfg.plant else {
+        return cfg.plant.mass_uncertainty_bound().ok_or_else(|| ConfigError::new("plant", "no sampled bound for this plant"));
+    };
+    let samples = |r: Arc<dyn Reference<13>>| reference_samples(&*r, cfg.scenario.duration_s);
+    Ok(match p.build("plant")? {
+        UrdfPlants::Fixed6(mut n, mut t) => {
+            let qs = reference_samples(&*reference::<6, _>(cfg, &n, Some(&n))?, cfg.scenario.duration_s);
+            max_mass_difference::<6, _>(&mut t, &mut n, &qs)
+        }
+        UrdfPlants::Fixed7(mut n, mut t) => {
+            let qs = reference_samples(&*reference::<7, _>(cfg, &n, Some(&n))?, cfg.scenario.duration_s);
+            max_mass_difference::<7, _>(&mut t, &mut n, &qs)
+        }
+        UrdfPlants::Floating(mut n, mut t) => {
+            let qs = samples(reference::<13, _>(cfg, &n, Some(&n))?);
+            if n.mode() == SpaceRobotMode::FreeFloating {
+                max_mass_difference::<7, _>(&mut GeneralizedArm::new(t), &mut GeneralizedArm::new(n), &qs)
+            } else {
+                max_mass_difference::<13, _>(&mut t, &mut n, &qs)
+            }
+        }
+    })
+}
+
+/// The reference's configuration at [`BOUND_SAMPLES`] times evenly spaced over [0, duration].
+fn reference_samples<const N: usize>(r: &dyn Reference<N>, duration_s: f64) -> Vec<Vec<f64>> {
+    let mut point = RefPoint::<N>::at_rest(Vec::new());
+    (0..BOUND_SAMPLES)
+        .map(|k| {
+            r.at(duration_s * k as f64 / (BOUND_SAMPLES - 1) as f64, &mut point);
+            point.q.clone()
+        })
+        .collect()
+}
+
+/// max over `qs` of the spectral norm ‖M_a(q) − M_b(q)‖₂.
+fn max_mass_difference<const N: usize, P: Plant<N>>(a: &mut P, b: &mut P, qs: &[Vec<f64>]) -> f64 {
+    let norm = |q: &Vec<f64>, a: &mut P, b: &mut P| {
+        let d = a.mass_matrix(q) - b.mass_matrix(q);
+        nalgebra::DMatrix::from_column_slice(N, N, d.as_slice()).symmetric_eigen().eigenvalues.amax()
+    };
+    qs.iter().map(|q| norm(q, a, b)).fold(0.0, f64::max)
 }
 
 /// Four runs of backstepping designs on the 2-link arm in the four lanes of [`F64x4`]
@@ -161,8 +288,18 @@ pub fn metric_names(cfg: &RunConfig) -> Vec<String> {
     let coordinates = match &cfg.plant {
         PlantConfig::TwoLink(p) => TwoLink::nominal(p).coordinate_names(),
         PlantConfig::SpaceRobot(p) => SpaceRobot::nominal(p).coordinate_names(),
+        PlantConfig::Urdf(p) => match p.build("plant") {
+            Ok(UrdfPlants::Fixed6(n, _)) => n.coordinate_names(),
+            Ok(UrdfPlants::Fixed7(n, _)) => n.coordinate_names(),
+            Ok(UrdfPlants::Floating(n, _)) => n.coordinate_names(),
+            Err(_) => Vec::new(),
+        },
     };
-    column_names(FAMILIES, &coordinates)
+    let mut names = column_names(FAMILIES, &coordinates);
+    if matches!(cfg.plant, PlantConfig::Urdf(_)) {
+        names.push(BETA1_COLUMN.to_string());
+    }
+    names
 }
 
 fn rest_reference<const N: usize, P: Plant<N>>(r: &ReferenceConfig, plant: &P) -> Arc<dyn Reference<N>> {

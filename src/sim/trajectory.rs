@@ -26,6 +26,7 @@ use serde::{Deserialize, Serialize};
 use crate::config_error::{ConfigError, check};
 use crate::control::RefPoint;
 use crate::model::Plant;
+use crate::model::fixed_arm::FixedArm;
 use crate::model::space_robot::{NQ, NV, PAPER_Q0_RAD, SpaceRobot, base_map, full_map};
 
 /// A reference signal: q_d, q̇_d, q̈_d at time t (written into a caller-owned point).
@@ -279,12 +280,77 @@ impl PathParams {
     pub fn ee_point(&self, t: f64) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
         let ra = Vector3::from(self.start_m);
         let d = Vector3::from(self.end_m) - ra;
-        let tau = (t / self.move_s).clamp(0.0, 1.0);
-        let inside = t > 0.0 && t < self.move_s;
-        let s = tau.powi(3) * (10.0 - 15.0 * tau + 6.0 * tau * tau);
-        let ds = if inside { 30.0 * tau * tau * (1.0 - tau).powi(2) / self.move_s } else { 0.0 };
-        let dds = if inside { 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (self.move_s * self.move_s) } else { 0.0 };
+        let (s, ds, dds) = quintic_law(t, self.move_s);
         (ra + d * s, d * ds, d * dds)
+    }
+}
+
+/// The quintic time law σ(τ) = 10τ³ − 15τ⁴ + 6τ⁵, τ = t/T clamped to [0, 1], and its
+/// first two time derivatives (1/s, 1/s²; zero outside (0, T)).
+pub fn quintic_law(t: f64, move_s: f64) -> (f64, f64, f64) {
+    let tau = (t / move_s).clamp(0.0, 1.0);
+    let inside = t > 0.0 && t < move_s;
+    let s = tau.powi(3) * (10.0 - 15.0 * tau + 6.0 * tau * tau);
+    let ds = if inside { 30.0 * tau * tau * (1.0 - tau).powi(2) / move_s } else { 0.0 };
+    let dds = if inside { 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (move_s * move_s) } else { 0.0 };
+    (s, ds, dds)
+}
+
+/// A joint-space move between two joint configurations with the quintic time law
+/// ([`quintic_law`]), then a hold (`scenario.reference.kind = "joint_quintic"`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointQuinticParams {
+    /// Joint configuration at t = 0 (rad or m, one per joint).
+    pub start_rad: Vec<f64>,
+    /// Joint configuration at the end of the move (rad or m).
+    pub end_rad: Vec<f64>,
+    /// Duration of the move (s); the reference holds `end_rad` after it.
+    pub move_s: f64,
+}
+
+impl JointQuinticParams {
+    /// Check values; `prefix` the dotted key of this table, `n_joints` the plant's joints.
+    pub fn validate(&self, prefix: &str, n_joints: usize) -> Result<(), ConfigError> {
+        let key = |f: &str| format!("{prefix}.{f}");
+        for (name, q) in [("start_rad", &self.start_rad), ("end_rad", &self.end_rad)] {
+            check::length(&key(name), q.len(), n_joints)?;
+            if q.iter().any(|x| !x.is_finite()) {
+                return Err(ConfigError::new(key(name), "must be finite"));
+            }
+        }
+        check::positive(&key("move_s"), self.move_s)
+    }
+}
+
+/// The reference of [`JointQuinticParams`] on a plant whose configuration ends with its
+/// M joints: the leading entries (a floating base's pose) held at `head`, their
+/// velocity and acceleration zero.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointQuintic {
+    head: Vec<f64>,
+    start: Vec<f64>,
+    delta: Vec<f64>,
+    move_s: f64,
+}
+
+impl JointQuintic {
+    /// The move of `p` after the held configuration entries `head`.
+    pub fn new(p: &JointQuinticParams, head: &[f64]) -> Self {
+        let delta = p.end_rad.iter().zip(&p.start_rad).map(|(b, a)| b - a).collect();
+        JointQuintic { head: head.to_vec(), start: p.start_rad.clone(), delta, move_s: p.move_s }
+    }
+}
+
+impl<const N: usize> Reference<N> for JointQuintic {
+    fn at(&self, t: f64, out: &mut RefPoint<N>) {
+        let (s, ds, dds) = quintic_law(t, self.move_s);
+        let m = self.start.len();
+        out.q.clear();
+        out.q.extend_from_slice(&self.head);
+        out.q.extend(self.start.iter().zip(&self.delta).map(|(a, d)| a + d * s));
+        out.v = SVector::from_fn(|i, _| if i < N - m { 0.0 } else { self.delta[i + m - N] * ds });
+        out.a = SVector::from_fn(|i, _| if i < N - m { 0.0 } else { self.delta[i + m - N] * dds });
     }
 }
 
@@ -558,9 +624,7 @@ impl SpaceRobot {
     /// that a fine scenario step does not multiply the table's size.
     pub fn plan(&self, path: &PathParams, dt_s: f64, duration_s: f64) -> Result<TabulatedReference<NV>, PlanError> {
         let mut kin = self.clone();
-        let half = 0.5 * dt_s;
-        let m = ((MAX_NODE_SPACING_S / half * (1.0 + 1e-9)).floor() as usize).max(1);
-        let plan = plan_joint_path::<7, _>(path, &mut kin, 2.0 * half * m as f64, duration_s)?;
+        let plan = plan_joint_path::<7, _>(path, &mut kin, node_spacing(dt_s), duration_s)?;
         Ok(TabulatedReference::from_joint_plan(&plan, &self.base_ref()))
     }
 
@@ -627,6 +691,46 @@ impl SpaceRobot {
         }
         Ok(TabulatedReference::new(h, NQ, NQ, qs, vs, acc))
     }
+}
+
+/// A plant whose end-effector path can be planned: its joint reference by CLIK.
+pub trait PathPlanner<const N: usize> {
+    /// The reference of `path` over `duration_s`, for a closed loop of step `dt_s`.
+    fn plan_path(&self, path: &PathParams, dt_s: f64, duration_s: f64) -> Result<TabulatedReference<N>, PlanError>;
+}
+
+impl PathPlanner<NV> for SpaceRobot {
+    fn plan_path(&self, path: &PathParams, dt_s: f64, duration_s: f64) -> Result<TabulatedReference<NV>, PlanError> {
+        self.plan(path, dt_s, duration_s)
+    }
+}
+
+impl<const N: usize> PathPlanner<N> for FixedArm<N> {
+    /// CLIK on this (nominal) arm, nodes as [`SpaceRobot::plan`]'s.
+    fn plan_path(&self, path: &PathParams, dt_s: f64, duration_s: f64) -> Result<TabulatedReference<N>, PlanError> {
+        let mut kin = self.clone();
+        let plan = plan_joint_path::<N, _>(path, &mut kin, node_spacing(dt_s), duration_s)?;
+        Ok(TabulatedReference::from_joint_plan(&plan, &[]))
+    }
+}
+
+/// The arm's kinematics (fixed base).
+impl<const N: usize> ArmKinematics<N> for FixedArm<N> {
+    fn ee_pose(&mut self, q: &SVector<f64, N>) -> (Vector3<f64>, Matrix3<f64>) {
+        FixedArm::ee_pose(self, q.as_slice())
+    }
+
+    fn ee_jacobian(&mut self, q: &SVector<f64, N>) -> SMatrix<f64, 6, N> {
+        FixedArm::ee_jacobian(self, q.as_slice())
+    }
+}
+
+/// The step of a plan for a closed loop of step `dt_s`: m·dt_s, the largest such that the
+/// nodes (every m·dt_s/2) are at most [`MAX_NODE_SPACING_S`] apart.
+fn node_spacing(dt_s: f64) -> f64 {
+    let half = 0.5 * dt_s;
+    let m = ((MAX_NODE_SPACING_S / half * (1.0 + 1e-9)).floor() as usize).max(1);
+    2.0 * half * m as f64
 }
 
 /// Largest node spacing of a planned reference table (s).

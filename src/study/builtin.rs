@@ -39,7 +39,7 @@ pub const MAX_STUDY_BYTES: u64 = 1 << 20;
 /// [`MAX_STUDY_BYTES`]), else the built-in study or tune file of that name.
 pub fn study_text(spec: &Path) -> Result<String, StudyError> {
     if spec.exists() {
-        return read_study_file(spec);
+        return resolve_urdf_path(read_study_file(spec)?, spec.parent().unwrap_or(Path::new("")));
     }
     let name = spec.to_string_lossy();
     let shipped = || BUILTIN.iter().chain(BUILTIN_TUNES);
@@ -50,6 +50,26 @@ pub fn study_text(spec: &Path) -> Result<String, StudyError> {
             reason: format!("no such file, nor a built-in study or tune file (built-in: {})", names.join(", ")),
         }
     })
+}
+
+/// A study text whose relative `plant.urdf` (of `plant.kind = "urdf"`) is made relative to
+/// the study file's folder `dir` (the text re-serialised, its comments dropped, only then).
+fn resolve_urdf_path(text: String, dir: &Path) -> Result<String, StudyError> {
+    let Ok(mut doc) = text.parse::<toml::Table>() else {
+        return Ok(text); // the loader reports it with its position
+    };
+    let Some(plant) = doc.get_mut("plant").and_then(toml::Value::as_table_mut) else {
+        return Ok(text);
+    };
+    let relative = match plant.get("urdf").and_then(toml::Value::as_str) {
+        Some(p) if plant.get("kind").and_then(toml::Value::as_str) == Some("urdf") && Path::new(p).is_relative() => {
+            dir.join(p)
+        }
+        _ => return Ok(text),
+    };
+    let absolute = std::path::absolute(&relative).map_err(|e| StudyError::io(&relative, e))?;
+    plant.insert("urdf".into(), toml::Value::String(absolute.to_string_lossy().into_owned()));
+    toml::to_string(&doc).map_err(|e| StudyError::Toml(e.to_string()))
 }
 
 /// Read a study file, refusing one above [`MAX_STUDY_BYTES`] before reading it whole and

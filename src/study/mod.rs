@@ -114,6 +114,11 @@ pub const PLANT_KINDS: &[PlantKind] = &[
         description: "7-joint arm on a 6-DOF free-flying or free-floating base (paper §2.1, §3.1)",
         executor: || Box::new(simulator::SimExecutor),
     },
+    PlantKind {
+        name: "urdf",
+        description: "any URDF arm: 6 or 7 joints on a fixed base, 7 on a free-flying or free-floating base",
+        executor: || Box::new(simulator::SimExecutor),
+    },
 ];
 
 /// Plant kinds of test builds only, never listed to users.
@@ -178,7 +183,7 @@ mod tests {
     fn an_unknown_plant_kind_lists_the_user_kinds_only() {
         let e = executor_for(&doc("pendulum")).err().expect("unknown kind refused");
         assert_eq!(e.key, "plant.kind");
-        assert_eq!(e.to_string(), "plant.kind: unknown plant kind \"pendulum\" (known: \"two-link\", \"space-robot\")");
+        assert_eq!(e.to_string(), "plant.kind: unknown plant kind \"pendulum\" (known: \"two-link\", \"space-robot\", \"urdf\")");
         assert!(PLANT_KINDS.iter().all(|k| k.name != "mock"), "the mock is not offered to users");
         assert!(executor_for(&doc("two-link")).is_ok() && executor_for(&doc("space-robot")).is_ok());
         // Test builds have the mock, outside the user list.

@@ -10,7 +10,7 @@ use crate::config_error::ConfigError;
 use crate::sim::config::RunConfig;
 use crate::sim::run::{RunOutput, metric_names, run, run_lanes};
 
-/// Runs `plant.kind = "two-link"` and `"space-robot"` documents.
+/// Runs `plant.kind = "two-link"`, `"space-robot"` and `"urdf"` documents.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct SimExecutor;
 

@@ -75,6 +75,8 @@ pub enum MultibodyError {
         "link `{link}` has mass {mass} kg: a moving body needs a positive mass (zero is allowed only for frames attached by fixed joints)"
     )]
     NonPositiveMass { link: String, mass: f64 },
+    #[error("link `{link}` has no <inertial>: a moving body needs a mass and an inertia")]
+    MissingInertial { link: String },
     #[error("link `{link}` has an invalid inertia: {reason}")]
     InvalidInertia { link: String, reason: String },
 }

@@ -102,73 +102,121 @@ fn pose_to_se3(p: &urdf_rs::Pose) -> Se3 {
     Se3::new(rpy_to_matrix(p.rpy[0], p.rpy[1], p.rpy[2]), Vector3::new(p.xyz[0], p.xyz[1], p.xyz[2]))
 }
 
+/// The links and joints of URDF text, checked (sizes, joint types, inertias), before the
+/// tree is built: a description that callers may amend (a base to mount the root on,
+/// per-link factors) and then build with [`MultibodyModel::from_links_joints`].
+pub fn urdf_links_joints(xml: &str) -> Result<(Vec<LinkSpec>, Vec<JointSpec>), MultibodyError> {
+    if xml.len() > MAX_URDF_BYTES {
+        return Err(MultibodyError::TooLarge { what: "bytes", count: xml.len(), limit: MAX_URDF_BYTES });
+    }
+    check_sizes(xml)?;
+    check_joint_types(xml)?;
+    let robot = urdf_rs::read_from_string(xml).map_err(|e| MultibodyError::Urdf { message: e.to_string() })?;
+    let mut links = Vec::with_capacity(robot.links.len());
+    for l in &robot.links {
+        let inr = &l.inertial;
+        let mass = inr.mass.value;
+        if !mass.is_finite() || mass < 0.0 {
+            return Err(MultibodyError::NonPositiveMass { link: l.name.clone(), mass });
+        }
+        let t = &inr.inertia;
+        let i_local = Matrix3::new(t.ixx, t.ixy, t.ixz, t.ixy, t.iyy, t.iyz, t.ixz, t.iyz, t.izz);
+        let x = pose_to_se3(&inr.origin);
+        super::tree::validate_link_inertia(&l.name, &Inertia::new(mass, Vector3::zeros(), i_local))?;
+        let inertia = Inertia::new(mass, x.trans, x.rot * i_local * x.rot.transpose());
+        links.push(LinkSpec { name: l.name.clone(), inertia });
+    }
+    let mut joints = Vec::with_capacity(robot.joints.len());
+    for j in &robot.joints {
+        let axis = Vector3::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]);
+        let kind = match j.joint_type {
+            urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous => JointSpecKind::Revolute(axis),
+            urdf_rs::JointType::Prismatic => JointSpecKind::Prismatic(axis),
+            urdf_rs::JointType::Fixed => JointSpecKind::Fixed,
+            ref other => {
+                return Err(MultibodyError::UnsupportedJointType {
+                    joint: j.name.clone(),
+                    kind: format!("{other:?}").to_lowercase(),
+                });
+            }
+        };
+        joints.push(JointSpec {
+            name: j.name.clone(),
+            kind,
+            parent: j.parent.link.clone(),
+            child: j.child.link.clone(),
+            origin: pose_to_se3(&j.origin),
+        });
+    }
+    Ok((links, joints))
+}
+
+/// Names of the `<link>` elements of `xml` that have no `<inertial>` (urdf-rs reads them
+/// as massless).
+fn links_without_inertial(xml: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut rest = xml;
+    while let Some(pos) = rest.find("<link") {
+        let after = &rest[pos + 5..];
+        rest = after;
+        if !after.chars().next().is_some_and(|c| c.is_whitespace() || c == '>' || c == '/') {
+            continue;
+        }
+        let end = after.find('>').unwrap_or(after.len());
+        let name = attribute(&after[..end], "name").unwrap_or("?").to_string();
+        let body = if after[..end].ends_with('/') {
+            ""
+        } else {
+            let close = after.find("</link>").unwrap_or(after.len());
+            &after[end.min(close)..close]
+        };
+        if !body.contains("<inertial") {
+            out.push(name);
+        }
+    }
+    out
+}
+
+/// A massless moving body reported as the missing `<inertial>` it comes from, if it does.
+pub fn name_missing_inertial(xml: &str, e: MultibodyError) -> MultibodyError {
+    match e {
+        MultibodyError::NonPositiveMass { link, mass } if mass == 0.0 && links_without_inertial(xml).contains(&link) => {
+            MultibodyError::MissingInertial { link }
+        }
+        other => other,
+    }
+}
+
 impl MultibodyModel {
     /// Model from URDF text. The root link becomes the world (`Fixed`) or the
     /// floating base (`Floating`).
     pub fn from_urdf_str(xml: &str, root: RootJoint) -> Result<Self, MultibodyError> {
-        if xml.len() > MAX_URDF_BYTES {
-            return Err(MultibodyError::TooLarge { what: "bytes", count: xml.len(), limit: MAX_URDF_BYTES });
-        }
-        check_sizes(xml)?;
-        check_joint_types(xml)?;
-        let robot = urdf_rs::read_from_string(xml).map_err(|e| MultibodyError::Urdf { message: e.to_string() })?;
-        let mut links = Vec::with_capacity(robot.links.len());
-        for l in &robot.links {
-            let inr = &l.inertial;
-            let mass = inr.mass.value;
-            if !mass.is_finite() || mass < 0.0 {
-                return Err(MultibodyError::NonPositiveMass { link: l.name.clone(), mass });
-            }
-            let t = &inr.inertia;
-            let i_local = Matrix3::new(t.ixx, t.ixy, t.ixz, t.ixy, t.iyy, t.iyz, t.ixz, t.iyz, t.izz);
-            let x = pose_to_se3(&inr.origin);
-            super::tree::validate_link_inertia(&l.name, &Inertia::new(mass, Vector3::zeros(), i_local))?;
-            let inertia = Inertia::new(mass, x.trans, x.rot * i_local * x.rot.transpose());
-            links.push(LinkSpec { name: l.name.clone(), inertia });
-        }
-        let mut joints = Vec::with_capacity(robot.joints.len());
-        for j in &robot.joints {
-            let axis = Vector3::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]);
-            let kind = match j.joint_type {
-                urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous => JointSpecKind::Revolute(axis),
-                urdf_rs::JointType::Prismatic => JointSpecKind::Prismatic(axis),
-                urdf_rs::JointType::Fixed => JointSpecKind::Fixed,
-                ref other => {
-                    return Err(MultibodyError::UnsupportedJointType {
-                        joint: j.name.clone(),
-                        kind: format!("{other:?}").to_lowercase(),
-                    });
-                }
-            };
-            joints.push(JointSpec {
-                name: j.name.clone(),
-                kind,
-                parent: j.parent.link.clone(),
-                child: j.child.link.clone(),
-                origin: pose_to_se3(&j.origin),
-            });
-        }
+        let (links, joints) = urdf_links_joints(xml)?;
         // A link with zero mass is accepted only as a frame (merged through a
         // fixed joint) or as the world root: the tree builder rejects a moving body
-        // without mass, naming its link.
-        MultibodyModel::from_links_joints(&links, &joints, root)
+        // without mass, naming its link (or its missing `<inertial>`).
+        MultibodyModel::from_links_joints(&links, &joints, root).map_err(|e| name_missing_inertial(xml, e))
     }
 
     /// Model from a URDF file (UTF-8, at most [`MAX_URDF_BYTES`]; no more than that is read).
     pub fn from_urdf_file(path: &Path, root: RootJoint) -> Result<Self, MultibodyError> {
-        let io = |e: std::io::Error| MultibodyError::Io { path: path.display().to_string(), message: e.to_string() };
-        let file = std::fs::File::open(path).map_err(io)?;
-        let len = file.metadata().map_err(io)?.len();
-        if len > MAX_URDF_BYTES as u64 {
-            return Err(MultibodyError::TooLarge { what: "bytes", count: len as usize, limit: MAX_URDF_BYTES });
-        }
-        let mut bytes = Vec::new();
-        file.take(MAX_URDF_BYTES as u64 + 1).read_to_end(&mut bytes).map_err(io)?;
-        let xml = String::from_utf8(bytes).map_err(|e| MultibodyError::Urdf {
-            message: format!("not UTF-8 text (invalid byte at offset {})", e.utf8_error().valid_up_to()),
-        })?;
-        MultibodyModel::from_urdf_str(&xml, root)
+        MultibodyModel::from_urdf_str(&read_urdf_file(path)?, root)
     }
+}
+
+/// The text of a URDF file (UTF-8, at most [`MAX_URDF_BYTES`]; no more than that is read).
+pub fn read_urdf_file(path: &Path) -> Result<String, MultibodyError> {
+    let io = |e: std::io::Error| MultibodyError::Io { path: path.display().to_string(), message: e.to_string() };
+    let file = std::fs::File::open(path).map_err(io)?;
+    let len = file.metadata().map_err(io)?.len();
+    if len > MAX_URDF_BYTES as u64 {
+        return Err(MultibodyError::TooLarge { what: "bytes", count: len as usize, limit: MAX_URDF_BYTES });
+    }
+    let mut bytes = Vec::new();
+    file.take(MAX_URDF_BYTES as u64 + 1).read_to_end(&mut bytes).map_err(io)?;
+    String::from_utf8(bytes).map_err(|e| MultibodyError::Urdf {
+        message: format!("not UTF-8 text (invalid byte at offset {})", e.utf8_error().valid_up_to()),
+    })
 }
 
 #[cfg(test)]
