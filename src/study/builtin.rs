@@ -23,6 +23,8 @@ pub const BUILTIN: &[(&str, &str)] = &[
     ("space_robot_free_floating", include_str!("../../studies/space_robot_free_floating.toml")),
     ("worst_case_backstepping_2link", include_str!("../../studies/worst_case_backstepping_2link.toml")),
     ("worst_case_hinf_space_robot", include_str!("../../studies/worst_case_hinf_space_robot.toml")),
+    ("urdf_panda_fixed", include_str!("../../studies/urdf_panda_fixed.toml")),
+    ("urdf_panda_free_floating", include_str!("../../studies/urdf_panda_free_floating.toml")),
 ];
 
 /// Built-in tune files (a study plus `[tune]`, for `detumble tune`) by name.

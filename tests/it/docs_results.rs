@@ -96,8 +96,11 @@ fn every_metric_of_every_shipped_study_is_documented_and_every_documented_one_ex
         plants.insert(format!("{} {}", plant["kind"], plant.get("mode").map_or("".into(), |m| m.to_string())));
         for m in &study.metric_names {
             let hit = rows.iter().enumerate().find(|(_, (ps, us))| ps.iter().any(|p| expand(p, us).contains(m)));
-            let (i, _) = hit.unwrap_or_else(|| panic!("{name}: metric column `{m}` is not in docs/results.md"));
-            used.insert(i);
+            match hit {
+                Some((i, _)) => drop(used.insert(i)),
+                // a plant's own column (not of the metric families): in the plant columns' table
+                None => assert!(doc.contains(&format!("| `{m}` |")), "{name}: metric column `{m}` is not in docs/results.md"),
+            }
         }
         // The other columns of its results.
         for f in schema(&study).fields() {

@@ -17,7 +17,7 @@ use serde_json::{Value, json};
 const TOL: f64 = 1e-8;
 
 impl Rng {
-    fn vec(&mut self, n: usize, scale: f64) -> Vec<f64> {
+    fn values(&mut self, n: usize, scale: f64) -> Vec<f64> {
         (0..n).map(|_| self.next() * scale).collect()
     }
     fn rotation(&mut self) -> Vec<Vec<f64>> {
@@ -40,20 +40,20 @@ fn cases(n_joints: usize, floating: bool, prismatic: &[usize], seed: u64) -> Val
     let mut rng = Rng(seed);
     let mut out = Vec::new();
     for _ in 0..8 {
-        let mut q = rng.vec(n_joints, 2.5);
+        let mut q = rng.values(n_joints, 2.5);
         for &k in prismatic {
             q[k] = 0.02 + 0.015 * rng.next();
         }
         let mut inputs = json!({
             "q_joints": q,
-            "qd_joints": rng.vec(n_joints, 1.5),
-            "tau_joints": rng.vec(n_joints, 10.0),
+            "qd_joints": rng.values(n_joints, 1.5),
+            "tau_joints": rng.values(n_joints, 10.0),
         });
         if floating {
-            inputs["base_position"] = json!(rng.vec(3, 3.0));
+            inputs["base_position"] = json!(rng.values(3, 3.0));
             inputs["base_R"] = json!(rng.rotation());
-            inputs["base_lin_vel_world"] = json!(rng.vec(3, 0.5));
-            inputs["base_ang_vel_world"] = json!(rng.vec(3, 0.2));
+            inputs["base_lin_vel_world"] = json!(rng.values(3, 0.5));
+            inputs["base_ang_vel_world"] = json!(rng.values(3, 0.2));
         }
         out.push(json!({ "inputs": inputs }));
     }

@@ -28,4 +28,5 @@ mod tune_cli;
 mod tune_core;
 mod tune_parameters;
 mod two_link_paper;
+mod urdf_plant;
 mod worst_case;
