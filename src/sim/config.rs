@@ -17,8 +17,8 @@ use crate::model::two_link::TwoLinkParams;
 use crate::model::urdf_plant::UrdfParams;
 use crate::sim::disturbance::{Channel, DisturbanceConfig, MeasurementErrorConfig};
 use crate::sim::metrics::MetricsConfig;
-use crate::sim::run::sampled_mass_bound;
-use crate::sim::trajectory::{JointQuinticParams, PathParams};
+use crate::sim::mass_bound::sampled_mass_bound;
+pub use crate::sim::trajectory::ReferenceConfig;
 
 /// One closed-loop setting: a plant, a scenario, named controllers and metric thresholds.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -65,7 +65,7 @@ impl PlantConfig {
 
     /// sup_q ‖M_true(q) − M0(q)‖₂ (kg·m²) where it is known in closed form: the 2-link
     /// arm's at its ε (eq. 66); the default of backstepping's β1 (a URDF plant's is
-    /// sampled along its reference: [`crate::sim::run::sampled_mass_bound`]).
+    /// sampled along its reference: [`crate::sim::mass_bound::sampled_mass_bound`]).
     pub fn mass_uncertainty_bound(&self) -> Option<f64> {
         match self {
             PlantConfig::TwoLink(p) => Some(p.delta_m_norm_bound()),
@@ -96,24 +96,6 @@ impl PlantConfig {
     pub fn nq(&self) -> Result<usize, ConfigError> {
         Ok(self.dof()? + usize::from(self.joints()? != self.dof()?))
     }
-}
-
-/// The reference the controllers track.
-#[derive(Debug, Clone, Serialize, Deserialize, Default)]
-#[serde(tag = "kind", rename_all = "snake_case")]
-pub enum ReferenceConfig {
-    /// Hold a configuration (regulation); default the plant's neutral configuration.
-    #[default]
-    Rest,
-    /// Hold the listed configuration (length nq).
-    Hold {
-        /// The configuration to hold.
-        q: Vec<f64>,
-    },
-    /// The end-effector path A → B of §3.1 with closed-loop inverse kinematics.
-    EePath(PathParams),
-    /// A joint-space quintic between two joint configurations.
-    JointQuintic(JointQuinticParams),
 }
 
 fn default_dt() -> f64 {
@@ -283,7 +265,9 @@ impl RunConfig {
         let bound = match &self.plant {
             PlantConfig::Urdf(_) if self.controllers.values().any(unset) => {
                 self.validate_but_controllers()?;
-                Some(sampled_mass_bound(self)?)
+                let PlantConfig::Urdf(p) = &self.plant else { unreachable!("matched above") };
+                let sc = &self.scenario;
+                Some(sampled_mass_bound(p, &sc.reference, sc.dt_s, sc.duration_s)?)
             }
             other => other.mass_uncertainty_bound(),
         };

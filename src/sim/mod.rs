@@ -3,6 +3,7 @@
 pub mod config;
 pub mod disturbance;
 pub mod engine;
+pub mod mass_bound;
 pub mod metrics;
 pub mod run;
 pub mod trace;

@@ -32,12 +32,12 @@ use crate::model::fixed_arm::FixedArm;
 use crate::model::space_robot::{GeneralizedArm, SpaceRobot, SpaceRobotMode};
 use crate::model::two_link::TwoLink;
 use crate::model::urdf_plant::UrdfPlants;
-use crate::sim::config::{PlantConfig, ReferenceConfig, RunConfig, ScenarioConfig};
+use crate::sim::config::{PlantConfig, RunConfig, ScenarioConfig};
 use crate::sim::disturbance::{Disturbances, MeasurementErrors};
 use crate::sim::engine::{Actuator, ClosedLoop, Ending, Numerics, RunInputs, StepObserver, simulate_lanes};
 use crate::sim::metrics::{FAMILIES, MetricsAccumulator, column_names};
 use crate::sim::trace::{Trace, TraceRecorder};
-use crate::sim::trajectory::{JointQuintic, PathPlanner, Reference, Rest};
+use crate::sim::trajectory::{PathPlanner, Reference, build_reference};
 
 /// What one run produced.
 #[derive(Debug)]
@@ -157,78 +157,13 @@ fn run_one<const N: usize, P: Plant<N>, C: Controller<N>>(
     outputs.pop().expect("one run")
 }
 
-/// The reference of `cfg` on the (nominal) `plant`; `planner` plans an end-effector path
-/// (the configuration check refuses one on a plant without).
+/// The reference of `cfg` on the (nominal) `plant` ([`build_reference`]).
 fn reference<const N: usize, P: Plant<N>>(
     cfg: &RunConfig,
     plant: &P,
     planner: Option<&dyn PathPlanner<N>>,
 ) -> Result<Arc<dyn Reference<N>>, ConfigError> {
-    let sc = &cfg.scenario;
-    Ok(match &sc.reference {
-        ReferenceConfig::EePath(path) => {
-            let planner = planner.ok_or_else(|| ConfigError::new("scenario.reference.kind", "ee_path is not available on this plant"))?;
-            Arc::new(planner.plan_path(path, sc.dt_s, sc.duration_s).map_err(|e| ConfigError::new("scenario.reference", e.to_string()))?)
-        }
-        ReferenceConfig::JointQuintic(p) => {
-            let mut q = vec![0.0; plant.nq()];
-            plant.neutral_config(&mut q);
-            Arc::new(JointQuintic::new(p, &q[..plant.nq() - p.start_rad.len()]))
-        }
-        other => rest_reference::<N, _>(other, plant),
-    })
-}
-
-/// Number of configurations [`sampled_mass_bound`] evaluates along a reference.
-pub const BOUND_SAMPLES: usize = 201;
-
-/// β1 of a URDF plant: max ‖M_true(q) − M0(q)‖₂ (kg·m²) over [`BOUND_SAMPLES`]
-/// configurations evenly spaced in time along the reference (of the model the controller
-/// designs on: H* of the joints for a free-floating base). A sampled sup: below the
-/// true sup between the samples by at most the variation of ‖ΔM‖ over 1/200 of the run.
-pub fn sampled_mass_bound(cfg: &RunConfig) -> Result<f64, ConfigError> {
-    let PlantConfig::Urdf(p) = &cfg.plant else {
-        return cfg.plant.mass_uncertainty_bound().ok_or_else(|| ConfigError::new("plant", "no sampled bound for this plant"));
-    };
-    let samples = |r: Arc<dyn Reference<13>>| reference_samples(&*r, cfg.scenario.duration_s);
-    Ok(match p.build("plant")? {
-        UrdfPlants::Fixed6(mut n, mut t) => {
-            let qs = reference_samples(&*reference::<6, _>(cfg, &n, Some(&n))?, cfg.scenario.duration_s);
-            max_mass_difference::<6, _>(&mut t, &mut n, &qs)
-        }
-        UrdfPlants::Fixed7(mut n, mut t) => {
-            let qs = reference_samples(&*reference::<7, _>(cfg, &n, Some(&n))?, cfg.scenario.duration_s);
-            max_mass_difference::<7, _>(&mut t, &mut n, &qs)
-        }
-        UrdfPlants::Floating(mut n, mut t) => {
-            let qs = samples(reference::<13, _>(cfg, &n, Some(&n))?);
-            if n.mode() == SpaceRobotMode::FreeFloating {
-                max_mass_difference::<7, _>(&mut GeneralizedArm::new(t), &mut GeneralizedArm::new(n), &qs)
-            } else {
-                max_mass_difference::<13, _>(&mut t, &mut n, &qs)
-            }
-        }
-    })
-}
-
-/// The reference's configuration at [`BOUND_SAMPLES`] times evenly spaced over [0, duration].
-fn reference_samples<const N: usize>(r: &dyn Reference<N>, duration_s: f64) -> Vec<Vec<f64>> {
-    let mut point = RefPoint::<N>::at_rest(Vec::new());
-    (0..BOUND_SAMPLES)
-        .map(|k| {
-            r.at(duration_s * k as f64 / (BOUND_SAMPLES - 1) as f64, &mut point);
-            point.q.clone()
-        })
-        .collect()
-}
-
-/// max over `qs` of the spectral norm ‖M_a(q) − M_b(q)‖₂.
-fn max_mass_difference<const N: usize, P: Plant<N>>(a: &mut P, b: &mut P, qs: &[Vec<f64>]) -> f64 {
-    let norm = |q: &Vec<f64>, a: &mut P, b: &mut P| {
-        let d = a.mass_matrix(q) - b.mass_matrix(q);
-        nalgebra::DMatrix::from_column_slice(N, N, d.as_slice()).symmetric_eigen().eigenvalues.amax()
-    };
-    qs.iter().map(|q| norm(q, a, b)).fold(0.0, f64::max)
+    build_reference(&cfg.scenario.reference, cfg.scenario.dt_s, cfg.scenario.duration_s, plant, planner)
 }
 
 /// Four runs of backstepping designs on the 2-link arm in the four lanes of [`F64x4`]
@@ -258,7 +193,7 @@ pub fn run_lanes(runs: &[RunSpec; 4]) -> Option<Vec<RunOutput>> {
         trues.push(TwoLink::true_plant(p));
         nominals.push(TwoLink::nominal(p));
         controllers.push(Backstepping::new(params, TwoLink::nominal(p)).ok()?);
-        references.push(rest_reference::<2, _>(&cfg.scenario.reference, &TwoLink::nominal(p)));
+        references.push(reference::<2, _>(cfg, &TwoLink::nominal(p), None).ok()?);
     }
     let controller = Backstepping::<2, TwoLink<F64x4>, F64x4>::pack(&controllers, TwoLink::pack(&nominals))?;
     let seeds: Vec<u64> = runs.iter().map(|r| r.2).collect();
@@ -300,18 +235,6 @@ pub fn metric_names(cfg: &RunConfig) -> Vec<String> {
         names.push(BETA1_COLUMN.to_string());
     }
     names
-}
-
-fn rest_reference<const N: usize, P: Plant<N>>(r: &ReferenceConfig, plant: &P) -> Arc<dyn Reference<N>> {
-    let q = match r {
-        ReferenceConfig::Hold { q } => q.clone(),
-        _ => {
-            let mut q = vec![0.0; plant.nq()];
-            plant.neutral_config(&mut q);
-            q
-        }
-    };
-    Arc::new(Rest { q })
 }
 
 /// Free-floating initial velocity: base rows W_b q̇_m, so the total momentum is zero.

@@ -20,6 +20,8 @@
 // `!(x < bound)` on purpose throughout: a NaN must fail the check.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+use std::sync::Arc;
+
 use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
@@ -28,6 +30,54 @@ use crate::control::RefPoint;
 use crate::model::Plant;
 use crate::model::fixed_arm::FixedArm;
 use crate::model::space_robot::{NQ, NV, PAPER_Q0_RAD, SpaceRobot, base_map, full_map};
+
+/// The reference the controllers track.
+#[derive(Debug, Clone, Serialize, Deserialize, Default)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum ReferenceConfig {
+    /// Hold a configuration (regulation); default the plant's neutral configuration.
+    #[default]
+    Rest,
+    /// Hold the listed configuration (length nq).
+    Hold {
+        /// The configuration to hold.
+        q: Vec<f64>,
+    },
+    /// The end-effector path A → B of §3.1 with closed-loop inverse kinematics.
+    EePath(PathParams),
+    /// A joint-space quintic between two joint configurations.
+    JointQuintic(JointQuinticParams),
+}
+
+/// The reference of `r` on the (nominal) `plant` for a closed loop of step `dt_s` over
+/// `duration_s`; `planner` plans an end-effector path (refused on a plant without one).
+pub fn build_reference<const N: usize, P: Plant<N>>(
+    r: &ReferenceConfig,
+    dt_s: f64,
+    duration_s: f64,
+    plant: &P,
+    planner: Option<&dyn PathPlanner<N>>,
+) -> Result<Arc<dyn Reference<N>>, ConfigError> {
+    let neutral = || {
+        let mut q = vec![0.0; plant.nq()];
+        plant.neutral_config(&mut q);
+        q
+    };
+    Ok(match r {
+        ReferenceConfig::Rest => Arc::new(Rest { q: neutral() }),
+        ReferenceConfig::Hold { q } => Arc::new(Rest { q: q.clone() }),
+        ReferenceConfig::EePath(path) => {
+            let planner = planner
+                .ok_or_else(|| ConfigError::new("scenario.reference.kind", "ee_path is not available on this plant"))?;
+            let plan = planner.plan_path(path, dt_s, duration_s);
+            Arc::new(plan.map_err(|e| ConfigError::new("scenario.reference", e.to_string()))?)
+        }
+        ReferenceConfig::JointQuintic(p) => {
+            let q = neutral();
+            Arc::new(JointQuintic::new(p, &q[..plant.nq() - p.start_rad.len()]))
+        }
+    })
+}
 
 /// A reference signal: q_d, q̇_d, q̈_d at time t (written into a caller-owned point).
 pub trait Reference<const N: usize>: Send + Sync {

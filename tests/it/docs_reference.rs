@@ -22,12 +22,13 @@ use detumble::control::observer::{ObserverChannel, ObserverParams};
 use detumble::integrator::Method;
 use detumble::model::space_robot::{SpaceRobotMode, SpaceRobotParams};
 use detumble::model::two_link::{Coupling, TwoLinkParams};
+use detumble::model::urdf_plant::{BaseBody, UrdfBase, UrdfParams};
 use detumble::sim::config::{PlantConfig, ReferenceConfig, RunConfig, ScenarioConfig};
 use detumble::sim::disturbance::{
     Channel, DisturbanceConfig, MeasurementErrorConfig, NoiseConfig, PulseConfig, Target,
 };
 use detumble::sim::metrics::MetricsConfig;
-use detumble::sim::trajectory::PathParams;
+use detumble::sim::trajectory::{JointQuinticParams, PathParams};
 use detumble::study::design::DesignKind;
 use detumble::study::spec::{Bounds, FactorSpec, NormalSpec, Spacing, StudySection};
 use serde_json::Value;
@@ -43,7 +44,8 @@ fn read_doc(name: &str) -> String {
 // Dotted keys of TOML documents
 
 /// Table paths whose keys are names chosen by the user.
-const NAMED_TABLES: [&str; 2] = ["controllers", "scenario.disturbances"];
+const NAMED_TABLES: [&str; 4] =
+    ["controllers", "scenario.disturbances", "plant.link_mass_factors", "plant.link_inertia_factors"];
 
 fn join(prefix: &str, key: &str) -> String {
     if prefix.is_empty() { key.to_string() } else { format!("{prefix}.{key}") }
@@ -215,8 +217,9 @@ fn scenario_full(reference: ReferenceConfig) -> ScenarioConfig {
     }
 }
 
-fn references_full() -> [ReferenceConfig; 3] {
+fn references_full() -> [ReferenceConfig; 4] {
     [
+        ReferenceConfig::JointQuintic(JointQuinticParams { start_rad: vec![0.1], end_rad: vec![0.2], move_s: 1.0 }),
         ReferenceConfig::Rest,
         ReferenceConfig::Hold { q: vec![0.1] },
         ReferenceConfig::EePath(PathParams {
@@ -231,8 +234,26 @@ fn references_full() -> [ReferenceConfig; 3] {
     ]
 }
 
-fn plants_full() -> [PlantConfig; 2] {
+fn plants_full() -> [PlantConfig; 3] {
     [
+        PlantConfig::Urdf(UrdfParams {
+            urdf: PathBuf::from("arm.urdf"),
+            base: UrdfBase::FreeFloating,
+            ee_frame: "tool0".into(),
+            q0_rad: Some(vec![0.1]),
+            base_body: Some(BaseBody {
+                mass_kg: 100.0,
+                inertia_kg_m2: [1.0, 2.0, 3.0],
+                mount_xyz_m: [0.1, 0.0, 0.0],
+                mount_rpy_rad: [0.0, 0.1, 0.0],
+            }),
+            mass_factor: 1.1,
+            inertia_factor: 1.1,
+            base_mass_factor: 1.1,
+            base_inertia_factor: 1.1,
+            link_mass_factors: BTreeMap::from([("link1".to_string(), 1.1)]),
+            link_inertia_factors: BTreeMap::from([("link1".to_string(), 1.1)]),
+        }),
         PlantConfig::TwoLink(TwoLinkParams {
             j1: 0.1,
             j2: 0.1,
@@ -300,7 +321,26 @@ fn code_keys() -> BTreeMap<String, toml::Value> {
 
 /// Documents with every table present and only its required keys: the keys written
 /// here are required (each test removes one and checks the document is then refused).
-const MINIMAL: [&str; 3] = [
+const MINIMAL: [&str; 4] = [
+    r#"
+[plant]
+kind = "urdf"
+urdf = "arm.urdf"
+base = "fixed"
+ee_frame = "tool0"
+[plant.base_body]
+mass_kg = 1.0
+inertia_kg_m2 = [1.0, 1.0, 1.0]
+[scenario]
+duration_s = 1.0
+[scenario.reference]
+kind = "joint_quintic"
+start_rad = [0.0]
+end_rad = [0.0]
+move_s = 1.0
+[controllers.h]
+design = "hinf"
+"#,
     r#"
 [study]
 name = "n"
