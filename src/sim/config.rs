@@ -17,7 +17,7 @@ use crate::model::two_link::TwoLinkParams;
 use crate::model::urdf_plant::UrdfParams;
 use crate::sim::disturbance::{Channel, DisturbanceConfig, MeasurementErrorConfig};
 use crate::sim::metrics::MetricsConfig;
-use crate::sim::mass_bound::sampled_mass_bound;
+use crate::sim::path_samples::sample_along;
 pub use crate::sim::trajectory::ReferenceConfig;
 
 /// One closed-loop setting: a plant, a scenario, named controllers and metric thresholds.
@@ -65,7 +65,7 @@ impl PlantConfig {
 
     /// sup_q ‖M_true(q) − M0(q)‖₂ (kg·m²) where it is known in closed form: the 2-link
     /// arm's at its ε (eq. 66); the default of backstepping's β1 (a URDF plant's is
-    /// sampled along its reference: [`crate::sim::mass_bound::sampled_mass_bound`]).
+    /// sampled along its reference: [`crate::sim::path_samples::sample_along`]).
     pub fn mass_uncertainty_bound(&self) -> Option<f64> {
         match self {
             PlantConfig::TwoLink(p) => Some(p.delta_m_norm_bound()),
@@ -259,7 +259,7 @@ impl RunConfig {
 
     /// Controller settings whose default comes from the plant: backstepping's β1 is the
     /// plant's mass-uncertainty bound where one is known (so that it follows ε), or, on a
-    /// URDF plant, the bound sampled along the reference ([`sampled_mass_bound`]).
+    /// URDF plant, the bound sampled along the reference ([`sample_along`]).
     fn fill_plant_defaults(&mut self) -> Result<(), ConfigError> {
         let unset = |c: &ControllerConfig| matches!(c, ControllerConfig::Backstepping(b) if b.beta1.is_none());
         let bound = match &self.plant {
@@ -267,7 +267,7 @@ impl RunConfig {
                 self.validate_but_controllers()?;
                 let PlantConfig::Urdf(p) = &self.plant else { unreachable!("matched above") };
                 let sc = &self.scenario;
-                Some(sampled_mass_bound(p, &sc.reference, sc.dt_s, sc.duration_s)?)
+                Some(sample_along(p, &sc.reference, sc.dt_s, sc.duration_s)?.mass_bound)
             }
             other => other.mass_uncertainty_bound(),
         };
@@ -301,6 +301,14 @@ impl RunConfig {
                 ));
             }
             ReferenceConfig::JointQuintic(q) => q.validate("scenario.reference", self.plant.joints()?)?,
+            ReferenceConfig::EePath(path) => {
+                path.validate("scenario.reference", self.plant.joints()?)?;
+                // a URDF arm's path is planned now: an unreachable A or B, or a
+                // singularity on the way, is refused before any run
+                if let PlantConfig::Urdf(p) = &self.plant {
+                    sample_along(p, &self.scenario.reference, self.scenario.dt_s, self.scenario.duration_s)?;
+                }
+            }
             _ => {}
         }
         if self.controllers.is_empty() {

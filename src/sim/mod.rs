@@ -3,8 +3,8 @@
 pub mod config;
 pub mod disturbance;
 pub mod engine;
-pub mod mass_bound;
 pub mod metrics;
+pub mod path_samples;
 pub mod run;
 pub mod trace;
 pub mod trajectory;

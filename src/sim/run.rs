@@ -36,6 +36,7 @@ use crate::sim::config::{PlantConfig, RunConfig, ScenarioConfig};
 use crate::sim::disturbance::{Disturbances, MeasurementErrors};
 use crate::sim::engine::{Actuator, ClosedLoop, Ending, Numerics, RunInputs, StepObserver, simulate_lanes};
 use crate::sim::metrics::{FAMILIES, MetricsAccumulator, column_names};
+use crate::sim::path_samples::sample_along;
 use crate::sim::trace::{Trace, TraceRecorder};
 use crate::sim::trajectory::{PathPlanner, Reference, build_reference};
 
@@ -93,12 +94,19 @@ pub fn run(cfg: &RunConfig, controller: &str, scenario_seed: u64, with_trace: bo
                 ControllerConfig::Backstepping(b) => b.beta1.unwrap_or(f64::NAN),
                 ControllerConfig::Hinf(_) => f64::NAN,
             };
+            let sc = &cfg.scenario;
+            let along = sample_along(p, &sc.reference, sc.dt_s, sc.duration_s)?;
             out.metrics.push((BETA1_COLUMN.to_string(), beta1));
+            out.metrics.push((MANIPULABILITY_COLUMN.to_string(), along.min_manipulability));
             out
         }
     };
     Ok(out)
 }
+
+/// Result column of a URDF plant: the smallest manipulability along the reference
+/// ([`crate::sim::path_samples::PathSamples::min_manipulability`]).
+pub const MANIPULABILITY_COLUMN: &str = "min_manipulability";
 
 /// Result column of a URDF plant: the β1 (kg·m²) of a backstepping run (NaN for H∞), the
 /// study's value or the bound sampled along the reference ([`sampled_mass_bound`]).
@@ -233,6 +241,7 @@ pub fn metric_names(cfg: &RunConfig) -> Vec<String> {
     let mut names = column_names(FAMILIES, &coordinates);
     if matches!(cfg.plant, PlantConfig::Urdf(_)) {
         names.push(BETA1_COLUMN.to_string());
+        names.push(MANIPULABILITY_COLUMN.to_string());
     }
     names
 }

@@ -29,6 +29,7 @@ use crate::config_error::{ConfigError, check};
 use crate::control::RefPoint;
 use crate::model::Plant;
 use crate::model::fixed_arm::FixedArm;
+use crate::model::multibody::spatial::rpy_to_matrix;
 use crate::model::space_robot::{NQ, NV, PAPER_Q0_RAD, SpaceRobot, base_map, full_map};
 
 /// The reference the controllers track.
@@ -70,7 +71,7 @@ pub fn build_reference<const N: usize, P: Plant<N>>(
             let planner = planner
                 .ok_or_else(|| ConfigError::new("scenario.reference.kind", "ee_path is not available on this plant"))?;
             let plan = planner.plan_path(path, dt_s, duration_s);
-            Arc::new(plan.map_err(|e| ConfigError::new("scenario.reference", e.to_string()))?)
+            Arc::new(plan.map_err(|e| ConfigError::new(format!("scenario.reference.{}", e.key()), e.to_string()))?)
         }
         ReferenceConfig::JointQuintic(p) => {
             let q = neutral();
@@ -285,9 +286,20 @@ pub struct PathParams {
     pub k_e: f64,
     /// Null-space gain k0 towards q0 (1/s). Default 1.
     pub k0: f64,
-    /// Initial joint configuration q0 at r_A with identity orientation (rad); refined by
+    /// Initial joint configuration q0 at r_A with the held orientation (rad); refined by
     /// Newton to 1e−12. Default [1.9739, −1.3833, 2.0170, −1.1265, 2.2512, 1.3833, 1.1677].
     pub q0_rad: Vec<f64>,
+    /// Orientation R_d of the end effector held along the path, roll-pitch-yaw as in URDF
+    /// (rad). Default (0, 0, 0): the identity.
+    pub rpy_rad: [f64; 3],
+    /// A as a joint configuration (rad): r_A and R_d are its forward kinematics and q0 is
+    /// it (`start_m`, `rpy_rad`, `q0_rad` are then not used). Default: none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub start_q_rad: Option<Vec<f64>>,
+    /// B as a joint configuration (rad): r_B is its end-effector position (`end_m` is then
+    /// not used; the path holds R_d, not B's orientation). Default: none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub end_q_rad: Option<Vec<f64>>,
 }
 
 impl Default for PathParams {
@@ -300,6 +312,9 @@ impl Default for PathParams {
             k_e: 50.0,
             k0: 1.0,
             q0_rad: PAPER_Q0_RAD.to_vec(),
+            rpy_rad: [0.0; 3],
+            start_q_rad: None,
+            end_q_rad: None,
         }
     }
 }
@@ -318,7 +333,34 @@ impl PathParams {
         check::positive(&key("k_e"), self.k_e)?;
         check::non_negative(&key("k0"), self.k0)?;
         check::length(&key("q0_rad"), self.q0_rad.len(), n_joints)?;
+        if self.rpy_rad.iter().any(|x| !x.is_finite()) {
+            return Err(ConfigError::new(key("rpy_rad"), "must be finite"));
+        }
+        for (name, q) in [("start_q_rad", &self.start_q_rad), ("end_q_rad", &self.end_q_rad)] {
+            if let Some(q) = q {
+                check::length(&key(name), q.len(), n_joints)?;
+                if q.iter().any(|x| !x.is_finite()) {
+                    return Err(ConfigError::new(key(name), "must be finite"));
+                }
+            }
+        }
         Ok(())
+    }
+
+    /// The path with A and B as points (their joint configurations, if given, through the
+    /// forward kinematics of `kin`), and the held orientation R_d.
+    pub fn resolve<const M: usize, K: ArmKinematics<M>>(&self, kin: &mut K) -> (PathParams, Matrix3<f64>) {
+        let mut p = PathParams { start_q_rad: None, end_q_rad: None, ..self.clone() };
+        let [roll, pitch, yaw] = self.rpy_rad;
+        let mut r_d = rpy_to_matrix(roll, pitch, yaw);
+        if let Some(q) = &self.start_q_rad {
+            let (x, r) = kin.ee_pose(&SVector::from_column_slice(q));
+            (p.start_m, r_d, p.q0_rad) = (x.into(), r, q.clone());
+        }
+        if let Some(q) = &self.end_q_rad {
+            p.end_m = kin.ee_pose(&SVector::from_column_slice(q)).0.into();
+        }
+        (p, r_d)
     }
 
     /// Total duration move + hold (s).
@@ -418,7 +460,9 @@ pub enum PlanError {
         iterations: usize,
     },
     /// The pose error grew beyond 1e−4 (m or rad): the CLIK met a (near-)singularity.
-    #[error("the plan lost the path at t = {t_s} s (pose error {error:e}): a kinematic singularity on the way")]
+    #[error(
+        "the plan lost the path at t = {t_s} s (pose error {error:e}): B out of reach, or a kinematic singularity on the way"
+    )]
     LostTrack {
         /// Time (s).
         t_s: f64,
@@ -431,6 +475,16 @@ pub enum PlanError {
         /// Time (s).
         t_s: f64,
     },
+}
+
+impl PlanError {
+    /// The key of the path it is about: A (`start_m`), or B and the way there (`end_m`).
+    pub fn key(&self) -> &'static str {
+        match self {
+            PlanError::InitialPose { .. } | PlanError::Singular { t_s: 0.0 } => "start_m",
+            PlanError::LostTrack { .. } | PlanError::Singular { .. } => "end_m",
+        }
+    }
 }
 
 /// A joint-space plan on a uniform grid.
@@ -492,9 +546,9 @@ pub fn rotation_exp(w: &Vector3<f64>) -> Matrix3<f64> {
     Rotation3::new(*w).into_inner()
 }
 
-/// 6-D pose error [x_d − x; log(R_d Rᵀ)] with R_d = I.
-pub fn pose_error(x_d: &Vector3<f64>, x: &Vector3<f64>, r: &Matrix3<f64>) -> Vector6<f64> {
-    let w = rotation_log(&r.transpose());
+/// 6-D pose error [x_d − x; log(R_d Rᵀ)].
+pub fn pose_error(x_d: &Vector3<f64>, x: &Vector3<f64>, r: &Matrix3<f64>, r_d: &Matrix3<f64>) -> Vector6<f64> {
+    let w = rotation_log(&(r_d * r.transpose()));
     Vector6::new(x_d.x - x.x, x_d.y - x.y, x_d.z - x.z, w.x, w.y, w.z)
 }
 
@@ -506,9 +560,11 @@ pub fn pseudo_inverse<const M: usize>(j: &SMatrix<f64, 6, M>) -> Option<(SMatrix
     Some((j.transpose() * chol.inverse(), det))
 }
 
-/// Newton on the 6-D pose error at r_A with identity orientation, to 1e−12.
+/// Newton on the 6-D pose error at r_A with orientation `r_d`, to 1e−12 (`params` resolved:
+/// [`PathParams::resolve`]).
 pub fn refine_initial<const M: usize, K: ArmKinematics<M>>(
     params: &PathParams,
+    r_d: &Matrix3<f64>,
     kin: &mut K,
 ) -> Result<SVector<f64, M>, PlanError> {
     let mut q = SVector::<f64, M>::from_fn(|i, _| params.q0_rad[i]);
@@ -516,7 +572,7 @@ pub fn refine_initial<const M: usize, K: ArmKinematics<M>>(
     let mut err = f64::INFINITY;
     for it in 0..50 {
         let (x, r) = kin.ee_pose(&q);
-        let e = pose_error(&x_d, &x, &r);
+        let e = pose_error(&x_d, &x, &r, r_d);
         err = e.norm();
         if err < 1e-12 {
             return Ok(q);
@@ -533,6 +589,7 @@ pub fn refine_initial<const M: usize, K: ArmKinematics<M>>(
 /// The CLIK right-hand side f(t, q) and the pose error at (t, q).
 fn clik_rate<const M: usize, K: ArmKinematics<M>>(
     params: &PathParams,
+    r_d: &Matrix3<f64>,
     kin: &mut K,
     q0: &SVector<f64, M>,
     t: f64,
@@ -540,7 +597,7 @@ fn clik_rate<const M: usize, K: ArmKinematics<M>>(
 ) -> Result<(SVector<f64, M>, Vector6<f64>, f64), PlanError> {
     let (x_d, xd_dot, _) = params.ee_point(t);
     let (x, r) = kin.ee_pose(q);
-    let e = pose_error(&x_d, &x, &r);
+    let e = pose_error(&x_d, &x, &r, r_d);
     if !(e.norm() < 1e-4) {
         return Err(PlanError::LostTrack { t_s: t, error: e.norm() });
     }
@@ -559,7 +616,9 @@ pub fn plan_joint_path<const M: usize, K: ArmKinematics<M>>(
     step_s: f64,
     duration_s: f64,
 ) -> Result<JointPlan<M>, PlanError> {
-    let q0 = refine_initial(params, kin)?;
+    let (params, r_d) = params.resolve(kin);
+    let (params, r_d) = (&params, &r_d);
+    let q0 = refine_initial(params, r_d, kin)?;
     let dt = 0.5 * step_s;
     let n = (duration_s.max(params.duration_s()) / dt).round() as usize;
     let mut plan = JointPlan {
@@ -576,9 +635,9 @@ pub fn plan_joint_path<const M: usize, K: ArmKinematics<M>>(
     let delta = 1e-5;
     for k in 0..=n {
         let t = k as f64 * dt;
-        let (v, e, manip) = clik_rate(params, kin, &q0, t, &q)?;
-        let (fp, _, _) = clik_rate(params, kin, &q0, t + delta, &(q + v * delta))?;
-        let (fm, _, _) = clik_rate(params, kin, &q0, t - delta, &(q - v * delta))?;
+        let (v, e, manip) = clik_rate(params, r_d, kin, &q0, t, &q)?;
+        let (fp, _, _) = clik_rate(params, r_d, kin, &q0, t + delta, &(q + v * delta))?;
+        let (fm, _, _) = clik_rate(params, r_d, kin, &q0, t - delta, &(q - v * delta))?;
         plan.max_position_error_m = plan.max_position_error_m.max(e.fixed_rows::<3>(0).norm());
         plan.max_orientation_error_rad = plan.max_orientation_error_rad.max(e.fixed_rows::<3>(3).norm());
         plan.min_manipulability = plan.min_manipulability.min(manip);
@@ -590,9 +649,9 @@ pub fn plan_joint_path<const M: usize, K: ArmKinematics<M>>(
         }
         // RK4 step of the CLIK ODE.
         let k1 = v;
-        let k2 = clik_rate(params, kin, &q0, t + 0.5 * dt, &(q + k1 * (0.5 * dt)))?.0;
-        let k3 = clik_rate(params, kin, &q0, t + 0.5 * dt, &(q + k2 * (0.5 * dt)))?.0;
-        let k4 = clik_rate(params, kin, &q0, t + dt, &(q + k3 * dt))?.0;
+        let k2 = clik_rate(params, r_d, kin, &q0, t + 0.5 * dt, &(q + k1 * (0.5 * dt)))?.0;
+        let k3 = clik_rate(params, r_d, kin, &q0, t + 0.5 * dt, &(q + k2 * (0.5 * dt)))?.0;
+        let k4 = clik_rate(params, r_d, kin, &q0, t + dt, &(q + k3 * dt))?.0;
         q += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
     }
     Ok(plan)
@@ -689,7 +748,9 @@ impl SpaceRobot {
         duration_s: f64,
     ) -> Result<TabulatedReference<NV>, PlanError> {
         let mut robot = self.clone();
-        let q0_m = refine_initial::<7, _>(path, &mut robot)?;
+        let (path, r_d) = path.resolve::<7, _>(&mut robot);
+        let (path, r_d) = (&path, &r_d);
+        let q0_m = refine_initial::<7, _>(path, r_d, &mut robot)?;
         let mut q = robot.config_with_joints(q0_m.as_slice());
         let h = 0.5 * dt_s;
         let n = (duration_s.max(path.duration_s()) / h).round() as usize;
@@ -697,7 +758,7 @@ impl SpaceRobot {
             |robot: &mut SpaceRobot, t: f64, q: &[f64; NQ]| -> Result<(SVector<f64, NV>, [f64; NQ]), PlanError> {
                 let (x_d, xd_dot, _) = path.ee_point(t);
                 let (x, r) = robot.ee_pose(q);
-                let e = pose_error(&x_d, &x, &r);
+                let e = pose_error(&x_d, &x, &r, r_d);
                 if !(e.norm() < MAX_PLAN_ERROR) {
                     return Err(PlanError::LostTrack { t_s: t, error: e.norm() });
                 }

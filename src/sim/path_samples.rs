@@ -1,40 +1,65 @@
-//! β1 of backstepping on a URDF plant (Theorem 1 asks β1 ≥ sup_q ‖ΔM(q)‖₂, ΔM = M_true − M0,
-//! eq. 40): where no closed form is known (the 2-link arm's, eq. 66), the bound is
-//! sampled along the run's reference, on the model the design acts on (the joints' H*
-//! under a free-floating base, the full M otherwise).
+//! What a URDF plant reports of its reference, sampled along it: β1 of backstepping
+//! (Theorem 1 asks β1 ≥ sup_q ‖ΔM(q)‖₂, ΔM = M_true − M0, eq. 40; where no closed form is
+//! known, the 2-link arm's of eq. 66, the bound is sampled on the model the design acts
+//! on: the joints' H* under a free-floating base, the full M otherwise), and the smallest
+//! manipulability √det(J Jᵀ) of the arm (J the end-effector Jacobian of the joints: base
+//! held for a fixed or free-flying base, the generalized Jacobian J* under a free-floating one).
 
 use crate::config_error::ConfigError;
 use crate::control::RefPoint;
 use crate::model::Plant;
+use nalgebra::SMatrix;
+
 use crate::model::space_robot::{GeneralizedArm, SpaceRobotMode};
 use crate::model::urdf_plant::{UrdfParams, UrdfPlants};
-use crate::sim::trajectory::{Reference, ReferenceConfig, build_reference};
+use crate::sim::trajectory::{Reference, ReferenceConfig, build_reference, pseudo_inverse};
 
-/// Number of configurations [`sampled_mass_bound`] evaluates along a reference.
+/// Number of configurations [`sample_along`] evaluates along a reference.
 pub const BOUND_SAMPLES: usize = 201;
 
-/// max ‖M_true(q) − M0(q)‖₂ (kg·m²) over [`BOUND_SAMPLES`] configurations evenly spaced
-/// in time over [0, duration_s] along the reference `r`. A sampled sup: it can miss a
-/// larger value between two samples (1/200 of the run apart).
-pub fn sampled_mass_bound(p: &UrdfParams, r: &ReferenceConfig, dt_s: f64, duration_s: f64) -> Result<f64, ConfigError> {
+/// What [`sample_along`] finds along a reference.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PathSamples {
+    /// max ‖M_true(q) − M0(q)‖₂ over the samples (kg·m²): backstepping's default β1.
+    pub mass_bound: f64,
+    /// min √det(J Jᵀ) over the samples (m³ for a revolute 6-row Jacobian: mixed units).
+    pub min_manipulability: f64,
+}
+
+/// [`PathSamples`] over [`BOUND_SAMPLES`] configurations evenly spaced in time over
+/// [0, duration_s] along the reference `r`. Sampled extremes: a larger ‖ΔM‖ or a smaller
+/// manipulability between two samples (1/200 of the run apart) can be missed.
+pub fn sample_along(p: &UrdfParams, r: &ReferenceConfig, dt_s: f64, duration_s: f64) -> Result<PathSamples, ConfigError> {
     Ok(match p.build("plant")? {
         UrdfPlants::Fixed6(mut n, mut t) => {
             let qs = samples(&*build_reference::<6, _>(r, dt_s, duration_s, &n, Some(&n))?, duration_s);
-            max_mass_difference::<6, _>(&mut t, &mut n, &qs)
+            let min_manipulability = min_manipulability(&qs, |q| n.ee_jacobian(q));
+            PathSamples { mass_bound: max_mass_difference::<6, _>(&mut t, &mut n, &qs), min_manipulability }
         }
         UrdfPlants::Fixed7(mut n, mut t) => {
             let qs = samples(&*build_reference::<7, _>(r, dt_s, duration_s, &n, Some(&n))?, duration_s);
-            max_mass_difference::<7, _>(&mut t, &mut n, &qs)
+            let min_manipulability = min_manipulability(&qs, |q| n.ee_jacobian(q));
+            PathSamples { mass_bound: max_mass_difference::<7, _>(&mut t, &mut n, &qs), min_manipulability }
         }
         UrdfPlants::Floating(mut n, mut t) => {
             let qs = samples(&*build_reference::<13, _>(r, dt_s, duration_s, &n, Some(&n))?, duration_s);
-            if n.mode() == SpaceRobotMode::FreeFloating {
+            let free_floating = n.mode() == SpaceRobotMode::FreeFloating;
+            let min = min_manipulability(&qs, |q| {
+                if free_floating { n.generalized_jacobian(q) } else { n.ee_jacobian(q).fixed_columns::<7>(6).into_owned() }
+            });
+            let mass_bound = if free_floating {
                 max_mass_difference::<7, _>(&mut GeneralizedArm::new(t), &mut GeneralizedArm::new(n), &qs)
             } else {
                 max_mass_difference::<13, _>(&mut t, &mut n, &qs)
-            }
+            };
+            PathSamples { mass_bound, min_manipulability: min }
         }
     })
+}
+
+/// min over `qs` of √det(J Jᵀ), 0 where J Jᵀ is singular.
+fn min_manipulability<const M: usize>(qs: &[Vec<f64>], mut jacobian: impl FnMut(&[f64]) -> SMatrix<f64, 6, M>) -> f64 {
+    qs.iter().map(|q| pseudo_inverse(&jacobian(q)).map_or(0.0, |(_, m)| m)).fold(f64::INFINITY, f64::min)
 }
 
 /// The reference's configuration at [`BOUND_SAMPLES`] times evenly spaced over [0, duration_s].
@@ -76,7 +101,7 @@ mod tests {
         let q = [0.0; 7];
         let m0 = n.mass_matrix(&q);
         let expected = 0.25 * m0.symmetric_eigen().eigenvalues.max();
-        let bound = sampled_mass_bound(&p, &ReferenceConfig::Rest, 1e-3, 1.0).unwrap();
+        let bound = sample_along(&p, &ReferenceConfig::Rest, 1e-3, 1.0).unwrap().mass_bound;
         assert!((bound - expected).abs() < 1e-12 * expected, "{bound} vs {expected}");
         // along a move the bound is the largest over the samples: at least the rest value
         let moving = ReferenceConfig::JointQuintic(JointQuinticParams {
@@ -84,6 +109,6 @@ mod tests {
             end_rad: vec![0.5, -0.5, 0.5, -1.5, 0.5, 1.5, 0.5],
             move_s: 1.0,
         });
-        assert!(sampled_mass_bound(&p, &moving, 1e-3, 1.0).unwrap() >= bound);
+        assert!(sample_along(&p, &moving, 1e-3, 1.0).unwrap().mass_bound >= bound);
     }
 }
