@@ -230,6 +230,9 @@ fn references_full() -> [ReferenceConfig; 4] {
             k_e: 10.0,
             k0: 0.5,
             q0_rad: vec![0.1],
+            rpy_rad: [0.1, 0.0, 0.0],
+            start_q_rad: Some(vec![0.1]),
+            end_q_rad: Some(vec![0.2]),
         }),
     ]
 }

@@ -37,7 +37,7 @@ fn the_space_robot_urdf_gives_the_built_in_plants_rows() {
             let a = run(&built_in, controller, 7, false).unwrap();
             let b = run(&urdf, controller, 7, false).unwrap();
             assert_eq!(a.ending, b.ending, "{study} {controller}");
-            assert_eq!(b.metrics.len(), a.metrics.len() + 1, "the URDF plant adds {BETA1_COLUMN}");
+            assert_eq!(b.metrics.len(), a.metrics.len() + 2, "the URDF plant adds {BETA1_COLUMN}, min_manipulability");
             let mut compared = 0;
             for ((name, x), (name_b, y)) in a.metrics.iter().zip(&b.metrics) {
                 assert_eq!(name, name_b);
@@ -178,4 +178,47 @@ fn floating_joint_counts_base_bodies_and_link_factors_are_checked() {
     assert_eq!(key(&base("[plant.link_mass_factors]\nno_such_link = 1.2", "fixed")), "plant.link_mass_factors.no_such_link");
     assert_eq!(key(&base("mass_factor = -1.0", "fixed")), "plant.mass_factor");
     assert_eq!(key(&base("q0_rad = [0.0, 0.0]", "fixed")), "plant.q0_rad");
+}
+
+/// The Panda's Cartesian path between two joint configurations runs with both designs and
+/// reports its manipulability; an A or a B out of reach exits 2 naming it, writing nothing.
+#[test]
+fn the_panda_plans_a_cartesian_path_and_refuses_unreachable_ends() {
+    let d = tmp("urdf_plant", "path");
+    let text = study_text(std::path::Path::new("urdf_panda_fixed")).unwrap();
+    let mut doc: toml::Table = text.parse().unwrap();
+    doc["plant"]["urdf"] = toml::Value::String(root().join("models/panda_arm.urdf").to_str().unwrap().into());
+    doc["scenario"]["duration_s"] = toml::Value::Float(4.0);
+    let path = "kind = \"ee_path\"\nstart_q_rad = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]\n\
+                end_q_rad = [0.6, -0.3, 0.4, -1.8, 0.3, 1.9, 0.3]\nmove_s = 2.0\nhold_s = 2.0";
+    doc["scenario"]["reference"] = toml::Value::Table(path.parse().unwrap());
+    let cfg = config(&toml::to_string(&doc).unwrap());
+    for controller in cfg.controllers.keys() {
+        let out = run(&cfg, controller, 1, false).unwrap();
+        assert_eq!(out.ending, detumble::sim::engine::Ending::Completed, "{controller}");
+        let m = metric(&out, "min_manipulability");
+        assert!(m > 1e-3 && m < 1.0, "{controller}: {m}");
+    }
+    let reference = doc["scenario"]["reference"].as_table().unwrap().clone();
+    for (end, change, key) in [
+        ("B", ("end_q_rad", "end_m", toml::Value::try_from([2.0, 0.0, 0.5]).unwrap()), "scenario.reference.end_m"),
+        ("A", ("start_q_rad", "start_m", toml::Value::try_from([0.0, 0.0, 3.0]).unwrap()), "scenario.reference.start_m"),
+    ] {
+        let mut r = reference.clone();
+        r.remove(change.0);
+        r.insert(change.1.into(), change.2);
+        if end == "A" {
+            r.insert("q0_rad".into(), toml::Value::try_from([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]).unwrap());
+        }
+        let mut bad = doc.clone();
+        bad["scenario"]["reference"] = toml::Value::Table(r);
+        let file = d.join(format!("unreachable_{end}.toml"));
+        std::fs::write(&file, toml::to_string(&bad).unwrap()).unwrap();
+        let out = d.join(format!("out_{end}"));
+        let o = detumble(&["run", file.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{end}: {stderr}");
+        assert!(stderr.contains(key), "{end}: {stderr}");
+        assert!(!out.exists(), "{end}: nothing is written under --out");
+    }
 }
