@@ -177,7 +177,9 @@ impl UrdfParams {
         let bad = |e: String| ConfigError::new(key("urdf"), format!("{}: {e}", self.urdf.display()));
         let xml = urdf_text(&self.urdf).map_err(bad)?;
         let (mut links, mut joints) = urdf_links_joints(&xml).map_err(|e| bad(e.to_string()))?;
-        for (table, factors) in [("link_mass_factors", &self.link_mass_factors), ("link_inertia_factors", &self.link_inertia_factors)] {
+        for (table, factors) in
+            [("link_mass_factors", &self.link_mass_factors), ("link_inertia_factors", &self.link_inertia_factors)]
+        {
             for (link, &f) in factors {
                 let k = format!("{prefix}.{table}.{link}");
                 check::positive(&k, f)?;
@@ -195,7 +197,10 @@ impl UrdfParams {
         }
         if let Some(b) = &self.base_body {
             if !self.floating() {
-                return Err(ConfigError::new(key("base_body"), "only for a floating base (base = \"free-flying\" or \"free-floating\")"));
+                return Err(ConfigError::new(
+                    key("base_body"),
+                    "only for a floating base (base = \"free-flying\" or \"free-floating\")",
+                ));
             }
             self.mount(b, &key("base_body"), &mut links, &mut joints)?;
         }
@@ -210,7 +215,13 @@ impl UrdfParams {
     }
 
     /// Add the base body and the fixed joint that carries the URDF's root link.
-    fn mount(&self, b: &BaseBody, key: &str, links: &mut Vec<LinkSpec>, joints: &mut Vec<JointSpec>) -> Result<(), ConfigError> {
+    fn mount(
+        &self,
+        b: &BaseBody,
+        key: &str,
+        links: &mut Vec<LinkSpec>,
+        joints: &mut Vec<JointSpec>,
+    ) -> Result<(), ConfigError> {
         check::positive(&format!("{key}.mass_kg"), b.mass_kg)?;
         if !b.inertia_kg_m2.iter().all(|&i| i > 0.0 && i.is_finite()) {
             return Err(ConfigError::new(format!("{key}.inertia_kg_m2"), "must be three positive moments"));

@@ -48,7 +48,8 @@ impl Scenario {
                 (PaperScenario::SpaceRobot, parts)
             }
             PlantConfig::Urdf(p) => {
-                let name = p.urdf.file_name().map_or_else(|| p.urdf.display().to_string(), |n| n.to_string_lossy().into());
+                let name =
+                    p.urdf.file_name().map_or_else(|| p.urdf.display().to_string(), |n| n.to_string_lossy().into());
                 let base = match p.base {
                     UrdfBase::Fixed => "fixed base",
                     UrdfBase::FreeFlying => "free-flying base",

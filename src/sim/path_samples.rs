@@ -29,7 +29,12 @@ pub struct PathSamples {
 /// [`PathSamples`] over [`BOUND_SAMPLES`] configurations evenly spaced in time over
 /// [0, duration_s] along the reference `r`. Sampled extremes: a larger ‖ΔM‖ or a smaller
 /// manipulability between two samples (1/200 of the run apart) can be missed.
-pub fn sample_along(p: &UrdfParams, r: &ReferenceConfig, dt_s: f64, duration_s: f64) -> Result<PathSamples, ConfigError> {
+pub fn sample_along(
+    p: &UrdfParams,
+    r: &ReferenceConfig,
+    dt_s: f64,
+    duration_s: f64,
+) -> Result<PathSamples, ConfigError> {
     Ok(match p.build("plant")? {
         UrdfPlants::Fixed6(mut n, mut t) => {
             let qs = samples(&*build_reference::<6, _>(r, dt_s, duration_s, &n, Some(&n))?, duration_s);
@@ -45,7 +50,11 @@ pub fn sample_along(p: &UrdfParams, r: &ReferenceConfig, dt_s: f64, duration_s: 
             let qs = samples(&*build_reference::<13, _>(r, dt_s, duration_s, &n, Some(&n))?, duration_s);
             let free_floating = n.mode() == SpaceRobotMode::FreeFloating;
             let min = min_manipulability(&qs, |q| {
-                if free_floating { n.generalized_jacobian(q) } else { n.ee_jacobian(q).fixed_columns::<7>(6).into_owned() }
+                if free_floating {
+                    n.generalized_jacobian(q)
+                } else {
+                    n.ee_jacobian(q).fixed_columns::<7>(6).into_owned()
+                }
             });
             let mass_bound = if free_floating {
                 max_mass_difference::<7, _>(&mut GeneralizedArm::new(t), &mut GeneralizedArm::new(n), &qs)

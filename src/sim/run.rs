@@ -84,8 +84,12 @@ pub fn run(cfg: &RunConfig, controller: &str, scenario_seed: u64, with_trace: bo
         }
         PlantConfig::Urdf(p) => {
             let mut out = match p.build("plant")? {
-                UrdfPlants::Fixed6(nominal, truth) => run_fixed(nominal, truth, cfg, ctrl, &key, scenario_seed, with_trace)?,
-                UrdfPlants::Fixed7(nominal, truth) => run_fixed(nominal, truth, cfg, ctrl, &key, scenario_seed, with_trace)?,
+                UrdfPlants::Fixed6(nominal, truth) => {
+                    run_fixed(nominal, truth, cfg, ctrl, &key, scenario_seed, with_trace)?
+                }
+                UrdfPlants::Fixed7(nominal, truth) => {
+                    run_fixed(nominal, truth, cfg, ctrl, &key, scenario_seed, with_trace)?
+                }
                 UrdfPlants::Floating(nominal, truth) => {
                     run_floating(nominal, truth, cfg, ctrl, &key, scenario_seed, with_trace)?
                 }

@@ -183,7 +183,10 @@ mod tests {
     fn an_unknown_plant_kind_lists_the_user_kinds_only() {
         let e = executor_for(&doc("pendulum")).err().expect("unknown kind refused");
         assert_eq!(e.key, "plant.kind");
-        assert_eq!(e.to_string(), "plant.kind: unknown plant kind \"pendulum\" (known: \"two-link\", \"space-robot\", \"urdf\")");
+        assert_eq!(
+            e.to_string(),
+            "plant.kind: unknown plant kind \"pendulum\" (known: \"two-link\", \"space-robot\", \"urdf\")"
+        );
         assert!(PLANT_KINDS.iter().all(|k| k.name != "mock"), "the mock is not offered to users");
         assert!(executor_for(&doc("two-link")).is_ok() && executor_for(&doc("space-robot")).is_ok());
         // Test builds have the mock, outside the user list.

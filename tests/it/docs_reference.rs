@@ -10,7 +10,6 @@
 //!   needed where it says.
 //! - `docs/README.md` indexes every page, and no file of the repository points outside it.
 
-
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 

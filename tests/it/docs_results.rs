@@ -99,7 +99,10 @@ fn every_metric_of_every_shipped_study_is_documented_and_every_documented_one_ex
             match hit {
                 Some((i, _)) => drop(used.insert(i)),
                 // a plant's own column (not of the metric families): in the plant columns' table
-                None => assert!(doc.contains(&format!("| `{m}` |")), "{name}: metric column `{m}` is not in docs/results.md"),
+                None => assert!(
+                    doc.contains(&format!("| `{m}` |")),
+                    "{name}: metric column `{m}` is not in docs/results.md"
+                ),
             }
         }
         // The other columns of its results.

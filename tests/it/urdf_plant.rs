@@ -131,10 +131,20 @@ fn bad_urdf_input_exits_2_naming_the_element_and_writes_nothing() {
     let zero_mass = LINK2.replace(r#"<mass value="1"/>"#, r#"<mass value="0"/>"#).replace("0.01", "0");
     let loop_joint = r#"<joint name="joint_back" type="fixed"><parent link="link3"/><child link="link1"/></joint>"#;
     let cases: [(&str, String, &str, &[&str]); 6] = [
-        ("no_inertial", chain(r#"<link name="link2"/>"#, JOINT2), "link3", &["plant.urdf", "`link2` has no <inertial>"]),
+        (
+            "no_inertial",
+            chain(r#"<link name="link2"/>"#, JOINT2),
+            "link3",
+            &["plant.urdf", "`link2` has no <inertial>"],
+        ),
         ("zero_mass", chain(&zero_mass, JOINT2), "link3", &["plant.urdf", "`link2` has mass 0 kg"]),
         ("loop", chain(LINK2, &format!("{JOINT2}{loop_joint}")), "link3", &["plant.urdf", "kinematic loop", "link1"]),
-        ("planar", chain(LINK2, &JOINT2.replace("revolute", "planar")), "link3", &["plant.urdf", "joint `joint2`", "planar"]),
+        (
+            "planar",
+            chain(LINK2, &JOINT2.replace("revolute", "planar")),
+            "link3",
+            &["plant.urdf", "joint `joint2`", "planar"],
+        ),
         ("no_frame", chain(LINK2, JOINT2), "tool0", &["plant.ee_frame", "no link `tool0`"]),
         ("three_joints", chain(LINK2, JOINT2), "link3", &["plant.urdf", "3 moving joints", "6 or 7"]),
     ];
@@ -175,7 +185,10 @@ fn floating_joint_counts_base_bodies_and_link_factors_are_checked() {
     let body = "[plant.base_body]\nmass_kg = 100.0\ninertia_kg_m2 = [10.0, 10.0, 10.0]";
     assert_eq!(key(&base(body, "fixed")), "plant.base_body");
     assert_eq!(key(&base(&body.replace("100.0", "0.0"), "free-flying")), "plant.base_body.mass_kg");
-    assert_eq!(key(&base("[plant.link_mass_factors]\nno_such_link = 1.2", "fixed")), "plant.link_mass_factors.no_such_link");
+    assert_eq!(
+        key(&base("[plant.link_mass_factors]\nno_such_link = 1.2", "fixed")),
+        "plant.link_mass_factors.no_such_link"
+    );
     assert_eq!(key(&base("mass_factor = -1.0", "fixed")), "plant.mass_factor");
     assert_eq!(key(&base("q0_rad = [0.0, 0.0]", "fixed")), "plant.q0_rad");
 }
@@ -202,7 +215,11 @@ fn the_panda_plans_a_cartesian_path_and_refuses_unreachable_ends() {
     let reference = doc["scenario"]["reference"].as_table().unwrap().clone();
     for (end, change, key) in [
         ("B", ("end_q_rad", "end_m", toml::Value::try_from([2.0, 0.0, 0.5]).unwrap()), "scenario.reference.end_m"),
-        ("A", ("start_q_rad", "start_m", toml::Value::try_from([0.0, 0.0, 3.0]).unwrap()), "scenario.reference.start_m"),
+        (
+            "A",
+            ("start_q_rad", "start_m", toml::Value::try_from([0.0, 0.0, 3.0]).unwrap()),
+            "scenario.reference.start_m",
+        ),
     ] {
         let mut r = reference.clone();
         r.remove(change.0);

@@ -295,7 +295,8 @@ fn bad_input_exits_2_naming_the_key_and_writes_nothing() {
 #[test]
 fn worst_toml_of_the_two_link_arm_runs_with_simulate_figures_included() {
     let t = tmp("worst_case", "sim");
-    let study = detumble::study::builtin::study_text(&crate::common::root().join("tests/data/sim_paired_short.toml")).unwrap();
+    let study =
+        detumble::study::builtin::study_text(&crate::common::root().join("tests/data/sim_paired_short.toml")).unwrap();
     let study = write(&t, "s.toml", &study);
     let out = t.join("out");
     let o = detumble(&[

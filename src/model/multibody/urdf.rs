@@ -180,7 +180,9 @@ fn links_without_inertial(xml: &str) -> Vec<String> {
 /// A massless moving body reported as the missing `<inertial>` it comes from, if it does.
 pub fn name_missing_inertial(xml: &str, e: MultibodyError) -> MultibodyError {
     match e {
-        MultibodyError::NonPositiveMass { link, mass } if mass == 0.0 && links_without_inertial(xml).contains(&link) => {
+        MultibodyError::NonPositiveMass { link, mass }
+            if mass == 0.0 && links_without_inertial(xml).contains(&link) =>
+        {
             MultibodyError::MissingInertial { link }
         }
         other => other,
