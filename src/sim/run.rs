@@ -9,6 +9,12 @@
 //! ([`GeneralizedArm`]: H*, C*) and wrapped by [`JointSpace`] (zero base force), so the
 //! loop is `run_plant::<13, SpaceRobot, JointSpace<Design<7, GeneralizedArm>>>`.
 //!
+//! A URDF plant ([`UrdfPlants`]) takes one of these loops by its joint count: a fixed
+//! base `run_plant::<6 | 7, FixedArm<_>, Design<_, FixedArm<_>>>`, a floating base the
+//! space robot's two (the same code, so the space robot's own URDF gives its rows). Its
+//! rows end with `beta1_kg_m2` and `min_manipulability`
+//! ([`crate::sim::path_samples`]).
+//!
 //! Free-floating runs start at zero total momentum: the base rows of the initial
 //! velocity are replaced by W_b q̇_m (W_b = −H_bb⁻¹ H_bm of the true plant). They track
 //! the fixed-base joint plan ([`SpaceRobot::plan`]) on the joints; the base is not
@@ -113,7 +119,7 @@ pub fn run(cfg: &RunConfig, controller: &str, scenario_seed: u64, with_trace: bo
 pub const MANIPULABILITY_COLUMN: &str = "min_manipulability";
 
 /// Result column of a URDF plant: the β1 (kg·m²) of a backstepping run (NaN for H∞), the
-/// study's value or the bound sampled along the reference ([`sampled_mass_bound`]).
+/// study's value or the bound sampled along the reference ([`crate::sim::path_samples::sample_along`]).
 pub const BETA1_COLUMN: &str = "beta1_kg_m2";
 
 /// One run on a fixed-base arm.
