@@ -9,6 +9,12 @@
 //! ([`GeneralizedArm`]: H*, C*) and wrapped by [`JointSpace`] (zero base force), so the
 //! loop is `run_plant::<13, SpaceRobot, JointSpace<Design<7, GeneralizedArm>>>`.
 //!
+//! A URDF plant ([`UrdfPlants`]) takes one of these loops by its joint count: a fixed
+//! base `run_plant::<6 | 7, FixedArm<_>, Design<_, FixedArm<_>>>`, a floating base the
+//! space robot's two (the same code, so the space robot's own URDF gives its rows). Its
+//! rows end with `beta1_kg_m2` and `min_manipulability`
+//! ([`crate::sim::path_samples`]).
+//!
 //! Free-floating runs start at zero total momentum: the base rows of the initial
 //! velocity are replaced by W_b q̇_m (W_b = −H_bb⁻¹ H_bm of the true plant). They track
 //! the fixed-base joint plan ([`SpaceRobot::plan`]) on the joints; the base is not
@@ -28,14 +34,17 @@ use crate::control::joint_space::JointSpace;
 use crate::control::{Controller, RefPoint};
 use crate::lane::{F64x4, Real};
 use crate::model::Plant;
+use crate::model::fixed_arm::FixedArm;
 use crate::model::space_robot::{GeneralizedArm, SpaceRobot, SpaceRobotMode};
 use crate::model::two_link::TwoLink;
-use crate::sim::config::{PlantConfig, ReferenceConfig, RunConfig, ScenarioConfig};
+use crate::model::urdf_plant::UrdfPlants;
+use crate::sim::config::{PlantConfig, RunConfig, ScenarioConfig};
 use crate::sim::disturbance::{Disturbances, MeasurementErrors};
 use crate::sim::engine::{Actuator, ClosedLoop, Ending, Numerics, RunInputs, StepObserver, simulate_lanes};
 use crate::sim::metrics::{FAMILIES, MetricsAccumulator, column_names};
+use crate::sim::path_samples::sample_along;
 use crate::sim::trace::{Trace, TraceRecorder};
-use crate::sim::trajectory::{Reference, Rest};
+use crate::sim::trajectory::{PathPlanner, Reference, build_reference};
 
 /// What one run produced.
 #[derive(Debug)]
@@ -69,39 +78,110 @@ pub fn run(cfg: &RunConfig, controller: &str, scenario_seed: u64, with_trace: bo
         ));
     }
     let key = format!("controllers.{controller}");
-    let one = [cfg];
-    let seeds = [scenario_seed];
-    let mut outputs = match &cfg.plant {
+    let out = match &cfg.plant {
         PlantConfig::TwoLink(p) => {
-            let reference = rest_reference::<2, _>(&cfg.scenario.reference, &TwoLink::nominal(p));
-            let controller = Design::new(ctrl, TwoLink::nominal(p), &key)?;
-            run_plant(TwoLink::true_plant(p), controller, vec![reference], &one, &seeds, with_trace, |_, _, _| {})
+            let nominal = TwoLink::nominal(p);
+            let reference = reference::<2, _>(cfg, &nominal, None)?;
+            let controller = Design::new(ctrl, nominal, &key)?;
+            run_one(TwoLink::true_plant(p), controller, reference, cfg, scenario_seed, with_trace, |_, _, _| {})
         }
         PlantConfig::SpaceRobot(p) => {
-            let nominal = SpaceRobot::nominal(p);
-            let reference: Arc<dyn Reference<13>> = match &cfg.scenario.reference {
-                ReferenceConfig::EePath(path) => Arc::new(
-                    nominal
-                        .plan(path, cfg.scenario.dt_s, cfg.scenario.duration_s)
-                        .map_err(|e| ConfigError::new("scenario.reference", e.to_string()))?,
-                ),
-                other => rest_reference::<13, _>(other, &nominal),
+            run_floating(SpaceRobot::nominal(p), SpaceRobot::true_plant(p), cfg, ctrl, &key, scenario_seed, with_trace)?
+        }
+        PlantConfig::Urdf(p) => {
+            let mut out = match p.build("plant")? {
+                UrdfPlants::Fixed6(nominal, truth) => {
+                    run_fixed(nominal, truth, cfg, ctrl, &key, scenario_seed, with_trace)?
+                }
+                UrdfPlants::Fixed7(nominal, truth) => {
+                    run_fixed(nominal, truth, cfg, ctrl, &key, scenario_seed, with_trace)?
+                }
+                UrdfPlants::Floating(nominal, truth) => {
+                    run_floating(nominal, truth, cfg, ctrl, &key, scenario_seed, with_trace)?
+                }
             };
-            let true_plant = SpaceRobot::true_plant(p);
-            let references = vec![reference];
-            match p.mode {
-                SpaceRobotMode::FreeFlying => {
-                    let controller = Design::new(ctrl, nominal, &key)?;
-                    run_plant(true_plant, controller, references, &one, &seeds, with_trace, |_, _, _| {})
-                }
-                SpaceRobotMode::FreeFloating => {
-                    let controller = JointSpace::new(Design::<7, _>::new(ctrl, GeneralizedArm::new(nominal), &key)?);
-                    run_plant(true_plant, controller, references, &one, &seeds, with_trace, zero_momentum)
-                }
-            }
+            let beta1 = match ctrl {
+                ControllerConfig::Backstepping(b) => b.beta1.unwrap_or(f64::NAN),
+                ControllerConfig::Hinf(_) => f64::NAN,
+            };
+            let sc = &cfg.scenario;
+            let along = sample_along(p, &sc.reference, sc.dt_s, sc.duration_s)?;
+            out.metrics.push((BETA1_COLUMN.to_string(), beta1));
+            out.metrics.push((MANIPULABILITY_COLUMN.to_string(), along.min_manipulability));
+            out
         }
     };
-    Ok(outputs.pop().expect("one run"))
+    Ok(out)
+}
+
+/// Result column of a URDF plant: the smallest manipulability along the reference
+/// ([`crate::sim::path_samples::PathSamples::min_manipulability`]).
+pub const MANIPULABILITY_COLUMN: &str = "min_manipulability";
+
+/// Result column of a URDF plant: the β1 (kg·m²) of a backstepping run (NaN for H∞), the
+/// study's value or the bound sampled along the reference ([`crate::sim::path_samples::sample_along`]).
+pub const BETA1_COLUMN: &str = "beta1_kg_m2";
+
+/// One run on a fixed-base arm.
+fn run_fixed<const N: usize>(
+    nominal: FixedArm<N>,
+    truth: FixedArm<N>,
+    cfg: &RunConfig,
+    ctrl: &ControllerConfig,
+    key: &str,
+    seed: u64,
+    with_trace: bool,
+) -> Result<RunOutput, ConfigError> {
+    let reference = reference::<N, _>(cfg, &nominal, Some(&nominal))?;
+    let controller = Design::new(ctrl, nominal, key)?;
+    Ok(run_one(truth, controller, reference, cfg, seed, with_trace, |_, _, _| {}))
+}
+
+/// One run on the space robot, or on a URDF arm on a floating base: the whole robot under
+/// a free-flying design, or the joints under a free-floating one (see the module docs).
+fn run_floating(
+    nominal: SpaceRobot,
+    truth: SpaceRobot,
+    cfg: &RunConfig,
+    ctrl: &ControllerConfig,
+    key: &str,
+    seed: u64,
+    with_trace: bool,
+) -> Result<RunOutput, ConfigError> {
+    let reference = reference::<13, _>(cfg, &nominal, Some(&nominal))?;
+    Ok(match nominal.mode() {
+        SpaceRobotMode::FreeFlying => {
+            let controller = Design::new(ctrl, nominal, key)?;
+            run_one(truth, controller, reference, cfg, seed, with_trace, |_, _, _| {})
+        }
+        SpaceRobotMode::FreeFloating => {
+            let controller = JointSpace::new(Design::<7, _>::new(ctrl, GeneralizedArm::new(nominal), key)?);
+            run_one(truth, controller, reference, cfg, seed, with_trace, zero_momentum)
+        }
+    })
+}
+
+/// [`run_plant`] of one run (f64).
+fn run_one<const N: usize, P: Plant<N>, C: Controller<N>>(
+    truth: P,
+    controller: C,
+    reference: Arc<dyn Reference<N>>,
+    cfg: &RunConfig,
+    seed: u64,
+    with_trace: bool,
+    adjust_v0: impl Fn(&P, &[f64], &mut SVector<f64, N>),
+) -> RunOutput {
+    let mut outputs = run_plant(truth, controller, vec![reference], &[cfg], &[seed], with_trace, adjust_v0);
+    outputs.pop().expect("one run")
+}
+
+/// The reference of `cfg` on the (nominal) `plant` ([`build_reference`]).
+fn reference<const N: usize, P: Plant<N>>(
+    cfg: &RunConfig,
+    plant: &P,
+    planner: Option<&dyn PathPlanner<N>>,
+) -> Result<Arc<dyn Reference<N>>, ConfigError> {
+    build_reference(&cfg.scenario.reference, cfg.scenario.dt_s, cfg.scenario.duration_s, plant, planner)
 }
 
 /// Four runs of backstepping designs on the 2-link arm in the four lanes of [`F64x4`]
@@ -131,7 +211,7 @@ pub fn run_lanes(runs: &[RunSpec; 4]) -> Option<Vec<RunOutput>> {
         trues.push(TwoLink::true_plant(p));
         nominals.push(TwoLink::nominal(p));
         controllers.push(Backstepping::new(params, TwoLink::nominal(p)).ok()?);
-        references.push(rest_reference::<2, _>(&cfg.scenario.reference, &TwoLink::nominal(p)));
+        references.push(reference::<2, _>(cfg, &TwoLink::nominal(p), None).ok()?);
     }
     let controller = Backstepping::<2, TwoLink<F64x4>, F64x4>::pack(&controllers, TwoLink::pack(&nominals))?;
     let seeds: Vec<u64> = runs.iter().map(|r| r.2).collect();
@@ -161,20 +241,19 @@ pub fn metric_names(cfg: &RunConfig) -> Vec<String> {
     let coordinates = match &cfg.plant {
         PlantConfig::TwoLink(p) => TwoLink::nominal(p).coordinate_names(),
         PlantConfig::SpaceRobot(p) => SpaceRobot::nominal(p).coordinate_names(),
+        PlantConfig::Urdf(p) => match p.build("plant") {
+            Ok(UrdfPlants::Fixed6(n, _)) => n.coordinate_names(),
+            Ok(UrdfPlants::Fixed7(n, _)) => n.coordinate_names(),
+            Ok(UrdfPlants::Floating(n, _)) => n.coordinate_names(),
+            Err(_) => Vec::new(),
+        },
     };
-    column_names(FAMILIES, &coordinates)
-}
-
-fn rest_reference<const N: usize, P: Plant<N>>(r: &ReferenceConfig, plant: &P) -> Arc<dyn Reference<N>> {
-    let q = match r {
-        ReferenceConfig::Hold { q } => q.clone(),
-        _ => {
-            let mut q = vec![0.0; plant.nq()];
-            plant.neutral_config(&mut q);
-            q
-        }
-    };
-    Arc::new(Rest { q })
+    let mut names = column_names(FAMILIES, &coordinates);
+    if matches!(cfg.plant, PlantConfig::Urdf(_)) {
+        names.push(BETA1_COLUMN.to_string());
+        names.push(MANIPULABILITY_COLUMN.to_string());
+    }
+    names
 }
 
 /// Free-floating initial velocity: base rows W_b q̇_m, so the total momentum is zero.

@@ -20,13 +20,65 @@
 // `!(x < bound)` on purpose throughout: a NaN must fail the check.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+use std::sync::Arc;
+
 use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use crate::config_error::{ConfigError, check};
 use crate::control::RefPoint;
 use crate::model::Plant;
+use crate::model::fixed_arm::FixedArm;
+use crate::model::multibody::spatial::rpy_to_matrix;
 use crate::model::space_robot::{NQ, NV, PAPER_Q0_RAD, SpaceRobot, base_map, full_map};
+
+/// The reference the controllers track.
+#[derive(Debug, Clone, Serialize, Deserialize, Default)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum ReferenceConfig {
+    /// Hold a configuration (regulation); default the plant's neutral configuration.
+    #[default]
+    Rest,
+    /// Hold the listed configuration (length nq).
+    Hold {
+        /// The configuration to hold.
+        q: Vec<f64>,
+    },
+    /// The end-effector path A → B of §3.1 with closed-loop inverse kinematics.
+    EePath(PathParams),
+    /// A joint-space quintic between two joint configurations.
+    JointQuintic(JointQuinticParams),
+}
+
+/// The reference of `r` on the (nominal) `plant` for a closed loop of step `dt_s` over
+/// `duration_s`; `planner` plans an end-effector path (refused on a plant without one).
+pub fn build_reference<const N: usize, P: Plant<N>>(
+    r: &ReferenceConfig,
+    dt_s: f64,
+    duration_s: f64,
+    plant: &P,
+    planner: Option<&dyn PathPlanner<N>>,
+) -> Result<Arc<dyn Reference<N>>, ConfigError> {
+    let neutral = || {
+        let mut q = vec![0.0; plant.nq()];
+        plant.neutral_config(&mut q);
+        q
+    };
+    Ok(match r {
+        ReferenceConfig::Rest => Arc::new(Rest { q: neutral() }),
+        ReferenceConfig::Hold { q } => Arc::new(Rest { q: q.clone() }),
+        ReferenceConfig::EePath(path) => {
+            let planner = planner
+                .ok_or_else(|| ConfigError::new("scenario.reference.kind", "ee_path is not available on this plant"))?;
+            let plan = planner.plan_path(path, dt_s, duration_s);
+            Arc::new(plan.map_err(|e| ConfigError::new(format!("scenario.reference.{}", e.key()), e.to_string()))?)
+        }
+        ReferenceConfig::JointQuintic(p) => {
+            let q = neutral();
+            Arc::new(JointQuintic::new(p, &q[..plant.nq() - p.start_rad.len()]))
+        }
+    })
+}
 
 /// A reference signal: q_d, q̇_d, q̈_d at time t (written into a caller-owned point).
 pub trait Reference<const N: usize>: Send + Sync {
@@ -236,9 +288,20 @@ pub struct PathParams {
     pub k_e: f64,
     /// Null-space gain k0 towards q0 (1/s). Default 1.
     pub k0: f64,
-    /// Initial joint configuration q0 at r_A with identity orientation (rad); refined by
+    /// Initial joint configuration q0 at r_A with the held orientation (rad); refined by
     /// Newton to 1e−12. Default [1.9739, −1.3833, 2.0170, −1.1265, 2.2512, 1.3833, 1.1677].
     pub q0_rad: Vec<f64>,
+    /// Orientation R_d of the end effector held along the path, roll-pitch-yaw as in URDF
+    /// (rad). Default (0, 0, 0): the identity.
+    pub rpy_rad: [f64; 3],
+    /// A as a joint configuration (rad): r_A and R_d are its forward kinematics and q0 is
+    /// it (`start_m`, `rpy_rad`, `q0_rad` are then not used). Default: none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub start_q_rad: Option<Vec<f64>>,
+    /// B as a joint configuration (rad): r_B is its end-effector position (`end_m` is then
+    /// not used; the path holds R_d, not B's orientation). Default: none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub end_q_rad: Option<Vec<f64>>,
 }
 
 impl Default for PathParams {
@@ -251,6 +314,9 @@ impl Default for PathParams {
             k_e: 50.0,
             k0: 1.0,
             q0_rad: PAPER_Q0_RAD.to_vec(),
+            rpy_rad: [0.0; 3],
+            start_q_rad: None,
+            end_q_rad: None,
         }
     }
 }
@@ -269,7 +335,34 @@ impl PathParams {
         check::positive(&key("k_e"), self.k_e)?;
         check::non_negative(&key("k0"), self.k0)?;
         check::length(&key("q0_rad"), self.q0_rad.len(), n_joints)?;
+        if self.rpy_rad.iter().any(|x| !x.is_finite()) {
+            return Err(ConfigError::new(key("rpy_rad"), "must be finite"));
+        }
+        for (name, q) in [("start_q_rad", &self.start_q_rad), ("end_q_rad", &self.end_q_rad)] {
+            if let Some(q) = q {
+                check::length(&key(name), q.len(), n_joints)?;
+                if q.iter().any(|x| !x.is_finite()) {
+                    return Err(ConfigError::new(key(name), "must be finite"));
+                }
+            }
+        }
         Ok(())
+    }
+
+    /// The path with A and B as points (their joint configurations, if given, through the
+    /// forward kinematics of `kin`), and the held orientation R_d.
+    pub fn resolve<const M: usize, K: ArmKinematics<M>>(&self, kin: &mut K) -> (PathParams, Matrix3<f64>) {
+        let mut p = PathParams { start_q_rad: None, end_q_rad: None, ..self.clone() };
+        let [roll, pitch, yaw] = self.rpy_rad;
+        let mut r_d = rpy_to_matrix(roll, pitch, yaw);
+        if let Some(q) = &self.start_q_rad {
+            let (x, r, _) = kin.ee_kinematics(&SVector::from_column_slice(q));
+            (p.start_m, r_d, p.q0_rad) = (x.into(), r, q.clone());
+        }
+        if let Some(q) = &self.end_q_rad {
+            p.end_m = kin.ee_kinematics(&SVector::from_column_slice(q)).0.into();
+        }
+        (p, r_d)
     }
 
     /// Total duration move + hold (s).
@@ -281,12 +374,77 @@ impl PathParams {
     pub fn ee_point(&self, t: f64) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
         let ra = Vector3::from(self.start_m);
         let d = Vector3::from(self.end_m) - ra;
-        let tau = (t / self.move_s).clamp(0.0, 1.0);
-        let inside = t > 0.0 && t < self.move_s;
-        let s = tau.powi(3) * (10.0 - 15.0 * tau + 6.0 * tau * tau);
-        let ds = if inside { 30.0 * tau * tau * (1.0 - tau).powi(2) / self.move_s } else { 0.0 };
-        let dds = if inside { 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (self.move_s * self.move_s) } else { 0.0 };
+        let (s, ds, dds) = quintic_law(t, self.move_s);
         (ra + d * s, d * ds, d * dds)
+    }
+}
+
+/// The quintic time law σ(τ) = 10τ³ − 15τ⁴ + 6τ⁵, τ = t/T clamped to [0, 1], and its
+/// first two time derivatives (1/s, 1/s²; zero outside (0, T)).
+pub fn quintic_law(t: f64, move_s: f64) -> (f64, f64, f64) {
+    let tau = (t / move_s).clamp(0.0, 1.0);
+    let inside = t > 0.0 && t < move_s;
+    let s = tau.powi(3) * (10.0 - 15.0 * tau + 6.0 * tau * tau);
+    let ds = if inside { 30.0 * tau * tau * (1.0 - tau).powi(2) / move_s } else { 0.0 };
+    let dds = if inside { 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (move_s * move_s) } else { 0.0 };
+    (s, ds, dds)
+}
+
+/// A joint-space move between two joint configurations with the quintic time law
+/// ([`quintic_law`]), then a hold (`scenario.reference.kind = "joint_quintic"`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointQuinticParams {
+    /// Joint configuration at t = 0 (rad or m, one per joint).
+    pub start_rad: Vec<f64>,
+    /// Joint configuration at the end of the move (rad or m).
+    pub end_rad: Vec<f64>,
+    /// Duration of the move (s); the reference holds `end_rad` after it.
+    pub move_s: f64,
+}
+
+impl JointQuinticParams {
+    /// Check values; `prefix` the dotted key of this table, `n_joints` the plant's joints.
+    pub fn validate(&self, prefix: &str, n_joints: usize) -> Result<(), ConfigError> {
+        let key = |f: &str| format!("{prefix}.{f}");
+        for (name, q) in [("start_rad", &self.start_rad), ("end_rad", &self.end_rad)] {
+            check::length(&key(name), q.len(), n_joints)?;
+            if q.iter().any(|x| !x.is_finite()) {
+                return Err(ConfigError::new(key(name), "must be finite"));
+            }
+        }
+        check::positive(&key("move_s"), self.move_s)
+    }
+}
+
+/// The reference of [`JointQuinticParams`] on a plant whose configuration ends with its
+/// M joints: the leading entries (a floating base's pose) held at `head`, their
+/// velocity and acceleration zero.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointQuintic {
+    head: Vec<f64>,
+    start: Vec<f64>,
+    delta: Vec<f64>,
+    move_s: f64,
+}
+
+impl JointQuintic {
+    /// The move of `p` after the held configuration entries `head`.
+    pub fn new(p: &JointQuinticParams, head: &[f64]) -> Self {
+        let delta = p.end_rad.iter().zip(&p.start_rad).map(|(b, a)| b - a).collect();
+        JointQuintic { head: head.to_vec(), start: p.start_rad.clone(), delta, move_s: p.move_s }
+    }
+}
+
+impl<const N: usize> Reference<N> for JointQuintic {
+    fn at(&self, t: f64, out: &mut RefPoint<N>) {
+        let (s, ds, dds) = quintic_law(t, self.move_s);
+        let m = self.start.len();
+        out.q.clear();
+        out.q.extend_from_slice(&self.head);
+        out.q.extend(self.start.iter().zip(&self.delta).map(|(a, d)| a + d * s));
+        out.v = SVector::from_fn(|i, _| if i < N - m { 0.0 } else { self.delta[i + m - N] * ds });
+        out.a = SVector::from_fn(|i, _| if i < N - m { 0.0 } else { self.delta[i + m - N] * dds });
     }
 }
 
@@ -304,7 +462,9 @@ pub enum PlanError {
         iterations: usize,
     },
     /// The pose error grew beyond 1e−4 (m or rad): the CLIK met a (near-)singularity.
-    #[error("the plan lost the path at t = {t_s} s (pose error {error:e}): a kinematic singularity on the way")]
+    #[error(
+        "the plan lost the path at t = {t_s} s (pose error {error:e}): B out of reach, or a kinematic singularity on the way"
+    )]
     LostTrack {
         /// Time (s).
         t_s: f64,
@@ -317,6 +477,16 @@ pub enum PlanError {
         /// Time (s).
         t_s: f64,
     },
+}
+
+impl PlanError {
+    /// The key of the path it is about: A (`start_m`), or B and the way there (`end_m`).
+    pub fn key(&self) -> &'static str {
+        match self {
+            PlanError::InitialPose { .. } | PlanError::Singular { t_s: 0.0 } => "start_m",
+            PlanError::LostTrack { .. } | PlanError::Singular { .. } => "end_m",
+        }
+    }
 }
 
 /// A joint-space plan on a uniform grid.
@@ -378,9 +548,9 @@ pub fn rotation_exp(w: &Vector3<f64>) -> Matrix3<f64> {
     Rotation3::new(*w).into_inner()
 }
 
-/// 6-D pose error [x_d − x; log(R_d Rᵀ)] with R_d = I.
-pub fn pose_error(x_d: &Vector3<f64>, x: &Vector3<f64>, r: &Matrix3<f64>) -> Vector6<f64> {
-    let w = rotation_log(&r.transpose());
+/// 6-D pose error [x_d − x; log(R_d Rᵀ)].
+pub fn pose_error(x_d: &Vector3<f64>, x: &Vector3<f64>, r: &Matrix3<f64>, r_d: &Matrix3<f64>) -> Vector6<f64> {
+    let w = rotation_log(&(r_d * r.transpose()));
     Vector6::new(x_d.x - x.x, x_d.y - x.y, x_d.z - x.z, w.x, w.y, w.z)
 }
 
@@ -392,9 +562,11 @@ pub fn pseudo_inverse<const M: usize>(j: &SMatrix<f64, 6, M>) -> Option<(SMatrix
     Some((j.transpose() * chol.inverse(), det))
 }
 
-/// Newton on the 6-D pose error at r_A with identity orientation, to 1e−12.
+/// Newton on the 6-D pose error at r_A with orientation `r_d`, to 1e−12 (`params` resolved:
+/// [`PathParams::resolve`]).
 pub fn refine_initial<const M: usize, K: ArmKinematics<M>>(
     params: &PathParams,
+    r_d: &Matrix3<f64>,
     kin: &mut K,
 ) -> Result<SVector<f64, M>, PlanError> {
     let mut q = SVector::<f64, M>::from_fn(|i, _| params.q0_rad[i]);
@@ -402,7 +574,7 @@ pub fn refine_initial<const M: usize, K: ArmKinematics<M>>(
     let mut err = f64::INFINITY;
     for it in 0..50 {
         let (x, r, j) = kin.ee_kinematics(&q);
-        let e = pose_error(&x_d, &x, &r);
+        let e = pose_error(&x_d, &x, &r, r_d);
         err = e.norm();
         if err < 1e-12 {
             return Ok(q);
@@ -419,6 +591,7 @@ pub fn refine_initial<const M: usize, K: ArmKinematics<M>>(
 /// The CLIK right-hand side f(t, q) and the pose error at (t, q).
 fn clik_rate<const M: usize, K: ArmKinematics<M>>(
     params: &PathParams,
+    r_d: &Matrix3<f64>,
     kin: &mut K,
     q0: &SVector<f64, M>,
     t: f64,
@@ -426,7 +599,7 @@ fn clik_rate<const M: usize, K: ArmKinematics<M>>(
 ) -> Result<(SVector<f64, M>, Vector6<f64>, f64), PlanError> {
     let (x_d, xd_dot, _) = params.ee_point(t);
     let (x, r, j) = kin.ee_kinematics(q);
-    let e = pose_error(&x_d, &x, &r);
+    let e = pose_error(&x_d, &x, &r, r_d);
     if !(e.norm() < 1e-4) {
         return Err(PlanError::LostTrack { t_s: t, error: e.norm() });
     }
@@ -444,7 +617,9 @@ pub fn plan_joint_path<const M: usize, K: ArmKinematics<M>>(
     step_s: f64,
     duration_s: f64,
 ) -> Result<JointPlan<M>, PlanError> {
-    let q0 = refine_initial(params, kin)?;
+    let (params, r_d) = params.resolve(kin);
+    let (params, r_d) = (&params, &r_d);
+    let q0 = refine_initial(params, r_d, kin)?;
     let dt = 0.5 * step_s;
     let n = (duration_s.max(params.duration_s()) / dt).round() as usize;
     let mut plan = JointPlan {
@@ -461,9 +636,9 @@ pub fn plan_joint_path<const M: usize, K: ArmKinematics<M>>(
     let delta = 1e-5;
     for k in 0..=n {
         let t = k as f64 * dt;
-        let (v, e, manip) = clik_rate(params, kin, &q0, t, &q)?;
-        let (fp, _, _) = clik_rate(params, kin, &q0, t + delta, &(q + v * delta))?;
-        let (fm, _, _) = clik_rate(params, kin, &q0, t - delta, &(q - v * delta))?;
+        let (v, e, manip) = clik_rate(params, r_d, kin, &q0, t, &q)?;
+        let (fp, _, _) = clik_rate(params, r_d, kin, &q0, t + delta, &(q + v * delta))?;
+        let (fm, _, _) = clik_rate(params, r_d, kin, &q0, t - delta, &(q - v * delta))?;
         plan.max_position_error_m = plan.max_position_error_m.max(e.fixed_rows::<3>(0).norm());
         plan.max_orientation_error_rad = plan.max_orientation_error_rad.max(e.fixed_rows::<3>(3).norm());
         plan.min_manipulability = plan.min_manipulability.min(manip);
@@ -475,9 +650,9 @@ pub fn plan_joint_path<const M: usize, K: ArmKinematics<M>>(
         }
         // RK4 step of the CLIK ODE.
         let k1 = v;
-        let k2 = clik_rate(params, kin, &q0, t + 0.5 * dt, &(q + k1 * (0.5 * dt)))?.0;
-        let k3 = clik_rate(params, kin, &q0, t + 0.5 * dt, &(q + k2 * (0.5 * dt)))?.0;
-        let k4 = clik_rate(params, kin, &q0, t + dt, &(q + k3 * dt))?.0;
+        let k2 = clik_rate(params, r_d, kin, &q0, t + 0.5 * dt, &(q + k1 * (0.5 * dt)))?.0;
+        let k3 = clik_rate(params, r_d, kin, &q0, t + 0.5 * dt, &(q + k2 * (0.5 * dt)))?.0;
+        let k4 = clik_rate(params, r_d, kin, &q0, t + dt, &(q + k3 * dt))?.0;
         q += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
     }
     Ok(plan)
@@ -555,9 +730,7 @@ impl SpaceRobot {
     /// that a fine scenario step does not multiply the table's size.
     pub fn plan(&self, path: &PathParams, dt_s: f64, duration_s: f64) -> Result<TabulatedReference<NV>, PlanError> {
         let mut kin = self.clone();
-        let half = 0.5 * dt_s;
-        let m = ((MAX_NODE_SPACING_S / half * (1.0 + 1e-9)).floor() as usize).max(1);
-        let plan = plan_joint_path::<7, _>(path, &mut kin, 2.0 * half * m as f64, duration_s)?;
+        let plan = plan_joint_path::<7, _>(path, &mut kin, node_spacing(dt_s), duration_s)?;
         Ok(TabulatedReference::from_joint_plan(&plan, &self.base_ref()))
     }
 
@@ -572,7 +745,9 @@ impl SpaceRobot {
         duration_s: f64,
     ) -> Result<TabulatedReference<NV>, PlanError> {
         let mut robot = self.clone();
-        let q0_m = refine_initial::<7, _>(path, &mut robot)?;
+        let (path, r_d) = path.resolve::<7, _>(&mut robot);
+        let (path, r_d) = (&path, &r_d);
+        let q0_m = refine_initial::<7, _>(path, r_d, &mut robot)?;
         let mut q = robot.config_with_joints(q0_m.as_slice());
         let h = 0.5 * dt_s;
         let n = (duration_s.max(path.duration_s()) / h).round() as usize;
@@ -580,7 +755,7 @@ impl SpaceRobot {
             |robot: &mut SpaceRobot, t: f64, q: &[f64; NQ]| -> Result<(SVector<f64, NV>, [f64; NQ]), PlanError> {
                 let (x_d, xd_dot, _) = path.ee_point(t);
                 let (x, r) = robot.ee_pose(q);
-                let e = pose_error(&x_d, &x, &r);
+                let e = pose_error(&x_d, &x, &r, r_d);
                 if !(e.norm() < MAX_PLAN_ERROR) {
                     return Err(PlanError::LostTrack { t_s: t, error: e.norm() });
                 }
@@ -624,6 +799,43 @@ impl SpaceRobot {
         }
         Ok(TabulatedReference::new(h, NQ, NQ, qs, vs, acc))
     }
+}
+
+/// A plant whose end-effector path can be planned: its joint reference by CLIK.
+pub trait PathPlanner<const N: usize> {
+    /// The reference of `path` over `duration_s`, for a closed loop of step `dt_s`.
+    fn plan_path(&self, path: &PathParams, dt_s: f64, duration_s: f64) -> Result<TabulatedReference<N>, PlanError>;
+}
+
+impl PathPlanner<NV> for SpaceRobot {
+    fn plan_path(&self, path: &PathParams, dt_s: f64, duration_s: f64) -> Result<TabulatedReference<NV>, PlanError> {
+        self.plan(path, dt_s, duration_s)
+    }
+}
+
+impl<const N: usize> PathPlanner<N> for FixedArm<N> {
+    /// CLIK on this (nominal) arm, nodes as [`SpaceRobot::plan`]'s.
+    fn plan_path(&self, path: &PathParams, dt_s: f64, duration_s: f64) -> Result<TabulatedReference<N>, PlanError> {
+        let mut kin = self.clone();
+        let plan = plan_joint_path::<N, _>(path, &mut kin, node_spacing(dt_s), duration_s)?;
+        Ok(TabulatedReference::from_joint_plan(&plan, &[]))
+    }
+}
+
+/// The arm's kinematics (fixed base).
+impl<const N: usize> ArmKinematics<N> for FixedArm<N> {
+    fn ee_kinematics(&mut self, q: &SVector<f64, N>) -> EeKinematics<N> {
+        let (p, r) = FixedArm::ee_pose(self, q.as_slice());
+        (p, r, FixedArm::ee_jacobian(self, q.as_slice()))
+    }
+}
+
+/// The step of a plan for a closed loop of step `dt_s`: m·dt_s, the largest such that the
+/// nodes (every m·dt_s/2) are at most [`MAX_NODE_SPACING_S`] apart.
+fn node_spacing(dt_s: f64) -> f64 {
+    let half = 0.5 * dt_s;
+    let m = ((MAX_NODE_SPACING_S / half * (1.0 + 1e-9)).floor() as usize).max(1);
+    2.0 * half * m as f64
 }
 
 /// Largest node spacing of a planned reference table (s).

@@ -30,4 +30,5 @@ mod tune_core;
 mod tune_parameters;
 mod tune_robust;
 mod two_link_paper;
+mod urdf_plant;
 mod worst_case;
