@@ -126,7 +126,7 @@ pub fn run_rounds(
             file.training.hash,
             hashes.join(", ")
         );
-        let (tune, replayed) = search_over(file, &evaluator, problem, &dir, &start, &mut |rows| {
+        let (tune, replayed) = search_over(&file.spec, &evaluator, problem, &dir, &start, &mut |rows| {
             progress(Progress::Evaluations { round: r, rows })
         })?;
         let Some(best) = tune.best_row().map(|b| b.parameters.clone()) else {

@@ -120,7 +120,7 @@ pub fn search(
 ) -> Result<(TuneOutcome, usize), TuneError> {
     let problem = format!("tune of {} on study {}", file.controller_name(), file.training.hash);
     let evaluator = file.evaluator(exec, pool);
-    search_over(file, &evaluator, problem, out, &file.start, progress)
+    search_over(&file.spec, &evaluator, problem, out, &file.start, progress)
 }
 
 fn write_file(path: &Path, bytes: &[u8]) -> Result<(), TuneError> {

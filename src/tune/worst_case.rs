@@ -30,7 +30,8 @@ use serde_json::json;
 
 use super::TuneError;
 use super::evaluator::{batch_runs, scores};
-use super::history::{HistoryLayout, read_history, write_history};
+use super::checkpoint::resumed;
+use super::history::HistoryLayout;
 use super::objective::{Evaluation, Objective, Penalty, Statistic, Status, Term};
 use super::search::{CandidateEvaluator, HistoryRow, TuneOutcome, Tuner};
 use super::space::{Form, Parameter, ParameterSpace, Scale};
@@ -384,20 +385,10 @@ pub fn search_into(
     pool: &rayon::ThreadPool,
     progress: &mut dyn FnMut(&[HistoryRow]),
 ) -> Result<(TuneOutcome, usize), TuneError> {
-    std::fs::create_dir_all(out).map_err(|e| StudyError::io(out, e))?;
     let name = &problem.study.controllers[problem.controller];
     let fingerprint = format!("worst case of {name} for {:?} on study {}", problem.goal, problem.study.hash);
     let layout = HistoryLayout::of_problem(&problem.spec, fingerprint);
-    let history = out.join("history.parquet");
-    let recorded = if history.exists() { read_history(&history, &layout)? } else { Vec::new() };
-    let replayed = recorded.len();
-    let outcome = problem.search(exec, pool, recorded, &mut |rows| {
-        write_history(&history, &layout, rows)?;
-        progress(rows);
-        Ok(())
-    })?;
-    write_history(&history, &layout, &outcome.history)?;
-    Ok((outcome, replayed))
+    resumed(out, &layout, progress, |recorded, checkpoint| problem.search(exec, pool, recorded, checkpoint))
 }
 
 /// `worst.toml` (when there is a worst scenario) and `worst_case.json` of `report`.

@@ -126,7 +126,7 @@ fn mass_coriolis_product_matches_the_matrices() {
         let mut data = MultibodyData::new(&model);
         for _ in 0..5 {
             let q = random_q(&model, &mut rng);
-            let (v, a, w) = (rng.vec(model.nv(), 1.0), rng.vec(model.nv(), 1.0), rng.vec(model.nv(), 1.0));
+            let (v, a, w) = (rng.dvec(model.nv(), 1.0), rng.dvec(model.nv(), 1.0), rng.dvec(model.nv(), 1.0));
             let (qs, vs) = (q.as_slice(), v.as_slice());
             let m = crba(&model, &mut data, qs).clone();
             let c = coriolis_matrix(&model, &mut data, qs, vs).clone();
