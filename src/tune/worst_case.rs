@@ -29,8 +29,8 @@ use std::time::Instant;
 use serde_json::json;
 
 use super::TuneError;
-use super::evaluator::{batch_runs, scores};
 use super::checkpoint::resumed;
+use super::evaluator::{batch_runs, scores};
 use super::history::HistoryLayout;
 use super::objective::{Evaluation, Objective, Penalty, Statistic, Status, Term};
 use super::search::{CandidateEvaluator, HistoryRow, TuneOutcome, Tuner};
