@@ -9,6 +9,7 @@ pub mod paper;
 pub mod report;
 pub mod run;
 pub mod sensitivity;
+pub mod serve;
 pub mod simulate;
 pub mod studies;
 pub mod summarize;
@@ -57,6 +58,12 @@ enum Command {
     WorstCase(worst_case::WorstCaseArgs),
     /// Polytopic state-feedback H∞ synthesis by LMIs: synth.json and the gain as TOML.
     Synth(synth::SynthArgs),
+    /// Serve a queue of studies and tunes (HTTP JSON API, live page) that survives restarts.
+    Serve(serve::ServeArgs),
+    /// Submit a study or tune file to a `detumble serve`.
+    Submit(serve::SubmitArgs),
+    /// List a `detumble serve`'s jobs, or show, wait for or cancel one.
+    Jobs(serve::JobsArgs),
 }
 
 /// The exit code of a study command: its own code on success; on error, the message on
@@ -114,5 +121,8 @@ pub fn run(cli: Cli) -> Result<ExitCode, Failure> {
         Command::Paper(a) => paper::run(&a),
         Command::WorstCase(a) => worst_case::run(&a).map_err(Failure::io),
         Command::Synth(a) => synth::run(&a),
+        Command::Serve(a) => serve::run_serve(&a),
+        Command::Submit(a) => serve::run_submit(&a),
+        Command::Jobs(a) => serve::run_jobs(&a),
     }
 }

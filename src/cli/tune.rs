@@ -81,6 +81,7 @@ fn inner(args: &TuneArgs) -> Result<u8, TuneError> {
     let robust = file.robust.is_some();
     let mut progress = |p: Progress| match p {
         Progress::Evaluations { round, rows } => {
+            write_progress(&file, round, rows, &args.out);
             let head = if robust { format!("round {round}: ") } else { String::new() };
             bar.set_position(rows.len() as u64);
             bar.set_message(format!("{head}{}", best_text(&file, rows)));
@@ -99,6 +100,32 @@ fn inner(args: &TuneArgs) -> Result<u8, TuneError> {
     plot_convergence(&file, &report.outcome, &args.out)?;
     eprintln!("{}", final_line(&file, &report, t0.elapsed(), args));
     Ok(if report.validation.is_some() { EXIT_OK } else { EXIT_RUNS_FAILED })
+}
+
+/// `progress.json` in the tune's folder, after each batch: `round` (a robust tune's round,
+/// else null), `evaluations` of `budget`, and `best_so_far`, `[evaluation, J]` at each
+/// improvement of the best feasible J (what `detumble serve`'s page draws). A hint for
+/// onlookers, rewritten atomically; a failure to write it does not stop the tune.
+fn write_progress(file: &TuneFile, round: u32, rows: &[HistoryRow], out: &Path) {
+    let objective = &file.spec.objective;
+    let mut best = f64::INFINITY;
+    let mut steps = Vec::new();
+    for r in rows.iter().filter(|r| objective.feasible(&r.evaluation)) {
+        if r.cost < best {
+            best = r.cost;
+            steps.push(serde_json::json!([r.index, r.cost]));
+        }
+    }
+    let p = serde_json::json!({
+        "round": file.robust.as_ref().map(|_| round),
+        "evaluations": rows.len(),
+        "budget": file.spec.search.budget,
+        "best_so_far": steps,
+    });
+    let _ =
+        crate::atomic_write::write_with(&out.join("progress.json"), crate::atomic_write::Durability::KillSafe, |f| {
+            std::io::Write::write_all(f, p.to_string().as_bytes())
+        });
 }
 
 /// `n/budget evaluations, best J = … at evaluation i`.

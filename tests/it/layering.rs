@@ -1,7 +1,7 @@
 //! The crate's layering: no module imports from a layer above its own.
 //!
 //! Layers, lowest first: the shared modules at the crate root (numerics, the number type,
-//! the configuration error), `model`, `control`, `sim`, `study`, `report`, `cli`. A
+//! the configuration error), `model`, `control`, `sim`, `study`, `tune`, `report`, `serve`, `cli`. A
 //! module may name its own layer and those below it. Checked on the source text of
 //! `src/` (`crate::…`, `crate::{…}` and `super::…` paths that reach the crate root),
 //! outside comments and `#[cfg(test)]` modules. Within a layer, modules use each other
@@ -11,7 +11,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 /// The layers, lowest first, by their top-level modules.
-const LAYERS: [&[&str]; 8] = [
+const LAYERS: [&[&str]; 9] = [
     &["math", "lane", "integrator", "config_error", "atomic_write"],
     &["model"],
     &["control"],
@@ -19,6 +19,7 @@ const LAYERS: [&[&str]; 8] = [
     &["study"],
     &["tune"],
     &["report"],
+    &["serve"],
     &["cli"],
 ];
 

@@ -18,6 +18,7 @@ mod multibody;
 mod paper;
 mod report;
 mod sensitivity;
+mod serve;
 mod space_robot_studies;
 mod space_robot_tracking;
 mod study_engine;

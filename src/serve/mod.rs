@@ -1,0 +1,176 @@
+//! Service mode (`detumble serve`): a queue of studies and tunes that survives restarts,
+//! an HTTP JSON API to submit, follow and cancel them, and a live page.
+//!
+//! - [`queue`]: the journal under `DIR/queue/` (one record per job, written atomically),
+//!   which is the queue: a killed server restarted on the same `DIR` finds it whole;
+//! - [`submission`]: a submitted file checked as `run` or `tune` checks it;
+//! - [`worker`]: `--workers` threads, each running a job's commands as child processes
+//!   into `DIR/jobs/<id>/`, the folder `detumble run` or `tune` writes (and resumes);
+//! - [`live`]: a running job's progress, ETA, partial summary or best so far, read from
+//!   that folder;
+//! - [`api`]: the routes (axum on tokio), the token check and the body limit.
+
+pub mod api;
+pub mod live;
+pub mod queue;
+pub mod submission;
+pub mod worker;
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use live::Live;
+use queue::Queue;
+use worker::WorkerOptions;
+
+/// Errors of the server (not of its jobs: those are recorded in the journal).
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// A bad option (exit 2).
+    #[error("invalid argument {arg}: {reason}")]
+    Arg { arg: String, reason: String },
+    /// File-system error.
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A journal record that cannot be read.
+    #[error("{path}: not a job record of detumble serve: {reason}")]
+    Journal { path: PathBuf, reason: String },
+    /// The address could not be bound.
+    #[error("cannot listen on {addr}: {source}")]
+    Bind {
+        addr: SocketAddr,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl ServeError {
+    pub(crate) fn io(path: impl AsRef<Path>, source: std::io::Error) -> Self {
+        ServeError::Io { path: path.as_ref().to_path_buf(), source }
+    }
+
+    /// The process exit code: 2 for a bad option, 1 otherwise.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            ServeError::Arg { .. } => crate::study::EXIT_INVALID,
+            _ => crate::study::EXIT_INTERNAL,
+        }
+    }
+}
+
+/// What the server shares between its routes and its workers.
+#[derive(Debug)]
+pub struct Server {
+    /// The journal.
+    pub queue: Queue,
+    /// The running jobs' live state, by sequence number.
+    live: Mutex<BTreeMap<u64, Live>>,
+    /// The token every request must carry, if any.
+    pub token: Option<String>,
+}
+
+impl Server {
+    /// The live state of job `seq`, while it runs.
+    pub fn live(&self, seq: u64) -> Option<Live> {
+        self.live.lock().unwrap_or_else(|p| p.into_inner()).get(&seq).cloned()
+    }
+
+    /// Set (or clear) the live state of job `seq`.
+    pub fn set_live(&self, seq: u64, live: Option<Live>) {
+        let mut map = self.live.lock().unwrap_or_else(|p| p.into_inner());
+        match live {
+            Some(l) => map.insert(seq, l),
+            None => map.remove(&seq),
+        };
+    }
+}
+
+/// How to serve.
+#[derive(Debug, Clone)]
+pub struct ServeOptions {
+    /// The root folder: `queue/` and `jobs/` under it.
+    pub root: PathBuf,
+    /// Where to listen.
+    pub bind: SocketAddr,
+    /// Jobs run at once.
+    pub workers: usize,
+    /// How the workers run them.
+    pub worker: WorkerOptions,
+    /// The token (required on a non-loopback address).
+    pub token: Option<String>,
+}
+
+/// Serve until SIGINT or SIGTERM. The jobs running then are left `running` in the journal
+/// (their commands die with the server) and resume at the next start.
+pub fn serve(opts: ServeOptions) -> Result<(), ServeError> {
+    if !opts.bind.ip().is_loopback() && opts.token.is_none() {
+        return Err(ServeError::Arg {
+            arg: "--bind".into(),
+            reason: format!(
+                "{} is not a loopback address: give --token-file, which every request must then carry",
+                opts.bind
+            ),
+        });
+    }
+    let server = Arc::new(Server { queue: Queue::open(&opts.root)?, live: Mutex::default(), token: opts.token });
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| ServeError::io(&opts.root, e))?;
+    let listener = runtime
+        .block_on(tokio::net::TcpListener::bind(opts.bind))
+        .map_err(|source| ServeError::Bind { addr: opts.bind, source })?;
+    let addr = listener.local_addr().map_err(|source| ServeError::Bind { addr: opts.bind, source })?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let workers: Vec<_> = (0..opts.workers)
+        .map(|_| {
+            let (server, worker, stop) = (server.clone(), opts.worker.clone(), stop.clone());
+            std::thread::spawn(move || {
+                if let Err(e) = worker::work(&server, &worker, &stop) {
+                    eprintln!("error: a worker stopped: {e}");
+                }
+            })
+        })
+        .collect();
+    let queued = server.queue.list().iter().filter(|j| !j.state.is_final()).count();
+    eprintln!(
+        "detumble serve: listening on http://{addr}/ (root {}, {} worker(s) × {} thread(s), {queued} job(s) to run)",
+        opts.root.display(),
+        opts.workers,
+        opts.worker.threads
+    );
+    let served = runtime.block_on(async {
+        axum::serve(listener, api::router(server.clone())).with_graceful_shutdown(shutdown_signal()).await
+    });
+    stop.store(true, Ordering::Relaxed);
+    server.queue.wake_all();
+    let running = server.queue.list().iter().filter(|j| j.state == queue::State::Running).count();
+    eprintln!("detumble serve: stopped; {running} running job(s) resume at the next start");
+    drop(workers); // the running commands die with this process
+    served.map_err(|e| ServeError::io(&opts.root, e))
+}
+
+/// SIGINT or SIGTERM.
+async fn shutdown_signal() {
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
+    let term = async {
+        match term.as_mut() {
+            Some(t) => {
+                t.recv().await;
+            }
+            None => std::future::pending().await,
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        () = term => {}
+    }
+}
