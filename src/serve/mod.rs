@@ -42,6 +42,9 @@ pub enum ServeError {
     /// A journal record that cannot be read.
     #[error("{path}: not a job record of detumble serve: {reason}")]
     Journal { path: PathBuf, reason: String },
+    /// Another server holds the root.
+    #[error("{path}: another `detumble serve` holds this root (PID {pid}); stop it first")]
+    Busy { path: PathBuf, pid: String },
     /// The address could not be bound.
     #[error("cannot listen on {addr}: {source}")]
     Bind {
@@ -60,6 +63,7 @@ impl ServeError {
     pub fn exit_code(&self) -> u8 {
         match self {
             ServeError::Arg { .. } => crate::study::EXIT_INVALID,
+            ServeError::Busy { .. } => crate::study::EXIT_FOLDER_REFUSED,
             _ => crate::study::EXIT_INTERNAL,
         }
     }
@@ -119,6 +123,7 @@ pub fn serve(opts: ServeOptions) -> Result<(), ServeError> {
             ),
         });
     }
+    let _lock = lock_root(&opts.root)?;
     let server = Arc::new(Server { queue: Queue::open(&opts.root)?, live: Mutex::default(), token: opts.token });
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -156,6 +161,32 @@ pub fn serve(opts: ServeOptions) -> Result<(), ServeError> {
     eprintln!("detumble serve: stopped; {running} running job(s) resume at the next start");
     drop(workers); // the running commands die with this process
     served.map_err(|e| ServeError::io(&opts.root, e))
+}
+
+/// Hold `root/serve.lock` (with this PID in it) for as long as the file lives.
+fn lock_root(root: &Path) -> Result<std::fs::File, ServeError> {
+    use std::io::{Read, Seek, Write};
+    std::fs::create_dir_all(root).map_err(|e| ServeError::io(root, e))?;
+    let path = root.join("serve.lock");
+    let mut f = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(|e| ServeError::io(&path, e))?;
+    match f.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let mut pid = String::new();
+            let _ = f.read_to_string(&mut pid);
+            return Err(ServeError::Busy { path, pid: pid.trim().to_string() });
+        }
+        Err(std::fs::TryLockError::Error(e)) => return Err(ServeError::io(&path, e)),
+    }
+    let written = f.set_len(0).and_then(|()| f.rewind()).and_then(|()| writeln!(f, "{}", std::process::id()));
+    written.map_err(|e| ServeError::io(&path, e))?;
+    Ok(f)
 }
 
 /// SIGINT or SIGTERM.

@@ -324,6 +324,10 @@ fn a_non_local_bind_needs_the_token_bodies_are_limited_and_ids_stay_inside_the_r
     let token_file = write(&dir, "token", &format!("{token}\n"));
     let server = Serve::start(&root, "0.0.0.0:0", &["--token-file", token_file.to_str().unwrap()]);
     let url = server.url.clone();
+    // one server per root
+    let o = detumble(&["serve", "--root", root.to_str().unwrap(), "--bind", "127.0.0.1:0"]);
+    assert_eq!(o.status.code(), Some(4));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("another `detumble serve` holds this root"));
 
     assert_eq!(get(&format!("{url}/api/jobs"), None).0, 401);
     assert_eq!(get(&format!("{url}/api/jobs"), Some("s3cret-token-0123456780")).0, 401);
