@@ -2,12 +2,15 @@
 //!
 //! Does a busy status API slow the studies it serves? A `detumble serve` (1 worker, every
 //! CPU) runs the default study with 28 replicates instead of 8 (1120 runs of the 2-link
-//! arm, about 40 s on 2 cores), four times, alternating: alone, then while a client polls
-//! `GET /api/jobs/<id>` at 200 requests per second all along (at least 30 s; keep-alive,
-//! as a page or a script would), and so on. The study's time is its `run` command's own (its final
+//! arm, about 40 s on 2 cores), alone and while a client polls `GET /api/jobs/<id>` at
+//! 200 requests per second all along (at least 30 s; keep-alive, as a page or a script
+//! would), in the order A B B A A B …, so that a drift of the machine's speed (10–30 %
+//! within an hour on a shared VM) falls on both. The study's time is its `run` command's own (its final
 //! line), so the summary and report after it do not count. Prints each trial, the
-//! median of each condition, their ratio (target ≤ 1.05) and the requests' rate and
-//! latency.
+//! median of each condition, their ratio (target ≤ 1.05), the requests' rate and
+//! latency, and the CPU the server (its own, not its jobs') and the polling client used
+//! meanwhile: the part of the cores the load takes from the study, a figure that does
+//! not drift with the machine as the times do.
 //!
 //! Options: `--trials N` (pairs, default 2), `--replicates R` (default 28), `--rate R`
 //! (requests per second, default 200), `--secs S` (the least load duration, default 30).
@@ -38,6 +41,14 @@ fn options() -> Options {
     }
 }
 
+/// CPU seconds (user + system) process `pid` has used itself, its children not counted
+/// (`/proc/<pid>/stat` fields 14 and 15, in USER_HZ = 100 ticks per second on Linux).
+fn cpu_secs(pid: &str) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+    let fields: Vec<&str> = stat.rsplit(')').next().unwrap().split_whitespace().collect();
+    (fields[11].parse::<f64>().unwrap() + fields[12].parse::<f64>().unwrap()) / 100.0
+}
+
 /// A `detumble serve` on a free loopback port, killed when dropped.
 struct Server {
     child: Child,
@@ -55,8 +66,10 @@ impl Server {
             .stderr(Stdio::piped())
             .spawn()
             .expect("start detumble serve");
+        let mut stderr = std::io::BufReader::new(child.stderr.take().unwrap());
         let mut line = String::new();
-        std::io::BufRead::read_line(&mut std::io::BufReader::new(child.stderr.take().unwrap()), &mut line).unwrap();
+        std::io::BufRead::read_line(&mut stderr, &mut line).unwrap();
+        std::thread::spawn(move || std::io::copy(&mut stderr, &mut std::io::sink())); // its log
         let addr = line.split("listening on http://").nth(1).and_then(|r| r.split('/').next()).expect("its address");
         Server { child, url: format!("http://{addr}") }
     }
@@ -154,24 +167,39 @@ fn main() {
         o.replicates, o.rate, o.secs, o.trials
     );
     let (mut alone, mut loaded) = (Vec::new(), Vec::new());
+    // A B B A …: a drift of the machine's speed over the bench falls on both conditions
     for trial in 0..o.trials {
-        let (t, _) = timed_job(&server, &study, None);
-        println!("  trial {trial}: alone       {t:8.2} s");
-        alone.push(t);
-        let (t, load) = timed_job(&server, &study, Some(o.rate));
-        let l = load.unwrap();
-        assert!(l.secs >= o.secs, "the load lasted {:.1} s < {} s: give the study more --replicates", l.secs, o.secs);
-        let p = |q: f64| l.latencies_ms[((l.latencies_ms.len() - 1) as f64 * q) as usize];
-        println!(
-            "  trial {trial}: under load  {t:8.2} s   ({} requests in {:.1} s = {:.0}/s; latency p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms)",
-            l.requests,
-            l.secs,
-            l.requests as f64 / l.secs,
-            p(0.5),
-            p(0.99),
-            p(1.0)
-        );
-        loaded.push(t);
+        for loaded_now in if trial % 2 == 0 { [false, true] } else { [true, false] } {
+            if !loaded_now {
+                let (t, _) = timed_job(&server, &study, None);
+                println!("  trial {trial}: alone       {t:8.2} s");
+                alone.push(t);
+                continue;
+            }
+            let (server_cpu, client_cpu) = (cpu_secs(&server.child.id().to_string()), cpu_secs("self"));
+            let (t, load) = timed_job(&server, &study, Some(o.rate));
+            let server_cpu = cpu_secs(&server.child.id().to_string()) - server_cpu;
+            let client_cpu = cpu_secs("self") - client_cpu;
+            let l = load.unwrap();
+            assert!(
+                l.secs >= o.secs,
+                "the load lasted {:.1} s < {} s: give the study more --replicates",
+                l.secs,
+                o.secs
+            );
+            let p = |q: f64| l.latencies_ms[((l.latencies_ms.len() - 1) as f64 * q) as usize];
+            println!(
+                "  trial {trial}: under load  {t:8.2} s   ({} requests in {:.1} s = {:.0}/s; latency p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms; CPU: server {server_cpu:.2} s = {:.2} % of a core, client {client_cpu:.2} s)",
+                l.requests,
+                l.secs,
+                l.requests as f64 / l.secs,
+                p(0.5),
+                p(0.99),
+                p(1.0),
+                100.0 * server_cpu / l.secs
+            );
+            loaded.push(t);
+        }
     }
     let (a, l) = (median(&mut alone), median(&mut loaded));
     println!("study time: alone {a:.2} s, under {} req/s {l:.2} s: ratio {:.3} (target ≤ 1.05)", o.rate, l / a);

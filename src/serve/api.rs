@@ -131,7 +131,7 @@ async fn cancel(State(s): State<Shared>, Path(id): Path<String>) -> Response {
     match s.queue.cancel(seq) {
         Ok(Ok(job)) => json_response(StatusCode::OK, job_view(&s, seq, &job)),
         Ok(Err(CancelRefused::Ended(state))) => {
-            error(StatusCode::CONFLICT, format!("job {id} has ended ({})", json!(state).as_str().unwrap_or("")))
+            error(StatusCode::CONFLICT, format!("job {id} has ended ({})", state.word()))
         }
         Ok(Err(CancelRefused::Unknown)) => error(StatusCode::NOT_FOUND, format!("no job {id:?}")),
         Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),

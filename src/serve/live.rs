@@ -61,11 +61,12 @@ impl Watch {
             Kind::Run => "runs",
             Kind::Tune => "evaluations",
         };
-        let step = match kind {
-            Kind::Run => "run",
-            Kind::Tune => "tune",
-        };
-        Watch { kind, first: None, summarized_at: None, live: Live { unit, step: step.into(), ..Live::default() } }
+        Watch {
+            kind,
+            first: None,
+            summarized_at: None,
+            live: Live { unit, step: kind.word().into(), ..Live::default() },
+        }
     }
 
     /// Read `dir` again; `summarize`: also recompute a study's partial summary if rows were

@@ -140,27 +140,34 @@ pub fn serve(opts: ServeOptions) -> Result<(), ServeError> {
             let (server, worker, stop) = (server.clone(), opts.worker.clone(), stop.clone());
             std::thread::spawn(move || {
                 if let Err(e) = worker::work(&server, &worker, &stop) {
-                    eprintln!("error: a worker stopped: {e}");
+                    say(&format!("error: a worker stopped: {e}"));
                 }
             })
         })
         .collect();
     let queued = server.queue.list().iter().filter(|j| !j.state.is_final()).count();
-    eprintln!(
+    say(&format!(
         "detumble serve: listening on http://{addr}/ (root {}, {} worker(s) × {} thread(s), {queued} job(s) to run)",
         opts.root.display(),
         opts.workers,
         opts.worker.threads
-    );
+    ));
     let served = runtime.block_on(async {
         axum::serve(listener, api::router(server.clone())).with_graceful_shutdown(shutdown_signal()).await
     });
     stop.store(true, Ordering::Relaxed);
     server.queue.wake_all();
     let running = server.queue.list().iter().filter(|j| j.state == queue::State::Running).count();
-    eprintln!("detumble serve: stopped; {running} running job(s) resume at the next start");
+    say(&format!("detumble serve: stopped; {running} running job(s) resume at the next start"));
     drop(workers); // the running commands die with this process
     served.map_err(|e| ServeError::io(&opts.root, e))
+}
+
+/// A line on stderr, the server's log. A closed stderr (the terminal gone) must not stop
+/// the server, so a failed write is ignored.
+pub(crate) fn say(line: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "{line}");
 }
 
 /// Hold `root/serve.lock` (with this PID in it) for as long as the file lives.

@@ -49,7 +49,28 @@ pub enum State {
     Cancelled,
 }
 
+impl Kind {
+    /// Its name in the API: `run` or `tune`.
+    pub fn word(self) -> &'static str {
+        match self {
+            Kind::Run => "run",
+            Kind::Tune => "tune",
+        }
+    }
+}
+
 impl State {
+    /// Its name in the API: `queued`, `running`, …
+    pub fn word(self) -> &'static str {
+        match self {
+            State::Queued => "queued",
+            State::Running => "running",
+            State::Done => "done",
+            State::Failed => "failed",
+            State::Cancelled => "cancelled",
+        }
+    }
+
     /// Whether the job has ended.
     pub fn is_final(self) -> bool {
         matches!(self, State::Done | State::Failed | State::Cancelled)

@@ -41,9 +41,12 @@ const SUMMARIZE_EVERY: Duration = Duration::from_secs(2);
 /// Run jobs until `stop`.
 pub fn work(server: &Server, opts: &WorkerOptions, stop: &AtomicBool) -> Result<(), ServeError> {
     while let Some((seq, job)) = server.queue.take_next(&|| stop.load(Ordering::Relaxed))? {
+        let again = if job.starts > 1 { format!(" (start {}: resumes its folder)", job.starts) } else { String::new() };
+        super::say(&format!("job {}: {} of \"{}\" started{again}", job.id, job.kind.word(), job.name));
         let (state, code, message) = run_job(server, seq, &job, opts)?;
-        server.queue.finish(seq, state, code, message)?;
+        let ended = server.queue.finish(seq, state, code, message)?;
         server.set_live(seq, None);
+        super::say(&format!("job {}: {}: {}", ended.id, ended.state.word(), ended.message.as_deref().unwrap_or("")));
     }
     Ok(())
 }
@@ -104,7 +107,10 @@ fn run_job(
         let _ =
             writeln!(log, "$ detumble {}", step.args.iter().map(|a| a.to_string_lossy()).collect::<Vec<_>>().join(" "));
         watch.live.step = step.name.into();
-        let child = spawn(&opts.exe, &step.args, &log).map_err(|e| ServeError::io(&opts.exe, e))?;
+        let child = match spawn(&opts.exe, &step.args, &log) {
+            Ok(c) => c,
+            Err(e) => return Ok((State::Failed, main_code, format!("`{}` could not start: {e}", step.name))),
+        };
         let Some(status) = wait(server, seq, child, &dir, &mut watch)? else {
             let _ = writeln!(log, "cancelled");
             return Ok((State::Cancelled, main_code, format!("cancelled during `{}`", step.name)));
@@ -158,7 +164,7 @@ fn wait(
     dir: &Path,
     watch: &mut Watch,
 ) -> Result<Option<ExitStatus>, ServeError> {
-    let (mut read_at, mut summarized_at) = (Instant::now() - READ_EVERY, Instant::now());
+    let (mut read_at, mut summarized_at): (Option<Instant>, _) = (None, Instant::now());
     loop {
         if let Some(status) = child.try_wait().map_err(|e| ServeError::io(dir, e))? {
             return Ok(Some(status));
@@ -168,14 +174,14 @@ fn wait(
             let _ = child.wait();
             return Ok(None);
         }
-        if read_at.elapsed() >= READ_EVERY {
+        if read_at.is_none_or(|t| t.elapsed() >= READ_EVERY) {
             let summarize = summarized_at.elapsed() >= SUMMARIZE_EVERY;
             watch.refresh(dir, summarize);
             if summarize {
                 summarized_at = Instant::now();
             }
             server.set_live(seq, Some(watch.live.clone()));
-            read_at = Instant::now();
+            read_at = Some(Instant::now());
         }
         std::thread::sleep(POLL);
     }
