@@ -233,6 +233,12 @@ fn a_sigkilled_server_keeps_its_queue_and_every_job_ends_with_the_rows_of_detumb
     assert!(html.unwrap().contains("serve_b"), "the report names the study");
 }
 
+/// Where a test puts a screenshot of the page: `$DETUMBLE_SERVE_SCREENSHOTS/<name>` if set
+/// (to look at it), else its scratch folder.
+fn screenshot(dir: &Path, name: &str) -> PathBuf {
+    std::env::var_os("DETUMBLE_SERVE_SCREENSHOTS").map_or_else(|| dir.join(name), |d| PathBuf::from(d).join(name))
+}
+
 /// Load `url` in headless Chromium: the DOM after its scripts ran; a screenshot to `png`.
 fn chromium(url: &str, png: &Path) -> String {
     let run = |extra: &[String]| {
@@ -259,7 +265,7 @@ fn the_live_page_shows_a_running_job_in_headless_chromium_and_a_cancel_stops_it(
     assert_eq!(status, 201, "{job}");
     wait_for(&url, "000001", "got midway", midway);
 
-    let png = std::env::var_os("DETUMBLE_SERVE_SCREENSHOT").map_or_else(|| dir.join("page.png"), PathBuf::from);
+    let png = screenshot(&dir, "page.png");
     let dom = chromium(&format!("{url}/"), &png);
     let row = dom.split("data-id=\"000001\"").nth(1).and_then(|r| r.split("</tr>").next());
     let row = row.unwrap_or_else(|| panic!("no row of job 000001 in the page:\n{dom}"));
@@ -364,43 +370,13 @@ fn a_non_local_bind_needs_the_token_bodies_are_limited_and_ids_stay_inside_the_r
     assert_eq!(raw_status(&url, "GET /api/jobs/000001", &auth, b""), 200);
 }
 
-/// A mock tune of the PD gains (Nelder–Mead, `budget` evaluations of 6 runs each).
+/// The mock tune of `tune_cli` (PD gains, Nelder–Mead, 6 runs per candidate), its runs
+/// made 1000 times longer so that a poll sees it midway.
 fn mock_tune(budget: u64) -> String {
-    let study = mock_study("serve_tune", 3, 2e-6)
-        .replace("replicates = 1", "replicates = 2")
-        .replace("zeta = 0.05\n", "zeta = 0.05\neps = 0.0\n")
-        .replace(
-            "path = \"controllers.weak.kd\"\nuniform = { low = -6.0, high = 3.0 }",
-            "path = \"plant.eps\"\nuniform = { low = 0.0, high = 1.0 }",
-        );
-    format!(
-        r#"{study}
-[[tune.parameters]]
-path = "controllers.stiff.kp"
-lower = 0.5
-upper = 50.0
-scale = "log"
-
-[[tune.parameters]]
-path = "controllers.stiff.kd"
-lower = 0.1
-upper = 20.0
-scale = "log"
-
-[[tune.objective]]
-metric = "iae_rad_s"
-statistic = "mean"
-
-[tune.validation]
-seed = 6
-replicates = 2
-
-[tune.search]
-method = "nelder-mead"
-budget = {budget}
-seed = 1
-"#
-    )
+    let text = crate::tune_cli::tune_text(budget, "");
+    let slow = text.replace("dt_s = 0.002\n", "dt_s = 0.000002\n");
+    assert_ne!(slow, text);
+    slow
 }
 
 #[test]
@@ -428,6 +404,11 @@ fn a_served_tune_shows_its_best_so_far_and_ends_as_detumble_tune_does() {
         steps.windows(2).all(|w| w[0][0].as_u64() < w[1][0].as_u64() && w[0][1].as_f64() > w[1][1].as_f64()),
         "{steps:?}"
     );
+    // the page draws it: a step line with a point per improvement
+    let dom = chromium(&format!("{url}/"), &screenshot(&dir, "tune.png"));
+    let plot =
+        dom.split("Best objective so far").nth(1).unwrap_or_else(|| panic!("no best so far in the page:\n{dom}"));
+    assert!(plot.contains("<svg id=\"plot\"") && plot.matches("<circle").count() >= steps.len(), "{plot}");
 
     let done = wait_for(&url, "000001", "ended", |j| j["state"].as_str().is_some_and(|s| s != "running"));
     assert_eq!((done["state"].as_str(), done["exit_code"].as_i64()), (Some("done"), Some(0)), "{done}");

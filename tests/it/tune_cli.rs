@@ -16,7 +16,7 @@ use detumble::tune::search::HistoryRow;
 /// A mock tune: PD gains kp, kd (log scale) minimising the mean IAE over 6 training runs
 /// (ε uniform in [0, 1], torque noise), peak torque ≤ 20 N·m; validation: 12 runs drawn
 /// with another seed. `tune_extra` is appended to `[tune.search]`.
-fn tune_text(budget: u64, tune_extra: &str) -> String {
+pub(crate) fn tune_text(budget: u64, tune_extra: &str) -> String {
     format!(
         r#"[study]
 name = "mock_tune"
