@@ -9,7 +9,8 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use detumble::study::store::canonical_rows;
+use arrow_array::{Array, Float64Array, StringArray};
+use detumble::study::store::{canonical_rows, col, read_batches};
 use serde_json::Value;
 
 use crate::common::{bin, detumble, tmp};
@@ -146,6 +147,35 @@ fn wait_for(url: &str, id: &str, what: &str, ok: impl Fn(&Value) -> bool) -> Val
     }
 }
 
+/// Per controller, from the Parquet of a results folder: (runs, runs neither ok nor
+/// infeasible, the median of `metric` over the ok runs, the mean of the middle two for an
+/// even count).
+fn medians(dir: &Path, metric: &str) -> std::collections::BTreeMap<String, (u64, u64, f64)> {
+    let mut per: std::collections::BTreeMap<String, (u64, u64, Vec<f64>)> = Default::default();
+    for b in read_batches(dir, None).unwrap() {
+        let (c, st, m) =
+            (col::<StringArray>(&b, "controller"), col::<StringArray>(&b, "status"), col::<Float64Array>(&b, metric));
+        let (c, st, m) = (c.unwrap(), st.unwrap(), m.unwrap());
+        for i in 0..b.num_rows() {
+            let e = per.entry(c.value(i).to_string()).or_default();
+            e.0 += 1;
+            match st.value(i) {
+                "ok" if !m.is_null(i) => e.2.push(m.value(i)),
+                "ok" | "infeasible" => {}
+                _ => e.1 += 1,
+            }
+        }
+    }
+    per.into_iter()
+        .map(|(c, (n, failed, mut v))| {
+            v.sort_by(f64::total_cmp);
+            let k = v.len();
+            let median = if k % 2 == 1 { v[k / 2] } else { 0.5 * (v[k / 2 - 1] + v[k / 2]) };
+            (c, (n, failed, median))
+        })
+        .collect()
+}
+
 /// Running, with some but not all runs written and a partial summary over them.
 fn midway(job: &Value) -> bool {
     let p = &job["progress"];
@@ -225,8 +255,19 @@ fn a_sigkilled_server_keeps_its_queue_and_every_job_ends_with_the_rows_of_detumb
         assert_eq!(served.len(), if id == "000001" { 40 } else { 800 });
         assert!(served == direct, "job {id}: rows differ from detumble run's");
         assert!(root.join("jobs").join(id).join("summary/summary.parquet").exists());
-        let (status, _) = get(&format!("{}/api/jobs/{id}/summary", server.url), None);
+        // the API's summary against one computed here from the Parquet
+        let (status, summary) = get(&format!("{}/api/jobs/{id}/summary", server.url), None);
         assert_eq!(status, 200);
+        let m = summary["metrics"].as_array().unwrap().iter().position(|m| m == "iae_rad_s").unwrap();
+        let want = medians(&out, "iae_rad_s");
+        assert_eq!(summary["controllers"].as_array().unwrap().len(), want.len(), "{summary}");
+        for c in summary["controllers"].as_array().unwrap() {
+            let (runs, failed, median) = want[c["name"].as_str().unwrap()];
+            assert_eq!((c["runs"].as_u64(), c["failed"].as_u64()), (Some(runs), Some(failed)), "{c}");
+            let got = c["median"][m].as_f64().unwrap();
+            assert!((got - median).abs() <= 1e-12 * median.abs(), "{}: median {got} vs {median}", c["name"]);
+        }
+        assert!(want.values().any(|w| w.1 > 0), "job {id}: its diverged runs are counted (exit 3)");
     }
     let html =
         agent().get(format!("{}/api/jobs/000002/report", server.url)).call().unwrap().body_mut().read_to_string();
