@@ -83,9 +83,9 @@ fn same_secret(a: &[u8], b: &[u8]) -> bool {
 }
 
 /// A job with its live state, as the API shows it.
-fn job_view(s: &Server, seq: u64, job: &Job) -> Value {
+fn job_view(s: &Server, job: &Job) -> Value {
     let mut v = serde_json::to_value(job).expect("a job serializes");
-    v["progress"] = s.live(seq).map_or(Value::Null, |l| serde_json::to_value(l).expect("serializes"));
+    v["progress"] = s.live(job.seq()).map_or(Value::Null, |l| serde_json::to_value(l).expect("serializes"));
     v
 }
 
@@ -97,13 +97,13 @@ fn find(s: &Server, id: &str) -> Result<(u64, Job), Response> {
 }
 
 async fn list(State(s): State<Shared>) -> Response {
-    let jobs: Vec<Value> = s.queue.list().iter().map(|j| job_view(&s, parse_job_id(&j.id).unwrap_or(0), j)).collect();
+    let jobs: Vec<Value> = s.queue.list().iter().map(|j| job_view(&s, j)).collect();
     json_response(StatusCode::OK, Value::Array(jobs))
 }
 
 async fn show(State(s): State<Shared>, Path(id): Path<String>) -> Response {
     match find(&s, &id) {
-        Ok((seq, job)) => json_response(StatusCode::OK, job_view(&s, seq, &job)),
+        Ok((_, job)) => json_response(StatusCode::OK, job_view(&s, &job)),
         Err(r) => r,
     }
 }
@@ -113,7 +113,7 @@ async fn submit(State(s): State<Shared>, body: String) -> Response {
     let checked = tokio::task::spawn_blocking(move || submission::check(&body).map(|c| (c, body))).await;
     match checked {
         Ok(Ok((c, body))) => match s.queue.submit(c.kind, &c.name, &body) {
-            Ok(job) => json_response(StatusCode::CREATED, job_view(&s, 0, &job)),
+            Ok(job) => json_response(StatusCode::CREATED, job_view(&s, &job)),
             Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
         },
         Ok(Err(refused)) => {
@@ -129,7 +129,7 @@ async fn cancel(State(s): State<Shared>, Path(id): Path<String>) -> Response {
         Err(r) => return r,
     };
     match s.queue.cancel(seq) {
-        Ok(Ok(job)) => json_response(StatusCode::OK, job_view(&s, seq, &job)),
+        Ok(Ok(job)) => json_response(StatusCode::OK, job_view(&s, &job)),
         Ok(Err(CancelRefused::Ended(state))) => {
             error(StatusCode::CONFLICT, format!("job {id} has ended ({})", state.word()))
         }

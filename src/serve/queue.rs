@@ -106,6 +106,13 @@ pub struct Job {
     pub cancel_requested: bool,
 }
 
+impl Job {
+    /// Its sequence number (the number its id writes).
+    pub fn seq(&self) -> u64 {
+        parse_job_id(&self.id).expect("a job's own id is an id")
+    }
+}
+
 /// Seconds since the Unix epoch.
 pub fn now_unix_s() -> f64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
