@@ -19,6 +19,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use detumble::study::summary::percentile;
 use serde_json::Value;
 
 struct Options {
@@ -145,12 +146,6 @@ fn poll(url: &str, rate: f64) -> Load {
     Load { requests: latencies_ms.len(), secs: t0.elapsed().as_secs_f64(), latencies_ms }
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
-}
-
 fn main() {
     if std::env::args().any(|a| a == "--list") {
         return; // `cargo bench -- --list`
@@ -187,7 +182,7 @@ fn main() {
                 l.secs,
                 o.secs
             );
-            let p = |q: f64| l.latencies_ms[((l.latencies_ms.len() - 1) as f64 * q) as usize];
+            let p = |q: f64| percentile(&l.latencies_ms, q);
             println!(
                 "  trial {trial}: under load  {t:8.2} s   ({} requests in {:.1} s = {:.0}/s; latency p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms; CPU: server {server_cpu:.2} s = {:.2} % of a core, client {client_cpu:.2} s)",
                 l.requests,
@@ -201,7 +196,9 @@ fn main() {
             loaded.push(t);
         }
     }
-    let (a, l) = (median(&mut alone), median(&mut loaded));
+    alone.sort_by(f64::total_cmp);
+    loaded.sort_by(f64::total_cmp);
+    let (a, l) = (percentile(&alone, 0.5), percentile(&loaded, 0.5));
     println!("study time: alone {a:.2} s, under {} req/s {l:.2} s: ratio {:.3} (target ≤ 1.05)", o.rate, l / a);
     drop(server);
     let _ = std::fs::remove_dir_all(&root);
