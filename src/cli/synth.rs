@@ -42,7 +42,7 @@ pub fn run(args: &SynthArgs) -> Result<ExitCode, Failure> {
     let syn = synthesise(&file.polytope, file.pole_radius_rad_s);
     let check = syn.k.as_ref().and_then(|k| file.check_grid(k));
     let gain = syn.k.as_ref().map(|k| file.gain(k));
-    let ok = syn.status == Status::Optimal && check.as_ref().is_none_or(|c| syn.gamma.is_some_and(|g| c.passed(g)));
+    let ok = syn.status.has_solution() && check.as_ref().is_none_or(|c| syn.gamma.is_some_and(|g| c.passed(g)));
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))
         .map_err(Failure::io)?;
@@ -73,13 +73,22 @@ fn synth_json(file: &SynthFile, syn: &Synthesis, gain: Option<&DMatrix<f64>>, ch
             "points": c.points,
             "max_real_eigenvalue": c.max_real_eigenvalue,
             "worst_norm": c.worst_norm,
+            "uncertified_points": c.uncertified_points,
             "worst_at": at,
             "passed": syn.gamma.is_some_and(|g| c.passed(g)),
         })
     });
+    let margins: serde_json::Map<String, Value> =
+        syn.certificate.margins.iter().map(|(group, m)| (group.to_string(), json!(m))).collect();
     json!({
         "status": syn.status.name(),
+        "solver_status": syn.solver_status,
         "solver_message": message,
+        "certified": syn.certificate.holds(),
+        "certificate": {
+            "smallest_eigenvalue": margins,
+            "gamma_relaxation": syn.certificate.relaxation,
+        },
         "gamma": syn.gamma,
         "k": gain.map(rows),
         "vertices": file.polytope.vertices().len(),
@@ -105,6 +114,9 @@ fn gain_toml(k: &DMatrix<f64>, gamma: f64, source: &std::path::Path) -> String {
 fn summary_line(syn: &Synthesis, check: Option<&GridCheck>, out: &std::path::Path) -> String {
     let head = match (&syn.status, syn.gamma) {
         (Status::Optimal, Some(g)) => format!("optimal: γ_min = {g:.6}"),
+        (Status::Certified, Some(g)) => {
+            format!("certified (clarabel: {}; every LMI verified by eigenvalues): γ = {g:.6}", syn.solver_status)
+        }
         (Status::NumericalFailure(words), _) => format!("numerical_failure ({words})"),
         (s, _) => s.name().to_string(),
     };

@@ -99,6 +99,13 @@ impl Analysis {
         let coordinates = self.synth.grid_coordinates();
         check.worst_norm.ok_or_else(|| {
             let at: Vec<String> = coordinates.iter().zip(&check.worst_at).map(|(n, v)| format!("{n} = {v}")).collect();
+            if check.max_real_eigenvalue < 0.0 {
+                return format!(
+                    "closed loop stable on the analysis grid, but its H∞ norm could not be certified at {} of {} points \
+                     (the bounded-real LMI ended neither optimal nor certified); try a gain of smaller size",
+                    check.uncertified_points, check.points
+                );
+            }
             format!(
                 "closed loop unstable on the analysis grid at {} (largest real part of an eigenvalue {:.4} 1/s)",
                 at.join(", "),

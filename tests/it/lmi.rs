@@ -65,7 +65,7 @@ fn minimum_trace_lyapunov_lmi_is_the_lyapunov_solution() {
     let q = m(3, 3, &[2.0, 0.3, 0.0, 0.3, 1.0, -0.2, 0.0, -0.2, 1.5]);
     let mut prob = Problem::new();
     let p = prob.symmetric(3);
-    prob.negative(&(&a.transpose() * &p).sym() + &AffineMatrix::constant(&q), 0.0);
+    prob.negative("lyapunov", &(&a.transpose() * &p).sym() + &AffineMatrix::constant(&q), 0.0);
     prob.minimise(p.trace());
     let sol = prob.solve();
     assert_eq!(sol.status, Status::Optimal);
@@ -189,7 +189,7 @@ fn off_diagonal_placement_reaches_the_solver_unchanged() {
                 Affine::default()
             }
         });
-        prob.positive(f, 0.0);
+        prob.positive("psd", f, 0.0);
         prob.minimise(t.scaled(-1.0));
         let sol = prob.solve();
         let got = sol.value(&t).expect("optimal");
@@ -264,4 +264,120 @@ fn two_link_polytope_contains_its_family() {
     // the LP can say no: a system well outside the family
     let outside = two_link_input_gain(&params, 1.0, 0.0).unwrap() * 1.5;
     assert!(!in_convex_hull(&outside, &corners));
+}
+
+// --- robustness of the solve: the same answers with the data perturbed ---
+
+/// The synthesis of a synth file's text with `edit` applied to its `[synth]` table (and
+/// the vertices reversed if `reverse`): the status, γ and whether the grid check passed.
+fn synth_perturbed(text: &str, edit: impl Fn(&mut toml::Table), reverse: bool) -> (Status, Option<f64>, bool) {
+    let mut doc: toml::Table = text.parse().unwrap();
+    edit(doc.get_mut("synth").unwrap().as_table_mut().unwrap());
+    let file = detumble::control::lmi::file::SynthFile::from_toml_str(&doc.to_string()).unwrap();
+    let mut vertices = file.polytope.vertices().to_vec();
+    if reverse {
+        vertices.reverse();
+    }
+    let syn = synthesise(&Polytope::new(vertices).unwrap(), file.pole_radius_rad_s);
+    let passed =
+        syn.k.as_ref().and_then(|k| file.check_grid(k)).is_some_and(|c| syn.gamma.is_some_and(|g| c.passed(g)));
+    (syn.status, syn.gamma, passed)
+}
+
+fn scale_key(t: &mut toml::Table, key: &str, c: f64) {
+    let v = t[key].as_float().unwrap();
+    t.insert(key.into(), toml::Value::Float(v * c));
+}
+
+/// Every shipped synth file, as shipped and with its weights scaled by 0.5 and 2 (γ then
+/// scales by √c exactly: z scales by √c, the feasible gains do not change), its vertices
+/// reversed (the same γ), and a pole radius of 50 and 200 (a smaller disc can only raise
+/// γ): each solve optimal or certified, its grid check passed.
+#[test]
+fn shipped_synth_files_solve_with_their_data_perturbed() {
+    for name in ["synth_2link", "synth_space_robot"] {
+        let text = std::fs::read_to_string(format!("{}/studies/{name}.toml", env!("CARGO_MANIFEST_DIR"))).unwrap();
+        let solve = |edit: &dyn Fn(&mut toml::Table), reverse: bool, case: &str| {
+            let (status, gamma, passed) = synth_perturbed(&text, edit, reverse);
+            assert!(
+                status.has_solution() && passed,
+                "{name}, {case}: {status:?}, γ {gamma:?}, grid check passed {passed}"
+            );
+            gamma.unwrap()
+        };
+        let base = solve(&|_| {}, false, "as shipped");
+        for c in [0.5, 2.0] {
+            let g =
+                solve(&|t| ["q1", "q2", "r"].iter().for_each(|k| scale_key(t, k, c)), false, &format!("weights × {c}"));
+            assert!(rel(g, base * c.sqrt()) < 1e-5, "{name}, weights × {c}: γ {g}, expected {}", base * c.sqrt());
+        }
+        let g = solve(&|_| {}, true, "vertices reversed");
+        assert!(rel(g, base) < 1e-6, "{name}, vertices reversed: γ {g} against {base}");
+        let small = solve(&|t| scale_key(t, "pole_radius_rad_s", 0.5), false, "pole radius 50");
+        let large = solve(&|t| scale_key(t, "pole_radius_rad_s", 2.0), false, "pole radius 200");
+        assert!(
+            small >= base * (1.0 - 1e-6) && base >= large * (1.0 - 1e-6),
+            "{name}: γ(50) {small}, γ(100) {base}, γ(200) {large}"
+        );
+        eprintln!("{name}: γ {base:.9}; ρ 50: {small:.9}; ρ 200: {large:.9}");
+    }
+}
+
+/// The known-answer problems with their data scaled: the bounded-real norms with C × c
+/// (the norm × c), the full-information synthesis with its weights × c (γ × √c).
+#[test]
+fn known_answer_lmis_solve_with_their_data_scaled() {
+    let lag =
+        |c: f64| StateSpace { a: m(1, 1, &[-2.0]), b: m(1, 1, &[3.0]), c: m(1, 1, &[1.5 * c]), d: m(1, 1, &[0.0]) };
+    let (zeta, wn) = (0.05, 3.0);
+    let resonant = |c: f64| StateSpace {
+        a: m(2, 2, &[0.0, 1.0, -wn * wn, -2.0 * zeta * wn]),
+        b: m(2, 1, &[0.0, 1.0]),
+        c: m(1, 2, &[wn * wn * c, 0.0]),
+        d: m(1, 1, &[0.0]),
+    };
+    let peak = 1.0 / (2.0 * zeta * (1.0 - zeta * zeta).sqrt());
+    for c in [0.5, 1.0, 2.0, 1e-3, 1e3] {
+        for (sys, exact) in [(lag(c), 2.25 * c), (resonant(c), peak * c)] {
+            let bound = hinf_norm_brl(&sys);
+            assert!(bound.status.has_solution(), "C × {c}: {:?}", bound.status);
+            let g = bound.gamma.unwrap();
+            assert!(rel(g, exact) < 1e-6, "C × {c}: γ {g}, exact {exact}");
+        }
+    }
+    let vertex = |c: f64| Vertex {
+        a: m(2, 2, &[0.0, 1.0, 2.0, -1.0]),
+        b1: m(2, 1, &[1.0, 0.5]),
+        b2: m(2, 1, &[0.0, 1.0]),
+        c1: m(3, 2, &[c.sqrt(), 0.0, 0.0, 2.0 * c.sqrt(), 0.0, 0.0]),
+        d11: m(3, 1, &[0.0, 0.0, 0.0]),
+        d12: m(3, 1, &[0.0, 0.0, (0.5 * c).sqrt()]),
+    };
+    let gamma = |c: f64| {
+        let syn = synthesise(&Polytope::new(vec![vertex(c)]).unwrap(), Some(50.0));
+        assert!(syn.status.has_solution(), "weights × {c}: {:?}", syn.status);
+        syn.gamma.unwrap()
+    };
+    let base = gamma(1.0);
+    for c in [0.5, 2.0] {
+        assert!(rel(gamma(c), base * c.sqrt()) < 1e-5, "weights × {c}: γ {}, expected {}", gamma(c), base * c.sqrt());
+    }
+}
+
+/// The certificate is the solver's check, not its word: a point that violates an LMI is
+/// never certified (the strict X ≻ 0 margin recomputed by eigenvalues at the solution).
+#[test]
+fn synthesis_reports_its_certificate_margins() {
+    let text = std::fs::read_to_string(format!("{}/studies/synth_2link.toml", env!("CARGO_MANIFEST_DIR"))).unwrap();
+    let file = detumble::control::lmi::file::SynthFile::from_toml_str(&text).unwrap();
+    let syn = synthesise(&file.polytope, file.pole_radius_rad_s);
+    assert_eq!(syn.status, Status::Optimal, "{}", syn.solver_status);
+    let x = syn.x.as_ref().unwrap();
+    let lambda_min = x.clone().symmetric_eigen().eigenvalues.min();
+    assert!(rel(syn.certificate.margin("x_positive"), lambda_min) < 1e-9);
+    for group in ["bounded_real", "pole_disc"] {
+        assert!(syn.certificate.margin(group) > 0.0, "{group}: {}", syn.certificate.margin(group));
+    }
+    // the published γ of this problem (cvxpy + Clarabel with a reference BLAS)
+    assert!((syn.gamma.unwrap() - 1.449675).abs() < 1e-6, "γ = {:?}", syn.gamma);
 }

@@ -10,7 +10,7 @@
 use nalgebra::{Complex, DMatrix, Schur};
 
 use super::expr::AffineMatrix;
-use super::problem::{Problem, Status};
+use super::problem::{Certificate, Problem, Solution, Status};
 
 /// An LTI system ẋ = A x + B w, z = C x + D w.
 #[derive(Debug, Clone, PartialEq)]
@@ -25,12 +25,17 @@ pub struct StateSpace {
     pub d: DMatrix<f64>,
 }
 
-/// A bound found by an SDP: the status, and the bound only when optimal.
+/// A bound found by an SDP: the status, and the bound only when optimal or certified.
 #[derive(Debug, Clone)]
 pub struct Bound {
-    /// What the solver concluded.
+    /// What the solver and the certificate concluded.
     pub status: Status,
-    /// The least γ, when optimal.
+    /// The solver's own status (`Solved`, `AlmostSolved`, …).
+    pub solver_status: String,
+    /// The eigenvalue check of the returned P and γ (`p_positive`, `bounded_real`).
+    pub certificate: Certificate,
+    /// The least γ, when optimal or certified: a guaranteed bound ‖T‖∞ ≤ γ (P ≻ 0 and
+    /// the bounded-real LMI ≺ 0 at γ verified by eigenvalues).
     pub gamma: Option<f64>,
     /// Interior-point iterations.
     pub iterations: u32,
@@ -43,11 +48,31 @@ const BRL_P_MARGIN: f64 = 1e-9;
 
 /// The H∞ norm of `sys` by the bounded-real lemma; `infeasible` when A is not Hurwitz
 /// (found first by [`quadratic_stability`] of A alone, with its clear certificate).
+///
+/// The LMI is solved for the system scaled to ‖B‖_F = ‖C‖_F = 1 (B/β, C/κ, D/(βκ): the
+/// norm divides by βκ exactly), then γ multiplied back, so that the margin of P ≻ 0 and
+/// the solver's tolerances mean the same whatever the size of B and C (with C × 10⁻³ the
+/// unscaled solve was 3·10⁻⁶ off).
 pub fn hinf_norm_brl(sys: &StateSpace) -> Bound {
     let pre = stability_problem(std::slice::from_ref(&sys.a)).solve();
-    if pre.status != Status::Optimal {
-        return Bound { status: pre.status, gamma: None, iterations: pre.iterations, solve_time_s: pre.solve_time_s };
+    if !pre.status.has_solution() {
+        let (iterations, solve_time_s) = (pre.iterations, pre.solve_time_s);
+        return Bound { gamma: None, iterations, solve_time_s, ..Bound::of(pre) };
     }
+    let size = |m: &DMatrix<f64>| if m.norm() > 0.0 { m.norm() } else { 1.0 };
+    let (beta, kappa) = (size(&sys.b), size(&sys.c));
+    let scaled = StateSpace { a: sys.a.clone(), b: &sys.b / beta, c: &sys.c / kappa, d: &sys.d / (beta * kappa) };
+    let mut bound = brl_bound(&scaled);
+    bound.gamma = bound.gamma.map(|g| g * beta * kappa);
+    Bound {
+        iterations: pre.iterations + bound.iterations,
+        solve_time_s: pre.solve_time_s + bound.solve_time_s,
+        ..bound
+    }
+}
+
+/// The least γ of the bounded-real LMI of `sys` (A Hurwitz).
+fn brl_bound(sys: &StateSpace) -> Bound {
     let (n, m, p) = (sys.a.nrows(), sys.b.ncols(), sys.c.nrows());
     let mut prob = Problem::new();
     let pv = prob.symmetric(n);
@@ -58,15 +83,23 @@ pub fn hinf_norm_brl(sys: &StateSpace) -> Bound {
         vec![AffineMatrix::scaled_identity(m, &neg_gamma), AffineMatrix::constant(&sys.d.transpose())],
         vec![AffineMatrix::scaled_identity(p, &neg_gamma)],
     ]);
-    prob.negative(lmi, 0.0);
-    prob.positive(pv, BRL_P_MARGIN);
-    prob.minimise(gamma.clone());
-    let sol = prob.solve();
-    Bound {
-        status: sol.status.clone(),
-        gamma: sol.value(&gamma),
-        iterations: pre.iterations + sol.iterations,
-        solve_time_s: pre.solve_time_s + sol.solve_time_s,
+    prob.negative("bounded_real", lmi, 0.0);
+    prob.positive("p_positive", pv, BRL_P_MARGIN);
+    prob.minimise(gamma);
+    Bound::of(prob.solve())
+}
+
+impl Bound {
+    /// The bound of one solve: its status, certificate and certified γ.
+    fn of(sol: Solution) -> Bound {
+        Bound {
+            gamma: sol.certified_objective(),
+            status: sol.status,
+            solver_status: sol.solver_status,
+            certificate: sol.certificate,
+            iterations: sol.iterations,
+            solve_time_s: sol.solve_time_s,
+        }
     }
 }
 
@@ -82,9 +115,9 @@ fn stability_problem(a: &[DMatrix<f64>]) -> Problem {
     let mut prob = Problem::new();
     let p = prob.symmetric(n);
     for ai in a {
-        prob.negative((&ai.transpose() * &p).sym(), 1.0);
+        prob.negative("lyapunov", (&ai.transpose() * &p).sym(), 1.0);
     }
-    prob.positive(p, 1.0);
+    prob.positive("p_positive", p, 1.0);
     prob
 }
 

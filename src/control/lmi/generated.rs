@@ -133,9 +133,12 @@ pub struct GridCheck {
     pub points: usize,
     /// Largest real part of a closed-loop eigenvalue over the grid (1/s).
     pub max_real_eigenvalue: f64,
-    /// Largest closed-loop H∞ norm (bounded-real lemma), `None` if some point is unstable
-    /// or its norm could not be computed.
+    /// Largest closed-loop H∞ norm (bounded-real lemma, each point's γ optimal or
+    /// certified), `None` if some point is unstable or its norm could not be certified.
     pub worst_norm: Option<f64>,
+    /// Points stable by their eigenvalues whose norm's LMI ended neither optimal nor
+    /// certified (a numerical failure, not an instability).
+    pub uncertified_points: usize,
     /// Grid coordinates of the worst point (stability first, then norm).
     pub worst_at: Vec<f64>,
 }
@@ -153,8 +156,13 @@ pub fn grid_check<'a>(
     k: &DMatrix<f64>,
     w: &ErrorWeights,
 ) -> GridCheck {
-    let mut check =
-        GridCheck { points: 0, max_real_eigenvalue: f64::NEG_INFINITY, worst_norm: Some(0.0), worst_at: Vec::new() };
+    let mut check = GridCheck {
+        points: 0,
+        max_real_eigenvalue: f64::NEG_INFINITY,
+        worst_norm: Some(0.0),
+        uncertified_points: 0,
+        worst_at: Vec::new(),
+    };
     let mut worst = (f64::NEG_INFINITY, f64::NEG_INFINITY);
     // each point's solve on the current rayon pool, then the reduction in grid order
     let grid: Vec<(&[f64], &DMatrix<f64>)> = grid.collect();
@@ -170,6 +178,7 @@ pub fn grid_check<'a>(
         check.points += 1;
         check.max_real_eigenvalue = check.max_real_eigenvalue.max(abscissa);
         check.worst_norm = check.worst_norm.zip(norm).map(|(a, b)| a.max(b));
+        check.uncertified_points += usize::from(norm.is_none() && abscissa < 0.0);
         // unstable points rank above every stable one
         let rank = (if norm.is_none() { abscissa } else { f64::NEG_INFINITY }, norm.unwrap_or(f64::INFINITY));
         if rank > worst {

@@ -11,6 +11,7 @@ pub mod analysis;
 pub mod expr;
 pub mod file;
 pub mod generated;
+mod kernels;
 pub mod problem;
 pub mod synthesis;
 

@@ -21,7 +21,7 @@
 use nalgebra::DMatrix;
 
 use super::expr::AffineMatrix;
-use super::problem::{Problem, Status};
+use super::problem::{Certificate, Problem, Solution, Status};
 
 /// One vertex of the polytope (A, B1, B2, C1, D11, D12).
 #[derive(Debug, Clone, PartialEq)]
@@ -95,13 +95,18 @@ impl Polytope {
 /// Margins of the strict inequalities: X ⪰ margin · I and each vertex LMI ⪯ −margin · I.
 pub const SYNTHESIS_MARGIN: f64 = 1e-7;
 
-/// The synthesis result: the status, and γ, K, X only when optimal; iterations and time
-/// of both solves (stabilisability, then γ).
+/// The synthesis result: the status, and γ, K, X only when optimal or certified;
+/// iterations and time of both solves (stabilisability, then γ).
 #[derive(Debug, Clone)]
 pub struct Synthesis {
-    /// What the solver concluded.
+    /// What the solver and the certificate concluded.
     pub status: Status,
-    /// The least γ over the polytope.
+    /// The solver's own status of the last solve (`Solved`, `AlmostSolved`, …).
+    pub solver_status: String,
+    /// The eigenvalue check of the last solve's point.
+    pub certificate: Certificate,
+    /// The least γ over the polytope: the certified bound (the solver's γ, or that γ
+    /// raised by at most [`super::problem::RELAX_MAX`] relative where rounding required).
     pub gamma: Option<f64>,
     /// K = W X⁻¹ (n_u × n).
     pub k: Option<DMatrix<f64>>,
@@ -128,14 +133,15 @@ fn stabilisability_problem(polytope: &Polytope, pole_radius: Option<f64>) -> Pro
     let x = prob.symmetric(v0.a.nrows());
     let w = prob.full(v0.b2.ncols(), v0.a.nrows());
     for v in &polytope.vertices {
-        prob.negative((&(&v.a * &x) + &(&v.b2 * &w)).sym(), 1.0);
+        prob.negative("stabilising", (&(&v.a * &x) + &(&v.b2 * &w)).sym(), 1.0);
     }
     add_pole_disc(&mut prob, polytope, &x, &w, pole_radius, 1.0);
-    prob.positive(x, 1.0);
+    prob.positive("x_positive", x, 1.0);
     prob
 }
 
-/// [[−ρ X, Aᵢ X + B2ᵢ W], [·, −ρ X]] ⪯ −margin I at every vertex (homogeneous in X, W).
+/// [[−X, (Aᵢ X + B2ᵢ W)/ρ], [·, −X]] ⪯ −(margin/ρ) I at every vertex: the disc LMI with
+/// its margin, divided by ρ (the same feasible set; homogeneous in X, W).
 fn add_pole_disc(
     prob: &mut Problem,
     polytope: &Polytope,
@@ -145,12 +151,14 @@ fn add_pole_disc(
     margin: f64,
 ) {
     let Some(rho) = radius else { return };
-    let minus_rho_x = &(DMatrix::identity(x.nrows(), x.nrows()) * -rho) * x;
+    let minus_x = -x;
+    let per_rho = DMatrix::identity(x.nrows(), x.nrows()) / rho;
     for v in &polytope.vertices {
-        let ax_bw = &(&v.a * x) + &(&v.b2 * w);
+        let ax_bw = &per_rho * &(&(&v.a * x) + &(&v.b2 * w));
         prob.negative(
-            AffineMatrix::symmetric_block(&[vec![minus_rho_x.clone(), ax_bw], vec![minus_rho_x.clone()]]),
-            margin,
+            "pole_disc",
+            AffineMatrix::symmetric_block(&[vec![minus_x.clone(), ax_bw], vec![minus_x.clone()]]),
+            margin / rho,
         );
     }
 }
@@ -160,9 +168,8 @@ fn add_pole_disc(
 /// same disc), whose `infeasible` is the answer.
 pub fn synthesise(polytope: &Polytope, pole_radius: Option<f64>) -> Synthesis {
     let pre = stabilisability_problem(polytope, pole_radius).solve();
-    if pre.status != Status::Optimal {
-        let (iterations, solve_time_s) = (pre.iterations, pre.solve_time_s);
-        return Synthesis { status: pre.status, gamma: None, k: None, x: None, iterations, solve_time_s };
+    if !pre.status.has_solution() {
+        return Synthesis::without_solution(pre);
     }
     let v0 = &polytope.vertices[0];
     let (n, nw, nu, nz) = (v0.a.nrows(), v0.b1.ncols(), v0.b2.ncols(), v0.c1.nrows());
@@ -179,10 +186,10 @@ pub fn synthesise(polytope: &Polytope, pole_radius: Option<f64>) -> Synthesis {
             vec![AffineMatrix::scaled_identity(nw, &neg_gamma), AffineMatrix::constant(&v.d11.transpose())],
             vec![AffineMatrix::scaled_identity(nz, &neg_gamma)],
         ]);
-        prob.negative(lmi, SYNTHESIS_MARGIN);
+        prob.negative("bounded_real", lmi, SYNTHESIS_MARGIN);
     }
     add_pole_disc(&mut prob, polytope, &x, &w, pole_radius, SYNTHESIS_MARGIN);
-    prob.positive(x.clone(), SYNTHESIS_MARGIN);
+    prob.positive("x_positive", x.clone(), SYNTHESIS_MARGIN);
     prob.minimise(gamma.clone());
     let sol = prob.solve();
     let xv = sol.matrix(&x);
@@ -191,16 +198,34 @@ pub fn synthesise(polytope: &Polytope, pole_radius: Option<f64>) -> Synthesis {
         _ => None,
     };
     let status = match (&sol.status, &k) {
-        (Status::Optimal, None) => Status::NumericalFailure("X singular at the solution".into()),
+        (s, None) if s.has_solution() => Status::NumericalFailure("X singular at the solution".into()),
         (s, _) => s.clone(),
     };
-    let optimal = status == Status::Optimal;
+    let solved = status.has_solution();
     Synthesis {
-        gamma: sol.value(&gamma).filter(|_| optimal),
-        k: k.filter(|_| optimal),
-        x: xv.filter(|_| optimal),
+        gamma: sol.certified_objective().filter(|_| solved),
+        k: k.filter(|_| solved),
+        x: xv.filter(|_| solved),
         status,
+        solver_status: sol.solver_status,
+        certificate: sol.certificate,
         iterations: pre.iterations + sol.iterations,
         solve_time_s: pre.solve_time_s + sol.solve_time_s,
+    }
+}
+
+impl Synthesis {
+    /// The result of a stabilisability solve that found no point: its status, no numbers.
+    fn without_solution(pre: Solution) -> Synthesis {
+        Synthesis {
+            status: pre.status,
+            solver_status: pre.solver_status,
+            certificate: pre.certificate,
+            gamma: None,
+            k: None,
+            x: None,
+            iterations: pre.iterations,
+            solve_time_s: pre.solve_time_s,
+        }
     }
 }
