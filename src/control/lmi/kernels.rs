@@ -710,3 +710,220 @@ macro_rules! kernels {
 
 kernels!(f64, dgemm_, dgemv_, dsymv_, dsyrk_, dsyr2k_, dpotrf_, dpotrs_, dgesv_, dsyevr_, dgesdd_, dgesvd_);
 kernels!(f32, sgemm_, sgemv_, ssymv_, ssyrk_, ssyr2k_, spotrf_, spotrs_, sgesv_, ssyevr_, sgesdd_, sgesvd_);
+
+#[cfg(test)]
+mod tests {
+    //! Each routine against its definition on small random matrices, through the Fortran
+    //! entry points clarabel calls (pointers, leading dimensions, flags).
+    use super::*;
+
+    /// A deterministic pseudo-random r × c matrix.
+    fn matrix(r: usize, c: usize, seed: u64) -> DMatrix<f64> {
+        let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        DMatrix::from_fn(r, c, |_, _| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        })
+    }
+
+    fn ch(c: u8) -> c_char {
+        c as c_char
+    }
+
+    #[test]
+    fn gemm_with_every_transpose_is_the_product() {
+        let (m, n, k) = (3, 4, 5);
+        for (ta, tb) in [(b'N', b'N'), (b'T', b'N'), (b'N', b'T'), (b'T', b'T')] {
+            let a = if ta == b'N' { matrix(m, k, 1) } else { matrix(k, m, 1) };
+            let b = if tb == b'N' { matrix(k, n, 2) } else { matrix(n, k, 2) };
+            let opa = if ta == b'N' { a.clone() } else { a.transpose() };
+            let opb = if tb == b'N' { b.clone() } else { b.transpose() };
+            let mut c = matrix(m, n, 3);
+            let expected = &opa * &opb * 2.0 + &c * 0.5;
+            let (mi, ni, ki) = (m as c_int, n as c_int, k as c_int);
+            let (lda, ldb, ldc) = (a.nrows() as c_int, b.nrows() as c_int, m as c_int);
+            unsafe {
+                dgemm_(
+                    &ch(ta),
+                    &ch(tb),
+                    &mi,
+                    &ni,
+                    &ki,
+                    &2.0,
+                    a.as_ptr(),
+                    &lda,
+                    b.as_ptr(),
+                    &ldb,
+                    &0.5,
+                    c.as_mut_ptr(),
+                    &ldc,
+                )
+            };
+            assert!((c - expected).amax() < 1e-14, "{}{}", ta as char, tb as char);
+        }
+    }
+
+    #[test]
+    fn syrk_and_syr2k_fill_their_triangle_only() {
+        let (n, k) = (4, 3);
+        let (a, b) = (matrix(n, k, 4), matrix(n, k, 5));
+        for (uplo, upper_part) in [(b'U', true), (b'L', false)] {
+            let mut c = DMatrix::from_element(n, n, f64::NAN);
+            let (ni, ki) = (n as c_int, k as c_int);
+            unsafe {
+                dsyr2k_(
+                    &ch(uplo),
+                    &ch(b'N'),
+                    &ni,
+                    &ki,
+                    &1.0,
+                    a.as_ptr(),
+                    &ni,
+                    b.as_ptr(),
+                    &ni,
+                    &0.0,
+                    c.as_mut_ptr(),
+                    &ni,
+                )
+            };
+            let expected = &a * b.transpose() + &b * a.transpose();
+            let mut d = DMatrix::from_element(n, n, f64::NAN);
+            unsafe {
+                dsyrk_(&ch(uplo), &ch(b'T'), &ni, &ki, &1.0, a.transpose().as_ptr(), &ki, &0.0, d.as_mut_ptr(), &ni)
+            };
+            let expected_d = &a * a.transpose();
+            for i in 0..n {
+                for j in 0..n {
+                    if (upper_part && i <= j) || (!upper_part && i >= j) {
+                        assert!(
+                            (c[(i, j)] - expected[(i, j)]).abs() < 1e-14
+                                && (d[(i, j)] - expected_d[(i, j)]).abs() < 1e-14
+                        );
+                    } else {
+                        assert!(c[(i, j)].is_nan() && d[(i, j)].is_nan(), "({i}, {j}) of the other triangle written");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn cholesky_gesv_and_matvecs_solve_and_multiply() {
+        let n = 5;
+        let g = matrix(n, n, 6);
+        let spd = &g * g.transpose() + DMatrix::identity(n, n);
+        let rhs = matrix(n, 2, 7);
+        let ni = n as c_int;
+        for uplo in [b'U', b'L'] {
+            let (mut f, mut x, mut info) = (spd.clone(), rhs.clone(), -1);
+            unsafe {
+                dpotrf_(&ch(uplo), &ni, f.as_mut_ptr(), &ni, &mut info);
+                assert_eq!(info, 0);
+                dpotrs_(&ch(uplo), &ni, &2, f.as_ptr(), &ni, x.as_mut_ptr(), &ni, &mut info);
+            }
+            assert!((&spd * &x - &rhs).amax() < 1e-12, "potrf/potrs {}", uplo as char);
+        }
+        let mut not_pd = spd.clone();
+        not_pd[(2, 2)] = -50.0;
+        let mut info = 0;
+        unsafe { dpotrf_(&ch(b'L'), &ni, not_pd.as_mut_ptr(), &ni, &mut info) };
+        assert_eq!(info, 3, "the leading minor of order 3 is not positive definite");
+        let (mut lu, mut x, mut ipiv, mut info) = (g.clone(), rhs.clone(), vec![0; n], -1);
+        unsafe { dgesv_(&ni, &2, lu.as_mut_ptr(), &ni, ipiv.as_mut_ptr(), x.as_mut_ptr(), &ni, &mut info) };
+        assert!(info == 0 && (&g * &x - &rhs).amax() < 1e-12);
+        let (v, mut y, mut ys) = (matrix(n, 1, 8), matrix(n, 1, 9), matrix(n, 1, 9));
+        let (expected, expected_s) = (g.transpose() * &v * 3.0 - &y, &spd * &v * 3.0 - &y);
+        unsafe {
+            dgemv_(&ch(b'T'), &ni, &ni, &3.0, g.as_ptr(), &ni, v.as_ptr(), &1, &-1.0, y.as_mut_ptr(), &1);
+            dsymv_(&ch(b'L'), &ni, &3.0, spd.as_ptr(), &ni, v.as_ptr(), &1, &-1.0, ys.as_mut_ptr(), &1);
+        }
+        assert!((y - expected).amax() < 1e-13 && (ys - expected_s).amax() < 1e-12);
+    }
+
+    #[test]
+    fn syevr_and_gesdd_decompose() {
+        let n = 6;
+        let g = matrix(n, n, 10);
+        let sym = &g + g.transpose();
+        let (mut a, mut w, mut z) = (sym.clone(), vec![0.0; n], DMatrix::zeros(n, n));
+        let (ni, mut m, mut info) = (n as c_int, 0, -1);
+        let (mut isuppz, mut work, mut iwork) = (vec![0; 2 * n], vec![0.0; 1], vec![0; 1]);
+        unsafe {
+            dsyevr_(
+                &ch(b'V'),
+                &ch(b'A'),
+                &ch(b'U'),
+                &ni,
+                a.as_mut_ptr(),
+                &ni,
+                &0.0,
+                &0.0,
+                &0,
+                &0,
+                &-1.0,
+                &mut m,
+                w.as_mut_ptr(),
+                z.as_mut_ptr(),
+                &ni,
+                isuppz.as_mut_ptr(),
+                work.as_mut_ptr(),
+                &1,
+                iwork.as_mut_ptr(),
+                &1,
+                &mut info,
+            )
+        };
+        assert_eq!((info, m), (0, n as c_int));
+        assert!(w.windows(2).all(|p| p[0] <= p[1]), "ascending: {w:?}");
+        let recon = &z * DMatrix::from_diagonal(&nalgebra::DVector::from_vec(w)) * z.transpose();
+        assert!((recon - &sym).amax() < 1e-12 && (z.transpose() * &z - DMatrix::identity(n, n)).amax() < 1e-12);
+        let (r, c) = (6, 4);
+        let b = matrix(r, c, 11);
+        let (mut a, mut s, mut u, mut vt) = (b.clone(), vec![0.0; c], DMatrix::zeros(r, c), DMatrix::zeros(c, c));
+        let (ri, ci, mut info) = (r as c_int, c as c_int, -1);
+        let mut iw = vec![0; 8 * c];
+        unsafe {
+            dgesdd_(
+                &ch(b'S'),
+                &ri,
+                &ci,
+                a.as_mut_ptr(),
+                &ri,
+                s.as_mut_ptr(),
+                u.as_mut_ptr(),
+                &ri,
+                vt.as_mut_ptr(),
+                &ci,
+                work.as_mut_ptr(),
+                &1,
+                iw.as_mut_ptr(),
+                &mut info,
+            )
+        };
+        assert_eq!(info, 0);
+        assert!(s.windows(2).all(|p| p[0] >= p[1]), "descending: {s:?}");
+        let recon = &u * DMatrix::from_diagonal(&nalgebra::DVector::from_vec(s)) * &vt;
+        assert!((recon - &b).amax() < 1e-12);
+        let mut nan = b.clone();
+        nan[(1, 1)] = f64::NAN;
+        unsafe {
+            dgesdd_(
+                &ch(b'S'),
+                &ri,
+                &ci,
+                nan.as_mut_ptr(),
+                &ri,
+                [0.0; 4].as_mut_ptr(),
+                u.as_mut_ptr(),
+                &ri,
+                vt.as_mut_ptr(),
+                &ci,
+                work.as_mut_ptr(),
+                &1,
+                iw.as_mut_ptr(),
+                &mut info,
+            )
+        };
+        assert_eq!(info, 1, "a NaN is reported through info, not a panic");
+    }
+}
