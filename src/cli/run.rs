@@ -125,7 +125,7 @@ fn inner(args: &RunArgs, given: Option<&dyn Executor>) -> Result<u8, StudyError>
             let every = Duration::from_secs_f64(args.progress_secs);
             let start = (0..state.done.len() as u64).filter(|&id| shard.contains(id) && state.done[id as usize]);
             let start = start.count() as u64;
-            scope.spawn(move || print_progress_lines(&bar, start, every, &stopped));
+            scope.spawn(move || print_progress_lines(&bar, start, every, &stopped, "runs"));
         }
         let r = run_in_folder(&study, exec, folder, state, &opts);
         drop(stop);
@@ -163,10 +163,10 @@ fn capped_threads(threads: usize) -> usize {
     threads.min(cap)
 }
 
-/// A plain progress line (runs done/total, runs/s since `start` runs were done, ETA) until
-/// `stop` closes: the first after 1 s, then at doubling intervals up to `every`, so that a
-/// short study's log shows its rate too.
-fn print_progress_lines(bar: &ProgressBar, start: u64, every: Duration, stop: &mpsc::Receiver<()>) {
+/// A plain progress line (`unit` done/total, per second since `start` were done, ETA, and
+/// the bar's message if any) until `stop` closes: the first after 1 s, then at doubling
+/// intervals up to `every`, so that a short job's log shows its rate too.
+pub fn print_progress_lines(bar: &ProgressBar, start: u64, every: Duration, stop: &mpsc::Receiver<()>, unit: &str) {
     let t0 = Instant::now();
     let mut wait = every.min(Duration::from_secs(1));
     while let Err(mpsc::RecvTimeoutError::Timeout) = stop.recv_timeout(wait) {
@@ -174,6 +174,8 @@ fn print_progress_lines(bar: &ProgressBar, start: u64, every: Duration, stop: &m
         let (done, total) = (bar.position(), bar.length().unwrap_or(0));
         let rate = (done - start.min(done)) as f64 / t0.elapsed().as_secs_f64();
         let eta = if rate > 0.0 { format!("{:.0} s", total.saturating_sub(done) as f64 / rate) } else { "?".into() };
-        eprintln!("progress: {done}/{total} runs, {rate:.1} runs/s, ETA {eta}");
+        let message = bar.message();
+        let message = if message.is_empty() { message } else { format!(", {message}") };
+        eprintln!("progress: {done}/{total} {unit}, {rate:.1} {unit}/s, ETA {eta}{message}");
     }
 }

@@ -13,7 +13,8 @@
 //! Exit codes: 0 = done, a feasible best found and validated; 1 = I/O or internal error;
 //! 2 = invalid tune file or arguments (the message names the key; nothing written);
 //! 3 = done, but no candidate was feasible (no best.toml); 4 = the history in `--out`
-//! belongs to another tune.
+//! belongs to another tune, its `validation/` is not a results folder, or another `tune`
+//! is writing `--out` (nothing rewritten).
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -190,6 +191,11 @@ fn final_line(file: &TuneFile, report: &TuneReport, elapsed: Duration, args: &Tu
     let head = match &report.robust {
         Some(r) => format!("{head}; robust: {} round(s), {}", r.rounds.len(), r.stop),
         None => head,
+    };
+    let head = if report.revalidated {
+        format!("{head}; re-validated: the best changed since validation/ was written, its validation replaced")
+    } else {
+        head
     };
     match &report.validation {
         Some(v) => format!(

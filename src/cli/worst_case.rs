@@ -4,8 +4,10 @@
 //! are [`crate::tune::worst_case`]'s). Rerun with the same command, a killed search resumes
 //! from its `history.parquet`.
 //!
-//! Tells on stderr: a progress line at most every 10 s (evaluations done/budget, worst so
-//! far), and a final line with the worst found and the Sobol sample's.
+//! Tells on stderr: plain progress lines as `run` has them (evaluations done/budget, rate,
+//! ETA, worst so far: the first after 1 s, then at doubling intervals up to
+//! `--progress-secs`), and a final line with the worst case, which found it (the search or
+//! the equal-budget Sobol sample), and both one's worst.
 //!
 //! Exit codes: 0 = done (a violated requirement is a finding, in `worst_case.json`); 1 =
 //! I/O or internal error; 2 = invalid study or arguments (the message names the key or the
@@ -13,16 +15,17 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use indicatif::{ProgressBar, ProgressDrawTarget};
+
+use super::run::print_progress_lines;
 use crate::study::builtin::study_text;
 use crate::study::{EXIT_OK, StudyError, load_study_text};
 use crate::tune::TuneError;
 use crate::tune::search::HistoryRow;
 use crate::tune::worst_case::{Goal, WorstCase, WorstCaseReport, run_worst_case};
-
-/// Seconds between progress lines.
-const PROGRESS_EVERY: Duration = Duration::from_secs(10);
 
 /// Arguments of `worst-case`.
 #[derive(clap::Args, Debug, Clone)]
@@ -51,6 +54,9 @@ pub struct WorstCaseArgs {
     /// Worker threads (default: number of CPUs).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Most seconds between progress lines (the first lines come sooner: after 1, 2, 4, … s).
+    #[arg(long, default_value_t = 10.0)]
+    pub progress_secs: f64,
 }
 
 /// Run the command; errors are printed here and mapped to the exit codes above.
@@ -68,6 +74,10 @@ fn inner(args: &WorstCaseArgs) -> Result<u8, TuneError> {
     if args.threads == Some(0) {
         return Err(StudyError::Arg { arg: "--threads".into(), reason: "must be ≥ 1".into() }.into());
     }
+    if !(args.progress_secs > 0.0 && args.progress_secs < 1e9) {
+        let reason = format!("must be > 0 s and < 1e9 s, got {}", args.progress_secs);
+        return Err(StudyError::Arg { arg: "--progress-secs".into(), reason }.into());
+    }
     let goal = match (&args.metric, &args.require) {
         (Some(m), _) => Goal::Metric(m.clone()),
         (None, Some(r)) => Goal::requirement(r)?,
@@ -76,23 +86,33 @@ fn inner(args: &WorstCaseArgs) -> Result<u8, TuneError> {
     let (study, exec) = load_study_text(&study_text(&args.study)?)?;
     let problem = WorstCase::new(study, &args.controller, goal, args.budget, args.seed)?;
     let t0 = Instant::now();
-    let mut last = Instant::now();
+    let bar = ProgressBar::with_draw_target(Some(args.budget), ProgressDrawTarget::hidden());
     let mut progress = |rows: &[HistoryRow]| {
-        if last.elapsed() >= PROGRESS_EVERY {
-            last = Instant::now();
-            eprintln!("progress: {}/{} evaluations, {}", rows.len(), args.budget, worst_text(&problem, rows));
-        }
+        bar.set_position(rows.len() as u64);
+        bar.set_message(worst_text(&problem, rows));
     };
-    let report = run_worst_case(&problem, exec.as_ref(), &args.out, args.threads, &mut progress)?;
+    let report = std::thread::scope(|scope| {
+        let (stop, stopped) = mpsc::channel::<()>();
+        let (lines, every) = (bar.clone(), Duration::from_secs_f64(args.progress_secs));
+        scope.spawn(move || print_progress_lines(&lines, 0, every, &stopped, "evaluations"));
+        let report = run_worst_case(&problem, exec.as_ref(), &args.out, args.threads, &mut progress);
+        drop(stop);
+        report
+    })?;
     eprintln!("{}", final_line(&problem, &report, t0.elapsed(), args));
     Ok(EXIT_OK)
 }
 
 /// `worst <metric> = … at evaluation i`, or that none was scored.
 fn worst_text(problem: &WorstCase, rows: &[HistoryRow]) -> String {
-    let Some(r) = problem.worst(rows).map(|i| &rows[i]) else {
-        return "no scenario scored".into();
-    };
+    match problem.worst(rows) {
+        Some(i) => row_text(problem, &rows[i]),
+        None => "no scenario scored".into(),
+    }
+}
+
+/// `worst <metric> = … at evaluation i`, or how it breaks the controller.
+fn row_text(problem: &WorstCase, r: &HistoryRow) -> String {
     let what = match problem.value(&r.evaluation) {
         Some(v) if !problem.breaks(&r.evaluation) => format!("worst {} = {v}", problem.goal.metric()),
         Some(v) => format!("BREAKS {}: {} = {v}", problem.controller_name(), problem.goal.metric()),
@@ -105,8 +125,12 @@ fn worst_text(problem: &WorstCase, rows: &[HistoryRow]) -> String {
 
 fn final_line(problem: &WorstCase, report: &WorstCaseReport, elapsed: Duration, args: &WorstCaseArgs) -> String {
     let o = &report.outcome;
+    let overall = match problem.overall_worst(report) {
+        Some((by, r)) => format!("{}, found by the {} (worst.toml)", row_text(problem, r), by.as_str()),
+        None => "no scenario scored".into(),
+    };
     format!(
-        "worst case of {}: {} ({} evaluations, {} replayed, {:.1} s, {}); equal-budget Sobol sample: {} → {}",
+        "worst case of {}: {overall}; search: {} ({} evaluations, {} replayed, {:.1} s, {}); equal-budget Sobol sample: {} → {}",
         problem.controller_name(),
         worst_text(problem, &o.history),
         o.history.len(),

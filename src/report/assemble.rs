@@ -137,7 +137,9 @@ pub fn assemble(folders: &[Folder]) -> Vec<Block> {
 }
 
 /// Of a design point and controller: runs, not-ok runs by `failed` / `infeasible`, the first reason.
-type FailureCounts<'a> = (u64, BTreeMap<&'static str, u64>, Option<&'a str>);
+/// Of a (design point, controller): its runs, its runs not ok by status, the first one's
+/// reason and run_id.
+type FailureCounts<'a> = (u64, BTreeMap<&'static str, u64>, Option<&'a str>, Option<u64>);
 
 struct Report {
     blocks: Vec<Block>,
@@ -257,6 +259,7 @@ impl Report {
         }
         self.robustness(t);
         self.distributions(t);
+        self.worst_runs(&dir, t);
         self.failures(&dir, t, reasons);
         if t.design == "saltelli" {
             self.sobol(&dir, t);
@@ -493,6 +496,51 @@ impl Report {
         }
     }
 
+    /// Per headline metric and controller, the ok run of largest value (the first among
+    /// equals) and the command that replays it.
+    fn worst_runs(&mut self, dir: &str, t: &RunTable) {
+        let metrics = headline_metrics(t);
+        if metrics.is_empty() {
+            return;
+        }
+        self.heading(2, "Worst runs");
+        let columns: Vec<String> =
+            metrics.iter().map(|&m| format!("arg_max(run_id, \"{0}\") AS \"worst_{0}\"", t.metrics[m])).collect();
+        let mut table = Table {
+            header: ["metric", "controller", "value", "run_id", "design point"]
+                .into_iter()
+                .map(String::from)
+                .chain(t.factor_paths.iter().map(|p| factor_label(p)))
+                .chain(["replay it".to_string()])
+                .collect(),
+            query: Some(format!(
+                "SELECT controller, {}\nFROM read_parquet('{dir}/runs/**/*.parquet') WHERE status = 'ok'\nGROUP BY controller ORDER BY controller;",
+                columns.join(", ")
+            )),
+            ..Default::default()
+        };
+        for &m in &metrics {
+            for (c, name) in t.controllers.iter().enumerate() {
+                let worst = (0..t.len())
+                    .filter(|&i| t.controller[i] == c && t.metric_values[m][i].is_finite())
+                    .reduce(|w, i| if t.metric_values[m][i] > t.metric_values[m][w] { i } else { w });
+                let Some(i) = worst else { continue };
+                let mut row = vec![
+                    format!("`{}`", t.metrics[m]),
+                    name.clone(),
+                    num(t.metric_values[m][i]),
+                    t.run_id[i].to_string(),
+                    t.design_point[i].to_string(),
+                ];
+                row.extend(t.factor_values.iter().map(|f| num(f[i])));
+                row.push(replay_command(dir, t.run_id[i]));
+                table.rows.push(row);
+            }
+        }
+        self.text("The ok run of largest value of each metric, per controller (the first among equals), and the command that replays it with its time history and figures.");
+        self.push(Block::Table(table));
+    }
+
     fn failures(&mut self, dir: &str, t: &RunTable, reasons: &[Option<String>]) {
         self.heading(2, "Failure map");
         let mut groups: BTreeMap<(u64, usize), FailureCounts> = BTreeMap::new();
@@ -503,6 +551,7 @@ impl Report {
                 let status = if t.infeasible[i] { "infeasible" } else { "failed" };
                 *g.1.entry(status).or_default() += 1;
                 g.2 = g.2.or(reason.as_deref());
+                g.3 = g.3.or(Some(t.run_id[i]));
             }
         }
         let failing: Vec<_> = groups.iter().filter(|g| !g.1.1.is_empty()).collect();
@@ -515,7 +564,7 @@ impl Report {
                 .into_iter()
                 .map(String::from)
                 .chain(t.factor_paths.iter().map(|p| factor_label(p)))
-                .chain(["controller", "runs", "failed", "infeasible", "first reason"].map(String::from))
+                .chain(["controller", "runs", "failed", "infeasible", "first reason", "replay it"].map(String::from))
                 .collect(),
             query: Some(format!(
                 "SELECT design_point, {}controller, count(*) AS runs,\n  count(*) FILTER (WHERE status NOT IN ('ok', 'infeasible')) AS failed,\n  \
@@ -526,7 +575,7 @@ impl Report {
             folded: failing.len() > 40,
             ..Default::default()
         };
-        for ((p, c), (runs, by, reason)) in failing {
+        for ((p, c), (runs, by, reason, first)) in failing {
             let i = t.design_point.iter().position(|d| d == p).unwrap_or(0);
             let mut row = vec![p.to_string()];
             row.extend(t.factor_values.iter().map(|f| num(f[i])));
@@ -536,10 +585,11 @@ impl Report {
                 by.get("failed").copied().unwrap_or(0).to_string(),
                 by.get("infeasible").copied().unwrap_or(0).to_string(),
                 reason.unwrap_or("").to_string(),
+                first.map_or_else(String::new, |id| replay_command(dir, id)),
             ]);
             table.rows.push(row);
         }
-        self.text("The design points where some run is not ok: failed (diverged, non-finite, error) or infeasible (the controller cannot be built there), and the first run's reason.");
+        self.text("The design points where some run is not ok: failed (diverged, non-finite, error) or infeasible (the controller cannot be built there), the first run's reason, and the command that replays that run with its time history.");
         self.push(Block::Table(table));
     }
 
@@ -756,6 +806,11 @@ impl Report {
         }
         self.push(Block::Table(table));
     }
+}
+
+/// The command that replays run `run_id` of the results folder `dir` (`detumble simulate`).
+fn replay_command(dir: &str, run_id: u64) -> String {
+    format!("`detumble simulate {dir} --run-id {run_id} --out replay-{run_id}`")
 }
 
 fn results_of(f: &Folder) -> Option<(String, &RunTable)> {

@@ -581,7 +581,7 @@ impl Study {
     }
 
     /// `design point p: path = value, …`.
-    fn point_text(&self, p: u64) -> String {
+    pub fn point_text(&self, p: u64) -> String {
         let vals: Vec<String> =
             self.factors.iter().zip(self.design.point(p)).map(|(f, v)| format!("{} = {v}", f.path)).collect();
         format!("design point {p}: {}", vals.join(", "))

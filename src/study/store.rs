@@ -589,6 +589,23 @@ fn try_lock(file: &File, path: &Path) -> Result<bool, StudyError> {
     }
 }
 
+/// Hold the OS lock on the file `path` (created if need be) with this process's PID
+/// written in it, for as long as the returned file lives (however the process ends);
+/// `Ok(Err(pid))` when another process holds it, with the PID it wrote (None: unreadable).
+pub fn try_lock_pid_file(path: &Path) -> Result<Result<File, Option<String>>, StudyError> {
+    let mut file = open_lock_file(path)?;
+    if !try_lock(&file, path)? {
+        return Ok(Err(lock_holder(path)));
+    }
+    file.set_len(0).and_then(|()| writeln!(file, "{}", std::process::id())).map_err(|e| StudyError::io(path, e))?;
+    Ok(Ok(file))
+}
+
+/// The PID the last holder wrote in the lock file `path`, if readable.
+fn lock_holder(path: &Path) -> Option<String> {
+    fs::read_to_string(path).ok().map(|s| s.trim().to_string()).filter(|s| !s.is_empty())
+}
+
 /// Take the writer lock of `shard` (its folder exists), refusing when a running writer
 /// holds it or holds a shard of another layout that shares runs with it. Shards of one
 /// layout (`K/N`, `K′/N`, K ≠ K′) share no run and never wait for each other.
@@ -597,35 +614,27 @@ fn lock_shard(root: &Path, shard: Shard) -> Result<File, StudyError> {
     let register_path = runs.join(REGISTER_LOCK);
     let register = open_lock_file(&register_path)?;
     register.lock().map_err(|e| StudyError::io(&register_path, e))?;
-    let busy = |path: &Path, holder: Shard| {
-        let pid = fs::read_to_string(path).ok().map(|s| s.trim().to_string()).filter(|s| !s.is_empty());
-        StudyError::Folder {
-            path: root.to_path_buf(),
-            reason: format!(
-                "shard {}/{}{} is being written by another `detumble run` (PID {}); wait for it to end or stop it, then run again",
-                holder.k,
-                holder.n,
-                if holder == shard {
-                    String::new()
-                } else {
-                    format!(" (which shares runs with shard {}/{})", shard.k, shard.n)
-                },
-                pid.as_deref().unwrap_or("unknown")
-            ),
-        }
+    let busy = |pid: Option<String>, holder: Shard| StudyError::Folder {
+        path: root.to_path_buf(),
+        reason: format!(
+            "shard {}/{}{} is being written by another `detumble run` (PID {}); wait for it to end or stop it, then run again",
+            holder.k,
+            holder.n,
+            if holder == shard {
+                String::new()
+            } else {
+                format!(" (which shares runs with shard {}/{})", shard.k, shard.n)
+            },
+            pid.as_deref().unwrap_or("unknown")
+        ),
     };
-    let own_path = runs.join(shard.dir_name()).join(LOCK_FILE);
-    let mut own = open_lock_file(&own_path)?;
-    if !try_lock(&own, &own_path)? {
-        return Err(busy(&own_path, shard));
-    }
+    let own = try_lock_pid_file(&runs.join(shard.dir_name()).join(LOCK_FILE))?.map_err(|pid| busy(pid, shard))?;
     for (other, dir) in shard_dirs(root)? {
         let path = dir.join(LOCK_FILE);
         if other != shard && other.overlaps(&shard) && path.exists() && !try_lock(&open_lock_file(&path)?, &path)? {
-            return Err(busy(&path, other));
+            return Err(busy(lock_holder(&path), other));
         }
     }
-    own.set_len(0).and_then(|()| writeln!(own, "{}", std::process::id())).map_err(|e| StudyError::io(&own_path, e))?;
     Ok(own)
 }
 

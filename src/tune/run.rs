@@ -18,8 +18,17 @@
 //! over every worst case found) and `rounds.parquet` the per-round table.
 //!
 //! A rerun of a finished tune replays its whole history (no evaluation), and finds its
-//! validation folder complete (no run).
+//! validation folder complete (no run). A tune continued with a larger budget extends its
+//! history; when its best changed, the old best's `validation/` is moved aside, the new
+//! best validated into a new one, the old one removed ([`TuneReport::revalidated`]), and
+//! `best.toml` and `tune.json` rewritten.
+//!
+//! The folder is locked for the whole tune (`tune.lock`, an OS lock released however the
+//! process ends: [`try_lock_pid_file`]): a second tune into it is refused at once (exit 4).
+//! What can refuse the folder is checked before anything of it is rewritten: its lock and
+//! history, and a `validation/` that is not a results folder.
 
+use std::fs::File;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -32,8 +41,9 @@ use super::robust::{Progress, RobustOutcome, Round, run_rounds, worst_over};
 use super::search::{HistoryRow, TuneOutcome};
 use crate::atomic_write;
 use crate::study::evaluate::thread_pool;
-use crate::study::runner::{RunOptions, run_study};
+use crate::study::runner::{RunOptions, run_in_folder};
 use crate::study::spec::Study;
+use crate::study::store::{FORMAT, ResultsFolder, ResumeState, Shard, read_manifest, try_lock_pid_file};
 use crate::study::summary::{RunTable, summarize, write_parquet};
 use crate::study::{Executor, StudyError};
 
@@ -48,6 +58,9 @@ pub struct TuneReport {
     pub validation: Option<Comparison>,
     /// The rounds of a robust tune.
     pub robust: Option<RobustOutcome>,
+    /// Whether `validation/` held the validation of another best (a tune continued with a
+    /// larger budget whose best changed), replaced by this best's.
+    pub revalidated: bool,
 }
 
 /// Start and best on the validation set.
@@ -78,6 +91,9 @@ pub fn run_tune(
     threads: Option<usize>,
     progress: &mut dyn FnMut(Progress),
 ) -> Result<TuneReport, TuneError> {
+    let _lock = lock_folder(out)?;
+    let validation_dir = out.join("validation");
+    check_validation_folder(&validation_dir)?;
     let pool = thread_pool(threads)?;
     let (outcome, replayed, robust) = match &file.robust {
         None => {
@@ -93,20 +109,77 @@ pub fn run_tune(
     };
     let Some(best) = outcome.best_row() else {
         write_json(out, &summary_json(file, &outcome, None, None, None))?;
-        return Ok(TuneReport { outcome, replayed, validation: None, robust });
+        return Ok(TuneReport { outcome, replayed, validation: None, robust, revalidated: false });
     };
     let evaluator = file.evaluator(exec, &pool);
     let training = training_estimates(file, &evaluator, &best.parameters)?;
     let plain = robust.as_ref().and_then(RobustOutcome::plain_best).map(|p| p.parameters.as_slice());
     let text = file.best_study_text(&best.parameters, plain)?;
+    let study = Study::load(&text, exec)?;
+    let stale = set_aside_stale_validation(out, &validation_dir, &study)?;
+    let (folder, state) = ResultsFolder::open(&validation_dir, &study, Shard::ALL)?;
     write_file(&out.join("best.toml"), text.as_bytes())?;
-    let validation = validate(file, exec, &text, &out.join("validation"), threads, &best.parameters, plain)?;
+    let validation = validate(file, exec, &study, (folder, state), threads, &best.parameters, plain)?;
+    if let Some(stale) = &stale {
+        std::fs::remove_dir_all(stale).map_err(|e| StudyError::io(stale, e))?;
+    }
     let robust_json = match &robust {
         Some(r) => Some(robust_json(file, exec, &pool, r, &best.parameters, &validation, out)?),
         None => None,
     };
     write_json(out, &summary_json(file, &outcome, Some(training), Some(&validation), robust_json))?;
-    Ok(TuneReport { outcome, replayed, validation: Some(validation), robust })
+    Ok(TuneReport { outcome, replayed, validation: Some(validation), robust, revalidated: stale.is_some() })
+}
+
+/// The lock of a tune's folder `out`, held for the whole tune (see the module docs).
+pub const LOCK_FILE: &str = "tune.lock";
+
+/// Create `out` and take its lock, refusing (exit 4) while another process holds it.
+fn lock_folder(out: &Path) -> Result<File, TuneError> {
+    std::fs::create_dir_all(out).map_err(|e| StudyError::io(out, e))?;
+    let refuse = |pid: Option<String>| StudyError::Folder {
+        path: out.to_path_buf(),
+        reason: format!(
+            "another `detumble tune` is writing it (PID {}); wait for it to end or stop it, then run again",
+            pid.as_deref().unwrap_or("unknown")
+        ),
+    };
+    Ok(try_lock_pid_file(&out.join(LOCK_FILE))?.map_err(refuse)?)
+}
+
+/// Refuse (exit 4), before the tune writes anything, a `validation/` folder that `detumble
+/// run` would refuse: one neither absent, empty, nor a results folder.
+fn check_validation_folder(dir: &Path) -> Result<(), TuneError> {
+    let empty = match std::fs::read_dir(dir) {
+        Ok(mut entries) => entries.next().is_none(),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => true,
+        Err(e) => return Err(StudyError::io(dir, e).into()),
+    };
+    if empty || read_manifest(dir).ok().is_some_and(|m| m["format"] == FORMAT) {
+        return Ok(());
+    }
+    Err(StudyError::Folder {
+        path: dir.to_path_buf(),
+        reason: "not a detumble results folder (no detumble manifest.json) and not empty: the tune's validation \
+                 folder cannot be written; move it away"
+            .into(),
+    }
+    .into())
+}
+
+/// Move `dir`, the validation folder of another best (an earlier run of this tune, whose
+/// best has changed since), to `out/.validation-old-best` (a leftover of a killed tune
+/// removed first): its path, or None when `dir` holds no other study's results.
+fn set_aside_stale_validation(out: &Path, dir: &Path, study: &Study) -> Result<Option<std::path::PathBuf>, TuneError> {
+    if !dir.join("manifest.json").exists() || read_manifest(dir)?["study_hash"] == study.hash.as_str() {
+        return Ok(None);
+    }
+    let stale = out.join(".validation-old-best");
+    if stale.exists() {
+        std::fs::remove_dir_all(&stale).map_err(|e| StudyError::io(&stale, e))?;
+    }
+    std::fs::rename(dir, &stale).map_err(|e| StudyError::io(dir, e))?;
+    Ok(Some(stale))
 }
 
 /// The search of a tune (no validation) into `out`'s `history.parquet`, resumed from it
@@ -154,19 +227,21 @@ fn estimate(file: &TuneFile, runs: &RunValues) -> Result<Estimate, TuneError> {
     file.spec.objective.estimate(runs, ci_seed(file)).map_err(TuneError::Solver)
 }
 
-/// Run `best.toml` into `folder` (resumed if there), summarize it, and compare the
-/// starting and the tuned controller (at `best`) on it, and a robust tune's `plain` best.
+/// Run the study of `best.toml` into its opened results folder (resumed if there),
+/// summarize it, and compare the starting and the tuned controller (at `best`) on it, and
+/// a robust tune's `plain` best.
 fn validate(
     file: &TuneFile,
     exec: &dyn Executor,
-    text: &str,
-    folder: &Path,
+    study: &Study,
+    (results, state): (ResultsFolder, ResumeState),
     threads: Option<usize>,
     best: &[f64],
     plain: Option<&[f64]>,
 ) -> Result<Comparison, TuneError> {
-    let study = Study::load(text, exec)?;
-    run_study(&study, exec, folder, &RunOptions { threads, ..RunOptions::default() })?;
+    let folder = results.root.clone();
+    run_in_folder(study, exec, results, state, &RunOptions { threads, ..RunOptions::default() })?;
+    let folder = folder.as_path();
     let summary = summarize(folder, &folder.join("summary"))?;
     let name = file.controller_name();
     let runs = |controller: &str, x: &[f64]| file.with_analysis(table_values(&summary.table, controller)?, x);

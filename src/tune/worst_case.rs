@@ -17,7 +17,10 @@
 //! what is left. It stops early at the first scenario that *breaks* the controller: a run
 //! that does not end ok, a metric that is not finite, or, for a requirement
 //! (`metric <= bound`), a value above the bound: the margin bound − value is negative.
-//! The worst case is the earliest breaking evaluation, else the one of least cost.
+//! The worst case of the search is the earliest breaking evaluation, else the one of least
+//! cost. The command then evaluates an equal-budget Sobol sample of the box through the
+//! same engine, and hands back the worse of the two ([`WorstCase::overall_worst`]): a
+//! sample that happens to land worse than the search is never hidden.
 //!
 //! A candidate whose study the executor refuses (a scenario value outside what the plant
 //! accepts) or whose controller cannot be built there is [`Evaluation::infeasible`]: not a
@@ -214,6 +217,28 @@ impl WorstCase {
         (e.status == Status::Scored).then(|| -e.objective)
     }
 
+    /// The worst of the search's and the Sobol sample's worst (`report`): one that breaks
+    /// the controller, else the one of least cost; the search's when neither is worse.
+    pub fn overall_worst<'a>(&self, report: &'a WorstCaseReport) -> Option<(FoundBy, &'a HistoryRow)> {
+        let search = report.worst.map(|i| &report.outcome.history[i]);
+        let sobol = report.sobol_worst.map(|i| &report.sobol[i]);
+        match (search, sobol) {
+            (Some(w), Some(s)) if self.worse(s, w) => Some((FoundBy::Sobol, s)),
+            (Some(w), _) => Some((FoundBy::Search, w)),
+            (None, s) => s.map(|s| (FoundBy::Sobol, s)),
+        }
+    }
+
+    /// Whether `a` is a worse case than `b`: it breaks the controller and `b` does not, or
+    /// neither does and it costs less (a larger value).
+    fn worse(&self, a: &HistoryRow, b: &HistoryRow) -> bool {
+        match (self.breaks(&a.evaluation), self.breaks(&b.evaluation)) {
+            (true, false) => true,
+            (false, false) => a.cost < b.cost,
+            _ => false,
+        }
+    }
+
     /// Whether the scenario breaks the controller: a run not ok, no finite metric, or the
     /// requirement violated (module docs).
     pub fn breaks(&self, e: &Evaluation) -> bool {
@@ -341,6 +366,25 @@ impl CandidateEvaluator for ScenarioEvaluator<'_> {
     }
 }
 
+/// Which evaluations found the worst case.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FoundBy {
+    /// The search (its history).
+    Search,
+    /// The equal-budget Sobol sample.
+    Sobol,
+}
+
+impl FoundBy {
+    /// `search` or `sobol` (the `found_by` of `worst_case.json`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FoundBy::Search => "search",
+            FoundBy::Sobol => "sobol",
+        }
+    }
+}
+
 /// What a finished worst-case search found.
 #[derive(Debug, Clone)]
 pub struct WorstCaseReport {
@@ -391,11 +435,12 @@ pub fn search_into(
     resumed(out, &layout, progress, |recorded, checkpoint| problem.search(exec, pool, recorded, checkpoint))
 }
 
-/// `worst.toml` (when there is a worst scenario) and `worst_case.json` of `report`.
+/// `worst.toml` (when there is a worst scenario: [`WorstCase::overall_worst`]) and
+/// `worst_case.json` of `report`.
 pub fn write_outputs(problem: &WorstCase, report: &WorstCaseReport, out: &Path) -> Result<(), TuneError> {
-    if let Some(w) = report.worst {
+    if let Some((_, w)) = problem.overall_worst(report) {
         let name = format!("{} (worst case of {})", problem.study.section.name, problem.controller_name());
-        let text = problem.scenario_text(&report.outcome.history[w].parameters, Some(&name))?;
+        let text = problem.scenario_text(&w.parameters, Some(&name))?;
         write_file(&out.join("worst.toml"), text.as_bytes())?;
     }
     let json = serde_json::to_string_pretty(&problem.report_json(report)).expect("JSON values serialise") + "\n";
@@ -407,8 +452,9 @@ fn write_file(path: &Path, bytes: &[u8]) -> Result<(), TuneError> {
 }
 
 impl WorstCase {
-    /// `worst_case.json`: the box, the goal, the worst scenario and its value, the budget
-    /// used, and the worst of the Sobol sample.
+    /// `worst_case.json`: the box, the goal, the worst scenario (of the search and the
+    /// Sobol sample) and its value with which found it, the budget used, the search's worst
+    /// and the Sobol sample's.
     pub fn report_json(&self, report: &WorstCaseReport) -> serde_json::Value {
         let bounds: Vec<serde_json::Value> = self
             .spec
@@ -419,6 +465,11 @@ impl WorstCase {
             .collect();
         let sobol_worst = report.sobol_worst.map(|i| &report.sobol[i]);
         let worst = report.worst.map(|i| &report.outcome.history[i]);
+        let overall = self.overall_worst(report).map(|(by, r)| {
+            let mut j = self.row_json(r);
+            j["found_by"] = json!(by.as_str());
+            j
+        });
         let value = |r: Option<&HistoryRow>| r.and_then(|r| self.value(&r.evaluation));
         let beats_sobol = match (worst, sobol_worst) {
             (Some(w), Some(s)) => Some((self.breaks(&w.evaluation) && !self.breaks(&s.evaluation)) || w.cost < s.cost),
@@ -432,7 +483,8 @@ impl WorstCase {
             "replicates": self.study.replicates,
             "requirement": self.goal.upper().map(|upper| json!({ "metric": self.goal.metric(), "upper": upper })),
             "box": bounds,
-            "worst": worst.map(|r| self.row_json(r)),
+            "worst": overall,
+            "search": json!({ "worst": worst.map(|r| self.row_json(r)) }),
             "budget": self.spec.search.budget,
             "evaluations": report.outcome.history.len(),
             "replayed": report.replayed,

@@ -245,3 +245,61 @@ fn an_incomplete_empty_or_foreign_folder_is_refused_and_nothing_is_written() {
         assert!(!out.exists(), "nothing written for {}", folder.display());
     }
 }
+
+/// The rows of the Markdown table that follows the heading `## {title}` of `md`, as cells.
+fn table_after(md: &str, title: &str) -> Vec<Vec<String>> {
+    let sec = md.split(&format!("\n## {title}\n")).nth(1).unwrap_or_else(|| panic!("no section {title}"));
+    let sec = sec.split("\n## ").next().unwrap();
+    let rows = sec.lines().skip_while(|l| !l.starts_with("| ")).skip(2).take_while(|l| l.starts_with("| "));
+    rows.map(|l| l.trim()[2..l.trim().len() - 2].split(" | ").map(str::to_string).collect()).collect()
+}
+
+/// The command of a report's "replay it" cell, run with its `--out` under `dir` and no
+/// figures: the replay's `metrics.json`.
+fn replay(cell: &str, dir: &Path) -> serde_json::Value {
+    let cmd = cell.trim_matches('`');
+    let args: Vec<&str> = cmd.split(' ').collect();
+    assert_eq!(&args[..2], ["detumble", "simulate"], "{cell}");
+    let out = dir.join(args[args.len() - 1]);
+    let mut a: Vec<&str> = args[1..args.len() - 1].to_vec();
+    a.extend([out.to_str().unwrap(), "--no-figures"]);
+    let o = detumble(&a);
+    assert_eq!(code(&o), 0, "{cmd}: {}", stderr(&o));
+    serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap()
+}
+
+/// The failure map and the worst runs print the command that replays each (issue 27
+/// point 4); run, it gives the row's value and status.
+#[test]
+fn the_failure_map_and_the_worst_runs_print_the_command_that_replays_them() {
+    let dir = tmp("report", "replay");
+    let study = root().join("tests/data/sim_paired_short.toml");
+    let ok = dir.join("ok");
+    assert_eq!(run_study(&study, &ok, &[]), 0);
+    let page = dir.join("page-ok");
+    let o = report(&[&ok], &page);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let md = std::fs::read_to_string(page.join("report.md")).unwrap();
+    let worst = table_after(&md, "Worst runs");
+    assert!(worst.len() >= 2, "{md}");
+    for row in &worst[..2] {
+        let (metric, value) = (row[0].trim_matches('`'), &row[2]);
+        let m = replay(row.last().unwrap(), &dir);
+        assert_eq!((m["controller"].as_str(), m["status"].as_str()), (Some(row[1].as_str()), Some("ok")), "{row:?}");
+        assert_eq!(&detumble::study::summary::fmt(m[metric].as_f64().unwrap()), value, "{row:?}");
+    }
+    // every run diverges at once: the failure map replays the first run of each point
+    let text = std::fs::read_to_string(&study).unwrap().replace("[scenario]\n", "[scenario]\nmax_error = 1e-3\n");
+    let diverging = dir.join("diverging.toml");
+    std::fs::write(&diverging, text).unwrap();
+    let failed = dir.join("failed");
+    assert_eq!(run_study(&diverging, &failed, &[]), 3);
+    let page = dir.join("page-failed");
+    let o = report(&[&failed], &page);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let md = std::fs::read_to_string(page.join("report.md")).unwrap();
+    let map = table_after(&md, "Failure map");
+    assert!(!map.is_empty(), "{md}");
+    let m = replay(map[0].last().unwrap(), &dir);
+    assert_eq!(m["status"].as_str(), Some("diverged"), "{m}");
+}

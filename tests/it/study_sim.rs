@@ -317,3 +317,80 @@ fn shipped_two_link_studies_validate_with_their_design_tables() {
         assert_ne!(rows[0][5], rows[2][5], "{file}: next scenario, new seed");
     }
 }
+
+/// `simulate --run-id N` replays row N of a results folder (issue 27 point 4): for the
+/// rows of a random shard K/105 of `eps_pulse_sweep_2link` (20 or 21 rows spread over
+/// every design point's region, both controllers, many replicates; backstepping's run in
+/// SIMD lanes by `run`, one by one by `simulate`), `metrics.json` equals the row bit for
+/// bit (compared as f64 bits, NaN as null), from the folder as from the study's name; a
+/// folder whose `study.toml` was edited is refused (exit 4), a run id out of range exit 2.
+#[test]
+fn simulate_run_id_replays_random_rows_of_eps_pulse_sweep_bit_for_bit() {
+    let d = tmp("sim-test", "replay");
+    let results = d.join("results");
+    let k = (crate::common::Rng(27).next().abs() * 105.0) as u64;
+    let o =
+        detumble(&["run", "eps_pulse_sweep_2link", "--out", results.to_str().unwrap(), "--shard", &format!("{k}/105")]);
+    assert!(matches!(code(&o), 0 | 3), "{}", stderr(&o));
+    let folder = results.to_str().unwrap();
+    let mut replayed = 0;
+    for b in read_batches(&results, None).unwrap() {
+        let id = col::<UInt64Array>(&b, "run_id").unwrap();
+        let ctrl = col::<StringArray>(&b, "controller").unwrap();
+        let status = col::<StringArray>(&b, "status").unwrap();
+        for i in 0..b.num_rows() {
+            let run_id = id.value(i).to_string();
+            // every other row from the study's name, the others from the folder
+            let source = if replayed % 2 == 0 { folder } else { "eps_pulse_sweep_2link" };
+            let out = d.join(format!("replay-{run_id}"));
+            let args = ["simulate", source, "--run-id", &run_id, "--out", out.to_str().unwrap(), "--no-figures"];
+            let o = detumble(&args);
+            assert_eq!(code(&o), 0, "{args:?}: {}", stderr(&o));
+            let text = std::fs::read_to_string(out.join("metrics.json")).unwrap();
+            let m: serde_json::Value = serde_json::from_str(&text).unwrap();
+            assert_eq!((m["controller"].as_str(), m["status"].as_str()), (Some(ctrl.value(i)), Some(status.value(i))));
+            let numbers = json_numbers(&text);
+            let mut compared = 0;
+            for (field, column) in b.schema().fields().iter().zip(b.columns()) {
+                let Some(&json) = numbers.get(field.name().as_str()) else { continue };
+                let Some(a) = column.as_any().downcast_ref::<arrow_array::Float64Array>() else { continue };
+                let row = (!arrow_array::Array::is_null(a, i)).then(|| a.value(i)).filter(|x| x.is_finite());
+                assert_eq!(
+                    row.map(f64::to_bits),
+                    json.map(f64::to_bits),
+                    "run {run_id}: {} row {row:?} vs replay {json:?}",
+                    field.name()
+                );
+                compared += 1;
+            }
+            assert!(compared > 20, "run {run_id}: compared {compared} values");
+            replayed += 1;
+        }
+    }
+    assert!(replayed >= 20, "replayed {replayed} rows");
+
+    // --controller: the same scenario with the other controller
+    let out = d.join("other");
+    let o = detumble(&[
+        "simulate",
+        folder,
+        "--run-id",
+        &k.to_string(),
+        "--controller",
+        "hinf",
+        "--out",
+        out.to_str().unwrap(),
+        "--no-figures",
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(std::fs::read_to_string(out.join("metrics.json")).unwrap().contains("\"controller\": \"hinf\""));
+    // out of range, and a folder whose study.toml is not its manifest's study
+    let o = detumble(&["simulate", folder, "--run-id", "2112", "--out", out.to_str().unwrap()]);
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("--run-id"), "{}", stderr(&o));
+    let toml = results.join("study.toml");
+    std::fs::write(&toml, std::fs::read_to_string(&toml).unwrap().replace("seed = 20261215", "seed = 1")).unwrap();
+    let o = detumble(&["simulate", folder, "--run-id", "0", "--out", out.to_str().unwrap()]);
+    assert_eq!(code(&o), 4, "{}", stderr(&o));
+    assert!(stderr(&o).contains("study_hash"), "{}", stderr(&o));
+}

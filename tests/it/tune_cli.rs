@@ -350,3 +350,67 @@ fn a_tune_file_given_to_run_points_to_tune() {
     assert!(err.contains("tune:") && err.contains("detumble tune"), "{err}");
     assert!(!out.exists(), "nothing written");
 }
+
+/// A tune of budget 6 rerun with budget 25 into the same folder: the history grows, its
+/// best changes, and the rerun re-validates (issue 27 point 6): `best.toml`, `tune.json`
+/// and `validation/` are those of a tune of budget 25 from scratch.
+#[test]
+fn a_tune_continued_with_a_larger_budget_revalidates_its_new_best() {
+    let d = tmp("tune_cli", "continued");
+    let (out, fresh) = (d.join("out"), d.join("fresh"));
+    assert_eq!(tune(&write(&d, &tune_text(6, "")), &out, &[]).status.code(), Some(0));
+    let old_best = std::fs::read_to_string(out.join("best.toml")).unwrap();
+    let file = write(&d, &tune_text(25, ""));
+    let o = tune(&file, &out, &[]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert!(stderr(&o).contains("(6 replayed)") && stderr(&o).contains("re-validated"), "{}", stderr(&o));
+    assert_eq!(tune(&file, &fresh, &[]).status.code(), Some(0));
+    let read = |dir: &Path, f: &str| std::fs::read_to_string(dir.join(f)).unwrap();
+    assert_ne!(read(&out, "best.toml"), old_best, "the best changed with the budget");
+    assert_eq!(read(&out, "best.toml"), read(&fresh, "best.toml"));
+    assert_eq!(json(&out), json(&fresh));
+    assert_eq!(canonical_rows(&out.join("validation")).unwrap(), canonical_rows(&fresh.join("validation")).unwrap());
+    assert!(!out.join(".validation-old-best").exists(), "the old best's validation is removed");
+    // a further rerun: nothing to re-validate
+    let o = tune(&file, &out, &[]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("re-validated"), "{}", stderr(&o));
+}
+
+/// A tune rerun that is refused (exit 4: its `validation/` is no results folder) rewrites
+/// nothing: not the history, `best.toml` nor `tune.json` (issue 28 point 7).
+#[test]
+fn a_refused_tune_rerun_rewrites_nothing() {
+    let d = tmp("tune_cli", "refused");
+    let out = d.join("out");
+    assert_eq!(tune(&write(&d, &tune_text(6, "")), &out, &[]).status.code(), Some(0));
+    std::fs::remove_file(out.join("validation/manifest.json")).unwrap();
+    let files = ["history.parquet", "best.toml", "tune.json"];
+    let before: Vec<Vec<u8>> = files.iter().map(|f| std::fs::read(out.join(f)).unwrap()).collect();
+    let o = tune(&write(&d, &tune_text(25, "")), &out, &[]);
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+    assert!(stderr(&o).contains("validation"), "{}", stderr(&o));
+    for (f, bytes) in files.iter().zip(&before) {
+        assert!(std::fs::read(out.join(f)).unwrap() == *bytes, "{f} rewritten by a refused rerun");
+    }
+}
+
+/// While a process holds the tune folder's lock, a tune into it is refused at once (exit
+/// 4, naming `detumble tune` and the holder's PID), before it evaluates anything.
+#[test]
+fn a_second_tune_into_a_locked_folder_is_refused_at_once() {
+    let d = tmp("tune_cli", "locked");
+    let out = d.join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    let held =
+        std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(out.join("tune.lock")).unwrap();
+    held.try_lock().expect("the test takes the lock");
+    std::fs::write(out.join("tune.lock"), "424242\n").unwrap();
+    let o = tune(&write(&d, &tune_text(6, "")), &out, &[]);
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+    assert!(stderr(&o).contains("another `detumble tune`") && stderr(&o).contains("424242"), "{}", stderr(&o));
+    assert!(!out.join("history.parquet").exists(), "nothing evaluated");
+    drop(held);
+    let o = tune(&write(&d, &tune_text(6, "")), &out, &[]);
+    assert_eq!(o.status.code(), Some(0), "the lock is released with its holder: {}", stderr(&o));
+}

@@ -328,3 +328,79 @@ fn worst_toml_of_the_two_link_arm_runs_with_simulate_figures_included() {
         std::fs::read_dir(&sim).unwrap().filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == "png"));
     assert!(pngs.count() > 0, "no figure in {}", sim.display());
 }
+
+/// The worst written is the worst evaluated by the search or the equal-budget Sobol sample
+/// (issue 27 point 5): with this budget and seed the sample lands worse than the search,
+/// and `worst_case.json`, `worst.toml` and the final line hand back the sample's.
+#[test]
+fn the_worst_written_is_the_worse_of_the_search_and_the_sobol_sample() {
+    let t = tmp("worst_case", "overall");
+    let study = write(&t, "s.toml", &mock_study(""));
+    let out = t.join("out");
+    let o = detumble(&[
+        "worst-case",
+        &study,
+        "--controller",
+        "pd",
+        "--metric",
+        "max_error_rad",
+        "--budget",
+        SOBOL_WINS.0,
+        "--seed",
+        SOBOL_WINS.1,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(0), "{err}");
+    let j = json(&out.join("worst_case.json"));
+    let value = |w: &serde_json::Value| w["value"].as_f64().unwrap();
+    let (worst, search, sobol) = (&j["worst"], &j["search"]["worst"], &j["sobol"]["worst"]);
+    assert_eq!(j["beats_sobol"], false, "the sample is worse here: {j}");
+    assert!(value(sobol) > value(search), "{j}");
+    assert_eq!(worst["found_by"], "sobol", "{j}");
+    assert_eq!(value(worst), value(sobol), "{j}");
+    assert_eq!(worst["scenario"], sobol["scenario"], "{j}");
+    let doc: toml::Table = std::fs::read_to_string(out.join("worst.toml")).unwrap().parse().unwrap();
+    assert_eq!(doc["plant"]["eps"].as_float(), worst["scenario"]["plant.eps"].as_f64(), "worst.toml is the sample's");
+    let last = err.lines().last().unwrap_or_default();
+    assert!(last.contains("found by the sobol"), "{err}");
+}
+
+/// `--budget` and `--seed` of [`the_worst_written_is_the_worse_of_the_search_and_the_sobol_sample`].
+const SOBOL_WINS: (&str, &str) = ("4", "0");
+
+/// Progress lines as `run` prints them (issue 27 point 5): the first after at most
+/// `--progress-secs`, long before the search ends, with the evaluations done of the budget.
+#[test]
+fn progress_lines_come_early_as_runs_do() {
+    let t = tmp("worst_case", "progress");
+    let study =
+        detumble::study::builtin::study_text(&crate::common::root().join("tests/data/sim_paired_short.toml")).unwrap();
+    // 20 s runs: a search of several seconds
+    let study = write(&t, "s.toml", &study.replace("duration_s = 2.0", "duration_s = 20.0"));
+    let out = t.join("out");
+    let o = detumble(&[
+        "worst-case",
+        &study,
+        "--controller",
+        "backstepping",
+        "--metric",
+        "peak_torque_n_m",
+        "--budget",
+        "8",
+        "--progress-secs",
+        "0.2",
+        "--threads",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(0), "{err}");
+    let done: Vec<u64> = err
+        .lines()
+        .filter_map(|l| l.strip_prefix("progress: ")?.split_once("/8 evaluations")?.0.parse().ok())
+        .collect();
+    assert!(done.first().is_some_and(|&n| n < 8), "a line before the search ended: {err}");
+}
