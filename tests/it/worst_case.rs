@@ -343,7 +343,7 @@ fn the_worst_written_is_the_worse_of_the_search_and_the_sobol_sample() {
         "--controller",
         "pd",
         "--metric",
-        "max_error_rad",
+        "iae_rad_s",
         "--budget",
         SOBOL_WINS.0,
         "--seed",
@@ -368,7 +368,7 @@ fn the_worst_written_is_the_worse_of_the_search_and_the_sobol_sample() {
 }
 
 /// `--budget` and `--seed` of [`the_worst_written_is_the_worse_of_the_search_and_the_sobol_sample`].
-const SOBOL_WINS: (&str, &str) = ("4", "0");
+const SOBOL_WINS: (&str, &str) = ("4", "6");
 
 /// Progress lines as `run` prints them (issue 27 point 5): the first after at most
 /// `--progress-secs`, long before the search ends, with the evaluations done of the budget.
