@@ -207,10 +207,23 @@ impl MultibodyModel {
 }
 
 /// The text of a URDF file (UTF-8, at most [`MAX_URDF_BYTES`]; no more than that is read).
+/// Only a regular file is opened: a FIFO, a device or a socket could block the open or the
+/// read for ever. It is checked before the open (which then does not block either:
+/// `O_NONBLOCK`) and again on the file opened.
 pub fn read_urdf_file(path: &Path) -> Result<String, MultibodyError> {
+    use std::os::unix::fs::OpenOptionsExt;
     let io = |e: std::io::Error| MultibodyError::Io { path: path.display().to_string(), message: e.to_string() };
-    let file = std::fs::File::open(path).map_err(io)?;
-    let len = file.metadata().map_err(io)?.len();
+    let regular = |m: std::fs::Metadata| {
+        let what = m.file_type();
+        if what.is_file() {
+            return Ok(m);
+        }
+        let kind = if what.is_dir() { "a folder" } else { "a FIFO, a device or a socket" };
+        Err(io(std::io::Error::other(format!("not a regular file ({kind})"))))
+    };
+    regular(std::fs::metadata(path).map_err(io)?)?;
+    let file = std::fs::OpenOptions::new().read(true).custom_flags(libc::O_NONBLOCK).open(path).map_err(io)?;
+    let len = regular(file.metadata().map_err(io)?)?.len();
     if len > MAX_URDF_BYTES as u64 {
         return Err(MultibodyError::TooLarge { what: "bytes", count: len as usize, limit: MAX_URDF_BYTES });
     }
