@@ -1,4 +1,5 @@
-//! `detumble serve --root DIR [--bind ADDR] [--workers N] [--threads T] [--token-file F]`:
+//! `detumble serve --root DIR [--bind ADDR] [--workers N] [--threads T] [--token-file F]
+//! [--allowed-host NAME]… [--client-timeout-secs S] [--max-connections N]`:
 //! the service mode ([`crate::serve`]); `detumble submit <study> [--server URL]` and
 //! `detumble jobs [ID] [--server URL] [--cancel] [--wait]`: its clients for the terminal.
 //!
@@ -16,8 +17,9 @@ use anyhow::Context;
 use serde_json::Value;
 
 use super::Failure;
+use crate::serve::connections::Limits;
 use crate::serve::worker::WorkerOptions;
-use crate::serve::{ServeOptions, serve};
+use crate::serve::{ServeOptions, printable, serve};
 use crate::study::builtin::study_text;
 use crate::study::{EXIT_INVALID, EXIT_RUNS_FAILED};
 
@@ -48,6 +50,19 @@ pub struct ServeArgs {
     /// by the partial summary.
     #[arg(long, default_value_t = 2.0)]
     pub flush_secs: f64,
+    /// A name `Host` may give besides the address bound (and `localhost` on a loopback
+    /// one), e.g. the name of a proxy in front; repeatable. Any other name is refused
+    /// (403), as a DNS-rebinding page would send its own.
+    #[arg(long = "allowed-host", value_name = "NAME")]
+    pub allowed_hosts: Vec<String>,
+    /// How long a client may take to send a request's head (or, on an idle connection,
+    /// the next one), then its body, s.
+    #[arg(long, default_value_t = 10.0)]
+    pub client_timeout_secs: f64,
+    /// Connections served at once; more wait to be accepted. Each is a file descriptor:
+    /// keep it well under `ulimit -n`.
+    #[arg(long, default_value_t = 512)]
+    pub max_connections: usize,
 }
 
 /// Where the clients find the server.
@@ -107,6 +122,12 @@ pub fn run_serve(args: &ServeArgs) -> Result<ExitCode, Failure> {
     if !(args.flush_secs > 0.0 && args.flush_secs < 1e9) {
         return Err(Failure::input(anyhow::anyhow!("--flush-secs must be > 0 s and < 1e9 s")));
     }
+    if !(args.client_timeout_secs > 0.0 && args.client_timeout_secs <= 3600.0) {
+        return Err(Failure::input(anyhow::anyhow!("--client-timeout-secs must be > 0 s and ≤ 3600 s")));
+    }
+    if args.max_connections == 0 || args.max_connections > 1 << 20 {
+        return Err(Failure::input(anyhow::anyhow!("--max-connections must be ≥ 1 and ≤ 1048576")));
+    }
     let token = args.token_file.as_deref().map(read_token).transpose()?;
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
     let exe = std::env::current_exe().map_err(Failure::io)?;
@@ -120,6 +141,11 @@ pub fn run_serve(args: &ServeArgs) -> Result<ExitCode, Failure> {
             flush_secs: args.flush_secs,
         },
         token,
+        allowed_hosts: args.allowed_hosts.clone(),
+        limits: Limits {
+            client_timeout: Duration::from_secs_f64(args.client_timeout_secs),
+            max_connections: args.max_connections,
+        },
     };
     serve(opts).map_err(|e| Failure { code: e.exit_code(), error: e.into() })?;
     Ok(ExitCode::SUCCESS)
@@ -143,13 +169,16 @@ impl Client {
         Ok(Client { agent, base: args.server.trim_end_matches('/').to_string(), token })
     }
 
-    /// `method path` with `body`: (status, the body as JSON, or as text under `error`).
+    /// `method path` with `body` (a POST's: a TOML file, or none): (status, the body as
+    /// JSON, or as text under `error`).
     fn call(&self, method: &str, path: &str, body: Option<&str>) -> Result<(u16, Value), Failure> {
         let url = format!("{}{path}", self.base);
         let auth = self.token.as_ref().map(|t| format!("Bearer {t}"));
         let response = match method {
             "POST" => {
-                let mut r = self.agent.post(&url);
+                // the content types the server takes (a form's are refused)
+                let kind = if body.is_some() { "application/toml" } else { "application/json" };
+                let mut r = self.agent.post(&url).header("Content-Type", kind);
                 if let Some(a) = &auth {
                     r = r.header("Authorization", a);
                 }
@@ -174,7 +203,7 @@ impl Client {
 
 /// A refusal of the server as a failure: 400/401/404/409/413 are the user's to fix (exit 2).
 fn refused(status: u16, v: &Value) -> Failure {
-    let msg = v["error"].as_str().unwrap_or("?").to_string();
+    let msg = printable(v["error"].as_str().unwrap_or("?")).into_owned();
     let code = if (400..500).contains(&status) { EXIT_INVALID } else { 1 };
     Failure { code, error: anyhow::anyhow!("the server said {status}: {msg}") }
 }
@@ -187,14 +216,9 @@ pub fn run_submit(args: &SubmitArgs) -> Result<ExitCode, Failure> {
     if status != 201 {
         return Err(refused(status, &v));
     }
-    println!("{}", v["id"].as_str().unwrap_or("?"));
-    eprintln!(
-        "queued job {} ({} of \"{}\") on {}",
-        v["id"].as_str().unwrap_or("?"),
-        v["kind"].as_str().unwrap_or("?"),
-        v["name"].as_str().unwrap_or(""),
-        client.base
-    );
+    let s = |k: &str| printable(v[k].as_str().unwrap_or("?")).into_owned();
+    println!("{}", s("id"));
+    eprintln!("queued job {} ({} of \"{}\") on {}", s("id"), s("kind"), s("name"), printable(&client.base));
     Ok(ExitCode::SUCCESS)
 }
 
@@ -226,8 +250,8 @@ pub fn run_jobs(args: &JobsArgs) -> Result<ExitCode, Failure> {
         }
         println!("id\tkind\tstate\tname\tprogress");
         for j in v.as_array().into_iter().flatten() {
-            let s = |k: &str| j[k].as_str().unwrap_or("").to_string();
-            println!("{}\t{}\t{}\t{}\t{}", s("id"), s("kind"), s("state"), s("name"), progress_text(j));
+            let s = |k: &str| printable(j[k].as_str().unwrap_or("")).into_owned();
+            println!("{}\t{}\t{}\t{}\t{}", s("id"), s("kind"), s("state"), s("name"), printable(&progress_text(j)));
         }
         return Ok(ExitCode::SUCCESS);
     };
@@ -245,7 +269,9 @@ pub fn run_jobs(args: &JobsArgs) -> Result<ExitCode, Failure> {
         let state = v["state"].as_str().unwrap_or("");
         let ended = matches!(state, "done" | "failed" | "cancelled");
         if !args.wait || ended {
-            println!("{}", serde_json::to_string_pretty(&v).expect("JSON"));
+            // JSON escapes C0 controls, not DEL and C1: escaped here as JSON would
+            let text = serde_json::to_string_pretty(&v).expect("JSON");
+            println!("{}", text.lines().map(printable).collect::<Vec<_>>().join("\n"));
             return Ok(match (args.wait, state) {
                 (true, "failed" | "cancelled") => ExitCode::from(EXIT_RUNS_FAILED),
                 _ => ExitCode::SUCCESS,

@@ -3,33 +3,48 @@
 //! | method and path | what |
 //! |---|---|
 //! | `GET /` | the live page |
+//! | `GET /api/health` | 200 while every worker runs; 503 and why once one stopped |
 //! | `GET /api/jobs` | every job: its record and `progress` |
-//! | `POST /api/jobs` | submit a study or tune file (the body, TOML): 201 and the job; 400 naming the key |
+//! | `POST /api/jobs` | submit a study or tune file (the body, TOML): 201 and the job; 400 naming the key; 503 once a worker stopped |
 //! | `GET /api/jobs/{id}` | one job |
 //! | `POST /api/jobs/{id}/cancel` | cancel it: 200 and the job; 409 if it had ended |
 //! | `GET /api/jobs/{id}/summary` | a study's summary (per controller: runs, failures, medians), a tune's `tune.json` |
 //! | `GET /api/jobs/{id}/report` | the job's HTML report, once done |
 //! | `GET /api/jobs/{id}/log` | what its commands said (the last 64 KiB) |
 //!
-//! With a token, every request must carry it (`Authorization: Bearer <token>`, or
-//! `?token=<token>` in a browser's address): else 401. Bodies above [`MAX_BODY_BYTES`]: 413.
-//! Anything that is not a job id (digits only) is not found: 404.
+//! Every request passes [`origin::check_site`] (`Host`, `Origin`: else 403); with a
+//! token, it must carry it (`Authorization: Bearer <token>`, or `?token=<token>` in a
+//! browser's address): else 401; a POST must say a JSON or TOML content type
+//! ([`origin::check_content_type`]): else 415. Bodies above [`MAX_BODY_BYTES`]: 413; not
+//! UTF-8: 400; not sent within the client timeout: 408. Anything that is not a job id
+//! (digits only) is not found: 404. Every error, those axum makes itself included (405, a
+//! path that is not UTF-8), is `{"error": message}`.
 
 use std::sync::Arc;
+use std::time::Duration;
 
 use axum::Router;
-use axum::extract::{DefaultBodyLimit, Path, Request, State};
+use axum::extract::{DefaultBodyLimit, FromRequest, Path, Request, State};
 use axum::http::{HeaderValue, StatusCode, header};
-use axum::middleware::{Next, from_fn_with_state};
+use axum::middleware::{Next, from_fn, from_fn_with_state, map_response};
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::{get, post};
 use serde_json::{Value, json};
 
 use super::queue::{CancelRefused, Job, Kind, parse_job_id};
-use super::{Server, live, submission, worker};
+use super::{Server, live, origin, submission, worker};
 
 /// The largest request body accepted (a study or tune file), bytes.
 pub const MAX_BODY_BYTES: usize = 1 << 20;
+
+/// The longest a submission's validation may take (a waiting one included), s: past it the
+/// submission is refused (503) and the API goes on; the validation, off the runtime, ends
+/// in its own time.
+pub const VALIDATION_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// Submissions validated at once: validations that never end (a file that blocks) hold no
+/// more threads than this.
+pub const VALIDATIONS_AT_ONCE: usize = 4;
 
 /// The live page (`GET /`).
 const PAGE: &str = include_str!("page.html");
@@ -40,6 +55,7 @@ type Shared = Arc<Server>;
 pub fn router(server: Shared) -> Router {
     Router::new()
         .route("/", get(|| async { Html(PAGE) }))
+        .route("/api/health", get(health))
         .route("/api/jobs", get(list).post(submit))
         .route("/api/jobs/{id}", get(show))
         .route("/api/jobs/{id}/cancel", post(cancel))
@@ -48,7 +64,10 @@ pub fn router(server: Shared) -> Router {
         .route("/api/jobs/{id}/log", get(log))
         .fallback(|| async { error(StatusCode::NOT_FOUND, "no such route") })
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
+        .layer(from_fn(check_content_type))
         .layer(from_fn_with_state(server.clone(), check_token))
+        .layer(from_fn_with_state(server.clone(), check_site))
+        .layer(map_response(json_errors))
         .with_state(server)
 }
 
@@ -59,6 +78,44 @@ fn error(status: StatusCode, message: impl Into<String>) -> Response {
 
 fn json_response(status: StatusCode, value: Value) -> Response {
     (status, axum::Json(value)).into_response()
+}
+
+/// Refuse a request from another site ([`origin::check_site`]).
+async fn check_site(State(s): State<Shared>, req: Request, next: Next) -> Response {
+    match origin::check_site(&s.hosts, &req) {
+        Ok(()) => next.run(req).await,
+        Err((status, message)) => error(status, message),
+    }
+}
+
+/// Refuse a POST of a type a form can send ([`origin::check_content_type`]).
+async fn check_content_type(req: Request, next: Next) -> Response {
+    match origin::check_content_type(&req) {
+        Ok(()) => next.run(req).await,
+        Err((status, message)) => error(status, message),
+    }
+}
+
+/// An error answer that is not the API's JSON (axum's own: text, or nothing) made one,
+/// with the same status and headers.
+async fn json_errors(response: Response) -> Response {
+    let status = response.status();
+    let json =
+        response.headers().get(header::CONTENT_TYPE).is_some_and(|v| v.as_bytes().starts_with(b"application/json"));
+    if json || !(status.is_client_error() || status.is_server_error()) {
+        return response;
+    }
+    let (parts, body) = response.into_parts();
+    let text = axum::body::to_bytes(body, 64 << 10).await.unwrap_or_default();
+    let text = String::from_utf8_lossy(&text);
+    let mut r =
+        error(status, if text.trim().is_empty() { status.canonical_reason().unwrap_or("error") } else { text.trim() });
+    for (name, value) in
+        parts.headers.iter().filter(|(n, _)| *n != header::CONTENT_TYPE && *n != header::CONTENT_LENGTH)
+    {
+        r.headers_mut().insert(name, value.clone());
+    }
+    r
 }
 
 /// Refuse a request without the server's token (when it has one).
@@ -108,18 +165,62 @@ async fn show(State(s): State<Shared>, Path(id): Path<String>) -> Response {
     }
 }
 
-/// Validate the body exactly as `run` or `tune` would, then queue it.
-async fn submit(State(s): State<Shared>, body: String) -> Response {
-    let checked = tokio::task::spawn_blocking(move || submission::check(&body).map(|c| (c, body))).await;
+async fn health(State(s): State<Shared>) -> Response {
+    match s.worker_error() {
+        None => json_response(StatusCode::OK, json!({"ok": true})),
+        Some(e) => stopped(&e),
+    }
+}
+
+/// The answer while a worker has stopped: nothing submitted would run.
+fn stopped(why: &str) -> Response {
+    error(
+        StatusCode::SERVICE_UNAVAILABLE,
+        format!("a worker of this server stopped ({why}): jobs would not run; restart the server"),
+    )
+}
+
+/// Validate the body exactly as `run` or `tune` would, off the runtime and within
+/// [`VALIDATION_TIMEOUT`], then queue it.
+async fn submit(State(s): State<Shared>, req: Request) -> Response {
+    if let Some(why) = s.worker_error() {
+        return stopped(&why);
+    }
+    let within = s.client_timeout;
+    let body = match tokio::time::timeout(within, String::from_request(req, &())).await {
+        Ok(Ok(body)) => body,
+        Ok(Err(rejected)) => return error(rejected.status(), rejected.body_text()),
+        Err(_) => {
+            let secs = within.as_secs_f64();
+            return error(StatusCode::REQUEST_TIMEOUT, format!("the body did not arrive within {secs} s"));
+        }
+    };
+    let validations = s.validations.clone();
+    let checked = tokio::time::timeout(VALIDATION_TIMEOUT, async move {
+        let permit = validations.acquire_owned().await.expect("the semaphore is never closed");
+        tokio::task::spawn_blocking(move || {
+            let _permit = permit;
+            submission::check(&body).map(|c| (c, body))
+        })
+        .await
+    })
+    .await;
     match checked {
-        Ok(Ok((c, body))) => match s.queue.submit(c.kind, &c.name, &body) {
+        Ok(Ok(Ok((c, body)))) => match s.queue.submit(c.kind, &c.name, &body) {
             Ok(job) => json_response(StatusCode::CREATED, job_view(&s, &job)),
             Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
         },
-        Ok(Err(refused)) => {
+        Ok(Ok(Err(refused))) => {
             json_response(StatusCode::BAD_REQUEST, json!({"error": refused.message, "key": refused.key}))
         }
-        Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, format!("validation failed: {e}")),
+        Ok(Err(e)) => error(StatusCode::INTERNAL_SERVER_ERROR, format!("validation failed: {e}")),
+        Err(_) => error(
+            StatusCode::SERVICE_UNAVAILABLE,
+            format!(
+                "the validation did not end within {} s (a file of the study that does not answer?): nothing queued",
+                VALIDATION_TIMEOUT.as_secs()
+            ),
+        ),
     }
 }
 

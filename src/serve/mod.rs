@@ -8,10 +8,16 @@
 //!   into `DIR/jobs/<id>/`, the folder `detumble run` or `tune` writes (and resumes);
 //! - [`live`]: a running job's progress, ETA, partial summary or best so far, read from
 //!   that folder;
-//! - [`api`]: the routes (axum on tokio), the token check and the body limit.
+//! - [`api`]: the routes (axum on tokio), the token check and the body limit;
+//! - [`origin`]: the checks of `Host`, `Origin` and a POST's content type, against other
+//!   sites' pages;
+//! - [`connections`]: the accept loop: the client timeout, the connection cap, the
+//!   shutdown's deadline.
 
 pub mod api;
+pub mod connections;
 pub mod live;
+pub mod origin;
 pub mod queue;
 pub mod submission;
 pub mod worker;
@@ -21,8 +27,11 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
+use connections::Limits;
 use live::Live;
+use origin::Hosts;
 use queue::Queue;
 use worker::WorkerOptions;
 
@@ -78,6 +87,14 @@ pub struct Server {
     live: Mutex<BTreeMap<u64, Live>>,
     /// The token every request must carry, if any.
     pub token: Option<String>,
+    /// The names `Host` may give.
+    pub hosts: Hosts,
+    /// How long a body may take to arrive.
+    pub client_timeout: Duration,
+    /// Permits of the submissions' validations ([`api::VALIDATIONS_AT_ONCE`]).
+    validations: Arc<tokio::sync::Semaphore>,
+    /// Why a worker stopped, once one has: submissions are refused from then on.
+    worker_error: Mutex<Option<String>>,
 }
 
 impl Server {
@@ -94,6 +111,11 @@ impl Server {
             None => map.remove(&seq),
         };
     }
+
+    /// Why a worker stopped, if one has.
+    pub fn worker_error(&self) -> Option<String> {
+        self.worker_error.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
 }
 
 /// How to serve.
@@ -109,10 +131,15 @@ pub struct ServeOptions {
     pub worker: WorkerOptions,
     /// The token (required on a non-loopback address).
     pub token: Option<String>,
+    /// Names `Host` may give besides the address bound (and `localhost`).
+    pub allowed_hosts: Vec<String>,
+    /// The limits on the clients.
+    pub limits: Limits,
 }
 
-/// Serve until SIGINT or SIGTERM. The jobs running then are left `running` in the journal
-/// (their commands die with the server) and resume at the next start.
+/// Serve until SIGINT or SIGTERM, then for at most [`connections::SHUTDOWN_GRACE`] more.
+/// The jobs running then are left `running` in the journal (their commands die with the
+/// server) and resume at the next start.
 pub fn serve(opts: ServeOptions) -> Result<(), ServeError> {
     if !opts.bind.ip().is_loopback() && opts.token.is_none() {
         return Err(ServeError::Arg {
@@ -124,7 +151,15 @@ pub fn serve(opts: ServeOptions) -> Result<(), ServeError> {
         });
     }
     let _lock = lock_root(&opts.root)?;
-    let server = Arc::new(Server { queue: Queue::open(&opts.root)?, live: Mutex::default(), token: opts.token });
+    let server = Arc::new(Server {
+        queue: Queue::open(&opts.root)?,
+        live: Mutex::default(),
+        token: opts.token,
+        hosts: Hosts::new(opts.bind, &opts.allowed_hosts),
+        client_timeout: opts.limits.client_timeout,
+        validations: Arc::new(tokio::sync::Semaphore::new(api::VALIDATIONS_AT_ONCE)),
+        worker_error: Mutex::default(),
+    });
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -140,7 +175,8 @@ pub fn serve(opts: ServeOptions) -> Result<(), ServeError> {
             let (server, worker, stop) = (server.clone(), opts.worker.clone(), stop.clone());
             std::thread::spawn(move || {
                 if let Err(e) = worker::work(&server, &worker, &stop) {
-                    say(&format!("error: a worker stopped: {e}"));
+                    *server.worker_error.lock().unwrap_or_else(|p| p.into_inner()) = Some(e.to_string());
+                    say(&format!("error: a worker stopped: {e}; submissions are refused until a restart"));
                 }
             })
         })
@@ -152,22 +188,36 @@ pub fn serve(opts: ServeOptions) -> Result<(), ServeError> {
         opts.workers,
         opts.worker.threads
     ));
-    let served = runtime.block_on(async {
-        axum::serve(listener, api::router(server.clone())).with_graceful_shutdown(shutdown_signal()).await
-    });
+    runtime.block_on(connections::serve(listener, api::router(server.clone()), opts.limits, shutdown_signal()));
+    // a validation still blocked in a file is not waited for
+    runtime.shutdown_timeout(Duration::from_millis(100));
     stop.store(true, Ordering::Relaxed);
     server.queue.wake_all();
     let running = server.queue.list().iter().filter(|j| j.state == queue::State::Running).count();
     say(&format!("detumble serve: stopped; {running} running job(s) resume at the next start"));
     drop(workers); // the running commands die with this process
-    served.map_err(|e| ServeError::io(&opts.root, e))
+    Ok(())
 }
 
-/// A line on stderr, the server's log. A closed stderr (the terminal gone) must not stop
-/// the server, so a failed write is ignored.
+/// A line on stderr, the server's log, its control characters escaped ([`printable`]):
+/// names and messages in it come from submitted files. A closed stderr (the terminal
+/// gone) must not stop the server, so a failed write is ignored.
 pub(crate) fn say(line: &str) {
     use std::io::Write;
-    let _ = writeln!(std::io::stderr(), "{line}");
+    let _ = writeln!(std::io::stderr(), "{}", printable(line));
+}
+
+/// `text` with every control character (C0, DEL, C1: line breaks and terminal escapes
+/// included) written `\uXXXX`, as JSON writes it: text from a submitted file, printed,
+/// cannot forge a line or drive the terminal.
+pub fn printable(text: &str) -> std::borrow::Cow<'_, str> {
+    if !text.chars().any(char::is_control) {
+        return text.into();
+    }
+    text.chars()
+        .map(|c| if c.is_control() { format!("\\u{:04x}", c as u32) } else { c.to_string() })
+        .collect::<String>()
+        .into()
 }
 
 /// Hold `root/serve.lock` (with this PID in it) for as long as the file lives.

@@ -10,7 +10,10 @@
 //!
 //! Ids are a sequence (`000001`, `000002`, …); jobs run in id order, that is in
 //! submission order. A job found `running` at start was cut short by a kill: it is queued
-//! again at its place, and its command resumes its folder where it stopped.
+//! again at its place, and its command resumes its folder where it stopped. A record
+//! whose `id` is not the id of its file name (the rule of ids in requests,
+//! [`parse_job_id`]) is skipped, said in the log, and left as it is: its id would name
+//! the job's paths.
 
 use std::collections::BTreeMap;
 use std::fs;
@@ -148,13 +151,14 @@ pub struct Queue {
 
 impl Queue {
     /// Open (or create) the journal under `root`: read every record, queue again the jobs
-    /// a kill left `running`, remove submissions cut short.
+    /// a kill left `running`, remove submissions cut short, skip (and say) a record whose
+    /// id is not its file's.
     pub fn open(root: &Path) -> Result<Queue, ServeError> {
         let dir = root.join("queue");
         fs::create_dir_all(&dir).map_err(|e| ServeError::io(&dir, e))?;
         fs::create_dir_all(root.join("jobs")).map_err(|e| ServeError::io(root.join("jobs"), e))?;
         let mut jobs = BTreeMap::new();
-        let mut inputs = Vec::new();
+        let (mut inputs, mut skipped) = (Vec::new(), Vec::new());
         for entry in fs::read_dir(&dir).map_err(|e| ServeError::io(&dir, e))? {
             let path = entry.map_err(|e| ServeError::io(&dir, e))?.path();
             let (Some(stem), Some(ext)) = (path.file_stem().and_then(|s| s.to_str()), path.extension()) else {
@@ -167,6 +171,16 @@ impl Queue {
                 let text = fs::read_to_string(&path).map_err(|e| ServeError::io(&path, e))?;
                 let mut job: Job = serde_json::from_str(&text)
                     .map_err(|e| ServeError::Journal { path: path.clone(), reason: e.to_string() })?;
+                // the file name passed `parse_job_id`: so does an id equal to it
+                if job.id != stem {
+                    super::say(&format!(
+                        "detumble serve: {}: skipped: its id {:?} is not the id of its file name",
+                        path.display(),
+                        job.id
+                    ));
+                    skipped.push(seq);
+                    continue;
+                }
                 if job.state == State::Running {
                     job.state = State::Queued;
                 }
@@ -174,7 +188,7 @@ impl Queue {
             }
         }
         for (seq, path) in inputs {
-            if !jobs.contains_key(&seq) {
+            if !jobs.contains_key(&seq) && !skipped.contains(&seq) {
                 fs::remove_file(&path).map_err(|e| ServeError::io(&path, e))?;
             }
         }

@@ -65,13 +65,22 @@ struct Serve {
     child: Child,
     /// `http://127.0.0.1:<port>`.
     url: String,
+    /// The lines of its log before it said where it listens.
+    before: Vec<String>,
+    /// The lines after.
+    log: mpsc::Receiver<String>,
 }
 
 impl Serve {
     /// Start a server on `bind` (port 0: any) with `extra` options; wait for its address.
     fn start(root: &Path, bind: &str, extra: &[&str]) -> Serve {
-        let mut child = Command::new(bin())
-            .args(["serve", "--root"])
+        Serve::start_under("", root, bind, extra)
+    }
+
+    /// The same, run by `sh -c '<shell>; exec detumble serve …'` (e.g. `ulimit -n 1024`).
+    fn start_under(shell: &str, root: &Path, bind: &str, extra: &[&str]) -> Serve {
+        let mut child = Command::new("sh")
+            .args(["-c", &format!("{shell}\nexec \"$0\" \"$@\""), bin(), "serve", "--root"])
             .arg(root)
             .args(["--bind", bind, "--workers", "1", "--threads", "2", "--flush-secs", "0.5"])
             .args(extra)
@@ -80,23 +89,55 @@ impl Serve {
             .stderr(Stdio::piped())
             .spawn()
             .expect("start detumble serve");
-        let (tx, rx) = mpsc::channel();
+        let (tx, log) = mpsc::channel();
         let stderr = child.stderr.take().unwrap();
         std::thread::spawn(move || {
             for line in BufReader::new(stderr).lines().map_while(Result::ok) {
                 let _ = tx.send(line);
             }
         });
-        let line = rx.recv_timeout(Duration::from_secs(60)).expect("the server says where it listens");
-        let addr = line.split("listening on http://").nth(1).and_then(|r| r.split('/').next());
-        let addr = addr.unwrap_or_else(|| panic!("unexpected first line: {line}"));
-        let port = addr.rsplit(':').next().unwrap();
-        Serve { child, url: format!("http://127.0.0.1:{port}") }
+        let mut before = Vec::new();
+        loop {
+            let line = log.recv_timeout(Duration::from_secs(60)).unwrap_or_else(|_| panic!("no address: {before:?}"));
+            let Some(addr) = line.split("listening on http://").nth(1).and_then(|r| r.split('/').next()) else {
+                before.push(line);
+                continue;
+            };
+            let port = addr.rsplit(':').next().unwrap();
+            return Serve { child, url: format!("http://127.0.0.1:{port}"), before, log };
+        }
+    }
+
+    /// The next line of its log that contains `needle` (at most `secs` s from now).
+    fn log_line(&self, needle: &str, secs: u64) -> String {
+        let t0 = Instant::now();
+        while let Some(left) = Duration::from_secs(secs).checked_sub(t0.elapsed()) {
+            match self.log.recv_timeout(left) {
+                Ok(line) if line.contains(needle) => return line,
+                Ok(_) => {}
+                Err(_) => break,
+            }
+        }
+        panic!("no line with {needle:?} in the log within {secs} s")
     }
 
     fn kill(mut self) {
         self.child.kill().unwrap(); // SIGKILL
         self.child.wait().unwrap();
+    }
+
+    /// SIGTERM: it must exit 0 within `secs` s; how long it took.
+    fn terminate(mut self, secs: u64) -> Duration {
+        let t0 = Instant::now();
+        assert_eq!(unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) }, 0);
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                assert!(status.success(), "{status}");
+                return t0.elapsed();
+            }
+            assert!(t0.elapsed() < Duration::from_secs(secs), "still running {secs} s after SIGTERM");
+            std::thread::sleep(Duration::from_millis(20));
+        }
     }
 }
 
@@ -108,7 +149,11 @@ impl Drop for Serve {
 }
 
 fn agent() -> ureq::Agent {
-    ureq::Agent::config_builder().http_status_as_error(false).build().into()
+    ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .timeout_global(Some(Duration::from_secs(60)))
+        .build()
+        .into()
 }
 
 /// `GET url` (with `token`): (status, body as JSON or `null`).
@@ -122,9 +167,9 @@ fn get(url: &str, token: Option<&str>) -> (u16, Value) {
     (resp.status().as_u16(), serde_json::from_str(&text).unwrap_or(Value::Null))
 }
 
-/// `POST url` with `body` (with `token`).
+/// `POST url` with `body`, a TOML file (with `token`).
 fn post(url: &str, body: &str, token: Option<&str>) -> (u16, Value) {
-    let mut r = agent().post(url);
+    let mut r = agent().post(url).header("Content-Type", "application/toml");
     if let Some(t) = token {
         r = r.header("Authorization", &format!("Bearer {t}"));
     }
@@ -338,13 +383,21 @@ fn the_live_page_shows_a_running_job_in_headless_chromium_and_a_cancel_stops_it(
 }
 
 /// Send a raw request (no client normalises its path): the status code. `head` holds
-/// extra header lines; `body` is sent by another thread while the answer is read, as
-/// curl does (the server may answer before it has read it all).
+/// extra header lines (`Host: {addr}` unless it has one); `body` is sent by another
+/// thread while the answer is read, as curl does (the server may answer before it has
+/// read it all).
 fn raw_status(url: &str, request_line: &str, head: &str, body: &[u8]) -> u16 {
+    raw(url, request_line, head, body).0
+}
+
+/// The same: the status code and the body of the answer.
+fn raw(url: &str, request_line: &str, head: &str, body: &[u8]) -> (u16, String) {
     let addr = url.trim_start_matches("http://");
     let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
     let length = if body.is_empty() { String::new() } else { format!("Content-Length: {}\r\n", body.len()) };
-    write!(s, "{request_line} HTTP/1.1\r\nHost: {addr}\r\n{head}{length}Connection: close\r\n\r\n").unwrap();
+    let host = if head.contains("Host: ") { String::new() } else { format!("Host: {addr}\r\n") };
+    write!(s, "{request_line} HTTP/1.1\r\n{host}{head}{length}Connection: close\r\n\r\n").unwrap();
     let mut writer = s.try_clone().unwrap();
     let body = body.to_vec();
     let sending = std::thread::spawn(move || {
@@ -355,7 +408,8 @@ fn raw_status(url: &str, request_line: &str, head: &str, body: &[u8]) -> u16 {
     let _ = s.shutdown(std::net::Shutdown::Both);
     sending.join().unwrap();
     let reply = String::from_utf8_lossy(&reply);
-    reply.split(' ').nth(1).and_then(|c| c.parse().ok()).unwrap_or(0)
+    let status = reply.split(' ').nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
+    (status, reply.split_once("\r\n\r\n").map_or("", |(_, b)| b).to_string())
 }
 
 #[test]
@@ -387,7 +441,7 @@ fn a_non_local_bind_needs_the_token_bodies_are_limited_and_ids_stay_inside_the_r
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 
     // an oversized body: 413, nothing queued
-    let auth = format!("Authorization: Bearer {token}\r\n");
+    let auth = format!("Authorization: Bearer {token}\r\nContent-Type: application/toml\r\n");
     let big = format!("# {}\n{}", "x".repeat(2 << 20), mock_study("huge", 2, 1e-3));
     assert_eq!(raw_status(&url, "POST /api/jobs", &auth, big.as_bytes()), 413);
     assert_eq!(raw_status(&url, "POST /api/jobs", "", big.as_bytes()), 401, "the token is checked first");
@@ -463,4 +517,269 @@ fn a_served_tune_shows_its_best_so_far_and_ends_as_detumble_tune_does() {
     let read = |d: &Path| std::fs::read_to_string(d.join("best.toml")).unwrap();
     assert_eq!(read(&root.join("jobs/000001")), read(&direct), "the served tune's best is detumble tune's");
     assert!(root.join("jobs/000001/report/report.html").exists());
+}
+
+/// The status and JSON body of a raw request.
+fn raw_json(url: &str, request_line: &str, head: &str, body: &[u8]) -> (u16, Value) {
+    let (status, text) = raw(url, request_line, head, body);
+    (status, serde_json::from_str(&text).unwrap_or_else(|_| panic!("{request_line}: {status}, not JSON: {text:?}")))
+}
+
+#[test]
+fn a_page_of_another_site_can_neither_submit_nor_cancel_nor_read_the_jobs() {
+    let dir = tmp("serve", "origin");
+    let server = Serve::start(&dir.join("root"), "127.0.0.1:0", &["--allowed-host", "Detumble.Lab"]);
+    let url = server.url.clone();
+    let addr = url.trim_start_matches("http://").to_string();
+    let study = mock_study("origin", 2, 1e-3);
+    let jobs = || get(&format!("{url}/api/jobs"), None).1.as_array().unwrap().len();
+    // what a page of another site can send without a preflight, or with a foreign Origin
+    let evil = "Origin: http://evil.example\r\n";
+    for (head, want) in [
+        (format!("{evil}Content-Type: text/plain\r\n"), 403),
+        (format!("{evil}Content-Type: application/toml\r\n"), 403),
+        ("Origin: null\r\nContent-Type: application/toml\r\n".into(), 403),
+        (format!("Origin: http://{addr}.evil.example\r\nContent-Type: application/toml\r\n"), 403),
+        ("Content-Type: text/plain\r\n".into(), 415),
+        ("Content-Type: application/x-www-form-urlencoded\r\n".into(), 415),
+        ("Content-Type: multipart/form-data; boundary=x\r\n".into(), 415),
+        (String::new(), 415),
+    ] {
+        let (status, v) = raw_json(&url, "POST /api/jobs", &head, study.as_bytes());
+        assert_eq!(status, want, "{head}: {v}");
+        assert!(v["error"].is_string(), "{v}");
+    }
+    assert_eq!(jobs(), 0, "nothing queued");
+    // the server's own page (its Origin) and the terminal's client (none) submit
+    let own = format!("Origin: http://{addr}\r\nContent-Type: application/toml; charset=utf-8\r\n");
+    let (status, job) = raw_json(&url, "POST /api/jobs", &own, study.as_bytes());
+    assert_eq!(status, 201, "{job}");
+    let file = write(&dir, "s.toml", &study);
+    let o = detumble(&["submit", file.to_str().unwrap(), "--server", &url]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(jobs(), 2);
+    // a cross-origin cancel, or one of a form's type, is refused and cancels nothing
+    let (status, v) =
+        raw_json(&url, "POST /api/jobs/000002/cancel", &format!("{evil}Content-Type: application/json\r\n"), b"");
+    assert_eq!(status, 403, "{v}");
+    let (status, v) = raw_json(&url, "POST /api/jobs/000002/cancel", "Content-Type: text/plain\r\n", b"");
+    assert_eq!(status, 415, "{v}");
+    let (_, job) = get(&format!("{url}/api/jobs/000002"), None);
+    assert!(job["state"] != "cancelled" && job["cancel_requested"] == false, "{job}");
+    // DNS rebinding: a page of evil.example resolved to this address sends its own Host
+    let port = addr.rsplit(':').next().unwrap();
+    for host in ["evil.example", format!("evil.example:{port}").as_str(), "127.0.0.2"] {
+        let (status, v) = raw_json(&url, "GET /api/jobs", &format!("Host: {host}\r\n"), b"");
+        assert_eq!(status, 403, "Host {host:?}: {v}");
+    }
+    for host in [addr.as_str(), "localhost", "detumble.lab:8080", "127.0.0.1"] {
+        assert_eq!(raw_status(&url, "GET /api/jobs", &format!("Host: {host}\r\n"), b""), 200, "Host {host}");
+    }
+    // the page's own requests (its Origin, sent or not) are answered
+    assert_eq!(raw_status(&url, "GET /api/jobs", &format!("Origin: http://{addr}\r\n"), b""), 200);
+    assert_eq!(raw_status(&url, "GET /", "", b""), 200);
+    // the terminal's cancel
+    let o = detumble(&["jobs", "000002", "--cancel", "--server", &url]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (_, job) = get(&format!("{url}/api/jobs/000002"), None);
+    assert!(job["state"] == "cancelled" || job["cancel_requested"] == true, "{job}");
+}
+
+/// Raise this process's soft limit of open files to `n` (the test holds many sockets).
+fn at_least_open_files(n: u64) {
+    let mut lim = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    assert_eq!(unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut lim) }, 0);
+    if lim.rlim_cur < n {
+        assert!(lim.rlim_max >= n, "this test needs `ulimit -Hn` ≥ {n}");
+        lim.rlim_cur = n;
+        assert_eq!(unsafe { libc::setrlimit(libc::RLIMIT_NOFILE, &lim) }, 0);
+    }
+}
+
+/// `n` connections to `url`, each with half a request's head sent.
+fn half_sent(url: &str, n: usize) -> Vec<TcpStream> {
+    let addr: std::net::SocketAddr = url.trim_start_matches("http://").parse().unwrap();
+    (0..n)
+        .filter_map(|_| {
+            let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(5)).ok()?;
+            s.write_all(b"GET /api/jobs HTTP/1.1\r\nHost: 127.0.0.1\r\n").ok()?;
+            Some(s)
+        })
+        .collect()
+}
+
+#[test]
+fn idle_half_sent_connections_neither_starve_the_api_nor_hold_off_sigterm() {
+    let dir = tmp("serve", "slow");
+    let root = dir.join("root");
+    at_least_open_files(4096);
+    let server = Serve::start_under("ulimit -n 1024", &root, "127.0.0.1:0", &["--client-timeout-secs", "1"]);
+    let url = server.url.clone();
+    let idle = half_sent(&url, 1100);
+    assert!(idle.len() >= 1050, "{} connections opened", idle.len());
+    let t0 = Instant::now();
+    let (status, _) = get(&format!("{url}/api/jobs"), None);
+    let answered = t0.elapsed();
+    assert_eq!(status, 200);
+    assert!(answered < Duration::from_secs(15), "answered after {answered:?}");
+    eprintln!("1100 idle connections: answered after {:.2} s", answered.as_secs_f64());
+    drop(idle);
+    // a body that stops midway: 408 once the client timeout is over
+    let t0 = Instant::now();
+    let mut s = TcpStream::connect(url.trim_start_matches("http://")).unwrap();
+    let head =
+        "POST /api/jobs HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/toml\r\nContent-Length: 100\r\n\r\n";
+    s.write_all(format!("{head}[study]\n").as_bytes()).unwrap();
+    let mut reply = String::new();
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let _ = s.read_to_string(&mut reply);
+    assert!(reply.starts_with("HTTP/1.1 408") && reply.contains("\"error\""), "{reply}");
+    assert!(t0.elapsed() < Duration::from_secs(10), "{:?}", t0.elapsed());
+    // SIGTERM with half-sent requests open: it ends within its bound, the root's lock let go
+    let idle = half_sent(&url, 300);
+    let took = server.terminate(15);
+    eprintln!("SIGTERM with {} idle connections: exited after {:.2} s", idle.len(), took.as_secs_f64());
+    let again = Serve::start(&root, "127.0.0.1:0", &[]);
+    assert_eq!(get(&format!("{}/api/jobs", again.url), None).0, 200, "a new server holds the root");
+}
+
+/// Run `detumble args`: its output, or a failure if it takes more than `secs` s.
+fn detumble_within(args: &[&str], secs: u64) -> std::process::Output {
+    let mut child = Command::new(bin());
+    child.args(args).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
+    let mut child = child.spawn().unwrap();
+    let t0 = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if t0.elapsed() > Duration::from_secs(secs) {
+            let _ = child.kill();
+            panic!("detumble {args:?} still running after {secs} s");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.wait_with_output().unwrap()
+}
+
+#[test]
+fn a_fifo_as_the_urdf_is_refused_at_once_by_validate_run_and_the_server() {
+    let dir = tmp("serve", "fifo");
+    let root = dir.join("root");
+    let fifo = dir.join("arm.urdf");
+    let made = Command::new("mkfifo").arg(&fifo).status().unwrap();
+    assert!(made.success());
+    let text = std::fs::read_to_string(crate::common::root().join("studies/urdf_panda_fixed.toml")).unwrap();
+    let text = text.replace("urdf = \"../models/panda_arm.urdf\"", &format!("urdf = {:?}", fifo.to_str().unwrap()));
+    assert!(text.contains("arm.urdf"));
+    let file = write(&dir, "fifo.toml", &text);
+    let (file, out) = (file.to_str().unwrap(), dir.join("out"));
+    for args in [&["validate", file][..], &["run", file, "--out", out.to_str().unwrap()]] {
+        let o = detumble_within(args, 20);
+        let (cmd, err) = (args[0], String::from_utf8_lossy(&o.stderr));
+        assert_eq!(o.status.code(), Some(2), "{cmd}: {err}");
+        assert!(err.contains("plant.urdf") && err.contains("not a regular file"), "{cmd}: {err}");
+    }
+    let server = Serve::start(&root, "127.0.0.1:0", &[]);
+    let url = server.url.clone();
+    let t0 = Instant::now();
+    for _ in 0..40 {
+        let (status, v) = post(&format!("{url}/api/jobs"), &text, None);
+        assert_eq!((status, v["key"].as_str()), (400, Some("plant.urdf")), "{v}");
+    }
+    assert!(t0.elapsed() < Duration::from_secs(20), "40 refusals took {:?}", t0.elapsed());
+    let (status, v) = post(&format!("{url}/api/jobs"), &mock_study("after_fifo", 2, 1e-3), None);
+    assert_eq!(status, 201, "{v}");
+    server.terminate(15);
+    let again = Serve::start(&root, "127.0.0.1:0", &[]);
+    assert_eq!(get(&format!("{}/api/jobs", again.url), None).0, 200, "a new server holds the root");
+}
+
+#[test]
+fn every_error_is_json_a_stopped_worker_is_said_and_journal_ids_are_checked() {
+    let dir = tmp("serve", "errors");
+    let root = dir.join("root");
+    std::fs::create_dir_all(root.join("queue")).unwrap();
+    // a record whose id would lead out of the root, and its file: skipped, left as they are
+    let mut record = serde_json::json!({
+        "id": "../../escaped", "kind": "run", "name": "escaped", "state": "queued",
+        "submitted_unix_s": 1.0, "started_unix_s": null, "finished_unix_s": null, "starts": 0,
+        "exit_code": null, "message": null, "cancel_requested": false
+    });
+    std::fs::write(root.join("queue/000001.json"), record.to_string()).unwrap();
+    std::fs::write(root.join("queue/000001.toml"), mock_study("escaped", 2, 1e-3)).unwrap();
+    // a record with control characters in its name (a file written by hand, or by an
+    // older server): printed escaped by the log and by `jobs`
+    record["id"] = "000002".into();
+    record["name"] = "evil\u{1b}]0;owned\u{7}\nforged line\u{9b}".into();
+    std::fs::write(root.join("queue/000002.json"), record.to_string()).unwrap();
+    std::fs::write(root.join("queue/000002.toml"), mock_study("evil", 2, 1e-3)).unwrap();
+    // the next job's log is a folder: its worker stops on an error
+    std::fs::create_dir_all(root.join("queue/000003.log")).unwrap();
+    let server = Serve::start(&root, "127.0.0.1:0", &[]);
+    let url = server.url.clone();
+    assert!(server.before.iter().any(|l| l.contains("000001.json: skipped")), "{:?}", server.before);
+    let started = server.log_line("job 000002", 60);
+    assert!(started.contains("evil\\u001b]0;owned\\u0007\\u000aforged line\\u009b"), "{started}");
+    assert!(!started.chars().any(char::is_control), "{started:?}");
+    wait_for(&url, "000002", "ended", |j| j["state"] == "done");
+    let (_, jobs) = get(&format!("{url}/api/jobs"), None);
+    let ids: Vec<&str> = jobs.as_array().unwrap().iter().map(|j| j["id"].as_str().unwrap()).collect();
+    assert_eq!(ids, ["000002"], "{jobs}");
+    assert!(root.join("queue/000001.toml").exists() && !dir.join("escaped").exists());
+    for args in [&["jobs", "--server", &url][..], &["jobs", "000002", "--server", &url]] {
+        let o = detumble(args);
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success() && out.contains("evil\\u001b]0;owned"), "{args:?}: {out}");
+        assert!(!out.chars().any(|c| c.is_control() && c != '\n' && c != '\t'), "{args:?}: {out:?}");
+        assert!(!out.contains("\nforged"), "{out}");
+    }
+
+    // 413, a body that is not UTF-8, 405, a path that is not UTF-8: the API's JSON error
+    let toml = "Content-Type: application/toml\r\n";
+    let big = format!("# {}\n", "x".repeat(2 << 20));
+    for (line, body, want) in [
+        ("POST /api/jobs", big.as_bytes(), 413),
+        ("POST /api/jobs", &b"[study]\nname = \"\xff\xfe\"\n"[..], 400),
+        ("GET /api/jobs/000002/cancel", &b""[..], 405),
+        ("GET /api/jobs/%FF", &b""[..], 404),
+    ] {
+        let (status, v) = raw_json(&url, line, toml, body);
+        assert!(status == want || (want == 404 && status == 400), "{line}: {status} {v}");
+        assert!(v["error"].as_str().is_some_and(|e| !e.is_empty()), "{line}: {v}");
+    }
+
+    // a worker stopped on an error: said by the health route, and submissions refused
+    assert_eq!(get(&format!("{url}/api/health"), None), (200, serde_json::json!({"ok": true})));
+    let (status, v) = post(&format!("{url}/api/jobs"), &mock_study("stops", 2, 1e-3), None);
+    assert_eq!(status, 201, "{v}");
+    server.log_line("a worker stopped", 60);
+    let (status, v) = get(&format!("{url}/api/health"), None);
+    assert!(status == 503 && v["error"].as_str().unwrap().contains("000003.log"), "{status} {v}");
+    let (status, v) = post(&format!("{url}/api/jobs"), &mock_study("never_runs", 2, 1e-3), None);
+    assert!(status == 503 && v["error"].as_str().unwrap().contains("restart"), "{status} {v}");
+    let file = write(&dir, "s.toml", &mock_study("refused", 2, 1e-3));
+    let o = detumble(&["submit", file.to_str().unwrap(), "--server", &url]);
+    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stderr));
+
+    // what `submit` prints of an answer is escaped too (a server that answers one request)
+    let fake = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let fake_url = format!("http://{}", fake.local_addr().unwrap());
+    let answering = std::thread::spawn(move || {
+        let (mut s, _) = fake.accept().unwrap();
+        let mut got = Vec::new();
+        let mut buf = [0u8; 4096];
+        while !String::from_utf8_lossy(&got).ends_with("band_rad = 0.05\n") {
+            let n = s.read(&mut buf).unwrap();
+            assert!(n > 0);
+            got.extend_from_slice(&buf[..n]);
+        }
+        let body = serde_json::json!({"id": "000009\u{1b}[2J", "kind": "run", "name": "x\u{1b}]0;t\u{7}"}).to_string();
+        let head =
+            format!("HTTP/1.1 201 Created\r\nContent-Type: application/json\r\nContent-Length: {}\r\n", body.len());
+        write!(s, "{head}Connection: close\r\n\r\n{body}").unwrap();
+    });
+    let o = detumble(&["submit", file.to_str().unwrap(), "--server", &fake_url]);
+    answering.join().unwrap();
+    let (out, err) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "{err}");
+    assert_eq!(out.trim(), "000009\\u001b[2J");
+    assert!(err.contains("\"x\\u001b]0;t\\u0007\"") && !err.trim().chars().any(char::is_control), "{err:?}");
 }
