@@ -95,7 +95,8 @@ fn get(agent: &ureq::Agent, url: &str) -> Value {
 /// Submit `study`, wait for its end: the `run` command's own time (s).
 fn timed_job(server: &Server, study: &str, load: Option<f64>) -> (f64, Option<Load>) {
     let agent = agent();
-    let mut r = agent.post(format!("{}/api/jobs", server.url)).send(study).unwrap();
+    let mut r =
+        agent.post(format!("{}/api/jobs", server.url)).header("Content-Type", "application/toml").send(study).unwrap();
     let job: Value = serde_json::from_str(&r.body_mut().read_to_string().unwrap()).unwrap();
     let id = job["id"].as_str().expect("queued").to_string();
     let status_url = format!("{}/api/jobs/{id}", server.url);
