@@ -82,14 +82,18 @@ impl PlantConfig {
         }
     }
 
-    /// Number of joints (the generalised coordinates but a floating base's six).
-    pub fn joints(&self) -> Result<usize, ConfigError> {
-        let floating = match self {
+    /// Whether the plant has a floating base (actuated or not): six `base_*` coordinates.
+    pub fn floating_base(&self) -> bool {
+        match self {
             PlantConfig::TwoLink(_) => false,
             PlantConfig::SpaceRobot(_) => true,
             PlantConfig::Urdf(p) => p.floating(),
-        };
-        Ok(self.dof()? - if floating { 6 } else { 0 })
+        }
+    }
+
+    /// Number of joints (the generalised coordinates but a floating base's six).
+    pub fn joints(&self) -> Result<usize, ConfigError> {
+        Ok(self.dof()? - if self.floating_base() { 6 } else { 0 })
     }
 
     /// Length of the configuration vector (a floating base's quaternion has 4 entries).

@@ -593,7 +593,7 @@ pub const FAMILIES: &[MetricFamily] = &[
 /// max(acc, x), NaN once either is NaN (f64::max would drop it). Branch-free: a NaN x
 /// fails `acc > x` and is taken, a NaN acc is kept.
 #[inline]
-fn nan_max(acc: f64, x: f64) -> f64 {
+pub(crate) fn nan_max(acc: f64, x: f64) -> f64 {
     let m = if acc > x { acc } else { x };
     if acc.is_nan() { acc } else { m }
 }

@@ -13,7 +13,8 @@
 //! base `run_plant::<6 | 7, FixedArm<_>, Design<_, FixedArm<_>>>`, a floating base the
 //! space robot's two (the same code, so the space robot's own URDF gives its rows). Its
 //! rows end with `beta1_kg_m2` and `min_manipulability`
-//! ([`crate::sim::path_samples`]).
+//! ([`crate::sim::path_samples`]). A floating base (the space robot, a URDF arm on a
+//! floating base) adds [`FLOATING_BASE_COLUMNS`] after the metrics.
 //!
 //! Free-floating runs start at zero total momentum: the base rows of the initial
 //! velocity are replaced by W_b q̇_m (W_b = −H_bb⁻¹ H_bm of the true plant). They track
@@ -41,7 +42,7 @@ use crate::model::urdf_plant::UrdfPlants;
 use crate::sim::config::{PlantConfig, RunConfig, ScenarioConfig};
 use crate::sim::disturbance::{Disturbances, MeasurementErrors};
 use crate::sim::engine::{Actuator, ClosedLoop, Ending, Numerics, RunInputs, StepObserver, simulate_lanes};
-use crate::sim::metrics::{FAMILIES, MetricsAccumulator, column_names};
+use crate::sim::metrics::{CoordinateKind, FAMILIES, MetricsAccumulator, column_info, column_names, nan_max};
 use crate::sim::path_samples::sample_along;
 use crate::sim::trace::{Trace, TraceRecorder};
 use crate::sim::trajectory::{PathPlanner, Reference, build_reference};
@@ -137,8 +138,34 @@ fn run_fixed<const N: usize>(
     Ok(run_one(truth, controller, reference, cfg, seed, with_trace, |_, _, _| {}))
 }
 
+/// Result columns of a floating-base plant (the space robot, a URDF arm on a floating
+/// base), after the metrics: the peak applied torque on the arm joints (N·m), on the base
+/// attitude (N·m) and the peak force on the base position (N), apart, where
+/// `peak_torque_n_m` pools the joints with the base attitude (Fig 8 shows the joints).
+pub const FLOATING_BASE_COLUMNS: [&str; 3] = ["peak_joint_torque_n_m", "peak_base_torque_n_m", "peak_base_force_n"];
+
+/// The values of [`FLOATING_BASE_COLUMNS`], from a run's per-coordinate `peak_torque_<c>_<u>`
+/// columns: the base's coordinates are the `base_*` ones, its attitude the angles among
+/// them; the other coordinates are the arm's joints. NaN where any of them is NaN.
+fn floating_base_peaks(metrics: &[(String, f64)]) -> [f64; 3] {
+    let mut peaks = [0.0; 3];
+    for (name, value) in metrics {
+        let Some(c) = column_info(name).filter(|i| i.family.stem == "peak_torque").and_then(|i| i.coordinate) else {
+            continue;
+        };
+        let slot = match (c.starts_with("base_"), CoordinateKind::of(c)) {
+            (false, _) => 0,
+            (true, CoordinateKind::Angle) => 1,
+            (true, CoordinateKind::Length) => 2,
+        };
+        peaks[slot] = nan_max(peaks[slot], *value);
+    }
+    peaks
+}
+
 /// One run on the space robot, or on a URDF arm on a floating base: the whole robot under
-/// a free-flying design, or the joints under a free-floating one (see the module docs).
+/// a free-flying design, or the joints under a free-floating one (see the module docs),
+/// with [`FLOATING_BASE_COLUMNS`] after the metrics.
 fn run_floating(
     nominal: SpaceRobot,
     truth: SpaceRobot,
@@ -149,7 +176,7 @@ fn run_floating(
     with_trace: bool,
 ) -> Result<RunOutput, ConfigError> {
     let reference = reference::<13, _>(cfg, &nominal, Some(&nominal))?;
-    Ok(match nominal.mode() {
+    let mut out = match nominal.mode() {
         SpaceRobotMode::FreeFlying => {
             let controller = Design::new(ctrl, nominal, key)?;
             run_one(truth, controller, reference, cfg, seed, with_trace, |_, _, _| {})
@@ -158,7 +185,10 @@ fn run_floating(
             let controller = JointSpace::new(Design::<7, _>::new(ctrl, GeneralizedArm::new(nominal), key)?);
             run_one(truth, controller, reference, cfg, seed, with_trace, zero_momentum)
         }
-    })
+    };
+    let peaks = floating_base_peaks(&out.metrics);
+    out.metrics.extend(FLOATING_BASE_COLUMNS.iter().zip(peaks).map(|(n, v)| (n.to_string(), v)));
+    Ok(out)
 }
 
 /// [`run_plant`] of one run (f64).
@@ -249,6 +279,9 @@ pub fn metric_names(cfg: &RunConfig) -> Vec<String> {
         },
     };
     let mut names = column_names(FAMILIES, &coordinates);
+    if cfg.plant.floating_base() {
+        names.extend(FLOATING_BASE_COLUMNS.map(String::from));
+    }
     if matches!(cfg.plant, PlantConfig::Urdf(_)) {
         names.push(BETA1_COLUMN.to_string());
         names.push(MANIPULABILITY_COLUMN.to_string());

@@ -12,10 +12,12 @@
 //!   2.4e−5 m, 1.7e−3 m. The paper's "stable within 0.5 s" is met by none of them at
 //!   this band (computed-torque comes closest); paper-literal (ζ ≈ 0.1) rings for ~5 s.
 //! - Acceptance 6: free-floating, total momentum constant between impulses.
+//! - The floating-base columns: the §3.1 run's arm joints peak at 17.3 N·m (q_3), its
+//!   base attitude at 62.6 N·m (base_ry), which `peak_torque_n_m` reports.
 
 use detumble::sim::config::RunConfig;
 use detumble::sim::engine::Ending;
-use detumble::sim::run::{RunOutput, run};
+use detumble::sim::run::{FLOATING_BASE_COLUMNS, RunOutput, metric_names, run};
 
 fn study(name: &str) -> String {
     std::fs::read_to_string(format!("{}/studies/{name}.toml", env!("CARGO_MANIFEST_DIR"))).expect(name)
@@ -251,4 +253,32 @@ fn delta_m_bound_along_the_plan() {
         inv = inv.max(1.0 / m0.symmetric_eigen().eigenvalues.min());
     }
     eprintln!("along the plan: sup ‖ΔM‖₂ = {dm:.4} kg·m², sup ‖M0⁻¹‖₂ = {inv:.4}");
+}
+
+/// A floating base's own columns split `peak_torque_*` by what it acts on: the arm's joints
+/// (Fig 8's torques), the base attitude, the base position; after the metrics, as
+/// `metric_names` lists them. Free-floating, the base takes no control torque.
+#[test]
+fn floating_base_columns_split_the_peak_torque_between_joints_and_base() {
+    for (name, free_floating) in [("paper_space_robot_hinf", false), ("space_robot_free_floating", true)] {
+        let cfg = config(&study(name));
+        let out = run(&cfg, "hinf_paper", 1, false).unwrap();
+        let names: Vec<String> = out.metrics.iter().map(|(n, _)| n.clone()).collect();
+        assert_eq!(names, metric_names(&cfg), "{name}");
+        assert_eq!(names[names.len() - 3..], FLOATING_BASE_COLUMNS.map(String::from), "{name}");
+        let peak = |coords: &[&str], unit: &str| {
+            coords.iter().map(|c| metric(&out, &format!("peak_torque_{c}_{unit}"))).fold(0.0, f64::max)
+        };
+        let joints = peak(&["q_1", "q_2", "q_3", "q_4", "q_5", "q_6", "q_7"], "n_m");
+        let attitude = peak(&["base_rx", "base_ry", "base_rz"], "n_m");
+        assert_eq!(metric(&out, "peak_joint_torque_n_m"), joints, "{name}");
+        assert_eq!(metric(&out, "peak_base_torque_n_m"), attitude, "{name}");
+        assert_eq!(metric(&out, "peak_base_force_n"), metric(&out, "peak_torque_n"), "{name}");
+        assert_eq!(metric(&out, "peak_torque_n_m"), joints.max(attitude), "{name}: the pooled column");
+        if free_floating {
+            assert_eq!(attitude, 0.0, "{name}: an unactuated base");
+        } else {
+            assert!((joints - 17.27).abs() < 0.01 && (attitude - 62.57).abs() < 0.01, "{name}: {joints} {attitude}");
+        }
+    }
 }
