@@ -1,6 +1,8 @@
 //! `detumble paper`: every simulation figure of the paper (Figs 3–9, 11–18) from the
 //! shipped studies, and `comparison.md`, our results against the paper's claims, computed
-//! in the same run.
+//! in the same run: each [`Claim`] carries [`Criterion`]s (a measured value, a bound, a
+//! tolerance, the reason for the bound) and its verdict is computed from them, in one
+//! place ([`Claim::verdict`]).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -32,10 +34,13 @@ const STUDIES: &[(&str, &str)] = &[
     ("paper_space_robot_forms", "Figs 3–9 with the three H∞ torque laws overlaid (ours)"),
 ];
 
-/// One study simulated: its name, configuration and runs.
-struct Simulated {
+/// One study simulated: its name, configuration and runs (its base point, every controller,
+/// with the time history).
+pub struct Simulated {
     name: &'static str,
     cfg: RunConfig,
+    /// The scenario seed of its runs.
+    seed: u64,
     runs: Vec<(String, RunOutput)>,
 }
 
@@ -65,15 +70,21 @@ pub fn run(args: &PaperArgs) -> Result<ExitCode, Failure> {
 
 /// A shipped study's base point, every controller, with its time history.
 fn simulate(name: &'static str) -> anyhow::Result<Simulated> {
-    let cfg = parse(&study_text(Path::new(name))?)?;
-    let names: Vec<String> = cfg.controllers.keys().cloned().collect();
-    let runs = simulate_runs(&cfg, &names, crate::study::spec::scenario_seed(seed(name), 0))?;
-    Ok(Simulated { name, cfg, runs })
+    simulate_text(name, &study_text(Path::new(name))?)
 }
 
-/// The `[study] seed` of a shipped study (0 when absent), as `simulate` takes it.
-fn seed(name: &str) -> u64 {
-    let text = study_text(Path::new(name)).unwrap_or_default();
+/// The study `text` simulated in the place of the shipped study `name` (a modified shipped
+/// study, for [`claims`]): its base point, every controller, scenario 0 of its seed.
+pub fn simulate_text(name: &'static str, text: &str) -> anyhow::Result<Simulated> {
+    let cfg = parse(text)?;
+    let names: Vec<String> = cfg.controllers.keys().cloned().collect();
+    let seed = crate::study::spec::scenario_seed(master_seed(text), 0);
+    let runs = simulate_runs(&cfg, &names, seed)?;
+    Ok(Simulated { name, cfg, seed, runs })
+}
+
+/// The `[study] seed` of a study's text (0 when absent), as `simulate` takes it.
+fn master_seed(text: &str) -> u64 {
     let doc: toml::Table = text.parse().unwrap_or_default();
     doc.get("study").and_then(|s| s.get("seed")).and_then(toml::Value::as_integer).map_or(0, |s| s as u64)
 }
@@ -107,17 +118,58 @@ fn metric(out: &RunOutput, name: &str) -> f64 {
     out.metrics.iter().find(|(n, _)| n == name).map_or(f64::NAN, |(_, v)| *v)
 }
 
-/// max |column| over the rows with t ≥ `from_s` (columns whose name passes `pick`).
-fn max_abs_after(out: &RunOutput, pick: impl Fn(&str) -> bool, from_s: f64) -> f64 {
-    let Some(trace) = &out.trace else { return f64::NAN };
-    let t = trace.column("t_s").unwrap_or(&[]);
-    trace
-        .names()
-        .iter()
-        .filter(|n| pick(n))
-        .filter_map(|n| trace.column(n))
-        .flat_map(|c| c.iter().zip(t).filter(|&(_, &t)| t >= from_s).map(|(v, _)| v.abs()))
+/// The trace's time column and the columns whose name passes `pick`.
+fn columns<'a>(out: &'a RunOutput, pick: impl Fn(&str) -> bool) -> Option<(&'a [f64], Vec<&'a [f64]>)> {
+    let trace = out.trace.as_ref()?;
+    let t = trace.column("t_s")?;
+    Some((t, trace.names().iter().filter(|n| pick(n)).filter_map(|n| trace.column(n)).collect()))
+}
+
+/// max |column| over the rows with `from_s` ≤ t < `to_s` (columns whose name passes `pick`).
+fn max_abs_in(out: &RunOutput, pick: impl Fn(&str) -> bool, from_s: f64, to_s: f64) -> f64 {
+    let Some((t, cols)) = columns(out, pick) else { return f64::NAN };
+    cols.iter()
+        .flat_map(|c| c.iter().zip(t).filter(|&(_, &t)| t >= from_s && t < to_s).map(|(v, _)| v.abs()))
         .fold(0.0, f64::max)
+}
+
+/// The trace columns `<prefix><l>_n_m` of the arm's joints: not the base's (`base_*`), not
+/// the commanded torque (`tau_cmd_`).
+fn arm_joint(prefix: &'static str) -> impl Fn(&str) -> bool {
+    move |n| {
+        n.strip_prefix(prefix)
+            .is_some_and(|rest| rest.ends_with("_n_m") && !rest.starts_with("base_") && !rest.starts_with("cmd_"))
+    }
+}
+
+/// The first recorded time at which a disturbance acts on any coordinate (NaN if none).
+fn first_disturbed_s(out: &RunOutput) -> f64 {
+    let Some((t, cols)) = columns(out, |n| n.starts_with("dist_")) else { return f64::NAN };
+    (0..t.len()).find(|&k| cols.iter().any(|c| c[k] != 0.0)).map_or(f64::NAN, |k| t[k])
+}
+
+/// The observer error max_j |φ_j − φ̂_j| at each recorded time (NaN without an observer).
+fn observer_error(out: &RunOutput) -> Vec<(f64, f64)> {
+    let (Some((t, phi)), Some((_, hat))) = (
+        columns(out, |n| n.starts_with("phi_") && !n.starts_with("phi_hat_")),
+        columns(out, |n| n.starts_with("phi_hat_")),
+    ) else {
+        return Vec::new();
+    };
+    (0..t.len()).map(|k| (t[k], phi.iter().zip(&hat).map(|(p, h)| (p[k] - h[k]).abs()).fold(0.0, f64::max))).collect()
+}
+
+/// From the recorded observer error: the time from which it stays within `band` to the end
+/// (0 if it never leaves it, the end time if it is outside at the end), and its peak; NaN
+/// without an observer.
+fn observer_convergence(out: &RunOutput, band: f64) -> (f64, f64) {
+    let err = observer_error(out);
+    if err.is_empty() || err.iter().any(|(_, e)| e.is_nan()) {
+        return (f64::NAN, f64::NAN);
+    }
+    let last_outside = err.iter().rposition(|&(_, e)| e > band);
+    let entered = last_outside.map_or(0.0, |k| err.get(k + 1).map_or(err[k].0, |s| s.0));
+    (entered, err.iter().map(|&(_, e)| e).fold(0.0, f64::max))
 }
 
 /// How a run ended, in words.
@@ -133,100 +185,393 @@ fn cell(text: &str) -> String {
     text.replace('|', "\\|")
 }
 
+/// A number to three significant digits, trailing zeros dropped, in exponent form outside
+/// [0.01, 10⁴): `0.5`, `4.25`, `1e-3`, `3.11e-5`.
+fn num(x: f64) -> String {
+    let a = x.abs();
+    if x == 0.0 || !x.is_finite() {
+        return format!("{x}");
+    }
+    let s = if (0.01..1e4).contains(&a) {
+        format!("{x:.*}", (2 - a.log10().floor() as i32).max(0) as usize)
+    } else {
+        format!("{x:.2e}")
+    };
+    let (mantissa, exponent) = s.split_once('e').map_or((s.as_str(), ""), |(m, e)| (m, e));
+    let mantissa = if mantissa.contains('.') { mantissa.trim_end_matches('0').trim_end_matches('.') } else { mantissa };
+    if exponent.is_empty() { mantissa.to_string() } else { format!("{mantissa}e{exponent}") }
+}
+
 /// A study's text with one more controller table (controller tables come last).
 fn with_controller(name: &str, table: &str) -> anyhow::Result<String> {
     Ok(format!("{}\n[controllers.{table}\n", study_text(Path::new(name))?))
 }
 
-/// The one-page comparison: the paper's claims with our numbers, then what the paper's
-/// printed parameters and equations do when taken literally.
-fn comparison(done: &[Simulated]) -> anyhow::Result<String> {
-    let study = |name: &str| done.iter().find(|s| s.name == name).expect("simulated above");
-    let space = study("paper_space_robot_hinf").run("hinf_paper");
-    let forms = study("paper_space_robot_forms");
-    let s1 = study("paper_2link_s1").run("backstepping");
-    let s2 = study("paper_2link_s2").run("backstepping");
-    let torque = |n: &str| n.starts_with("tau_") && !n.starts_with("tau_cmd_") && n.ends_with("_n_m");
-    let demanded = |n: &str| n.starts_with("tau_cmd_");
-    let mut rows: Vec<[String; 4]> = Vec::new();
-    let mut row = |claim: &str, fig: &str, ours: String, verdict: &str| {
-        rows.push([claim.to_string(), fig.to_string(), ours, verdict.to_string()]);
-    };
-    let rec = metric(space, "recovery_time_s");
-    row(
-        "H∞ \"suppresses the tremor within only 0.5 s\" after the 200 N impulse",
-        "9",
-        format!(
-            "joint errors back within 1e−3 rad {rec:.2} s after the impulse (paper preset, paper-literal law); \
-             computed-torque form {:.2} s",
-            metric(forms.run("computed_torque"), "recovery_time_s")
-        ),
-        if rec <= 0.5 { "matches" } else { "differs" },
-    );
-    let (q_end, ee_end) = (metric(space, "final_error_rad"), metric(space, "ee_final_error_m"));
-    row(
-        "H∞ stabilises the system within the planned time (15 s)",
-        "9",
-        format!("|q − q_d| at 15 s = {q_end:.2e} rad, end effector {ee_end:.2e} m; run {}", ending(space)),
-        if q_end < 1e-3 && ee_end < 1e-3 { "matches" } else { "differs" },
-    );
-    let (peak, tail) = (metric(space, "peak_torque_n_m"), max_abs_after(space, torque, 14.0));
-    row(
-        "the control torque gradually decreases and converges",
-        "8",
-        format!("peak {peak:.1} N·m, at most {tail:.3} N·m over the last second"),
-        if tail < 0.05 * peak { "matches" } else { "differs" },
-    );
-    let settle = [metric(s1, "settling_time_q_1_s"), metric(s1, "settling_time_q_2_s")];
-    row(
-        "S1: \"ideal performances\" of the joint angles and rates",
-        "11, 12",
-        format!(
-            "|q| below 1e−2 rad after {:.2} s (q1) and {:.2} s (q2); |q(50 s)| = {:.1e} rad (the measurement-error floor)",
-            settle[0],
-            settle[1],
-            metric(s1, "final_error_rad")
-        ),
-        "matches",
-    );
-    for (s, fig, label) in [(s1, "13", "S1"), (s2, "17", "S2")] {
-        let peak = metric(s, "peak_torque_n_m");
-        row(
-            &format!("{label}: the control torque's upper bound is limited to 2 N·m"),
-            fig,
-            format!("peak applied {peak:.3} N·m, demanded up to {:.2} N·m", max_abs_after(s, demanded, 0.0)),
-            if peak <= 2.0 + 1e-12 { "matches" } else { "differs" },
-        );
+/// How the measured value of a [`Criterion`] must compare with its bound.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Relation {
+    /// measured ≤ bound + tolerance.
+    AtMost,
+    /// measured ≥ bound − tolerance.
+    AtLeast,
+}
+
+/// One test of a claim: a value measured in this run against a bound from the paper (or
+/// the study), with the slack allowed and where the bound comes from.
+#[derive(Debug, Clone)]
+pub struct Criterion {
+    /// What is measured, in words.
+    pub what: String,
+    /// Its value in this run (NaN: not measured).
+    pub measured: f64,
+    /// How it must compare with `bound`.
+    pub relation: Relation,
+    /// The bound, in `unit`.
+    pub bound: f64,
+    /// Slack allowed beyond the bound, in `unit` (≥ 0).
+    pub tolerance: f64,
+    /// Unit of measured value, bound and tolerance (empty for a ratio).
+    pub unit: &'static str,
+    /// Why this bound and tolerance.
+    pub basis: String,
+}
+
+/// measured ≤ bound + tolerance.
+fn at_most(what: &str, measured: f64, (bound, tolerance): (f64, f64), unit: &'static str, basis: &str) -> Criterion {
+    Criterion { what: what.into(), measured, relation: Relation::AtMost, bound, tolerance, unit, basis: basis.into() }
+}
+
+/// measured ≥ bound − tolerance.
+fn at_least(what: &str, measured: f64, (bound, tolerance): (f64, f64), unit: &'static str, basis: &str) -> Criterion {
+    Criterion { relation: Relation::AtLeast, ..at_most(what, measured, (bound, tolerance), unit, basis) }
+}
+
+impl Criterion {
+    /// Whether the measured value meets the bound within the tolerance; None if not measured.
+    pub fn holds(&self) -> Option<bool> {
+        if self.measured.is_nan() {
+            return None;
+        }
+        Some(match self.relation {
+            Relation::AtMost => self.measured <= self.bound + self.tolerance,
+            Relation::AtLeast => self.measured >= self.bound - self.tolerance,
+        })
     }
-    for (s, fig, label) in [(s1, "14", "S1"), (s2, "18", "S2")] {
-        row(
-            &format!("{label}: the FTISMDO's estimate is ideal in finite time"),
-            fig,
-            format!(
-                "RMS φ − φ̂ = {:.1e} rad/s; the paper's Fig 18 spans ±0.2 rad/s (its pulses act in the \
-                 kinematic channel, ours on the torque: docs/paper.md row 7)",
-                metric(s, "observer_rms_error_rad_per_s")
+
+    /// The criterion with its outcome: `✓ what: 4.25 s ≤ 0.5 s ± 0.05 s (basis)`.
+    fn describe(&self) -> String {
+        let mark = match self.holds() {
+            Some(true) => "✓",
+            Some(false) => "✗",
+            None => "?",
+        };
+        let op = match self.relation {
+            Relation::AtMost => "≤",
+            Relation::AtLeast => "≥",
+        };
+        let u = |x: f64| if self.unit.is_empty() { num(x) } else { format!("{} {}", num(x), self.unit) };
+        let slack = if self.tolerance > 0.0 { format!(" ± {}", u(self.tolerance)) } else { String::new() };
+        format!("{mark} {}: {} {op} {}{slack} ({})", self.what, u(self.measured), u(self.bound), self.basis)
+    }
+}
+
+/// One claim of the paper, checked in this run: what the paper says and where, what we
+/// measured, and the criteria its verdict is computed from.
+#[derive(Debug, Clone)]
+pub struct Claim {
+    /// The claim, quoted or paraphrased.
+    pub text: String,
+    /// The paper's figure(s).
+    pub fig: &'static str,
+    /// Our numbers, in words.
+    pub ours: String,
+    /// The tests of the claim; at least one.
+    pub criteria: Vec<Criterion>,
+}
+
+impl Claim {
+    /// The verdict, from the criteria ([`verdict`]).
+    pub fn verdict(&self) -> String {
+        verdict(&self.criteria)
+    }
+}
+
+/// The comparison that words every verdict: every criterion holds, none holds, some hold;
+/// or a value was not measured (NaN), or there is no criterion at all.
+fn verdict(criteria: &[Criterion]) -> String {
+    let held: Option<Vec<bool>> = criteria.iter().map(Criterion::holds).collect();
+    match held {
+        Some(h) if !h.is_empty() => match h.iter().filter(|&&b| b).count() {
+            k if k == h.len() => "matches".to_string(),
+            0 => "differs".to_string(),
+            k => format!("partly ({k} of {} criteria)", h.len()),
+        },
+        _ => "not measured".to_string(),
+    }
+}
+
+/// The claims of the paper that the studies in `done` can check, in table order: the
+/// space robot's (§3.1, with `paper_space_robot_forms`), then S1's and S2's (§3.2).
+pub fn claims(done: &[Simulated]) -> anyhow::Result<Vec<Claim>> {
+    let study = |name: &str| done.iter().find(|s| s.name == name);
+    let mut claims = Vec::new();
+    if let (Some(space), Some(forms)) = (study("paper_space_robot_hinf"), study("paper_space_robot_forms")) {
+        claims.extend(space_robot_claims(space, forms)?);
+    }
+    if let Some(s1) = study("paper_2link_s1") {
+        claims.extend(s1_claims(s1));
+    }
+    if let Some(s2) = study("paper_2link_s2") {
+        claims.extend(s2_claims(s2));
+    }
+    Ok(claims)
+}
+
+/// §3.1, Figs 8 and 9: H∞ (paper preset) on the space robot; the impulse's effect on the
+/// torque is measured against the same study without its disturbances.
+fn space_robot_claims(space: &Simulated, forms: &Simulated) -> anyhow::Result<Vec<Claim>> {
+    let controller = "hinf_paper";
+    let hinf = space.run(controller);
+    let mut calm = space.cfg.clone();
+    calm.scenario.disturbances.clear();
+    let calm = crate::sim::run::run(&calm, controller, space.seed, true)?;
+    let (band, ee_band) = (space.cfg.metrics.band, space.cfg.metrics.ee_band_m);
+    let (torque, dist) = (arm_joint("tau_"), arm_joint("dist_"));
+    let end = space.cfg.scenario.duration_s;
+    let rec = metric(hinf, "recovery_time_s");
+    let (q_end, ee_end) = (metric(hinf, "final_error_rad"), metric(hinf, "ee_final_error_m"));
+    let peak = metric(hinf, "peak_joint_torque_n_m");
+    let tail = max_abs_in(hinf, &torque, end - 1.0, f64::INFINITY);
+    let kick = max_abs_in(hinf, &dist, 0.0, f64::INFINITY);
+    let t0 = first_disturbed_s(hinf);
+    let (hit, calm_hit) = (max_abs_in(hinf, &torque, t0, t0 + 1.0), max_abs_in(&calm, &torque, t0, t0 + 1.0));
+    Ok(vec![
+        Claim {
+            text: "H∞ \"suppresses the tremor within only 0.5 s\" after the 200 N impulse".into(),
+            fig: "9",
+            ours: format!(
+                "errors back within {band:.0e} rad {rec:.2} s after the impulse (paper preset, paper-literal law); \
+                 computed-torque form {:.2} s",
+                metric(forms.run("computed_torque"), "recovery_time_s")
             ),
-            "matches (scale differs)",
-        );
-    }
-    row(
-        "S2: ideal performances with pulses at 0, 10 and 30 s (and every 10 s)",
-        "15, 16",
-        format!(
-            "recovery to 1e−2 rad {:.2} s after a pulse (slowest); |q(50 s)| = {:.1e} rad, still decaying",
-            metric(s2, "recovery_time_s"),
-            metric(s2, "final_error_rad")
+            criteria: vec![at_most(
+                "recovery time",
+                rec,
+                (0.5, 0.05),
+                "s",
+                "the paper's 0.5 s, a time read off Fig 9 to 10 %",
+            )],
+        },
+        Claim {
+            text: "H∞ stabilises the system within the planned time (15 s)".into(),
+            fig: "9",
+            ours: format!("‖q − q_d‖ at 15 s = {q_end:.2e} rad, end effector {ee_end:.2e} m; run {}", ending(hinf)),
+            criteria: vec![
+                at_most("‖q − q_d‖ at the end", q_end, (band, 0.0), "rad", "the study's band"),
+                at_most("‖p − p_d‖ at the end", ee_end, (ee_band, 0.0), "m", "the study's end-effector band"),
+            ],
+        },
+        Claim {
+            text: "the control torque gradually decreases and converges".into(),
+            fig: "8",
+            ours: format!(
+                "arm joints: peak {peak:.1} N·m, at most {tail:.3} N·m over the last second (base attitude: peak {:.1} N·m)",
+                metric(hinf, "peak_base_torque_n_m")
+            ),
+            criteria: vec![at_most(
+                "joint torque over the last second / its peak",
+                tail / peak,
+                (0.05, 0.0),
+                "",
+                "converged: within 5 % of the peak, the usual settling band",
+            )],
+        },
+        Claim {
+            text: "the upper and lower bounds of the control torque are small".into(),
+            fig: "8",
+            ours: format!(
+                "arm joints within ±{peak:.1} N·m; the impulse puts up to {kick:.0} N·m on them (J_eeᵀ F, recorded every {} s)",
+                num(space.cfg.scenario.record_every_s)
+            ),
+            criteria: vec![at_most(
+                "peak joint torque / peak joint torque of the impulse",
+                if kick > 0.0 { peak / kick } else { f64::NAN },
+                (0.1, 0.0),
+                "",
+                "small against the disturbance it rejects: an order of magnitude below",
+            )],
+        },
+        Claim {
+            text: "when the disturbance occurs, H∞ \"can generate larger control torques to suppress vibration\""
+                .into(),
+            fig: "8",
+            ours: format!(
+                "peak joint torque in the second after the impulse {hit:.2} N·m, {calm_hit:.2} N·m in the same second \
+                 of the study without it"
+            ),
+            criteria: vec![at_least(
+                "with / without the impulse",
+                hit / calm_hit,
+                (1.1, 0.0),
+                "",
+                "larger: by at least 10 %, a difference a figure shows",
+            )],
+        },
+    ])
+}
+
+/// ‖(Δx1 amplitudes)‖ of the measurement errors (eq. 67): the floor of ‖q(T)‖ for a
+/// controller that sees them (NaN without measurement errors).
+fn measurement_floor(s: &Simulated) -> f64 {
+    s.cfg
+        .scenario
+        .measurement_errors
+        .as_ref()
+        .map_or(f64::NAN, |m| m.position_amplitude.iter().map(|a| a * a).sum::<f64>().sqrt())
+}
+
+/// The 2 N·m bound of Figs 13 and 17 (`label` S1 or S2).
+fn torque_bound(s: &Simulated, fig: &'static str, label: &str) -> Claim {
+    let out = s.run("backstepping");
+    let peak = metric(out, "peak_torque_n_m");
+    Claim {
+        text: format!("{label}: the control torque's upper bound is limited to 2 N·m"),
+        fig,
+        ours: format!(
+            "peak applied {peak:.3} N·m, demanded up to {:.2} N·m",
+            max_abs_in(out, |n| n.starts_with("tau_cmd_"), 0.0, f64::INFINITY)
         ),
-        "partly: each pulse is a velocity kick a 2 N·m actuator takes seconds to undo",
-    );
+        criteria: vec![at_most("peak applied torque", peak, (2.0, 1e-12), "N·m", "the text's limit, to round-off")],
+    }
+}
+
+/// The FTISMDO's "ideal estimate in finite time" of Figs 14 and 18, from the recorded
+/// observer error; `extra` adds criteria of the figure.
+fn observer_claim(s: &Simulated, fig: &'static str, label: &str, extra: impl Fn(f64) -> Vec<Criterion>) -> Claim {
+    let out = s.run("backstepping");
+    let band = s.cfg.metrics.observer_band;
+    let (entered, peak) = observer_convergence(out, band);
+    let half = 0.5 * s.cfg.scenario.duration_s;
+    let mut criteria = vec![at_most(
+        &format!("time from which |φ − φ̂| ≤ {band:.0e} rad/s (`metrics.observer_band`) to the end"),
+        entered,
+        (half, 0.0),
+        "s",
+        "finite: in the first half of the run, the second half showing it stays",
+    )];
+    criteria.extend(extra(peak));
+    Claim {
+        text: format!("{label}: the FTISMDO's estimate is ideal in finite time"),
+        fig,
+        ours: format!(
+            "RMS φ − φ̂ = {:.1e} rad/s, peak {peak:.1e} rad/s (our pulses act on the torque, not in the kinematic \
+             channel φ: docs/paper.md row 7)",
+            metric(out, "observer_rms_error_rad_per_s")
+        ),
+        criteria,
+    }
+}
+
+/// §3.2 S1, Figs 11–14: backstepping + FTISMDO without pulses.
+fn s1_claims(s1: &Simulated) -> Vec<Claim> {
+    let out = s1.run("backstepping");
+    let (q_end, floor) = (metric(out, "final_error_rad"), measurement_floor(s1));
+    vec![
+        Claim {
+            text: "S1: \"ideal performances\" of the joint angles and rates".into(),
+            fig: "11, 12",
+            ours: format!(
+                "|q| below {:.0e} rad after {:.2} s (q1) and {:.2} s (q2); ‖q(50 s)‖ = {q_end:.1e} rad",
+                s1.cfg.metrics.band,
+                metric(out, "settling_time_q_1_s"),
+                metric(out, "settling_time_q_2_s"),
+            ),
+            criteria: vec![at_most(
+                "‖q‖ at the end",
+                q_end,
+                (floor, 0.0),
+                "rad",
+                "the amplitude of the measurement errors of eq. 67, the floor for a controller that sees them",
+            )],
+        },
+        torque_bound(s1, "13", "S1"),
+        observer_claim(s1, "14", "S1", |_| Vec::new()),
+    ]
+}
+
+/// §3.2 S2, Figs 15–18: S1 with pulses and torque noise.
+fn s2_claims(s2: &Simulated) -> Vec<Claim> {
+    let out = s2.run("backstepping");
+    let (applied, demanded) =
+        (metric(out, "peak_torque_n_m"), max_abs_in(out, |n| n.starts_with("tau_cmd_"), 0.0, f64::INFINITY));
+    let rec = metric(out, "recovery_time_s");
+    let q_end = metric(out, "final_error_rad");
+    vec![
+        Claim {
+            text: "S2: ideal performances with pulses at 0, 10 and 30 s (and every 10 s)".into(),
+            fig: "15, 16",
+            ours: format!(
+                "recovery to {:.0e} rad {rec:.2} s after a pulse (slowest); ‖q(50 s)‖ = {q_end:.1e} rad, still decaying: \
+                 each pulse is a velocity kick a 2 N·m actuator takes seconds to undo",
+                s2.cfg.metrics.band
+            ),
+            criteria: vec![
+                at_most("recovery time", rec, (10.0, 0.0), "s", "recovered before the next pulse, 10 s later"),
+                at_most(
+                    "‖q‖ at the end",
+                    q_end,
+                    (measurement_floor(s2), 0.0),
+                    "rad",
+                    "S1's floor, the measurement errors' amplitude",
+                ),
+            ],
+        },
+        torque_bound(s2, "17", "S2"),
+        Claim {
+            text: "S2: Fig 17 draws the torque on a ±4 N·m axis, twice the 2 N·m the text limits it to".into(),
+            fig: "17",
+            ours: format!(
+                "the applied torque reaches {applied:.3} N·m, half the axis ({:.1} % of the steps at the limit); the \
+                 demanded one {demanded:.2} N·m",
+                100.0 * metric(out, "saturated_fraction")
+            ),
+            criteria: vec![
+                at_least(
+                    "peak applied torque",
+                    applied,
+                    (2.2, 0.0),
+                    "N·m",
+                    "beyond the limit, as the axis shows: 10 % above it",
+                ),
+                at_most("peak demanded torque", demanded, (4.0, 0.0), "N·m", "within the axis"),
+            ],
+        },
+        observer_claim(s2, "18", "S2", |peak| {
+            vec![at_least(
+                "peak |φ − φ̂|",
+                peak,
+                (0.02, 0.0),
+                "rad/s",
+                "the scale of Fig 18, whose axis spans ±0.2 rad/s: at least a tenth of it",
+            )]
+        }),
+    ]
+}
+
+/// The one-page comparison: the paper's claims with our numbers, the criteria and the
+/// verdicts computed from them, then what the paper's printed parameters and equations do
+/// when taken literally.
+fn comparison(done: &[Simulated]) -> anyhow::Result<String> {
     let mut md = String::from(
         "# detumble against the paper\n\nEvery number below was computed by this run of `detumble paper` \
-         (the shipped studies, our reading of the paper: docs/paper.md).\n\n## The paper's claims\n\n\
-         | claim | paper Fig. | ours | verdict |\n|---|---|---|---|\n",
+         (the shipped studies, our reading of the paper: docs/paper.md); each verdict is computed from the \
+         criteria in its row (✓ met, ✗ not met).\n\n## The paper's claims\n\n\
+         | claim | paper Fig. | ours | criteria | verdict |\n|---|---|---|---|---|\n",
     );
-    for r in &rows {
-        writeln!(md, "| {} |", r.iter().map(|c| cell(c)).collect::<Vec<_>>().join(" | "))?;
+    for c in claims(done)? {
+        let criteria: Vec<String> = c.criteria.iter().map(Criterion::describe).collect();
+        let row = [c.text.clone(), c.fig.to_string(), c.ours.clone(), criteria.join("; "), c.verdict()];
+        writeln!(md, "| {} |", row.iter().map(|c| cell(c)).collect::<Vec<_>>().join(" | "))?;
     }
     md.push_str(&printed_readings()?);
     Ok(md)

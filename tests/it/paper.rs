@@ -1,8 +1,12 @@
 //! `detumble paper`: every simulation figure of the paper (Figs 3–9, 11–18) from the
 //! built-in studies in one command, each figure a valid PNG and SVG, the index and the
-//! comparison page with its claims table. The whole command takes about 6 s on 2 cores.
+//! comparison page with its claims table, every verdict computed from its row's criteria.
+//! The whole command takes about 6 s on 2 cores.
 
-use crate::common::{detumble, tmp};
+use crate::common::{detumble, root, tmp};
+
+use detumble::cli::paper::{claims, simulate_text};
+use detumble::study::builtin::study_text;
 
 use std::path::Path;
 use std::process::Command;
@@ -103,12 +107,81 @@ fn paper_regenerates_every_figure_and_the_comparison() {
         assert!(index.contains(&format!("| Fig. {n} |")), "figures.md has no Fig. {n}");
     }
     let cmp = std::fs::read_to_string(out.join("comparison.md")).unwrap();
-    assert!(cmp.contains("| claim | paper Fig. | ours | verdict |"), "{cmp}");
-    for claim in ["0.5 s", "limited to 2 N·m", "finite time", "law = \"printed\"", "coupling = \"printed\"", "R1 = 30"]
-    {
+    assert!(cmp.contains("| claim | paper Fig. | ours | criteria | verdict |"), "{cmp}");
+    for claim in [
+        "0.5 s",
+        "limited to 2 N·m",
+        "finite time",
+        "are small",
+        "larger control torques",
+        "±4 N·m axis",
+        "law = \"printed\"",
+        "coupling = \"printed\"",
+        "R1 = 30",
+    ] {
         assert!(cmp.contains(claim), "comparison.md lacks {claim:?}:\n{cmp}");
     }
     // Our numbers, computed in the run: S1's settling times as docs/paper.md states them.
     assert!(cmp.contains("after 6.01 s (q1) and 5.48 s (q2)"), "{cmp}");
     assert!(cmp.contains("smallest feasible γ"), "{cmp}");
+    // Fig 8 shows the arm's joints: their peak, not the base attitude's 62.6 N·m.
+    assert!(cmp.contains("arm joints: peak 17.3 N·m"), "{cmp}");
+    // Every claim row ends with a verdict and cites the figure of its own scenario.
+    for row in cmp.lines().filter(|l| l.starts_with("| ") && l.matches(" | ").count() == 4).skip(1) {
+        let cells: Vec<&str> = row.trim_matches('|').split(" | ").map(str::trim).collect();
+        let verdict = cells[4];
+        assert!(
+            ["matches", "differs", "partly ("].iter().any(|v| verdict.starts_with(v)),
+            "a verdict not computed: {row}"
+        );
+        assert!(cells[3].starts_with('✓') || cells[3].starts_with('✗'), "no criterion: {row}");
+        if cells[0].starts_with("S1:") {
+            assert!(cells[1].split(", ").all(|f| (11..=14).contains(&f.parse::<u32>().unwrap())), "{row}");
+            assert!(!cells[2..4].concat().contains("Fig 1"), "an S1 row cites another figure: {row}");
+        }
+    }
+}
+
+/// Acceptance 3: no verdict is worded in `src/cli/paper.rs`'s code (comments aside) but by
+/// the one function that computes it from the criteria (`fn verdict`).
+#[test]
+fn paper_words_verdicts_only_where_it_compares() {
+    let src = std::fs::read_to_string(root().join("src/cli/paper.rs")).unwrap();
+    let start = src.find("\nfn verdict(").expect("fn verdict");
+    let end = start + src[start..].find("\n}\n").expect("the end of fn verdict");
+    assert!(src[start..end].contains("\"matches\""), "fn verdict words the verdicts");
+    let outside = format!("{}{}", &src[..start], &src[end..]);
+    // the word on its own: not inside an identifier (`trim_end_matches`), not the `matches!` macro
+    let ident = |c: Option<char>| c.is_some_and(|c| c.is_alphanumeric() || c == '_' || c == '!');
+    let has_word = |line: &str, word: &str| {
+        line.match_indices(word)
+            .any(|(i, _)| !ident(line[..i].chars().next_back()) && !ident(line[i + word.len()..].chars().next()))
+    };
+    for word in ["matches", "differs", "partly", "not measured"] {
+        let code = outside.lines().filter(|l| !l.trim_start().starts_with("//"));
+        let hits: Vec<&str> = code.filter(|l| has_word(l, word)).collect();
+        assert!(hits.is_empty(), "{word:?} outside fn verdict: {hits:#?}");
+    }
+}
+
+/// Acceptance 3: weaker gains (k1 = 0.02 instead of the paper's 0.5, and no robust term,
+/// β1 = 0) leave S1's joints about 0.3 rad off at 50 s, far above the measurement-error
+/// floor, and the verdict computed from that run flips. (k1 alone hardly moves ‖q(50 s)‖:
+/// the robust term makes up for it.)
+#[test]
+fn a_weaker_gain_flips_the_s1_verdict() {
+    let shipped = study_text(std::path::Path::new("paper_2link_s1")).unwrap();
+    let weak = shipped.replacen("preset = \"paper\"", "preset = \"paper\"\nk1 = 0.02\nbeta1 = 0.0", 1);
+    assert_ne!(weak, shipped);
+    let verdict = |text: &str| {
+        let s1 = simulate_text("paper_2link_s1", text).unwrap();
+        let claims = claims(&[s1]).unwrap();
+        let c = claims.iter().find(|c| c.text.starts_with("S1: \"ideal performances\"")).expect("the S1 claim");
+        (c.verdict(), c.criteria[0].measured)
+    };
+    let (paper, q_paper) = verdict(&shipped);
+    let (weaker, q_weak) = verdict(&weak);
+    assert_eq!(paper, "matches", "‖q(50 s)‖ = {q_paper:e}");
+    assert_eq!(weaker, "differs", "‖q(50 s)‖ = {q_weak:e}");
+    assert!(q_weak > 0.1, "not near the bound: ‖q(50 s)‖ = {q_weak:e}");
 }
