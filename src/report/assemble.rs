@@ -544,30 +544,65 @@ impl Report {
     }
 
     fn sobol(&mut self, dir: &str, t: &RunTable) {
+        use crate::study::sensitivity::{Interval, SobolIndices};
         self.heading(2, "Sobol sensitivity indices");
-        let s = match sensitivity(t) {
+        let s = match sensitivity(t, None) {
             Ok(s) => s,
             Err(e) => return self.text(format!("(no indices: {e})")),
         };
+        let noise = match t.saltelli_scheme {
+            Some((scheme, _)) if scheme.noise == crate::study::design::SaltelliNoise::Factor => {
+                "The scenario seed (every random draw of a scenario) is a factor of its own (`saltelli_noise = \"factor\"`), with its S1 and ST."
+            }
+            Some(_) => {
+                "Every matrix row of a Saltelli row runs on the same scenario seed (`saltelli_noise = \"shared\"`): a factor without effect gets 0, a factor's S1 includes its interactions with the noise, and the row \"scenario seed\" gives the noise's first-order share of the variance (its total index is not estimable)."
+            }
+            None => "",
+        };
         self.text(format!(
-            "First-order (S1, Saltelli 2010) and total (ST, Jansen) indices of each sampled factor, with bootstrap 95 % CIs; `detumble sensitivity {dir}` writes them to `{dir}/summary/sensitivity.parquet`."
+            "First-order (S1, Saltelli 2010) and total (ST, Jansen) indices of each sampled factor, with bootstrap 95 % CIs, of the outputs centred by their mean; `detumble sensitivity {dir}` writes them to `{dir}/summary/sensitivity.parquet`. {noise}"
         ));
+        for note in &s.notes {
+            self.text(format!("Warning: {note}."));
+        }
+        let label =
+            |f: Option<usize>| f.map_or_else(|| "scenario seed".to_string(), |f| factor_label(&t.factor_paths[f]));
+        let shown = overall_metrics(t);
+        let wide: Vec<String> = s
+            .indices
+            .iter()
+            .filter(|x| shown.contains(&x.metric) && x.warnings.len() > s.notes.len())
+            .map(|x| {
+                format!(
+                    "{} of {} ({})",
+                    label(x.factor),
+                    metric_label(&t.metrics[x.metric]),
+                    t.controllers[x.controller]
+                )
+            })
+            .collect();
+        if !wide.is_empty() {
+            self.text(format!(
+                "Warning: {} indices have a CI wider than 1, the range of an index (they say nothing; more samples are needed): {}.",
+                wide.len(),
+                wide.join(", ")
+            ));
+        }
         let mut table = Table {
             header: ["controller", "grid point", "metric", "factor", "rows", "S1", "S1 95 % CI", "ST", "ST 95 % CI"]
                 .map(String::from)
                 .to_vec(),
             query: Some(format!("SELECT * FROM read_parquet('{dir}/summary/sensitivity.parquet');")),
-            folded: s.len() > 40,
+            folded: s.indices.len() > 40,
             ..Default::default()
         };
-        let shown = overall_metrics(t);
-        for x in s.iter().filter(|x| shown.contains(&x.metric)) {
+        for x in s.indices.iter().filter(|x| shown.contains(&x.metric)) {
             let (f, tot) = (x.first_order, x.total);
             table.rows.push(vec![
                 t.controllers[x.controller].clone(),
                 x.grid_point.to_string(),
                 metric_label(&t.metrics[x.metric]),
-                factor_label(&t.factor_paths[x.factor]),
+                label(x.factor),
                 x.n.to_string(),
                 num(f.value),
                 ci(f.ci95_low, f.ci95_high),
@@ -576,25 +611,51 @@ impl Report {
             ]);
         }
         self.push(Block::Table(table));
-        let sampled: Vec<usize> = (0..t.factors.len()).filter(|&f| t.factor_sampled[f]).collect();
-        let names: Vec<String> = sampled.iter().map(|&f| factor_label(&t.factor_paths[f])).collect();
+        if !s.second_order.is_empty() {
+            self.text(format!(
+                "Second-order indices S2 (Saltelli 2002) of each pair of factors, from the B_A^i matrices (`saltelli_second_order = true`); `{dir}/summary/sensitivity_s2.parquet`."
+            ));
+            let mut table = Table {
+                header: ["controller", "grid point", "metric", "factors", "rows", "S2", "S2 95 % CI"]
+                    .map(String::from)
+                    .to_vec(),
+                query: Some(format!("SELECT * FROM read_parquet('{dir}/summary/sensitivity_s2.parquet');")),
+                folded: s.second_order.len() > 40,
+                ..Default::default()
+            };
+            for x in s.second_order.iter().filter(|x| shown.contains(&x.metric)) {
+                table.rows.push(vec![
+                    t.controllers[x.controller].clone(),
+                    x.grid_point.to_string(),
+                    metric_label(&t.metrics[x.metric]),
+                    format!("{} × {}", label(x.factors[0]), label(x.factors[1])),
+                    x.n.to_string(),
+                    num(x.s2.value),
+                    ci(x.s2.ci95_low, x.s2.ci95_high),
+                ]);
+            }
+            self.push(Block::Table(table));
+        }
+        let mut factors: Vec<Option<usize>> = s.indices.iter().map(|x| x.factor).collect();
+        factors.sort_by_key(|f| f.map_or(usize::MAX, |f| f));
+        factors.dedup();
+        let names: Vec<String> = factors.iter().map(|&f| label(f)).collect();
         for m in headline_metrics(t) {
             for c in 0..t.controllers.len() {
-                let of = |f: usize| {
-                    s.iter().find(|x| x.metric == m && x.controller == c && x.factor == f && x.grid_point == 0)
+                let of = |f: Option<usize>| {
+                    s.indices.iter().find(|x| x.metric == m && x.controller == c && x.factor == f && x.grid_point == 0)
                 };
-                let get =
-                    |pick: fn(&crate::study::sensitivity::SobolIndices) -> crate::study::sensitivity::Interval| {
-                        sampled
-                            .iter()
-                            .map(|&f| {
-                                of(f).map_or((f64::NAN, f64::NAN, f64::NAN), |x| {
-                                    let i = pick(x);
-                                    (i.value, i.ci95_low, i.ci95_high)
-                                })
+                let get = |pick: fn(&SobolIndices) -> Interval| {
+                    factors
+                        .iter()
+                        .map(|&f| {
+                            of(f).map_or((f64::NAN, f64::NAN, f64::NAN), |x| {
+                                let i = pick(x);
+                                (i.value, i.ci95_low, i.ci95_high)
                             })
-                            .collect::<Vec<_>>()
-                    };
+                        })
+                        .collect::<Vec<_>>()
+                };
                 let series = vec![("S1".to_string(), get(|x| x.first_order)), ("ST".to_string(), get(|x| x.total))];
                 let ml = metric_label(&t.metrics[m]);
                 self.figure(

@@ -15,6 +15,7 @@ pub const BUILTIN: &[(&str, &str)] = &[
     ("paper_2link_s2", include_str!("../../studies/paper_2link_s2.toml")),
     ("eps_pulse_sweep_2link", include_str!("../../studies/eps_pulse_sweep_2link.toml")),
     ("gain_sweep_2link", include_str!("../../studies/gain_sweep_2link.toml")),
+    ("sobol_2link", include_str!("../../studies/sobol_2link.toml")),
     ("hinf_2link", include_str!("../../studies/hinf_2link.toml")),
     ("lmi_vs_closed_form_2link", include_str!("../../studies/lmi_vs_closed_form_2link.toml")),
     ("paper_space_robot_hinf", include_str!("../../studies/paper_space_robot_hinf.toml")),

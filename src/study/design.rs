@@ -9,11 +9,15 @@
 //! - `sobol`: Owen-scrambled Sobol points (`sobol_burley`, seed = high 32 bits of
 //!   `splitmix64(seed)`), N ≤ 2^16, ≤ 256 sampled factors;
 //! - `saltelli`: a 2d-dimensional scrambled Sobol sample split into A (first d
-//!   columns) and B (last d), followed by the d matrices A_B^i (A with column i from B).
-//!   Sample rows are laid out in blocks of N: block 0 = A, 1 = B, 2 + i = A_B^i,
-//!   so `sample_index = block · N + j`; the `saltelli_matrix` column holds
-//!   `"A"`, `"B"` or `"AB<i>"` (i = 0-based index among the sampled factors, file order)
-//!   and `saltelli_row` holds j.
+//!   columns) and B (last d), followed by the D matrices A_B^i (A with column i from B)
+//!   and, with `saltelli_second_order`, the D matrices B_A^i (B with column i from A).
+//!   D = d, or d + 1 with `saltelli_noise = "factor"`: the scenario seed is then factor
+//!   i = d, and A_B^d holds A's values (B_A^d B's) with the other matrix's seed
+//!   ([`SaltelliScheme::seed_block`]). Sample rows are laid out in blocks of N:
+//!   block 0 = A, 1 = B, 2 + i = A_B^i, 2 + D + i = B_A^i, so `sample_index = block · N + j`;
+//!   the `saltelli_matrix` column holds `"A"`, `"B"`, `"AB<i>"` or `"BA<i>"` (i = 0-based
+//!   index among the sampled factors, file order; i = d the seed) and `saltelli_row` holds j:
+//!   N · (D + 2) sample rows, N · (2D + 2) with second order (SALib's `calc_second_order`).
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -51,6 +55,88 @@ impl DesignKind {
             DesignKind::Lhs => "lhs",
             DesignKind::Sobol => "sobol",
             DesignKind::Saltelli => "saltelli",
+        }
+    }
+}
+
+/// How a Saltelli design treats the scenario randomness (`study.saltelli_noise`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SaltelliNoise {
+    /// Every matrix row of a Saltelli row j runs on the scenario seed of A's row j: the
+    /// indices are those of the factors at a random scenario (a factor without effect
+    /// gets S1 = ST = 0; S1 includes a factor's interactions with the noise).
+    #[default]
+    Shared,
+    /// The scenario seed is one more factor (A and B rows have their own seeds), with
+    /// its own S1 and ST.
+    Factor,
+}
+
+impl SaltelliNoise {
+    /// Name as written in the study file.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SaltelliNoise::Shared => "shared",
+            SaltelliNoise::Factor => "factor",
+        }
+    }
+}
+
+/// The matrices of a Saltelli design beyond A, B and A_B^i.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct SaltelliScheme {
+    /// Treatment of the scenario seed.
+    pub noise: SaltelliNoise,
+    /// Whether the design also holds the B_A^i (for second-order indices).
+    pub second_order: bool,
+}
+
+impl SaltelliScheme {
+    /// Number D of Saltelli factors for d sampled factors (the seed counts with `factor`).
+    pub fn dims(self, d: usize) -> usize {
+        d + usize::from(self.noise == SaltelliNoise::Factor)
+    }
+
+    /// Number of blocks of N sample rows for d sampled factors: D + 2, or 2D + 2.
+    pub fn blocks(self, d: usize) -> usize {
+        let dims = self.dims(d);
+        2 + dims * (1 + usize::from(self.second_order))
+    }
+
+    /// The block (0 = A, 1 = B) whose scenario seed block `block` runs on, for d sampled
+    /// factors: A with `shared`; with `factor` A_B^i takes A's seed and B_A^i B's, except
+    /// for i = d, the seed itself, where they swap.
+    pub fn seed_block(self, d: usize, block: usize) -> usize {
+        let dims = self.dims(d);
+        match (self.noise, block) {
+            (SaltelliNoise::Shared, _) | (_, 0) => 0,
+            (_, 1) => 1,
+            (_, b) if b < 2 + dims => usize::from(b - 2 == d),
+            (_, b) => usize::from(b - 2 - dims != d),
+        }
+    }
+
+    /// `"A"`, `"B"`, `"AB<i>"` or `"BA<i>"` of a block, for d sampled factors.
+    pub fn block_name(self, d: usize, block: usize) -> String {
+        let dims = self.dims(d);
+        match block {
+            0 => "A".to_string(),
+            1 => "B".to_string(),
+            b if b < 2 + dims => format!("AB{}", b - 2),
+            b => format!("BA{}", b - 2 - dims),
+        }
+    }
+
+    /// The block of a `saltelli_matrix` name (inverse of [`SaltelliScheme::block_name`]).
+    pub fn block_of(self, d: usize, name: &str) -> Option<usize> {
+        let dims = self.dims(d);
+        let index = |prefix: &str| name.strip_prefix(prefix)?.parse::<usize>().ok().filter(|&i| i < dims);
+        match name {
+            "A" => Some(0),
+            "B" => Some(1),
+            _ if self.second_order && name.starts_with("BA") => index("BA").map(|i| 2 + dims + i),
+            _ => index("AB").map(|i| 2 + i),
         }
     }
 }
@@ -124,6 +210,10 @@ pub struct Design {
     pub n_samples: usize,
     /// Saltelli base size N (0 unless Saltelli).
     pub saltelli_n: usize,
+    /// The Saltelli matrices (default unless Saltelli).
+    pub saltelli: SaltelliScheme,
+    /// Number d of sampled factors.
+    n_sampled: usize,
     /// Sample matrix, `n_samples × n_factors`, grid columns unused.
     samples: Vec<f64>,
     /// Values of all points, `n_points × n_factors` row-major.
@@ -206,7 +296,12 @@ impl DesignSize {
 impl Design {
     /// The size of the design of `factors` (`samples` = N of sampled designs, 0 for grid),
     /// checked against [`MAX_POINTS`] and [`MAX_DESIGN_VALUES`] with overflow-free arithmetic.
-    pub fn size(kind: DesignKind, factors: &[Factor], samples: u64) -> Result<DesignSize, ConfigError> {
+    pub fn size(
+        kind: DesignKind,
+        factors: &[Factor],
+        samples: u64,
+        scheme: SaltelliScheme,
+    ) -> Result<DesignSize, ConfigError> {
         let too_many = |key: &str, what: String| {
             ConfigError::new(key, format!("{what}: more than the limit of {MAX_POINTS} design points per study"))
         };
@@ -243,7 +338,7 @@ impl Design {
         }
         let n_samples = match kind {
             DesignKind::Grid => 1,
-            DesignKind::Saltelli => n * (d + 2),
+            DesignKind::Saltelli => n * scheme.blocks(d),
             _ => n,
         };
         let size = DesignSize { n_grid, n_samples };
@@ -264,9 +359,17 @@ impl Design {
         Ok(size)
     }
 
-    /// Expand the factors (`samples` = N of sampled designs, 0 for grid), within [`Design::size`].
-    pub fn expand(kind: DesignKind, factors: &[Factor], samples: u64, seed: u64) -> Result<Design, ConfigError> {
-        let DesignSize { n_grid, n_samples } = Design::size(kind, factors, samples)?;
+    /// Expand the factors (`samples` = N of sampled designs, 0 for grid; `scheme` for
+    /// Saltelli only), within [`Design::size`].
+    pub fn expand(
+        kind: DesignKind,
+        factors: &[Factor],
+        samples: u64,
+        seed: u64,
+        scheme: SaltelliScheme,
+    ) -> Result<Design, ConfigError> {
+        let scheme = if kind == DesignKind::Saltelli { scheme } else { SaltelliScheme::default() };
+        let DesignSize { n_grid, n_samples } = Design::size(kind, factors, samples, scheme)?;
         let total = n_grid * n_samples;
         let n_factors = factors.len();
         let grid: Vec<Vec<f64>> = factors
@@ -312,14 +415,18 @@ impl Design {
                 }
             }
             DesignKind::Saltelli => {
+                let dims = scheme.dims(d);
                 for j in 0..n {
                     for k in 0..d {
                         let a = sobol(j, k, seed32);
                         let b = sobol(j, d + k, seed32);
                         u[j * d + k] = a;
                         u[(n + j) * d + k] = b;
-                        for i in 0..d {
+                        for i in 0..dims {
                             u[((2 + i) * n + j) * d + k] = if i == k { b } else { a };
+                            if scheme.second_order {
+                                u[((2 + dims + i) * n + j) * d + k] = if i == k { a } else { b };
+                            }
                         }
                     }
                 }
@@ -350,7 +457,18 @@ impl Design {
                 }
             }
         }
-        Ok(Design { kind, n_factors, grid, n_grid, n_samples, saltelli_n, samples: samples_m, values })
+        Ok(Design {
+            kind,
+            n_factors,
+            grid,
+            n_grid,
+            n_samples,
+            saltelli_n,
+            saltelli: scheme,
+            n_sampled: d,
+            samples: samples_m,
+            values,
+        })
     }
 
     /// Number of design points.
@@ -371,12 +489,20 @@ impl Design {
         }
         let s = p as usize % self.n_samples;
         let (block, j) = (s / self.saltelli_n, s % self.saltelli_n);
-        let name = match block {
-            0 => "A".to_string(),
-            1 => "B".to_string(),
-            b => format!("AB{}", b - 2),
-        };
-        Some((name, j as u32))
+        Some((self.saltelli.block_name(self.n_sampled, block), j as u32))
+    }
+
+    /// The design point whose scenario seed design point `p` runs on: `p` itself, except in
+    /// a Saltelli design, where it is the point of the same grid point and row j in
+    /// block A or B ([`SaltelliScheme::seed_block`]).
+    pub fn seed_point(&self, p: u64) -> u64 {
+        if self.kind != DesignKind::Saltelli || self.saltelli_n == 0 {
+            return p;
+        }
+        let (n, samples) = (self.saltelli_n as u64, self.n_samples as u64);
+        let (g, s) = (p / samples, p % samples);
+        let (block, j) = (s / n, s % n);
+        g * samples + self.saltelli.seed_block(self.n_sampled, block as usize) as u64 * n + j
     }
 
     /// Description for metadata.
@@ -386,6 +512,8 @@ impl Design {
             "n_grid_points": self.n_grid,
             "samples_per_grid_point": self.n_samples,
             "saltelli_base_n": self.saltelli_n,
+            "saltelli_noise": self.saltelli.noise.as_str(),
+            "saltelli_second_order": self.saltelli.second_order,
             "grid_values": self.grid,
         })
     }
@@ -417,7 +545,7 @@ mod tests {
             f("plant.a", FactorKind::Grid { values: vec![1.0, 2.0] }),
             f("plant.b", FactorKind::Uniform { low: 0.0, high: 1.0 }),
         ];
-        let d = Design::expand(DesignKind::Lhs, &fs, 10, 3).unwrap();
+        let d = Design::expand(DesignKind::Lhs, &fs, 10, 3, SaltelliScheme::default()).unwrap();
         assert_eq!(d.n_points(), 20);
         assert_eq!(d.point(0)[0], 1.0);
         assert_eq!(d.point(10)[0], 2.0);
@@ -431,10 +559,16 @@ mod tests {
     fn sizes_are_checked_before_anything_is_allocated() {
         let many: Vec<Factor> =
             (0..20).map(|i| f(&format!("plant.f{i}"), FactorKind::Uniform { low: 0.0, high: 1.0 })).collect();
-        assert_eq!(Design::size(DesignKind::Random, &many, 800_000).unwrap().n_points(), 800_000);
-        let table = Design::size(DesignKind::Random, &many, 900_000).unwrap_err();
+        assert_eq!(
+            Design::size(DesignKind::Random, &many, 800_000, SaltelliScheme::default()).unwrap().n_points(),
+            800_000
+        );
+        let table = Design::size(DesignKind::Random, &many, 900_000, SaltelliScheme::default()).unwrap_err();
         assert!(table.key == "study.factors" && table.reason.contains("18000000 values"), "{table}");
-        assert_eq!(Design::size(DesignKind::Lhs, &many[..1], u64::MAX).unwrap_err().key, "study.samples");
+        assert_eq!(
+            Design::size(DesignKind::Lhs, &many[..1], u64::MAX, SaltelliScheme::default()).unwrap_err().key,
+            "study.samples"
+        );
     }
 
     #[test]
@@ -443,13 +577,32 @@ mod tests {
             f("plant.a", FactorKind::Uniform { low: 0.0, high: 1.0 }),
             f("plant.b", FactorKind::Uniform { low: 0.0, high: 1.0 }),
         ];
-        let d = Design::expand(DesignKind::Saltelli, &fs, 8, 1).unwrap();
+        let d = Design::expand(DesignKind::Saltelli, &fs, 8, 1, SaltelliScheme::default()).unwrap();
         assert_eq!(d.n_points(), 8 * 4);
         for j in 0..8u64 {
             let (a, b, ab0, ab1) = (d.point(j), d.point(8 + j), d.point(16 + j), d.point(24 + j));
             assert_eq!(ab0, &[b[0], a[1]]);
             assert_eq!(ab1, &[a[0], b[1]]);
+            for p in [j, 8 + j, 16 + j, 24 + j] {
+                assert_eq!(d.seed_point(p), j, "shared: every matrix on A's seed");
+            }
         }
         assert_eq!(d.saltelli_of(17), Some(("AB0".to_string(), 1)));
+        // the seed as a factor, with the B_A^i: blocks A, B, AB0, AB1, AB2 (seed), BA0, BA1, BA2
+        let scheme = SaltelliScheme { noise: SaltelliNoise::Factor, second_order: true };
+        let d = Design::expand(DesignKind::Saltelli, &fs, 8, 1, scheme).unwrap();
+        assert_eq!(d.n_points(), 8 * (2 * 3 + 2));
+        let block = |b: u64, j: u64| d.point(b * 8 + j);
+        for j in 0..8u64 {
+            let (a, b) = (block(0, j), block(1, j));
+            assert_eq!((block(2, j), block(3, j), block(4, j)), (&[b[0], a[1]][..], &[a[0], b[1]][..], a));
+            assert_eq!((block(5, j), block(6, j), block(7, j)), (&[a[0], b[1]][..], &[b[0], a[1]][..], b));
+            let seeds: Vec<u64> = (0..8).map(|k| d.seed_point(k * 8 + j)).collect();
+            assert_eq!(seeds, [j, 8 + j, j, j, 8 + j, 8 + j, 8 + j, j]);
+        }
+        for b in 0..8 {
+            assert_eq!(scheme.block_of(2, &scheme.block_name(2, b)), Some(b));
+        }
+        assert_eq!(d.saltelli_of(7 * 8 + 3), Some(("BA2".to_string(), 3)));
     }
 }

@@ -14,6 +14,8 @@
 //! replicates = 4             # scenarios per design point, ≥ 1 (default 1)
 //! design = "lhs"             # grid (default) | random | lhs | sobol | saltelli
 //! samples = 64               # sampled points (saltelli: base N); required iff a factor is sampled
+//! saltelli_noise = "shared"  # saltelli only: shared (default) | factor, see below
+//! saltelli_second_order = false # saltelli only: also the B_A^i matrices, for S2_ij
 //!
 //! [[study.factors]]          # grid factor: explicit values …
 //! path = "plant.eps"
@@ -25,6 +27,12 @@
 //! path = "scenario.noise.amplitude_n_m"
 //! uniform = { low = 0.0, high = 0.3 }
 //! ```
+//!
+//! A Saltelli design's scenario seed (every random draw of a scenario: noise, pulse
+//! timing, …) is a choice of the study: with `saltelli_noise = "shared"` every matrix row
+//! of a Saltelli row j (A, B, A_B^i, B_A^i) runs on the seed of A's row j, so a factor
+//! without effect gets ST = 0; with `"factor"` A and B rows have seeds of their own and the
+//! seed is one more factor with its own indices ([`super::design`]).
 //!
 //! Grid factors form a full grid (first factor slowest); it is crossed with the
 //! sampled points. Integer-valued keys stay integers: grid values must then be
@@ -40,7 +48,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use serde::{Deserialize, Serialize};
 
 use super::StudyError;
-use super::design::{Design, DesignKind, Factor, FactorKind, splitmix64};
+use super::design::{Design, DesignKind, Factor, FactorKind, SaltelliNoise, SaltelliScheme, splitmix64};
 use super::executor::Executor;
 use crate::config_error::ConfigError;
 
@@ -62,6 +70,10 @@ pub struct StudySection {
     pub design: DesignKind,
     /// Number of sampled points (Saltelli: base sample size N).
     pub samples: Option<i64>,
+    /// Saltelli only: the treatment of the scenario seed (default `shared`).
+    pub saltelli_noise: Option<SaltelliNoise>,
+    /// Saltelli only: whether the design holds the B_A^i matrices (default false).
+    pub saltelli_second_order: Option<bool>,
     /// Swept factors.
     #[serde(default)]
     pub factors: Vec<FactorSpec>,
@@ -81,6 +93,8 @@ impl StudySection {
             replicates: 1,
             design: DesignKind::default(),
             samples: None,
+            saltelli_noise: None,
+            saltelli_second_order: None,
             factors: Vec::new(),
         }
     }
@@ -151,7 +165,9 @@ pub struct RunInfo {
     pub replicate: u32,
     /// `run_id % n_controllers` (index into [`Study::controllers`]).
     pub controller: usize,
-    /// Seed of all scenario randomness: [`scenario_seed`]`(master seed, scenario_id)`.
+    /// Seed of all scenario randomness: [`scenario_seed`]`(master seed, seed scenario)`,
+    /// the seed scenario being `scenario_id` itself except in a Saltelli design
+    /// ([`Study::seed_scenario`]).
     pub seed: u64,
 }
 
@@ -528,15 +544,32 @@ impl Study {
             (_, true, Some(n)) if n < 1 => return Err(cfg("study.samples", format!("must be ≥ 1, got {n}"))),
             (_, true, Some(n)) => n as u64,
         };
+        if section.design != DesignKind::Saltelli {
+            for (key, given) in [
+                ("study.saltelli_noise", section.saltelli_noise.is_some()),
+                ("study.saltelli_second_order", section.saltelli_second_order.is_some()),
+            ] {
+                if given {
+                    return Err(cfg(
+                        key,
+                        format!("only design = \"saltelli\" takes it (design = \"{}\")", section.design.as_str()),
+                    ));
+                }
+            }
+        }
+        let scheme = SaltelliScheme {
+            noise: section.saltelli_noise.unwrap_or_default(),
+            second_order: section.saltelli_second_order.unwrap_or(false),
+        };
         let controllers = exec.controllers(&base).map_err(StudyError::Config)?;
         if controllers.is_empty() {
             return Err(cfg("controllers", "no controller given"));
         }
         let replicates = section.replicates as u64;
-        let size = Design::size(section.design, &factors, samples).map_err(StudyError::Config)?;
+        let size = Design::size(section.design, &factors, samples, scheme).map_err(StudyError::Config)?;
         check_run_count(size.n_points() as u64, replicates, controllers.len() as u64)?;
-        let design =
-            Design::expand(section.design, &factors, samples, section.seed as u64).map_err(StudyError::Config)?;
+        let design = Design::expand(section.design, &factors, samples, section.seed as u64, scheme)
+            .map_err(StudyError::Config)?;
         let metric_names = exec.metric_names(&base).map_err(StudyError::Config)?;
         for m in &metric_names {
             if FIXED_COLUMNS.contains(&m.as_str()) || seen_cols.contains(m) {
@@ -624,8 +657,17 @@ impl Study {
             design_point: scenario_id / self.replicates,
             replicate: (scenario_id % self.replicates) as u32,
             controller: (run_id % nc) as usize,
-            seed: scenario_seed(self.seed, scenario_id),
+            seed: scenario_seed(self.seed, self.seed_scenario(scenario_id)),
         }
+    }
+
+    /// The scenario whose seed scenario `scenario_id` runs on: itself, except in a Saltelli
+    /// design, where it is the same replicate of the seed's design point
+    /// ([`Design::seed_point`]: A's row j with `saltelli_noise = "shared"`). A pure function
+    /// of the id: the same for every controller, thread count and shard.
+    pub fn seed_scenario(&self, scenario_id: u64) -> u64 {
+        let (point, replicate) = (scenario_id / self.replicates, scenario_id % self.replicates);
+        self.design.seed_point(point) * self.replicates + replicate
     }
 
     /// The run document of a design point: the base document with every factor set.
@@ -696,7 +738,7 @@ impl Study {
             "n_design_points": self.design.n_points(),
             "n_scenarios": self.n_scenarios(),
             "n_runs": self.n_runs(),
-            "layout": "run_id = scenario_id * n_controllers + controller_index; scenario_id = design_point * replicates + replicate; design_point = grid_index * samples_per_grid_point + sample_index; seed = splitmix64(splitmix64(master_seed) ^ scenario_id)",
+            "layout": "run_id = scenario_id * n_controllers + controller_index; scenario_id = design_point * replicates + replicate; design_point = grid_index * samples_per_grid_point + sample_index; seed = splitmix64(splitmix64(master_seed) ^ seed_scenario); seed_scenario = scenario_id, except in a saltelli design: the scenario of the same replicate at the design point of the same grid point and row j in block A (saltelli_noise = shared), or A or B (factor)",
         })
     }
 }

@@ -763,6 +763,7 @@ impl ResultsFolder {
             "n_design_points": study.design.n_points(),
             "replicates": study.replicates,
             "design": study.design.kind.as_str(),
+            "saltelli": (study.design.saltelli_n > 0).then(|| json!({"base_n": study.design.saltelli_n, "noise": study.design.saltelli.noise.as_str(), "second_order": study.design.saltelli.second_order})),
             "controllers": study.controllers,
             "metrics": study.metric_names,
             "factors": study.factors.iter().map(|f| json!({"path": f.path, "column": f.column, "integer": f.integer, "sampled": f.is_sampled()})).collect::<Vec<_>>(),

@@ -26,6 +26,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::StudyError;
+use super::design::{SaltelliNoise, SaltelliScheme};
 use super::executor::RunStatus;
 use super::store::{self, col};
 use crate::atomic_write::{self, AtomicFile, Durability};
@@ -73,8 +74,12 @@ pub struct RunTable {
     /// `metric_values[m][row]`, NaN when null or the run is not ok.
     pub metric_values: Vec<Vec<f64>>,
     /// Per row of a Saltelli design (empty otherwise): the block of `saltelli_matrix`
-    /// (0 = A, 1 = B, 2 + i = A_B^i) and `saltelli_row`.
+    /// (0 = A, 1 = B, 2 + i = A_B^i, 2 + D + i = B_A^i) and `saltelli_row`.
     pub saltelli: Vec<(u32, u32)>,
+    /// A Saltelli design's matrices (the manifest's `saltelli`), with its base size N;
+    /// None for another design, or a folder written before `study.saltelli_noise` (its
+    /// matrices ran on seeds of their own: the noise acted as a hidden factor).
+    pub saltelli_scheme: Option<(SaltelliScheme, usize)>,
 }
 
 fn folder_err(root: &Path, reason: impl Into<String>) -> StudyError {
@@ -96,13 +101,15 @@ fn f64_column(b: &RecordBatch, name: &str) -> Option<Vec<f64>> {
     None
 }
 
-/// The block of a `saltelli_matrix` value: `A` → 0, `B` → 1, `AB<i>` → 2 + i.
-fn saltelli_block(matrix: &str) -> Option<u32> {
-    match matrix {
-        "A" => Some(0),
-        "B" => Some(1),
-        m => m.strip_prefix("AB")?.parse::<u32>().ok()?.checked_add(2),
-    }
+/// The Saltelli matrices of a manifest's `saltelli` entry, with the base size N.
+fn saltelli_scheme(v: &serde_json::Value) -> Option<(SaltelliScheme, usize)> {
+    let noise = match v["noise"].as_str()? {
+        "shared" => SaltelliNoise::Shared,
+        "factor" => SaltelliNoise::Factor,
+        _ => return None,
+    };
+    let n = usize::try_from(v["base_n"].as_u64()?).ok()?;
+    Some((SaltelliScheme { noise, second_order: v["second_order"].as_bool()? }, n))
 }
 
 impl RunTable {
@@ -124,6 +131,7 @@ impl RunTable {
             study_name: m["study_name"].as_str().unwrap_or("").to_string(),
             factor_paths: factor_key("path"),
             factor_sampled: factor_list.iter().map(|f| f["sampled"].as_bool().unwrap_or(false)).collect(),
+            saltelli_scheme: if is_saltelli { saltelli_scheme(&m["saltelli"]) } else { None },
             design,
             master_seed: m["master_seed"].as_u64().unwrap_or(0),
             n_runs: set.n_runs,
@@ -183,8 +191,11 @@ impl RunTable {
             if is_saltelli {
                 let matrix = col::<StringArray>(&b, "saltelli_matrix").ok_or_else(bad)?;
                 let row = col::<UInt32Array>(&b, "saltelli_row").ok_or_else(bad)?;
+                // a folder of before `saltelli_noise` reads as `shared` (its names are A, B, AB<i>)
+                let scheme = t.saltelli_scheme.map_or_else(SaltelliScheme::default, |s| s.0);
+                let d = t.factor_sampled.iter().filter(|s| **s).count();
                 for i in 0..b.num_rows() {
-                    let block = saltelli_block(matrix.value(i)).ok_or_else(bad)?;
+                    let block = scheme.block_of(d, matrix.value(i)).ok_or_else(bad)? as u32;
                     t.saltelli.push((block, row.value(i)));
                 }
             }

@@ -28,7 +28,7 @@ use detumble::sim::disturbance::{
 };
 use detumble::sim::metrics::MetricsConfig;
 use detumble::sim::trajectory::{JointQuinticParams, PathParams};
-use detumble::study::design::DesignKind;
+use detumble::study::design::{DesignKind, SaltelliNoise};
 use detumble::study::spec::{Bounds, FactorSpec, NormalSpec, Spacing, StudySection};
 use serde_json::Value;
 
@@ -288,6 +288,8 @@ fn study_full() -> StudySection {
         replicates: 2,
         design: DesignKind::Saltelli,
         samples: Some(8),
+        saltelli_noise: Some(SaltelliNoise::Factor),
+        saltelli_second_order: Some(true),
         factors: vec![FactorSpec {
             path: "plant.eps".into(),
             values: Some(vec![0.5]),
