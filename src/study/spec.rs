@@ -71,9 +71,11 @@ pub struct StudySection {
     /// Number of sampled points (Saltelli: base sample size N).
     pub samples: Option<i64>,
     /// Saltelli only: the treatment of the scenario seed (default `shared`).
-    pub saltelli_noise: Option<SaltelliNoise>,
+    #[serde(default)]
+    pub saltelli_noise: SaltelliNoise,
     /// Saltelli only: whether the design holds the B_A^i matrices (default false).
-    pub saltelli_second_order: Option<bool>,
+    #[serde(default)]
+    pub saltelli_second_order: bool,
     /// Swept factors.
     #[serde(default)]
     pub factors: Vec<FactorSpec>,
@@ -93,8 +95,8 @@ impl StudySection {
             replicates: 1,
             design: DesignKind::default(),
             samples: None,
-            saltelli_noise: None,
-            saltelli_second_order: None,
+            saltelli_noise: SaltelliNoise::Shared,
+            saltelli_second_order: false,
             factors: Vec::new(),
         }
     }
@@ -544,12 +546,13 @@ impl Study {
             (_, true, Some(n)) if n < 1 => return Err(cfg("study.samples", format!("must be ≥ 1, got {n}"))),
             (_, true, Some(n)) => n as u64,
         };
+        let scheme = SaltelliScheme { noise: section.saltelli_noise, second_order: section.saltelli_second_order };
         if section.design != DesignKind::Saltelli {
-            for (key, given) in [
-                ("study.saltelli_noise", section.saltelli_noise.is_some()),
-                ("study.saltelli_second_order", section.saltelli_second_order.is_some()),
+            for (key, set) in [
+                ("study.saltelli_noise", scheme.noise != SaltelliNoise::Shared),
+                ("study.saltelli_second_order", scheme.second_order),
             ] {
-                if given {
+                if set {
                     return Err(cfg(
                         key,
                         format!("only design = \"saltelli\" takes it (design = \"{}\")", section.design.as_str()),
@@ -557,10 +560,6 @@ impl Study {
                 }
             }
         }
-        let scheme = SaltelliScheme {
-            noise: section.saltelli_noise.unwrap_or_default(),
-            second_order: section.saltelli_second_order.unwrap_or(false),
-        };
         let controllers = exec.controllers(&base).map_err(StudyError::Config)?;
         if controllers.is_empty() {
             return Err(cfg("controllers", "no controller given"));

@@ -288,8 +288,8 @@ fn study_full() -> StudySection {
         replicates: 2,
         design: DesignKind::Saltelli,
         samples: Some(8),
-        saltelli_noise: Some(SaltelliNoise::Factor),
-        saltelli_second_order: Some(true),
+        saltelli_noise: SaltelliNoise::Factor,
+        saltelli_second_order: true,
         factors: vec![FactorSpec {
             path: "plant.eps".into(),
             values: Some(vec![0.5]),

@@ -136,7 +136,12 @@ fn a_constant_added_to_the_metric_gives_equal_indices() {
 /// does not change `rms_error_rad` (a factor without effect on it); noise of 10 N·m held
 /// over steps of 0.05 s (the noise then explains about a third of the variance).
 fn noisy_study(n: usize, noise: &str, second_order: bool) -> Study {
-    let text = format!(
+    Study::load(&noisy_text(n, noise, second_order), &MockExecutor).expect("valid study")
+}
+
+/// The text of [`noisy_study`].
+fn noisy_text(n: usize, noise: &str, second_order: bool) -> String {
+    format!(
         "[study]\nname = \"noisy\"\nseed = 5\ndesign = \"saltelli\"\nsamples = {n}\n\
          saltelli_noise = \"{noise}\"\nsaltelli_second_order = {second_order}\n\
          [[study.factors]]\npath = \"plant.eps\"\nuniform = {{ low = 0.0, high = 1.0 }}\n\
@@ -145,8 +150,7 @@ fn noisy_study(n: usize, noise: &str, second_order: bool) -> Study {
          [plant]\nkind = \"mock\"\nomega_rad_s = 2.0\nzeta = 0.05\neps = 0.0\n\
          [scenario]\nduration_s = 1.0\ndt_s = 0.05\n[scenario.noise]\namplitude_n_m = 10.0\n\
          [controllers.pd]\nkp = 4.0\nkd = 2.0\n[metrics]\nband_rad = 0.05\n"
-    );
-    Study::load(&text, &MockExecutor).expect("valid study")
+    )
 }
 
 const RMS: &str = "rms_error_rad";
@@ -174,6 +178,14 @@ fn a_factor_without_effect_gets_st_zero_on_a_noisy_study_and_the_noise_its_share
     let seed = of(&s, None);
     assert!(seed.first_order.ci95_low > 0.0 && seed.total.ci95_low > 0.0, "{seed:?}");
     assert!(seed.total.value >= seed.first_order.value - 0.05, "{seed:?}");
+    // another design refuses the Saltelli keys
+    for (noise, second_order, key) in
+        [("factor", false, "study.saltelli_noise"), ("shared", true, "study.saltelli_second_order")]
+    {
+        let text = noisy_text(16, noise, second_order).replace("design = \"saltelli\"", "design = \"sobol\"");
+        let e = Study::load(&text, &MockExecutor).unwrap_err().to_string();
+        assert!(e.contains(key) && e.contains("only design = \"saltelli\""), "{e}");
+    }
 }
 
 #[test]
