@@ -785,7 +785,8 @@ fn repository_files(dir: &Path, out: &mut Vec<PathBuf>) {
         let path = entry.unwrap().path();
         let name = path.file_name().unwrap().to_string_lossy().to_string();
         if path.is_dir() {
-            if !["target", ".git", "results", "__pycache__"].contains(&name.as_str()) {
+            // target and the target-* folders .gitignore names (local build directories)
+            if !name.starts_with("target") && ![".git", "results", "__pycache__"].contains(&name.as_str()) {
                 repository_files(&path, out);
             }
         } else if name != ".git" {
