@@ -66,6 +66,30 @@ enum Command {
     Jobs(serve::JobsArgs),
 }
 
+/// Most worker threads per CPU: more only adds threads that wait (and thousands hang).
+const THREADS_PER_CPU: usize = 4;
+
+/// The most threads (or `serve` workers) a command starts: [`THREADS_PER_CPU`] × the CPUs,
+/// and the CPUs.
+fn thread_cap() -> (usize, usize) {
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    (THREADS_PER_CPU * cpus, cpus)
+}
+
+/// `--threads` of `run`, `tune` and `worst-case`: at least 1, capped at [`thread_cap`]
+/// with a warning.
+fn threads_arg(threads: Option<usize>) -> Result<Option<usize>, StudyError> {
+    let Some(threads) = threads else { return Ok(None) };
+    if threads == 0 {
+        return Err(StudyError::Arg { arg: "--threads".into(), reason: "must be ≥ 1".into() });
+    }
+    let (cap, cpus) = thread_cap();
+    if threads > cap {
+        eprintln!("warning: --threads {threads} capped at {cap} ({THREADS_PER_CPU} × {cpus} CPUs)");
+    }
+    Ok(Some(threads.min(cap)))
+}
+
 /// The exit code of a study command: its own code on success; on error, the message on
 /// stderr and the error's code (see [`crate::study::StudyError::exit_code`]).
 fn exit_code(r: Result<u8, StudyError>) -> ExitCode {

@@ -41,7 +41,7 @@ pub struct RunArgs {
     /// Check the study and print its design table (TSV) without running anything.
     #[arg(long)]
     pub dry_run: bool,
-    /// Rows per Parquet chunk at most.
+    /// Rows per Parquet chunk at most (1 ..= 1048576).
     #[arg(long, default_value_t = 2048)]
     pub chunk_rows: usize,
     /// Longest time in seconds a finished run waits to be written: a chunk is written when
@@ -66,23 +66,24 @@ pub fn run_with(args: &RunArgs, exec: Option<&dyn Executor>) -> anyhow::Result<E
     Ok(super::exit_code(inner(args, exec)))
 }
 
+/// Most rows of a chunk (the writer holds them until the chunk is written).
+const MAX_CHUNK_ROWS: usize = 1 << 20;
+
 fn inner(args: &RunArgs, given: Option<&dyn Executor>) -> Result<u8, StudyError> {
     let shard = match &args.shard {
         Some(s) => Shard::parse(s)?,
         None => Shard::ALL,
     };
-    if args.threads == Some(0) {
-        return Err(StudyError::Arg { arg: "--threads".into(), reason: "must be ≥ 1".into() });
-    }
-    if args.chunk_rows == 0 {
-        return Err(StudyError::Arg { arg: "--chunk-rows".into(), reason: "must be ≥ 1".into() });
+    if !(1..=MAX_CHUNK_ROWS).contains(&args.chunk_rows) {
+        let reason = format!("must be in 1..={MAX_CHUNK_ROWS} (got {})", args.chunk_rows);
+        return Err(StudyError::Arg { arg: "--chunk-rows".into(), reason });
     }
     for (arg, secs) in [("--flush-secs", args.flush_secs), ("--progress-secs", args.progress_secs)] {
         if !(secs > 0.0 && secs < 1e9) {
             return Err(StudyError::Arg { arg: arg.into(), reason: format!("must be > 0 s and < 1e9 s, got {secs}") });
         }
     }
-    let threads = args.threads.map(capped_threads);
+    let threads = super::threads_arg(args.threads)?;
     let (study, chosen) = match given {
         Some(e) => (load_study_with(&args.study, e)?, None),
         None => load_study(&args.study).map(|(s, e)| (s, Some(e)))?,
@@ -148,19 +149,6 @@ fn inner(args: &RunArgs, given: Option<&dyn Executor>) -> Result<u8, StudyError>
         out.display()
     );
     Ok(if r.failed > 0 { EXIT_RUNS_FAILED } else { EXIT_OK })
-}
-
-/// Most worker threads per CPU: more only adds threads that wait (and thousands hang).
-const THREADS_PER_CPU: usize = 4;
-
-/// `--threads`, capped at [`THREADS_PER_CPU`] × the CPUs with a warning.
-fn capped_threads(threads: usize) -> usize {
-    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let cap = THREADS_PER_CPU * cpus;
-    if threads > cap {
-        eprintln!("warning: --threads {threads} capped at {cap} ({THREADS_PER_CPU} × {cpus} CPUs)");
-    }
-    threads.min(cap)
 }
 
 /// A plain progress line (runs done/total, runs/s since `start` runs were done, ETA) until

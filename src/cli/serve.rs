@@ -104,11 +104,15 @@ pub fn run_serve(args: &ServeArgs) -> Result<ExitCode, Failure> {
     if args.workers == 0 || args.threads == Some(0) {
         return Err(Failure::input(anyhow::anyhow!("--workers and --threads must be ≥ 1")));
     }
+    let (cap, cpus) = super::thread_cap();
+    if args.workers > cap {
+        let limit = format!("more than the limit of {cap} ({} × {cpus} CPUs)", super::THREADS_PER_CPU);
+        return Err(Failure::input(anyhow::anyhow!("--workers {}: {limit}", args.workers)));
+    }
     if !(args.flush_secs > 0.0 && args.flush_secs < 1e9) {
         return Err(Failure::input(anyhow::anyhow!("--flush-secs must be > 0 s and < 1e9 s")));
     }
     let token = args.token_file.as_deref().map(read_token).transpose()?;
-    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
     let exe = std::env::current_exe().map_err(Failure::io)?;
     let opts = ServeOptions {
         root: args.root.clone(),

@@ -39,7 +39,8 @@ pub struct TuneArgs {
     /// Output folder: created, or resumed when it holds this tune's history.
     #[arg(long)]
     pub out: PathBuf,
-    /// Worker threads (default: number of CPUs).
+    /// Worker threads (default: number of CPUs; at most 4 × the number of CPUs, more is
+    /// capped with a warning).
     #[arg(long)]
     pub threads: Option<usize>,
     /// Least seconds between progress lines when stderr is not a terminal (a log file).
@@ -59,9 +60,7 @@ pub fn run(args: &TuneArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn inner(args: &TuneArgs) -> Result<u8, TuneError> {
-    if args.threads == Some(0) {
-        return Err(StudyError::Arg { arg: "--threads".into(), reason: "must be ≥ 1".into() }.into());
-    }
+    let threads = super::threads_arg(args.threads)?;
     if !(args.progress_secs > 0.0 && args.progress_secs < 1e9) {
         let reason = format!("must be > 0 s and < 1e9 s, got {}", args.progress_secs);
         return Err(StudyError::Arg { arg: "--progress-secs".into(), reason }.into());
@@ -94,7 +93,7 @@ fn inner(args: &TuneArgs) -> Result<u8, TuneError> {
             lines.first = None;
         }
     };
-    let report = run_tune(&file, exec.as_ref(), &args.out, args.threads, &mut progress);
+    let report = run_tune(&file, exec.as_ref(), &args.out, threads, &mut progress);
     bar.finish_and_clear();
     let report = report?;
     plot_convergence(&file, &report.outcome, &args.out)?;

@@ -16,7 +16,7 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use crate::study::builtin::study_text;
-use crate::study::{EXIT_OK, StudyError, load_study_text};
+use crate::study::{EXIT_OK, load_study_text};
 use crate::tune::TuneError;
 use crate::tune::search::HistoryRow;
 use crate::tune::worst_case::{Goal, WorstCase, WorstCaseReport, run_worst_case};
@@ -48,7 +48,8 @@ pub struct WorstCaseArgs {
     /// Output folder: created, or resumed when it holds this search's history.
     #[arg(long)]
     pub out: PathBuf,
-    /// Worker threads (default: number of CPUs).
+    /// Worker threads (default: number of CPUs; at most 4 × the number of CPUs, more is
+    /// capped with a warning).
     #[arg(long)]
     pub threads: Option<usize>,
 }
@@ -65,9 +66,7 @@ pub fn run(args: &WorstCaseArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn inner(args: &WorstCaseArgs) -> Result<u8, TuneError> {
-    if args.threads == Some(0) {
-        return Err(StudyError::Arg { arg: "--threads".into(), reason: "must be ≥ 1".into() }.into());
-    }
+    let threads = super::threads_arg(args.threads)?;
     let goal = match (&args.metric, &args.require) {
         (Some(m), _) => Goal::Metric(m.clone()),
         (None, Some(r)) => Goal::requirement(r)?,
@@ -83,7 +82,7 @@ fn inner(args: &WorstCaseArgs) -> Result<u8, TuneError> {
             eprintln!("progress: {}/{} evaluations, {}", rows.len(), args.budget, worst_text(&problem, rows));
         }
     };
-    let report = run_worst_case(&problem, exec.as_ref(), &args.out, args.threads, &mut progress)?;
+    let report = run_worst_case(&problem, exec.as_ref(), &args.out, threads, &mut progress)?;
     eprintln!("{}", final_line(&problem, &report, t0.elapsed(), args));
     Ok(EXIT_OK)
 }

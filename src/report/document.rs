@@ -39,7 +39,7 @@ pub struct Figure {
 }
 
 fn escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+    escape_text(s).replace('"', "&quot;")
 }
 
 /// Text with `code` spans as HTML.
@@ -111,8 +111,24 @@ fn strip_xml_declaration(svg: &str) -> &str {
     }
 }
 
+/// Text as Markdown that shows it as written: `<`, `>` and `&` outside the `code` spans
+/// as HTML entities (a name or reason holding HTML stays text).
+fn inline_md(s: &str) -> String {
+    let parts: Vec<String> = s
+        .split('`')
+        .enumerate()
+        .map(|(i, part)| if i % 2 == 1 { part.to_string() } else { escape_text(part) })
+        .collect();
+    parts.join("`")
+}
+
+/// `&`, `<`, `>` as HTML entities.
+fn escape_text(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+}
+
 fn cell_md(s: &str) -> String {
-    s.replace('|', "\\|")
+    inline_md(s).replace('|', "\\|")
 }
 
 /// The Markdown twin; figure `f` is referenced as `figures/<f.name>.svg`.
@@ -120,8 +136,10 @@ pub fn to_markdown(blocks: &[Block]) -> String {
     let mut m = String::new();
     for b in blocks {
         match b {
-            Block::Heading(level, text) => m.push_str(&format!("{} {text}\n\n", "#".repeat(usize::from(*level)))),
-            Block::Text(text) => m.push_str(&format!("{text}\n\n")),
+            Block::Heading(level, text) => {
+                m.push_str(&format!("{} {}\n\n", "#".repeat(usize::from(*level)), inline_md(text)));
+            }
+            Block::Text(text) => m.push_str(&format!("{}\n\n", inline_md(text))),
             Block::Table(t) => {
                 let head: Vec<String> = t.header.iter().map(|c| cell_md(c)).collect();
                 m.push_str(&format!("| {} |\n|{}\n", head.join(" | "), "---|".repeat(t.header.len())));
@@ -136,8 +154,36 @@ pub fn to_markdown(blocks: &[Block]) -> String {
                     ));
                 }
             }
-            Block::Figure(f) => m.push_str(&format!("![{}](figures/{}.svg)\n\n*{}*\n\n", f.name, f.name, f.caption)),
+            Block::Figure(f) => {
+                m.push_str(&format!("![{}](figures/{}.svg)\n\n*{}*\n\n", f.name, f.name, inline_md(&f.caption)));
+            }
         }
     }
     m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn user_text_stays_text_in_the_markdown() {
+        let table =
+            Table { header: vec!["a".into()], rows: vec![vec!["<script>x</script>|".into()]], ..Table::default() };
+        let blocks = [
+            Block::Heading(1, "Study `<b>x</b>` <img src=x onerror=alert(1)> & co".into()),
+            Block::Text("a <i>reason</i>".into()),
+            Block::Table(table),
+        ];
+        let md = to_markdown(&blocks);
+        for raw in ["<img", "<i>", "<script>"] {
+            assert!(!md.contains(raw), "{raw} in {md}");
+        }
+        // code spans show their text as written (Markdown does not decode entities there)
+        assert!(md.contains("# Study `<b>x</b>` &lt;img src=x onerror=alert(1)&gt; &amp; co"), "{md}");
+        assert!(
+            md.contains("a &lt;i&gt;reason&lt;/i&gt;") && md.contains("| &lt;script&gt;x&lt;/script&gt;\\| |"),
+            "{md}"
+        );
+    }
 }

@@ -32,7 +32,8 @@ pub fn check(text: &str) -> Result<Checked, Refused> {
     if doc.contains_key("tune") {
         TuneFile::load(text).map_err(|e| {
             let key = match &e {
-                TuneError::Config(c) | TuneError::Study(StudyError::Config(c)) => Some(c.key.clone()),
+                TuneError::Config(c) => Some(c.key.clone()),
+                TuneError::Study(s) => s.key().map(str::to_string),
                 _ => None,
             };
             Refused { message: e.to_string(), key }
@@ -45,9 +46,17 @@ pub fn check(text: &str) -> Result<Checked, Refused> {
 }
 
 fn refused_study(e: StudyError) -> Refused {
-    let key = match &e {
-        StudyError::Config(c) => Some(c.key.clone()),
-        _ => None,
-    };
-    Refused { message: e.to_string(), key }
+    Refused { message: e.to_string(), key: e.key().map(str::to_string) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_toml_error_names_its_key() {
+        let refused = check("[study]\nname = \"x\"\nseed = 1.5\n").unwrap_err();
+        assert!(refused.message.contains("study.seed: "), "{}", refused.message);
+        assert_eq!(refused.key.as_deref(), Some("study.seed"));
+    }
 }

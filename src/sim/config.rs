@@ -152,6 +152,11 @@ pub struct ScenarioConfig {
     pub max_error: f64,
 }
 
+/// Most integration steps of a run (`duration_s / dt_s`). What a run allocates grows with
+/// them (its planned reference, noise samples, pulse onsets, and a recorded time history of
+/// at most one sample per step: about 100 columns of f64 for the space robot, some 4 GB).
+pub const MAX_STEPS: usize = 5_000_000;
+
 /// `x` is a positive integer multiple of `dt`; returns the multiple.
 fn steps_of(key: &str, x: f64, dt: f64) -> Result<usize, ConfigError> {
     check::positive(key, x)?;
@@ -179,7 +184,17 @@ impl ScenarioConfig {
     /// All scenario checks for a plant with `n` coordinates and `nq` configuration entries.
     pub fn validate(&self, n: usize, nq: usize) -> Result<(), ConfigError> {
         check::positive("scenario.dt_s", self.dt_s)?;
-        steps_of("scenario.duration_s", self.duration_s, self.dt_s)?;
+        let steps = steps_of("scenario.duration_s", self.duration_s, self.dt_s)?;
+        if steps > MAX_STEPS {
+            return Err(ConfigError::new(
+                "scenario.duration_s",
+                format!(
+                    "{} s at dt = {} s is {steps} integration steps, more than the limit of {MAX_STEPS}: \
+                     simulate a shorter run or take a longer step",
+                    self.duration_s, self.dt_s
+                ),
+            ));
+        }
         steps_of("scenario.record_every_s", self.record_every_s, self.dt_s)?;
         if let Some(p) = self.control_period_s {
             steps_of("scenario.control_period_s", p, self.dt_s)?;
@@ -313,6 +328,9 @@ impl RunConfig {
         }
         if self.controllers.is_empty() {
             return Err(ConfigError::new("controllers", "at least one controller is needed"));
+        }
+        for name in self.controllers.keys() {
+            check::identifier(&format!("controllers.{name}"), name)?;
         }
         self.metrics.validate("metrics")
     }

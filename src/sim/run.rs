@@ -60,23 +60,10 @@ pub struct RunOutput {
 /// One run of a study: its configuration, the controller's name, the scenario seed.
 pub type RunSpec<'a> = (&'a RunConfig, &'a str, u64);
 
-/// Most samples a recorded time history may hold (a space-robot trace has about 100
-/// columns of f64: at most about 4 GB), checked before it is allocated.
-pub const MAX_TRACE_SAMPLES: usize = 5_000_000;
-
-/// Run `controller` of `cfg` on the scenario drawn from `scenario_seed`.
+/// Run `controller` of `cfg` on the scenario drawn from `scenario_seed` (its time history,
+/// at most one sample per step, is bounded by [`crate::sim::config::MAX_STEPS`]).
 pub fn run(cfg: &RunConfig, controller: &str, scenario_seed: u64, with_trace: bool) -> Result<RunOutput, ConfigError> {
     let ctrl = controller_config(cfg, controller)?;
-    let samples = cfg.scenario.n_steps() / cfg.scenario.record_every();
-    if with_trace && samples > MAX_TRACE_SAMPLES {
-        return Err(ConfigError::new(
-            "scenario.record_every_s",
-            format!(
-                "the time history would hold {samples} samples (duration_s / record_every_s), more than \
-                 {MAX_TRACE_SAMPLES}: record less often or simulate a shorter run"
-            ),
-        ));
-    }
     let key = format!("controllers.{controller}");
     let out = match &cfg.plant {
         PlantConfig::TwoLink(p) => {

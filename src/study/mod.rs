@@ -58,6 +58,14 @@ pub enum StudyError {
     /// The study file is not valid TOML or does not fit the schema.
     #[error("invalid study file: {0}")]
     Toml(String),
+    /// As [`StudyError::Toml`], at a key read off the text ([`spec::toml_error`]).
+    #[error("invalid study file: {key}: {msg}")]
+    TomlAt {
+        /// Dotted key of the line at fault.
+        key: String,
+        /// The TOML parser's message.
+        msg: String,
+    },
     /// A bad command-line argument.
     #[error("invalid argument {arg}: {reason}")]
     Arg { arg: String, reason: String },
@@ -80,9 +88,20 @@ impl StudyError {
     /// The process exit code for this error (see the module docs).
     pub fn exit_code(&self) -> u8 {
         match self {
-            StudyError::Config(_) | StudyError::Toml(_) | StudyError::Arg { .. } => EXIT_INVALID,
+            StudyError::Config(_) | StudyError::Toml(_) | StudyError::TomlAt { .. } | StudyError::Arg { .. } => {
+                EXIT_INVALID
+            }
             StudyError::Folder { .. } => EXIT_FOLDER_REFUSED,
             StudyError::Io { .. } | StudyError::Parquet { .. } => EXIT_INTERNAL,
+        }
+    }
+
+    /// The dotted key at fault, when the error has one.
+    pub fn key(&self) -> Option<&str> {
+        match self {
+            StudyError::Config(c) => Some(&c.key),
+            StudyError::TomlAt { key, .. } => Some(key),
+            _ => None,
         }
     }
 

@@ -42,7 +42,7 @@ use serde::{Deserialize, Serialize};
 use super::StudyError;
 use super::design::{Design, DesignKind, Factor, FactorKind, splitmix64};
 use super::executor::Executor;
-use crate::config_error::ConfigError;
+use crate::config_error::{ConfigError, check};
 
 /// The `[study]` table as written.
 #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -75,7 +75,7 @@ impl StudySection {
     /// The `[study]` of a file that has none: one run per controller, seed 0.
     pub fn single_run() -> Self {
         StudySection {
-            name: "single run".into(),
+            name: "single-run".into(),
             description: None,
             seed: 0,
             replicates: 1,
@@ -217,7 +217,7 @@ struct FileShape {
 pub fn toml_error(text: &str, e: &toml::de::Error) -> StudyError {
     let msg = e.to_string();
     match e.span().and_then(|sp| key_at(text, sp.start)) {
-        Some(k) => StudyError::Toml(format!("{k}: {msg}")),
+        Some(key) => StudyError::TomlAt { key, msg },
         None => StudyError::Toml(msg),
     }
 }
@@ -249,6 +249,14 @@ fn key_at(text: &str, pos: usize) -> Option<String> {
         (false, true) => Some(table),
         _ => None,
     }
+}
+
+/// The name of a study made from the study named `base` (its validation, a worst case):
+/// `<base>_<suffix>`, `base` (then `suffix`) shortened to keep it a name of at most
+/// [`check::MAX_NAME_CHARS`] characters.
+pub fn derived_name(base: &str, suffix: &str) -> String {
+    let keep = check::MAX_NAME_CHARS.saturating_sub(suffix.chars().count() + 1);
+    base.chars().take(keep).chain(std::iter::once('_')).chain(suffix.chars()).take(check::MAX_NAME_CHARS).collect()
 }
 
 /// Largest number of runs of a study: ten million runs of the 2-link plant (about 0.2 s each)
@@ -331,6 +339,7 @@ fn grid_values(fs: &FactorSpec, key: &str) -> Result<Option<Vec<f64>>, StudyErro
         if log && (s.from <= 0.0 || s.to <= 0.0) {
             return Err(cfg(&k, format!("logspace needs from, to > 0, got {} and {}", s.from, s.to)));
         }
+        check::finite_width(&k, s.from, s.to).map_err(StudyError::Config)?;
         let n = s.steps as usize;
         let vals = (0..n)
             .map(|i| {
@@ -378,6 +387,7 @@ fn factor_kind(fs: &FactorSpec, key: &str) -> Result<FactorKind, StudyError> {
                 format!("empty range: low = {} must be < high = {}", b.low, b.high),
             ));
         }
+        check::finite_width(&format!("{key}.uniform"), b.low, b.high).map_err(StudyError::Config)?;
         return Ok(FactorKind::Uniform { low: b.low, high: b.high });
     }
     if let Some(b) = &fs.log_uniform {
@@ -446,9 +456,7 @@ impl Study {
         doc.remove("study");
         let base = doc;
         let section = shape.study.unwrap_or_else(StudySection::single_run);
-        if section.name.trim().is_empty() {
-            return Err(cfg("study.name", "must not be empty"));
-        }
+        check::identifier("study.name", &section.name).map_err(StudyError::Config)?;
         if section.seed < 0 {
             return Err(cfg("study.seed", format!("must be ≥ 0, got {}", section.seed)));
         }
@@ -531,6 +539,9 @@ impl Study {
         let controllers = exec.controllers(&base).map_err(StudyError::Config)?;
         if controllers.is_empty() {
             return Err(cfg("controllers", "no controller given"));
+        }
+        for c in &controllers {
+            check::identifier(&format!("controllers.{c}"), c).map_err(StudyError::Config)?;
         }
         let replicates = section.replicates as u64;
         let size = Design::size(section.design, &factors, samples).map_err(StudyError::Config)?;
@@ -762,6 +773,8 @@ band_rad = 0.1
     fn key_of_a_toml_error() {
         let text = "[study]\nname = \"x\"\nseed = 1.5\n";
         let e = toml::from_str::<FileShape>(text).err().unwrap();
-        assert!(toml_error(text, &e).to_string().contains("study.seed: "));
+        let e = toml_error(text, &e);
+        assert!(e.to_string().contains("study.seed: "));
+        assert_eq!(e.key(), Some("study.seed"));
     }
 }

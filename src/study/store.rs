@@ -21,7 +21,9 @@
 //!   already in an earlier chunk) and moved out of the row set; their runs are rerun.
 //!
 //! Readers check the row set first ([`check_row_set`]): every chunk verified, no run
-//! twice, and the runs present against the manifest's `n_runs`.
+//! twice, no file that looks like a chunk elsewhere under `runs/` (a reader of
+//! `runs/**` would read it: the folder is refused), and the runs present against the
+//! manifest's `n_runs`.
 //! Every reader can take the folder as one table: `runs/**/*.parquet`.
 
 use std::collections::BTreeMap;
@@ -42,7 +44,7 @@ use serde_json::json;
 
 use super::StudyError;
 use super::executor::RunStatus;
-use super::spec::Study;
+use super::spec::{MAX_RUNS, Study};
 use crate::atomic_write::{self, AtomicFile, Durability};
 
 /// Format tag of `manifest.json`.
@@ -116,11 +118,11 @@ impl Shard {
         format!("shard-{}-of-{}", self.k, self.n)
     }
 
-    /// Parse a folder name `shard-K-of-N`.
+    /// Parse a folder name `shard-K-of-N` (0 ≤ K < N, written as [`Shard::dir_name`] writes it).
     pub fn from_dir_name(name: &str) -> Option<Shard> {
         let (k, n) = name.strip_prefix("shard-")?.split_once("-of-")?;
-        let (k, n) = (k.parse().ok()?, n.parse().ok()?);
-        (k < n).then_some(Shard { k, n })
+        let shard = Shard { k: k.parse().ok()?, n: n.parse().ok()? };
+        (shard.k < shard.n && shard.dir_name() == name).then_some(shard)
     }
 
     /// Whether two shards share a run: K ≡ K′ (mod gcd(N, N′)) (Chinese remainder theorem).
@@ -317,14 +319,16 @@ fn chunk_name(first_run_id: u64, crc32: u32) -> String {
     format!("chunk-{first_run_id:012}-{crc32:08x}.parquet")
 }
 
-/// The CRC-32 a chunk's name records, if it has one.
-fn crc_in_name(path: &Path) -> Option<u32> {
+/// The first run_id and the CRC-32 a chunk's name records, if it is a [`chunk_name`].
+fn parse_chunk_name(path: &Path) -> Option<(u64, u32)> {
     let name = path.file_name()?.to_str()?.strip_prefix("chunk-")?.strip_suffix(".parquet")?;
     let (first, crc) = name.split_once('-')?;
     let hex = |c: char| c.is_ascii_digit() || ('a'..='f').contains(&c);
-    (first.len() == 12 && first.chars().all(|c| c.is_ascii_digit()) && crc.len() == 8 && crc.chars().all(hex))
-        .then(|| u32::from_str_radix(crc, 16).ok())
-        .flatten()
+    if first.len() == 12 && first.chars().all(|c| c.is_ascii_digit()) && crc.len() == 8 && crc.chars().all(hex) {
+        Some((first.parse().ok()?, u32::from_str_radix(crc, 16).ok()?))
+    } else {
+        None
+    }
 }
 
 /// A writer that computes the CRC-32 of what goes through it.
@@ -348,8 +352,8 @@ impl<W: Write> Write for Crc32Writer<W> {
 /// Why a chunk file cannot be used.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ChunkFault {
-    /// Unreadable, its bytes differ from the checksum in its name, or it holds runs that
-    /// are not of its shard.
+    /// Unreadable, not named as a chunk, its bytes differ from the checksum in its name,
+    /// or it holds runs that are not of its shard, or a run twice.
     Damaged(String),
     /// Written for another study (its `detumble.study_hash`).
     Foreign(String),
@@ -420,9 +424,9 @@ impl RowSet {
 }
 
 /// The rows (run_id, status is ok) of one chunk of shard `shard`, or why it cannot be
-/// used: its bytes must match the CRC-32 in its name (without one, every column must
-/// decode), its `detumble.study_hash` must be `study_hash`, and its run_ids must be runs
-/// of the study in `shard`.
+/// used: its name must be a [`chunk_name`] and its bytes match the CRC-32 in it, its
+/// `detumble.study_hash` must be `study_hash`, and its run_ids must be runs of the study in
+/// `shard`, ascending (each once) from the first run_id its name gives.
 fn chunk_rows(
     path: &Path,
     shard: Shard,
@@ -430,12 +434,12 @@ fn chunk_rows(
     n_runs: u64,
 ) -> Result<Result<Vec<(u64, bool)>, ChunkFault>, StudyError> {
     let damaged = |why: String| Ok(Err(ChunkFault::Damaged(why)));
-    let crc = crc_in_name(path);
-    if let Some(want) = crc {
-        let got = crc32fast::hash(&fs::read(path).map_err(|e| StudyError::io(path, e))?);
-        if got != want {
-            return damaged(format!("its CRC-32 is {got:08x}, its name says {want:08x}"));
-        }
+    let Some((first, want)) = parse_chunk_name(path) else {
+        return damaged("its name is not chunk-<first run_id, 12 digits>-<CRC-32, 8 hex>.parquet".into());
+    };
+    let got = crc32fast::hash(&fs::read(path).map_err(|e| StudyError::io(path, e))?);
+    if got != want {
+        return damaged(format!("its CRC-32 is {got:08x}, its name says {want:08x}"));
     }
     let file = File::open(path).map_err(|e| StudyError::io(path, e))?;
     let builder = match ParquetRecordBatchReaderBuilder::try_new(file) {
@@ -452,18 +456,12 @@ fn chunk_rows(
     if hash != study_hash {
         return Ok(Err(ChunkFault::Foreign(hash)));
     }
-    let builder = match crc {
-        Some(_) => {
-            let mask = ProjectionMask::columns(builder.parquet_schema(), ["run_id", "status"]);
-            builder.with_projection(mask)
-        }
-        None => builder,
-    };
-    let reader = match builder.with_batch_size(8192).build() {
+    let mask = ProjectionMask::columns(builder.parquet_schema(), ["run_id", "status"]);
+    let reader = match builder.with_projection(mask).with_batch_size(8192).build() {
         Ok(r) => r,
         Err(e) => return damaged(e.to_string()),
     };
-    let mut rows = Vec::new();
+    let mut rows: Vec<(u64, bool)> = Vec::new();
     for b in reader {
         let b = match b {
             Ok(b) => b,
@@ -480,21 +478,108 @@ fn chunk_rows(
                     shard.k, shard.n
                 ));
             }
+            match rows.last() {
+                None if id != first => return damaged(format!("its first run_id is {id}, its name says {first}")),
+                Some(&(prev, _)) if id <= prev => {
+                    return damaged(format!(
+                        "run_id {id} follows run_id {prev} (a chunk holds each run once, ascending)"
+                    ));
+                }
+                _ => {}
+            }
             rows.push((id, st.value(i) == "ok"));
         }
     }
     Ok(Ok(rows))
 }
 
+/// Whether a file looks like a chunk to a reader of the folder: its name ends in
+/// `.parquet` or its bytes start with the Parquet magic `PAR1` (a file that vanished
+/// meanwhile does not).
+fn looks_like_chunk(path: &Path, name: &str) -> bool {
+    if name.to_ascii_lowercase().ends_with(".parquet") {
+        return true;
+    }
+    let mut magic = [0u8; 4];
+    File::open(path).and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic)).is_ok() && &magic == b"PAR1"
+}
+
+/// The files under `runs/` that look like chunks ([`looks_like_chunk`]) but are not in
+/// the row set's places, which a reader of `runs/**` would see and the row set would
+/// not: anything outside the shard folders (`runs/` itself, another folder, a shard
+/// folder's subfolder, a `shard-K-of-N` with K ≥ N), a hidden (`.`, `_`) one in a shard
+/// folder other than a writer's temporary (`.tmp-…`, see [`crate::atomic_write`]), and a
+/// `*.parquet` under `runs/_set_aside/` (set-aside chunks end in their fault). Sorted.
+fn stray_files(root: &Path) -> Result<Vec<PathBuf>, StudyError> {
+    /// Where a folder under `runs/` is.
+    #[derive(Clone, Copy, PartialEq)]
+    enum Place {
+        Shard,
+        SetAside,
+        Other,
+    }
+    let mut out = Vec::new();
+    let mut todo = vec![(root.join("runs"), Place::Other)];
+    let mut top = true;
+    while let Some((dir, place)) = todo.pop() {
+        let entries = match fs::read_dir(&dir) {
+            Ok(e) => e,
+            Err(e) if top && e.kind() == std::io::ErrorKind::NotFound => return Ok(out),
+            Err(e) => return Err(StudyError::io(&dir, e)),
+        };
+        for e in entries {
+            let e = e.map_err(|e| StudyError::io(&dir, e))?;
+            let path = e.path();
+            let name = e.file_name().to_string_lossy().into_owned();
+            if e.file_type().map_err(|err| StudyError::io(&path, err))?.is_dir() {
+                let inner = match (top, place) {
+                    (true, _) if Shard::from_dir_name(&name).is_some() => Place::Shard,
+                    (true, _) if name == SET_ASIDE_DIR => Place::SetAside,
+                    (_, Place::SetAside) => Place::SetAside,
+                    _ => Place::Other,
+                };
+                todo.push((path, inner));
+                continue;
+            }
+            let stray = match place {
+                Place::Shard if name.starts_with(".tmp-") => false,
+                Place::Shard if !name.starts_with(['.', '_']) && name.ends_with(".parquet") => false,
+                Place::SetAside => name.to_ascii_lowercase().ends_with(".parquet"),
+                _ => looks_like_chunk(&path, &name),
+            };
+            if stray {
+                out.push(path);
+            }
+        }
+        top = false;
+    }
+    out.sort();
+    Ok(out)
+}
+
 /// Check every chunk of the shard folders of `root` that `take` accepts, in path
 /// order (see [`chunk_rows`]); a chunk holding a run that an earlier one holds is a
-/// duplicate.
+/// duplicate. Refuses (exit 4) a folder with a file that looks like a chunk outside them
+/// ([`stray_files`]), naming the files.
 fn scan_row_set(
     root: &Path,
     study_hash: &str,
     n_runs: u64,
     take: impl Fn(&Shard) -> bool,
 ) -> Result<RowSet, StudyError> {
+    let stray = stray_files(root)?;
+    if !stray.is_empty() {
+        let list: Vec<String> = stray.iter().map(|p| p.display().to_string()).collect();
+        return Err(StudyError::Folder {
+            path: root.to_path_buf(),
+            reason: format!(
+                "{} file(s) under runs/ look like chunks but are not in a shard folder's row set, and readers \
+                 of runs/** would read them: {}; move them out of the results folder",
+                stray.len(),
+                list.join(", ")
+            ),
+        });
+    }
     let mut set =
         RowSet { n_runs, chunks: Vec::new(), done: vec![false; n_runs as usize], failed: Vec::new(), bad: Vec::new() };
     for (shard, dir) in shard_dirs(root)?.into_iter().filter(|(s, _)| take(s)) {
@@ -535,6 +620,12 @@ pub fn check_row_set(root: &Path) -> Result<RowSet, StudyError> {
     let (Some(hash), Some(n_runs)) = (m["study_hash"].as_str(), m["n_runs"].as_u64()) else {
         return Err(refuse("manifest.json has no study_hash or n_runs".into()));
     };
+    if n_runs > MAX_RUNS {
+        return Err(refuse(format!(
+            "{}: n_runs = {n_runs} is more than the limit of {MAX_RUNS} runs of a study",
+            root.join("manifest.json").display()
+        )));
+    }
     let set = scan_row_set(root, hash, n_runs, |_| true)?;
     if !set.bad.is_empty() {
         let list: Vec<String> = set.bad.iter().map(|b| format!("{}: {}", b.path.display(), b.fault)).collect();
@@ -714,10 +805,16 @@ pub fn canonical_rows(root: &Path) -> Result<Vec<(u64, String)>, StudyError> {
     Ok(rows)
 }
 
-/// Read `manifest.json` of a results folder.
+/// Read `manifest.json` of a results folder (a folder without one is refused, exit 4).
 pub fn read_manifest(root: &Path) -> Result<serde_json::Value, StudyError> {
     let p = root.join("manifest.json");
-    let text = fs::read_to_string(&p).map_err(|e| StudyError::io(&p, e))?;
+    let text = fs::read_to_string(&p).map_err(|e| match e.kind() {
+        std::io::ErrorKind::NotFound => StudyError::Folder {
+            path: root.to_path_buf(),
+            reason: "not a detumble results folder (no manifest.json)".into(),
+        },
+        _ => StudyError::io(&p, e),
+    })?;
     serde_json::from_str(&text).map_err(|e| StudyError::Folder {
         path: root.to_path_buf(),
         reason: format!("manifest.json is not valid JSON: {e}"),

@@ -24,7 +24,7 @@ use super::spec::{Slot, TuneSpec};
 use super::worst_case::{Goal, WorstCase};
 use crate::config_error::ConfigError;
 use crate::study::design::splitmix64;
-use crate::study::spec::{Study, set_path, toml_error, value_at};
+use crate::study::spec::{Study, derived_name, set_path, toml_error, value_at};
 use crate::study::{Executor, StudyError, load_study_text};
 
 /// `[tune.validation]`.
@@ -165,7 +165,7 @@ impl TuneFile {
             toml::from_str(&self.training.text).map_err(|e| toml_error(&self.training.text, &e))?;
         let mut section = study.remove("study").and_then(|s| s.as_table().cloned()).unwrap_or_default();
         let training_name = section.get("name").and_then(toml::Value::as_str).unwrap_or("study").to_string();
-        section.insert("name".into(), toml::Value::String(format!("{training_name}_validation")));
+        section.insert("name".into(), toml::Value::String(derived_name(&training_name, "validation")));
         section.insert("seed".into(), toml::Value::Integer(self.validation.seed as i64));
         if let Some(r) = self.validation.replicates {
             section.insert("replicates".into(), toml::Value::Integer(r as i64));

@@ -26,7 +26,7 @@ use super::search::{HistoryRow, TuneOutcome};
 use super::spec::Robust;
 use super::worst_case::{WorstCaseReport, search_into, write_outputs};
 use crate::study::Executor;
-use crate::study::spec::Study;
+use crate::study::spec::{Study, derived_name};
 
 /// What a tune reports while it runs.
 pub enum Progress<'a> {
@@ -149,7 +149,7 @@ pub fn run_rounds(
         };
         let (value, breaks) = (problem.value(&w.evaluation), problem.breaks(&w.evaluation));
         let gap = if breaks { f64::INFINITY } else { value.map_or(f64::INFINITY, |v| v - set_worst) };
-        let name = format!("{} (worst case of round {r})", file.training.section.name);
+        let name = derived_name(&file.training.section.name, &format!("worst_case_round_{r}"));
         let scenario = Study::load(&problem.scenario_text(&w.parameters, Some(&name))?, exec)?;
         let converged = gap <= robust.tolerance;
         let added = !converged && r + 1 < robust.rounds;

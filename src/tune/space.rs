@@ -15,7 +15,7 @@
 //! are folded into the cube by reflection at the faces ([`fold`]), so the cost it sees is
 //! continuous and a bound is reached without a flat region beyond it.
 
-use crate::config_error::ConfigError;
+use crate::config_error::{ConfigError, check};
 
 /// How a parameter's unit coordinate maps to its physical value.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
@@ -108,10 +108,17 @@ impl Parameter {
                 format!("must be < upper (got lower = {}, upper = {})", self.lower, self.upper),
             ));
         }
+        check::finite_width(&format!("{key}.upper"), self.lower, self.upper)?;
         if self.scale == Scale::Log && !(self.lower > 0.0) {
             return Err(ConfigError::new(
                 format!("{key}.lower"),
                 format!("must be > 0 for scale = \"log\" (got {})", self.lower),
+            ));
+        }
+        if self.scale == Scale::Log && !(self.upper / self.lower).is_finite() {
+            return Err(ConfigError::new(
+                format!("{key}.upper"),
+                format!("the ratio {} / {} of the range overflows to infinity", self.upper, self.lower),
             ));
         }
         if self.width() == 0 {

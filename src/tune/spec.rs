@@ -103,6 +103,8 @@ pub struct Polish {
 
 /// Largest number of starts (Sobol points of `sobol_burley`).
 const MAX_STARTS: usize = 1 << 16;
+/// Largest swarm (each particle holds a few vectors of the parameters).
+const MAX_PARTICLES: usize = 1 << 16;
 
 impl Search {
     /// Check every field; errors name `tune.search.<field>`.
@@ -126,8 +128,8 @@ impl Search {
                     return err("initial_step", format!("must be in (0, 1] (got {initial_step})"));
                 }
             }
-            Method::ParticleSwarm { particles } if particles < 2 => {
-                return err("particles", format!("must be ≥ 2 (got {particles})"));
+            Method::ParticleSwarm { particles } if !(2..=MAX_PARTICLES).contains(&particles) => {
+                return err("particles", format!("must be in 2..={MAX_PARTICLES} (got {particles})"));
             }
             Method::ParticleSwarm { .. } => {}
         }

@@ -40,7 +40,7 @@ use crate::atomic_write;
 use crate::config_error::ConfigError;
 use crate::study::design::{FactorKind, splitmix64};
 use crate::study::evaluate::thread_pool;
-use crate::study::spec::{Study, set_path, toml_error};
+use crate::study::spec::{Study, derived_name, set_path, toml_error};
 use crate::study::{Executor, StudyError};
 
 /// Swarm starts: the box's centre, then scrambled Sobol points.
@@ -394,7 +394,7 @@ pub fn search_into(
 /// `worst.toml` (when there is a worst scenario) and `worst_case.json` of `report`.
 pub fn write_outputs(problem: &WorstCase, report: &WorstCaseReport, out: &Path) -> Result<(), TuneError> {
     if let Some(w) = report.worst {
-        let name = format!("{} (worst case of {})", problem.study.section.name, problem.controller_name());
+        let name = derived_name(&problem.study.section.name, &format!("worst_case_{}", problem.controller_name()));
         let text = problem.scenario_text(&report.outcome.history[w].parameters, Some(&name))?;
         write_file(&out.join("worst.toml"), text.as_bytes())?;
     }

@@ -221,6 +221,121 @@ fn a_damaged_chunk_is_set_aside_and_its_runs_rerun() {
     assert_eq!(std::fs::read_dir(&aside).unwrap().count(), 1);
 }
 
+/// `summarize`, `report` and `run` of `out` all refuse it (exit 4) naming `named`.
+fn every_reader_refuses(s: &Path, out: &Path, named: &Path, why: &str) {
+    let report = out.with_extension("report");
+    let summarize = summarize(out);
+    let report = detumble(&["report", out.to_str().unwrap(), "--out", report.to_str().unwrap()]);
+    let run = run(s, out, &[]);
+    let name = named.to_str().unwrap();
+    for (cmd, o) in [("summarize", summarize), ("report", report), ("run", run)] {
+        assert_eq!(code(&o), 4, "{cmd} with {name}: {}", stderr(&o));
+        assert!(stderr(&o).contains(name) && stderr(&o).contains(why), "{cmd} with {name}: {}", stderr(&o));
+    }
+}
+
+#[test]
+fn a_file_that_looks_like_a_chunk_outside_the_row_set_is_refused_by_every_reader() {
+    let d = tmp("integrity", "stray");
+    let s = fast_study(&d);
+    let out = d.join("res");
+    assert_eq!(code(&run(&s, &out, &["--chunk-rows", "50"])), 0);
+    let want = canonical_rows(&out).unwrap();
+    let chunk = chunks_of(&out, "shard-0-of-1")[1].clone();
+    let name = chunk.file_name().unwrap().to_str().unwrap().to_string();
+    let runs = out.join("runs");
+    let copies = [
+        runs.join("backup").join(&name),
+        runs.join(&name),
+        runs.join("shard-0-of-1/old").join(&name),
+        runs.join("shard-5-of-2").join(&name),
+        runs.join("shard-00-of-1").join(&name),
+        runs.join("shard-0-of-1/_copy.parquet"),
+        runs.join("shard-0-of-1").join(format!("{name}.bak")),
+        runs.join("_set_aside/shard-0-of-1/chunk.parquet"),
+    ];
+    for copy in &copies {
+        std::fs::create_dir_all(copy.parent().unwrap()).unwrap();
+        std::fs::copy(&chunk, copy).unwrap();
+        every_reader_refuses(&s, &out, copy, "look like chunks");
+        std::fs::remove_file(copy).unwrap();
+    }
+    // what a killed writer leaves (its temporary, see atomic_write) and a set-aside chunk are
+    // not rows a reader of runs/**/*.parquet sees
+    let shard = runs.join("shard-0-of-1");
+    std::fs::copy(&chunk, shard.join(format!(".tmp-chunk-000000000050.parquet-{}-0", u32::MAX))).unwrap();
+    std::fs::copy(&chunk, runs.join("_set_aside/shard-0-of-1").join(format!("{name}.duplicate"))).unwrap();
+    std::fs::write(runs.join("README.txt"), "notes").unwrap();
+    assert_eq!(code(&summarize(&out)), 0);
+    let o = run(&s, &out, &[]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(canonical_rows(&out).unwrap() == want);
+}
+
+/// Rewrite `chunk` (of one batch) as the row ranges `slices` (offset, length) of it, under
+/// the name of a chunk with the new bytes' CRC-32 (so that the name's check passes);
+/// returns the new path.
+fn rewrite_chunk(chunk: &Path, slices: &[(usize, usize)]) -> PathBuf {
+    use arrow_array::UInt64Array;
+    use parquet::arrow::ArrowWriter;
+    use parquet::file::properties::WriterProperties;
+    let file = std::fs::File::open(chunk).unwrap();
+    let builder = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file).unwrap();
+    let meta = builder.metadata().file_metadata().key_value_metadata().cloned();
+    let batches: Vec<_> = builder.build().unwrap().map(Result::unwrap).collect();
+    assert_eq!(batches.len(), 1);
+    let mut bytes = Vec::new();
+    let props = WriterProperties::builder().set_key_value_metadata(meta).build();
+    let mut w = ArrowWriter::try_new(&mut bytes, batches[0].schema(), Some(props)).unwrap();
+    for &(offset, len) in slices {
+        w.write(&batches[0].slice(offset, len)).unwrap();
+    }
+    w.close().unwrap();
+    let ids = batches[0].column_by_name("run_id").unwrap();
+    let first = ids.as_any().downcast_ref::<UInt64Array>().unwrap().value(slices[0].0);
+    let path = chunk.with_file_name(format!("chunk-{first:012}-{:08x}.parquet", crc32fast::hash(&bytes)));
+    std::fs::remove_file(chunk).unwrap();
+    std::fs::write(&path, bytes).unwrap();
+    path
+}
+
+#[test]
+fn a_chunk_that_repeats_a_run_or_has_no_checksum_in_its_name_is_damaged() {
+    let d = tmp("integrity", "repeats");
+    let s = fast_study(&d);
+    let out = d.join("res");
+    assert_eq!(code(&run(&s, &out, &["--chunk-rows", "50"])), 0);
+    let want = canonical_rows(&out).unwrap();
+    // its 50 rows but the last, then the 49th again
+    let chunk = chunks_of(&out, "shard-0-of-1")[1].clone();
+    let repeated = rewrite_chunk(&chunk, &[(0, 49), (48, 1)]);
+    let o = summarize(&out);
+    assert_eq!(code(&o), 4, "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("damaged") && err.contains(repeated.to_str().unwrap()), "{err}");
+    let follows = err.split("damaged (run_id ").nth(1).and_then(|t| t.split_once(" follows run_id "));
+    assert!(follows.is_some_and(|(a, b)| b.starts_with(&format!("{a} "))), "a run twice: {err}");
+    let o = run(&s, &out, &[]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(stderr(&o).contains("set aside") && stderr(&o).contains("150 already done, 50 run"), "{}", stderr(&o));
+    assert!(canonical_rows(&out).unwrap() == want);
+    assert!(!repeated.exists());
+    // the legacy name without a CRC-32: its bytes cannot be checked, so it is not a chunk
+    let chunk = chunks_of(&out, "shard-0-of-1")[0].clone();
+    let legacy = chunk.with_file_name("chunk-000000000000.parquet");
+    std::fs::rename(&chunk, &legacy).unwrap();
+    let o = summarize(&out);
+    assert_eq!(code(&o), 4, "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("chunk-000000000000.parquet") && stderr(&o).contains("its name is not"),
+        "{}",
+        stderr(&o)
+    );
+    let o = run(&s, &out, &[]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(canonical_rows(&out).unwrap() == want);
+}
+
 /// A tmpfs of `kib` KiB mounted on `dir`, unmounted when dropped.
 struct Tmpfs(PathBuf);
 

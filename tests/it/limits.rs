@@ -292,12 +292,153 @@ fn simulate_and_run_report_a_diverged_run_alike() {
 }
 
 #[test]
-fn a_time_history_beyond_its_limit_is_refused_before_it_is_allocated() {
-    let d = tmp("limits", "trace");
-    // 1e6 s at one sample per 1 ms: 1e9 samples of every column
-    let study = write(&d, "study.toml", two_link_study("").replace("duration_s = 0.1", "duration_s = 1e6"));
+fn a_run_beyond_the_step_limit_is_refused_by_every_command_before_it_is_allocated() {
+    let d = tmp("limits", "steps");
+    // the issue's 1e9 s (validate passed it, run and worst-case then allocated 16 TB), and
+    // 6000 s at one step per 1 ms, which only simulate's time-history check refused
+    for (name, duration) in [("huge", "1e9"), ("long", "6000.0")] {
+        let text = two_link_study("").replace("duration_s = 0.1", &format!("duration_s = {duration}"));
+        let study = write(&d, &format!("{name}.toml"), text);
+        let out = existing_out(&d);
+        let needles = ["scenario.duration_s", "integration steps", "limit of 5000000"];
+        refused(&["validate", study.to_str().unwrap()], 2, &needles);
+        for cmd in ["run", "simulate"] {
+            refused(&[cmd, study.to_str().unwrap(), "--out", out.to_str().unwrap()], 2, &needles);
+        }
+        assert_untouched(&out);
+    }
+    // worst-case reads the same study check
+    let box_ = "design = \"random\"\nsamples = 2\n[[study.factors]]\npath = \"plant.eps\"\nuniform = { low = 0.0, high = 1.0 }";
+    let study = two_link_study(box_).replace("duration_s = 0.1", "duration_s = 1e9");
+    let study = write(&d, "worst.toml", study);
     let out = existing_out(&d);
-    let args = ["simulate", study.to_str().unwrap(), "--out", out.to_str().unwrap(), "--no-figures"];
-    refused(&args, 2, &["scenario.record_every_s", "5000000"]);
-    assert_eq!(std::fs::read_dir(&out).unwrap().count(), 0, "nothing written");
+    let args = ["worst-case", study.to_str().unwrap(), "--controller", "hinf", "--metric", "iae_rad_s"];
+    refused(&[&args[..], &["--out", out.to_str().unwrap()]].concat(), 2, &["scenario.duration_s", "5000000"]);
+    assert_untouched(&out);
+}
+
+#[test]
+fn a_swarm_and_a_synth_vertex_beyond_their_limits_are_refused() {
+    let d = tmp("limits", "swarm");
+    let text = crate::tune_cli::tune_text(10, "particles = 1000000000");
+    let tune = write(&d, "tune.toml", text.replace("method = \"nelder-mead\"", "method = \"particle-swarm\""));
+    let out = existing_out(&d);
+    let args = ["tune", tune.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    refused(&args, 2, &["tune.search.particles", "2..=65536", "1000000000"]);
+    assert_untouched(&out);
+    // a 200 × 200 A (3.2 GB in the LMIs)
+    let row = format!("[{}]", vec!["0.0"; 200].join(", "));
+    let a = format!("[{}]", vec![row.as_str(); 200].join(", "));
+    let synth = format!(
+        "[synth]\nproblem = \"explicit\"\n[[synth.vertices]]\na = {a}\nb1 = [[1.0]]\nb2 = [[1.0]]\nc1 = [[1.0]]\nd11 = [[0.0]]\nd12 = [[1.0]]\n"
+    );
+    let synth = write(&d, "synth.toml", synth);
+    let args = ["synth", synth.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    refused(&args, 2, &["synth.vertices[0].a", "200×200", "limit of 64"]);
+    assert_untouched(&out);
+}
+
+#[test]
+fn a_manifest_beyond_the_run_limit_and_a_folder_without_one_are_refused() {
+    let d = tmp("limits", "manifest");
+    let folder = d.join("res");
+    std::fs::create_dir_all(&folder).unwrap();
+    let manifest = r#"{"format": "detumble-results", "study_hash": "0", "n_runs": 1000000000000000}"#;
+    write(&folder, "manifest.json", manifest);
+    let f = folder.to_str().unwrap();
+    let report = d.join("report");
+    for args in [vec!["summarize", f], vec!["sensitivity", f], vec!["report", f, "--out", report.to_str().unwrap()]] {
+        refused(&args, 4, &["manifest.json", "1000000000000000", "limit of 10000000 runs"]);
+    }
+    std::fs::remove_file(folder.join("manifest.json")).unwrap();
+    for args in [vec!["summarize", f], vec!["sensitivity", f]] {
+        refused(&args, 4, &["no manifest.json"]);
+    }
+    assert!(!report.exists());
+}
+
+#[test]
+fn threads_and_workers_beyond_the_cap_are_capped_or_refused() {
+    let d = tmp("limits", "threads");
+    let tune = write(&d, "tune.toml", crate::tune_cli::tune_text(4, ""));
+    let out = d.join("tune");
+    let o = detumble(&["tune", tune.to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "1000000"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(stderr(&o).contains("warning: --threads 1000000 capped at"), "{}", stderr(&o));
+    let text = crate::tune_cli::tune_text(4, "");
+    let study = write(&d, "study.toml", &text[..text.find("[[tune.parameters]]").unwrap()]);
+    let out = d.join("worst");
+    let args = ["worst-case", study.to_str().unwrap(), "--controller", "pd", "--metric", "iae_rad_s", "--budget", "8"];
+    let o = detumble(&[&args[..], &["--threads", "1000000", "--out", out.to_str().unwrap()]].concat());
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(stderr(&o).contains("warning: --threads 1000000 capped at"), "{}", stderr(&o));
+    // serve refuses (its workers each run a job's processes)
+    let root = d.join("serve");
+    let args = ["serve", "--root", root.to_str().unwrap(), "--bind", "127.0.0.1:0", "--workers", "1000000"];
+    refused(&args, 2, &["--workers 1000000", "more than the limit of"]);
+    assert!(!root.exists(), "nothing written");
+}
+
+#[test]
+fn names_are_identifiers_so_that_no_output_leaves_its_folder() {
+    let d = tmp("limits", "names");
+    let out = existing_out(&d);
+    let escape = d.join("escaped");
+    for name in ["../escaped", "/abs/path", "a b", "-x", ".hidden", "", &"n".repeat(65)] {
+        let text = two_link_study("").replace("[controllers.hinf]", &format!("[controllers.{name:?}]"));
+        let study = write(&d, "study.toml", text);
+        let key = format!("controllers.{name}");
+        for args in [
+            vec!["validate", study.to_str().unwrap()],
+            vec!["run", study.to_str().unwrap(), "--out", out.to_str().unwrap()],
+            vec!["simulate", study.to_str().unwrap(), "--out", out.to_str().unwrap(), "--no-figures"],
+        ] {
+            refused(&args, 2, &[&key, "is not a name", "A-Z, a-z, 0-9, _ and -"]);
+        }
+        assert_untouched(&out);
+        assert!(!escape.exists(), "{name}: written outside --out");
+    }
+    let study = write(&d, "study.toml", two_link_study("").replace("name = \"limits\"", "name = \"my <b>study</b>\""));
+    refused(&["validate", study.to_str().unwrap()], 2, &["study.name", "is not a name"]);
+    // a name of 64 such characters is one
+    let name = format!("A-z_0{}", "9".repeat(59));
+    let study =
+        write(&d, "study.toml", two_link_study("").replace("[controllers.hinf]", &format!("[controllers.{name}]")));
+    let o = detumble(&["validate", study.to_str().unwrap()]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+}
+
+#[test]
+fn ranges_whose_width_overflows_are_refused() {
+    let d = tmp("limits", "width");
+    for (design, range, key) in [
+        ("design = \"random\"\nsamples = 2", "uniform = { low = -1.7e308, high = 1.7e308 }", "plant.eps.uniform"),
+        ("", "linspace = { from = -1.7e308, to = 1.7e308, steps = 3 }", "plant.eps.linspace"),
+    ] {
+        let body = format!("{design}\n[[study.factors]]\npath = \"plant.eps\"\n{range}");
+        let study = write(&d, "study.toml", two_link_study(&body));
+        refused(&["validate", study.to_str().unwrap()], 2, &[key, "overflows to infinity"]);
+    }
+    let text = crate::tune_cli::tune_text(4, "");
+    let wide = text.replacen(
+        "lower = 0.5\nupper = 50.0\nscale = \"log\"",
+        "lower = -1.7e308\nupper = 1.7e308\nscale = \"linear\"",
+        1,
+    );
+    assert_ne!(wide, text);
+    let tune = write(&d, "tune.toml", wide);
+    let out = existing_out(&d);
+    refused(
+        &["tune", tune.to_str().unwrap(), "--out", out.to_str().unwrap()],
+        2,
+        &["tune.parameters[0].upper", "overflows"],
+    );
+    let ratio = text.replacen("lower = 0.5\nupper = 50.0", "lower = 1e-300\nupper = 1e300", 1);
+    let tune = write(&d, "tune.toml", ratio);
+    refused(
+        &["tune", tune.to_str().unwrap(), "--out", out.to_str().unwrap()],
+        2,
+        &["tune.parameters[0].upper", "overflows"],
+    );
+    assert_untouched(&out);
 }

@@ -260,11 +260,22 @@ fn explicit_polytope(raw: &[RawVertex]) -> Result<Polytope, ConfigError> {
     })
 }
 
-/// A matrix from its rows: at least one row, all of one length, finite.
+/// Largest dimension (rows, columns) of a vertex matrix: the LMIs' memory grows fast
+/// with the states (a 200-state vertex took 3.2 GB).
+const MAX_MATRIX_DIM: usize = 64;
+
+/// A matrix from its rows: at least one row, all of one length, at most
+/// [`MAX_MATRIX_DIM`] of each, finite.
 fn matrix(key: &str, rows: &[Vec<f64>]) -> Result<DMatrix<f64>, ConfigError> {
     let ncols = rows.first().map_or(0, Vec::len);
     if ncols == 0 {
         return Err(ConfigError::new(key, "must be a non-empty array of non-empty rows"));
+    }
+    if rows.len().max(ncols) > MAX_MATRIX_DIM {
+        return Err(ConfigError::new(
+            key,
+            format!("is {}×{ncols}: more than the limit of {MAX_MATRIX_DIM} rows or columns", rows.len()),
+        ));
     }
     if let Some(i) = rows.iter().position(|r| r.len() != ncols) {
         return Err(ConfigError::new(
