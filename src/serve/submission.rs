@@ -55,7 +55,7 @@ mod tests {
 
     #[test]
     fn a_toml_error_names_its_key() {
-        let refused = check("[study]\nname = \"x\"\nseed = 1.5\n").unwrap_err();
+        let refused = check("[study]\nname = \"x\"\nseed = \n[plant]\nkind = \"mock\"\n").unwrap_err();
         assert!(refused.message.contains("study.seed: "), "{}", refused.message);
         assert_eq!(refused.key.as_deref(), Some("study.seed"));
     }

@@ -1,7 +1,9 @@
 //! Bounded input sizes and the documented exit codes, driving the `detumble` binary:
 //! every oversized input is refused quickly with exit 2 and a message naming the key and
-//! the limit, before anything is written; I/O failures exit 1; `simulate` and `run`
-//! report a run's ending the same way. One test binary (fast linking).
+//! the limit, before anything is written (an oversized manifest: exit 4, naming it);
+//! thread counts are capped; names are identifiers, so no output leaves its folder; ranges
+//! whose width overflows are refused; I/O failures exit 1; `simulate` and `run` report a
+//! run's ending the same way. One test binary (fast linking).
 
 use crate::common::{detumble, tmp};
 
