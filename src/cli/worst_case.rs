@@ -22,7 +22,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget};
 
 use super::run::print_progress_lines;
 use crate::study::builtin::study_text;
-use crate::study::{EXIT_OK, StudyError, load_study_text};
+use crate::study::{EXIT_OK, load_study_text};
 use crate::tune::TuneError;
 use crate::tune::search::HistoryRow;
 use crate::tune::worst_case::{Goal, WorstCase, WorstCaseReport, run_worst_case};
@@ -51,7 +51,8 @@ pub struct WorstCaseArgs {
     /// Output folder: created, or resumed when it holds this search's history.
     #[arg(long)]
     pub out: PathBuf,
-    /// Worker threads (default: number of CPUs).
+    /// Worker threads (default: number of CPUs; at most 4 × the number of CPUs, more is
+    /// capped with a warning).
     #[arg(long)]
     pub threads: Option<usize>,
     /// Most seconds between progress lines (the first lines come sooner: after 1, 2, 4, … s).
@@ -71,9 +72,7 @@ pub fn run(args: &WorstCaseArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn inner(args: &WorstCaseArgs) -> Result<u8, TuneError> {
-    if args.threads == Some(0) {
-        return Err(StudyError::Arg { arg: "--threads".into(), reason: "must be ≥ 1".into() }.into());
-    }
+    let threads = super::threads_arg(args.threads)?;
     if !(args.progress_secs > 0.0 && args.progress_secs < 1e9) {
         let reason = format!("must be > 0 s and < 1e9 s, got {}", args.progress_secs);
         return Err(StudyError::Arg { arg: "--progress-secs".into(), reason }.into());
@@ -95,7 +94,7 @@ fn inner(args: &WorstCaseArgs) -> Result<u8, TuneError> {
         let (stop, stopped) = mpsc::channel::<()>();
         let (lines, every) = (bar.clone(), Duration::from_secs_f64(args.progress_secs));
         scope.spawn(move || print_progress_lines(&lines, 0, every, &stopped, "evaluations"));
-        let report = run_worst_case(&problem, exec.as_ref(), &args.out, args.threads, &mut progress);
+        let report = run_worst_case(&problem, exec.as_ref(), &args.out, threads, &mut progress);
         drop(stop);
         report
     })?;
