@@ -25,6 +25,7 @@ use crate::study::builtin::study_text;
 use crate::study::{EXIT_OK, load_study_text};
 use crate::tune::TuneError;
 use crate::tune::search::HistoryRow;
+use crate::study::StudyError;
 use crate::tune::worst_case::{Goal, WorstCase, WorstCaseReport, run_worst_case};
 
 /// Arguments of `worst-case`.
