@@ -23,3 +23,5 @@ pub mod serve;
 pub mod sim;
 pub mod study;
 pub mod tune;
+
+pub use control::registry::Registry;

@@ -22,6 +22,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+use crate::Registry;
 use crate::study::{EXIT_INTERNAL, EXIT_INVALID, StudyError};
 
 /// Robustness studies of space-robot controllers (H∞ sliding mode, backstepping + FTISMDO).
@@ -102,6 +103,33 @@ impl Failure {
 impl From<StudyError> for Failure {
     fn from(e: StudyError) -> Self {
         Failure { code: e.exit_code(), error: e.into() }
+    }
+}
+
+/// The whole command line of a binary, with the designs of `registry` besides the built-in
+/// ones: `fn main() -> ExitCode { detumble::cli::main_with(Registry::default().with_controller::<MyPd>("my_pd")) }`
+/// (see docs/custom-controller.md). Parses the arguments, runs the command, prints an
+/// error and maps it to the exit code.
+///
+/// # Panics
+/// If a registry was installed already in this process.
+pub fn main_with(registry: Registry) -> ExitCode {
+    // .cargo/config.toml builds for x86-64-v3: say so rather than die of SIGILL
+    #[cfg(all(target_arch = "x86_64", target_feature = "fma"))]
+    if !(std::arch::is_x86_feature_detected!("fma") && std::arch::is_x86_feature_detected!("avx2")) {
+        eprintln!(
+            "error: this build targets x86-64-v3 (AVX2, FMA), which this CPU lacks; rebuild without \
+             the rustflags in .cargo/config.toml (results are the same to the bit, only slower)"
+        );
+        return ExitCode::from(1);
+    }
+    registry.install().expect("one registry per process");
+    match run(Cli::parse()) {
+        Ok(code) => code,
+        Err(failure) => {
+            eprintln!("error: {:#}", failure.error);
+            ExitCode::from(failure.code)
+        }
     }
 }
 

@@ -13,6 +13,7 @@ pub mod hinf;
 pub mod joint_space;
 pub mod lmi;
 pub mod observer;
+pub mod registry;
 
 use nalgebra::SVector;
 

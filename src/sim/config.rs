@@ -331,6 +331,7 @@ impl RunConfig {
             None => Err(ConfigError::new("controllers", format!("no controller named {name:?}"))),
             Some(ControllerConfig::Backstepping(b)) => b.validate(&prefix),
             Some(ControllerConfig::Hinf(h)) => h.validate(&prefix, self.plant.controlled_dof()?),
+            Some(ControllerConfig::User(u)) => u.validate(&prefix, self.plant.controlled_dof()?),
         }
     }
 }
@@ -343,7 +344,7 @@ mod tests {
         let cfg = RunConfig::from_toml_str(text)?;
         match &cfg.controllers["backstepping"] {
             ControllerConfig::Backstepping(b) => Ok(b.beta1),
-            ControllerConfig::Hinf(_) => panic!("not a backstepping controller"),
+            _ => panic!("not a backstepping controller"),
         }
     }
 

@@ -103,7 +103,7 @@ pub fn run(cfg: &RunConfig, controller: &str, scenario_seed: u64, with_trace: bo
             };
             let beta1 = match ctrl {
                 ControllerConfig::Backstepping(b) => b.beta1.unwrap_or(f64::NAN),
-                ControllerConfig::Hinf(_) => f64::NAN,
+                ControllerConfig::Hinf(_) | ControllerConfig::User(_) => f64::NAN,
             };
             let sc = &cfg.scenario;
             let along = sample_along(p, &sc.reference, sc.dt_s, sc.duration_s)?;

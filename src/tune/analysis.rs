@@ -61,6 +61,7 @@ impl Analysis {
         let form = |c: &ControllerConfig| match c {
             ControllerConfig::Hinf(h) => Ok(h.effective_form()),
             ControllerConfig::Backstepping(_) => Err("a backstepping controller has no linear gain".to_string()),
+            ControllerConfig::User(u) => Err(format!("a {:?} controller has no linear gain", u.design())),
         };
         let key = format!("controllers.{controller}");
         match analysis.config(study, controller).and_then(|c| form(&c)) {
