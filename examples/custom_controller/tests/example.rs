@@ -1,5 +1,5 @@
 //! The example binary on its shipped files: its study runs the user's PD and the built-in
-//! designs on the same draws (paired rows), a misspelt design is refused naming its key,
+//! designs on the same draws (paired rows) and in `simulate` and `worst-case`, a misspelt design is refused naming its key,
 //! and its tune improves the PD's validation objective beyond the CI.
 
 use std::collections::BTreeMap;
@@ -98,7 +98,24 @@ fn the_study_runs_the_users_pd_and_the_built_in_designs_on_the_same_draws() {
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
     let metrics = [sim.join("metrics.json"), sim.join("pd/metrics.json")];
     assert!(metrics.iter().any(|m| m.exists()), "no metrics.json in {}", sim.display());
-    for d in [&out, &plain, &sim] {
+    // `worst-case` searches the study's box for the PD's largest error after the pulse
+    let worst = scratch("worst");
+    let o = custom_controller(&[
+        "worst-case",
+        study.to_str().unwrap(),
+        "--controller",
+        "pd",
+        "--metric",
+        "peak_error_after_onset_rad",
+        "--budget",
+        "12",
+        "--out",
+        worst.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let w: toml::Table = std::fs::read_to_string(worst.join("worst.toml")).unwrap().parse().unwrap();
+    assert_eq!(w["controllers"]["pd"]["design"].as_str(), Some("pd_compensated"));
+    for d in [&out, &plain, &sim, &worst] {
         let _ = std::fs::remove_dir_all(d);
     }
     let _ = std::fs::remove_file(builtin);
