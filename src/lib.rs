@@ -2,7 +2,7 @@
 //!
 //! Modules by concern: [`model`] (plants), [`control`] (designs), [`sim`] (the closed
 //! loop), [`math`] (inner-loop elementary functions), [`lane`] (its number type: one run
-//! or four in SIMD lanes), [`integrator`] (fixed-step Runge–Kutta), [`study`] (Monte Carlo engine),
+//! or four in SIMD lanes), [`number`] (how numbers are printed for people), [`integrator`] (fixed-step Runge–Kutta), [`study`] (Monte Carlo engine),
 //! [`tune`] (gain tuning), [`report`] (tables and figures), [`serve`] (the job queue and its
 //! HTTP API), [`cli`]; [`config_error`] (a rejected
 //! input key and why) and [`atomic_write`] (how every file is written) are shared by all of them.
@@ -18,6 +18,7 @@ pub mod integrator;
 pub mod lane;
 pub mod math;
 pub mod model;
+pub mod number;
 pub mod report;
 pub mod serve;
 pub mod sim;

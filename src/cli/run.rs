@@ -17,8 +17,9 @@ use std::process::ExitCode;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 
+use crate::number::{num, quantity};
 use crate::study::runner::{DEFAULT_FLUSH_INTERVAL, RunOptions, run_in_folder};
 use crate::study::store::{ResultsFolder, Shard};
 use crate::study::{EXIT_OK, EXIT_RUNS_FAILED, Executor, StudyError, load_study, load_study_with};
@@ -99,8 +100,11 @@ fn inner(args: &RunArgs, given: Option<&dyn Executor>) -> Result<u8, StudyError>
     let out = args.out.as_ref().expect("clap requires --out without --dry-run");
     let bar = ProgressBar::with_draw_target(Some(0), ProgressDrawTarget::stderr());
     bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} runs · {per_sec} · ETA {eta}")
+        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} runs · {rate} runs/s · ETA {eta}")
             .expect("valid template")
+            .with_key("rate", |s: &ProgressState, w: &mut dyn std::fmt::Write| {
+                let _ = write!(w, "{}", num(s.per_sec()));
+            })
             .progress_chars("=> "),
     );
     let opts = RunOptions {
@@ -133,15 +137,15 @@ fn inner(args: &RunArgs, given: Option<&dyn Executor>) -> Result<u8, StudyError>
     })?;
     let secs = r.elapsed.as_secs_f64();
     eprintln!(
-        "{}: shard {}/{}: {} runs, {} already done, {} run in {:.2} s ({:.0} runs/s), {} not ok ({} infeasible){} → {}",
+        "{}: shard {}/{}: {} runs, {} already done, {} run in {} ({} runs/s), {} not ok ({} infeasible){} → {}",
         study.section.name,
         shard.k,
         shard.n,
         r.runs_in_shard,
         r.already_done,
         r.executed,
-        secs,
-        r.executed as f64 / secs.max(1e-9),
+        quantity(secs, "s"),
+        num(r.executed as f64 / secs.max(1e-9)),
         r.failed,
         study.infeasible_runs(|id| shard.contains(id)),
         if r.set_aside > 0 { format!(", {} chunk(s) set aside", r.set_aside) } else { String::new() },
@@ -173,9 +177,9 @@ pub fn print_progress_lines(bar: &ProgressBar, start: u64, every: Duration, stop
         wait = (wait * 2).min(every);
         let (done, total) = (bar.position(), bar.length().unwrap_or(0));
         let rate = (done - start.min(done)) as f64 / t0.elapsed().as_secs_f64();
-        let eta = if rate > 0.0 { format!("{:.0} s", total.saturating_sub(done) as f64 / rate) } else { "?".into() };
+        let eta = if rate > 0.0 { quantity(total.saturating_sub(done) as f64 / rate, "s") } else { "?".into() };
         let message = bar.message();
         let message = if message.is_empty() { message } else { format!(", {message}") };
-        eprintln!("progress: {done}/{total} {unit}, {rate:.1} {unit}/s, ETA {eta}{message}");
+        eprintln!("progress: {done}/{total} {unit}, {} {unit}/s, ETA {eta}{message}", num(rate));
     }
 }

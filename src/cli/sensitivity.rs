@@ -13,6 +13,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use crate::number::num;
 use crate::study::sensitivity::{SobolIndices, factor_name, sensitivity, write_sensitivity};
 use crate::study::summary::RunTable;
 use crate::study::{EXIT_OK, EXIT_RUNS_FAILED, StudyError};
@@ -59,7 +60,7 @@ pub fn run(args: &SensitivityArgs) -> anyhow::Result<ExitCode> {
             if i.value.is_nan() {
                 "—".to_string()
             } else {
-                format!("{:.3} [{:.3}, {:.3}]", i.value, i.ci95_low, i.ci95_high)
+                format!("{} [{}, {}]", num(i.value), num(i.ci95_low), num(i.ci95_high))
             }
         };
         println!("controller\tgrid_point\tmetric\tfactor\tn\tS1 [95 % CI]\tST [95 % CI]");

@@ -10,6 +10,7 @@ use anyhow::Context;
 
 use super::Failure;
 use crate::config_error::ConfigError;
+use crate::number::quantity;
 use crate::report::figures::write_figures;
 use crate::report::scenario::Scenario;
 use crate::sim::config::RunConfig;
@@ -141,7 +142,7 @@ pub fn simulate_runs(cfg: &RunConfig, names: &[String], seed: u64) -> Result<Vec
     for name in names {
         let started = std::time::Instant::now();
         let out = crate::sim::run::run(cfg, name, seed, true)?;
-        eprintln!("{name}: {} in {:.2} s", describe(&out.ending), started.elapsed().as_secs_f64());
+        eprintln!("{name}: {} in {}", describe(&out.ending), quantity(started.elapsed().as_secs_f64(), "s"));
         outputs.push((name.clone(), out));
     }
     Ok(outputs)

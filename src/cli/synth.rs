@@ -20,6 +20,7 @@ use crate::control::lmi::Status;
 use crate::control::lmi::file::SynthFile;
 use crate::control::lmi::generated::GridCheck;
 use crate::control::lmi::synthesis::{Synthesis, synthesise};
+use crate::number::{num, quantity};
 use crate::study::{EXIT_OK, EXIT_RUNS_FAILED};
 
 /// Arguments of `synth`.
@@ -113,20 +114,25 @@ fn gain_toml(k: &DMatrix<f64>, gamma: f64, source: &std::path::Path) -> String {
 
 fn summary_line(syn: &Synthesis, check: Option<&GridCheck>, out: &std::path::Path) -> String {
     let head = match (&syn.status, syn.gamma) {
-        (Status::Optimal, Some(g)) => format!("optimal: γ_min = {g:.6}"),
+        (Status::Optimal, Some(g)) => format!("optimal: γ_min = {}", num(g)),
         (Status::Certified, Some(g)) => {
-            format!("certified (clarabel: {}; every LMI verified by eigenvalues): γ = {g:.6}", syn.solver_status)
+            format!("certified (clarabel: {}; every LMI verified by eigenvalues): γ = {}", syn.solver_status, num(g))
         }
         (Status::NumericalFailure(words), _) => format!("numerical_failure ({words})"),
         (s, _) => s.name().to_string(),
     };
     let grid = check.map_or(String::new(), |c| match c.worst_norm {
         Some(w) => {
-            format!("; grid check: {} points, worst norm {w:.6}, max Re λ {:.4}", c.points, c.max_real_eigenvalue)
+            format!("; grid check: {} points, worst norm {}, max Re λ {}", c.points, num(w), num(c.max_real_eigenvalue))
         }
         None => {
-            format!("; grid check: {} points, UNSTABLE somewhere (max Re λ {:.4})", c.points, c.max_real_eigenvalue)
+            format!("; grid check: {} points, UNSTABLE somewhere (max Re λ {})", c.points, num(c.max_real_eigenvalue))
         }
     });
-    format!("synth: {head}{grid}; {} iterations, {:.1} ms → {}", syn.iterations, syn.solve_time_s * 1e3, out.display())
+    format!(
+        "synth: {head}{grid}; {} iterations, {} → {}",
+        syn.iterations,
+        quantity(syn.solve_time_s, "s"),
+        out.display()
+    )
 }

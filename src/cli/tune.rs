@@ -23,6 +23,7 @@ use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
+use crate::number::{num, quantity};
 use crate::report::summary_plots::plot_lines;
 use crate::study::builtin::study_text;
 use crate::study::{EXIT_OK, EXIT_RUNS_FAILED, StudyError};
@@ -137,7 +138,7 @@ fn status_line(file: &TuneFile, rows: &[HistoryRow], budget: u64) -> String {
 /// `best J = … at evaluation i`, or that there is none yet.
 fn best_text(file: &TuneFile, rows: &[HistoryRow]) -> String {
     let best = best_feasible(rows, &file.spec.objective).map(|i| &rows[i]);
-    best.map_or("no feasible candidate yet".into(), |r| format!("best J = {} at evaluation {}", r.cost, r.index))
+    best.map_or("no feasible candidate yet".into(), |r| format!("best J = {} at evaluation {}", num(r.cost), r.index))
 }
 
 /// When the plain progress lines are due (at most every `every`), and the ETA they give:
@@ -159,13 +160,13 @@ impl ProgressLines {
         self.last = Instant::now();
         let rate = (done - n_first) as f64 / t_first.elapsed().as_secs_f64();
         let left = (budget as usize).saturating_sub(done) as f64;
-        Some(if rate > 0.0 { format!("{:.0} s", left / rate) } else { "?".into() })
+        Some(if rate > 0.0 { quantity(left / rate, "s") } else { "?".into() })
     }
 }
 
 /// `round r: best J = …; worst case … (set's worst …, gap …): added | converged | last`.
 fn round_line(r: &Round) -> String {
-    let best = r.tune.best_row().map_or("no feasible candidate".into(), |b| format!("best J = {}", b.cost));
+    let best = r.tune.best_row().map_or("no feasible candidate".into(), |b| format!("best J = {}", num(b.cost)));
     let found = match (r.found, r.breaks) {
         (_, true) => "a scenario that breaks the controller".to_string(),
         (Some(v), false) => format!("worst case {v}"),
@@ -181,11 +182,11 @@ fn round_line(r: &Round) -> String {
 fn final_line(file: &TuneFile, report: &TuneReport, elapsed: Duration, args: &TuneArgs) -> String {
     let o = &report.outcome;
     let head = format!(
-        "tune of {}: {} ({} replayed) in {:.1} s, {}",
+        "tune of {}: {} ({} replayed) in {}, {}",
         file.controller_name(),
         status_line(file, &o.history, file.spec.search.budget),
         report.replayed,
-        elapsed.as_secs_f64(),
+        quantity(elapsed.as_secs_f64(), "s"),
         o.stop
     );
     let head = match &report.robust {
@@ -200,11 +201,11 @@ fn final_line(file: &TuneFile, report: &TuneReport, elapsed: Duration, args: &Tu
     match &report.validation {
         Some(v) => format!(
             "{head}; validation: start J = {}, best J = {}, start − best = {} (95 % CI [{}, {}]), {} → {}",
-            v.start.value,
-            v.best.value,
-            v.difference.value,
-            v.difference.ci95.low,
-            v.difference.ci95.high,
+            num(v.start.value),
+            num(v.best.value),
+            num(v.difference.value),
+            num(v.difference.ci95.low),
+            num(v.difference.ci95.high),
             if file.spec.objective.feasible(&v.best_check) {
                 "the best keeps every constraint there"
             } else {

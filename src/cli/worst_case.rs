@@ -21,6 +21,7 @@ use std::time::{Duration, Instant};
 use indicatif::{ProgressBar, ProgressDrawTarget};
 
 use super::run::print_progress_lines;
+use crate::number::{num, quantity};
 use crate::study::builtin::study_text;
 use crate::study::{EXIT_OK, StudyError, load_study_text};
 use crate::tune::TuneError;
@@ -114,8 +115,8 @@ fn worst_text(problem: &WorstCase, rows: &[HistoryRow]) -> String {
 /// `worst <metric> = … at evaluation i`, or how it breaks the controller.
 fn row_text(problem: &WorstCase, r: &HistoryRow) -> String {
     let what = match problem.value(&r.evaluation) {
-        Some(v) if !problem.breaks(&r.evaluation) => format!("worst {} = {v}", problem.goal.metric()),
-        Some(v) => format!("BREAKS {}: {} = {v}", problem.controller_name(), problem.goal.metric()),
+        Some(v) if !problem.breaks(&r.evaluation) => format!("worst {} = {}", problem.goal.metric(), num(v)),
+        Some(v) => format!("BREAKS {}: {} = {}", problem.controller_name(), problem.goal.metric(), num(v)),
         None => {
             format!("BREAKS {}: {}", problem.controller_name(), r.evaluation.status.reason().unwrap_or("runs failed"))
         }
@@ -130,12 +131,12 @@ fn final_line(problem: &WorstCase, report: &WorstCaseReport, elapsed: Duration, 
         None => "no scenario scored".into(),
     };
     format!(
-        "worst case of {}: {overall}; search: {} ({} evaluations, {} replayed, {:.1} s, {}); equal-budget Sobol sample: {} → {}",
+        "worst case of {}: {overall}; search: {} ({} evaluations, {} replayed, {}, {}); equal-budget Sobol sample: {} → {}",
         problem.controller_name(),
         worst_text(problem, &o.history),
         o.history.len(),
         report.replayed,
-        elapsed.as_secs_f64(),
+        quantity(elapsed.as_secs_f64(), "s"),
         o.stop,
         worst_text(problem, &report.sobol),
         args.out.display()

@@ -180,7 +180,7 @@ pub fn heatmap(
                         fill.filled(),
                     )))
                     .map_err(err)?;
-                let text = if v.is_finite() { format!("{v:.3}") } else { "–".into() };
+                let text = crate::number::num(v);
                 let style =
                     TextStyle::from(("sans-serif", 11).into_font()).pos(plotters::style::text_anchor::Pos::new(
                         plotters::style::text_anchor::HPos::Center,

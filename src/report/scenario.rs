@@ -3,6 +3,7 @@
 
 use crate::model::space_robot::SpaceRobotMode;
 use crate::model::urdf_plant::UrdfBase;
+use crate::number::{num, quantity};
 use crate::sim::config::{PlantConfig, RunConfig};
 use crate::sim::disturbance::{DisturbanceConfig, PulseConfig};
 
@@ -70,18 +71,19 @@ impl Scenario {
     }
 }
 
-/// "15 N·m 20 ms at 0, 10, 30 s", "200 N on the end effector, 10 ms at 1 s", "noise ±4e-6 N·m".
+/// "15 N·m 20 ms at 0, 10, 30 s", "200 N on the end effector, 10 ms at 1 s", "noise ±4 µN·m"
+/// (numbers as [`num`] prints them).
 fn describe_disturbance(d: &DisturbanceConfig) -> String {
     match d {
         DisturbanceConfig::Pulse(p) => describe_pulse(p),
-        DisturbanceConfig::UniformNoise(n) => format!("noise ±{:e} N·m", n.amplitude_n_m),
+        DisturbanceConfig::UniformNoise(n) => format!("noise ±{}", quantity(n.amplitude_n_m, "N·m")),
     }
 }
 
 fn describe_pulse(p: &PulseConfig) -> String {
     let size = match (p.amplitude_n_m, p.force_n) {
-        (Some(a), _) => format!("{a} N·m"),
-        (None, Some(f)) => format!("{f} N on the end effector,"),
+        (Some(a), _) => quantity(a, "N·m"),
+        (None, Some(f)) => format!("{} on the end effector,", quantity(f, "N")),
         (None, None) => "pulse".into(),
     };
     let joints = p
@@ -90,12 +92,12 @@ fn describe_pulse(p: &PulseConfig) -> String {
         .map_or(String::new(), |j| format!(" on q{}", j.iter().map(usize::to_string).collect::<Vec<_>>().join(", q")));
     let mut when = Vec::new();
     if !p.times_s.is_empty() {
-        when.push(format!("at {} s", p.times_s.iter().map(f64::to_string).collect::<Vec<_>>().join(", ")));
+        when.push(format!("at {} s", p.times_s.iter().map(|t| num(*t)).collect::<Vec<_>>().join(", ")));
     }
     if let Some(period) = p.period_s {
-        when.push(format!("every {period} s"));
+        when.push(format!("every {}", quantity(period, "s")));
     }
-    format!("{size} {} ms{joints} {}", p.width_s * 1e3, when.join(" and "))
+    format!("{size} {}{joints} {}", quantity(p.width_s, "s"), when.join(" and "))
 }
 
 #[cfg(test)]

@@ -30,6 +30,7 @@ use super::design::{SaltelliNoise, SaltelliScheme};
 use super::executor::RunStatus;
 use super::store::{self, col};
 use crate::atomic_write::{self, AtomicFile, Durability};
+use crate::number::{num, percent};
 
 /// The run records of a folder, columnar, sorted by run_id.
 #[derive(Debug, Clone, Default)]
@@ -532,22 +533,6 @@ fn stats_columns(s: &[Stats]) -> Vec<ArrayRef> {
     get.iter().map(|g| Arc::new(Float64Array::from_iter(s.iter().map(|x| opt(g(x))))) as ArrayRef).collect()
 }
 
-/// A rate as `12.50 %`, `–` when undefined.
-fn percent(rate: f64) -> String {
-    if rate.is_nan() { "–".into() } else { format!("{:.2} %", 100.0 * rate) }
-}
-
-/// A number as `0.1234`, `1.234e-5`, `–` when undefined (the tables of summaries and reports).
-pub fn fmt(v: f64) -> String {
-    if v.is_nan() {
-        "–".into()
-    } else if v == 0.0 || (v.abs() >= 1e-3 && v.abs() < 1e5) {
-        format!("{v:.4}")
-    } else {
-        format!("{v:.3e}")
-    }
-}
-
 /// Read a results folder and write `summary.parquet`, `paired_differences.parquet`
 /// and `summary.md` into `out`.
 pub fn summarize(root: &Path, out: &Path) -> Result<Summary, StudyError> {
@@ -638,14 +623,14 @@ pub fn summarize(root: &Path, out: &Path) -> Result<Summary, StudyError> {
             x.n_infeasible,
             percent(x.failure_rate()),
             st.n,
-            fmt(st.mean),
-            fmt(st.ci95_low),
-            fmt(st.ci95_high),
-            fmt(st.std),
-            fmt(st.p50),
-            fmt(st.p95),
-            fmt(st.p99),
-            fmt(st.max)
+            num(st.mean),
+            num(st.ci95_low),
+            num(st.ci95_high),
+            num(st.std),
+            num(st.p50),
+            num(st.p95),
+            num(st.p99),
+            num(st.max)
         ));
     }
     if !p.is_empty() {
@@ -658,10 +643,10 @@ pub fn summarize(root: &Path, out: &Path) -> Result<Summary, StudyError> {
                 t.controllers[x.a],
                 t.controllers[x.b],
                 st.n,
-                fmt(st.mean),
-                fmt(st.ci95_low),
-                fmt(st.ci95_high),
-                fmt(st.std)
+                num(st.mean),
+                num(st.ci95_low),
+                num(st.ci95_high),
+                num(st.std)
             ));
         }
     }
@@ -686,7 +671,7 @@ pub fn summarize(root: &Path, out: &Path) -> Result<Summary, StudyError> {
             let fv: String = x
                 .factor_values
                 .as_ref()
-                .map(|v| v.iter().map(|f| format!(" {} |", fmt(*f))).collect())
+                .map(|v| v.iter().map(|f| format!(" {} |", num(*f))).collect())
                 .unwrap_or_default();
             md.push_str(&format!(
                 "| {} | {} | {} |{fv} {} | {} | {} | {} | [{}, {}] | {} | {} |\n",
@@ -696,11 +681,11 @@ pub fn summarize(root: &Path, out: &Path) -> Result<Summary, StudyError> {
                 x.n_runs,
                 x.n_infeasible,
                 percent(x.failure_rate()),
-                fmt(st.mean),
-                fmt(st.ci95_low),
-                fmt(st.ci95_high),
-                fmt(st.p95),
-                fmt(st.max)
+                num(st.mean),
+                num(st.ci95_low),
+                num(st.ci95_high),
+                num(st.p95),
+                num(st.max)
             ));
         }
     }

@@ -185,7 +185,7 @@ fn summarize_counts_infeasible_rows_apart_from_failures() {
     assert_eq!(seen, 2 + 2 * 4, "two overall rows and one per controller and design point");
     let md = std::fs::read_to_string(out.join("summary/summary.md")).unwrap();
     assert!(md.contains("| infeasible | 4 |"), "{md}");
-    assert!(md.contains("| rms_error_rad | hinf | 8 | 4 | 0.00 % |"), "{md}");
+    assert!(md.contains("| rms_error_rad | hinf | 8 | 4 | 0 % |"), "{md}");
 }
 
 /// `run --shard K/N` counts the infeasible runs of its shard: the `hinf` runs have odd

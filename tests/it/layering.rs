@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 
 /// The layers, lowest first, by their top-level modules.
 const LAYERS: [&[&str]; 9] = [
-    &["math", "lane", "integrator", "config_error", "atomic_write"],
+    &["math", "lane", "integrator", "config_error", "atomic_write", "number"],
     &["model"],
     &["control"],
     &["sim"],
