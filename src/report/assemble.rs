@@ -1,5 +1,7 @@
 //! The comparison report of one or several folders, as [`Block`]s: per results folder its
-//! overview, verdict, robustness curves, heatmap of the paired difference, distributions,
+//! overview (with a banner when it is partial: `220 of 320 runs`, every statistic over the
+//! runs there), headline ([`super::headline`]), verdict, robustness curves, heatmap of the
+//! paired difference, distributions,
 //! Pareto view, failure map, Sobol indices (Saltelli designs) and the mean of every
 //! metric; per tune folder its convergence and start against best, then its validation
 //! folder as a results folder. Only the metric columns that apply to the plant (a value in
@@ -7,9 +9,9 @@
 //! distribution; labels are the metric descriptors' words with units.
 //!
 //! A folder is refused (exit 4, nothing written) when it is not a results or tune folder,
-//! holds no run, is incomplete or has damaged, duplicate or foreign chunks.
+//! holds no run or has damaged, duplicate or foreign chunks; a partial one (a study still
+//! running, or run by shards) is reported.
 
-use crate::study::summary::fmt as num;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -17,7 +19,9 @@ use arrow_array::{Array, Float64Array, StringArray, UInt64Array};
 
 use super::charts::{self, Band};
 use super::document::{Block, Figure, Table};
+use super::headline::{Choice, Headline, Statistic, headline, headline_query};
 use super::verdict::{FAILURE_RATE, Judged, Verdict, headline_metrics, t975_macro, verdict_query, verdicts};
+use crate::number::{num, percent, quantity_as};
 use crate::sim::metrics::{column_info, unit_symbol};
 use crate::study::StudyError;
 use crate::study::sensitivity::sensitivity;
@@ -53,7 +57,8 @@ fn refuse(path: &Path, reason: impl Into<String>) -> StudyError {
     StudyError::Folder { path: path.to_path_buf(), reason: reason.into() }
 }
 
-/// Read a results or tune folder, refusing one the report cannot be made of.
+/// Read a results or tune folder, refusing one the report cannot be made of (a partial
+/// one is read: [`RunTable::incompleteness`] tells).
 pub fn read_folder(path: &Path) -> Result<Folder, StudyError> {
     if path.join("tune.json").is_file() {
         return read_tune(path);
@@ -64,12 +69,6 @@ pub fn read_folder(path: &Path) -> Result<Folder, StudyError> {
     let table = RunTable::read(path)?;
     if table.is_empty() {
         return Err(refuse(path, "the results folder holds no run; `detumble run` on its study fills it"));
-    }
-    if let Some(what) = table.incompleteness() {
-        return Err(refuse(
-            path,
-            format!("the results folder is {what}; `detumble run` on it runs the missing ones, then report"),
-        ));
     }
     let reasons = fail_reasons(path, &table)?;
     Ok(Folder::Results { path: path.to_path_buf(), table: Box::new(table), reasons })
@@ -117,9 +116,15 @@ fn read_tune(path: &Path) -> Result<Folder, StudyError> {
     Ok(Folder::Tune { path: path.to_path_buf(), summary, history, validation: Box::new(read_folder(&validation)?) })
 }
 
-/// The report's blocks for `folders` (already read).
-pub fn assemble(folders: &[Folder]) -> Vec<Block> {
-    let mut r = Report { blocks: Vec::new(), figures: 0 };
+/// The report's blocks for `folders` (already read), their headlines judging `choice`
+/// (refused when it names a metric a results folder does not have).
+pub fn assemble(folders: &[Folder], choice: &Choice) -> Result<Vec<Block>, StudyError> {
+    for f in folders {
+        if let Some((_, t)) = results_of(f) {
+            choice.resolve(t)?;
+        }
+    }
+    let mut r = Report { blocks: Vec::new(), figures: 0, choice: choice.clone() };
     r.blocks.push(Block::Text(format!(
         "Report of {} folder(s), made by detumble {}. Each table is followed by the DuckDB query that gives its \
          numbers from the Parquet files (run it with `duckdb` from the folder the paths are relative to). Lower is \
@@ -133,7 +138,7 @@ pub fn assemble(folders: &[Folder]) -> Vec<Block> {
     if folders.len() > 1 {
         r.across(folders);
     }
-    r.blocks
+    Ok(r.blocks)
 }
 
 /// Of a design point and controller: runs, not-ok runs by `failed` / `infeasible`, the first reason.
@@ -144,6 +149,8 @@ type FailureCounts<'a> = (u64, BTreeMap<&'static str, u64>, Option<&'a str>, Opt
 struct Report {
     blocks: Vec<Block>,
     figures: usize,
+    /// The metrics and statistics of the headlines.
+    choice: Choice,
 }
 
 /// A metric column in words with its unit.
@@ -254,7 +261,16 @@ impl Report {
             t.controllers.iter().map(|c| format!("`{c}`")).collect::<Vec<_>>().join(", "),
             if factors.is_empty() { "none".to_string() } else { factors.join(", ") }
         ));
+        if !t.is_complete() {
+            self.push(Block::Banner(format!(
+                "Partial results: {} of {} runs. Every statistic below is over these runs only; `detumble run` on \
+                 the folder runs the missing ones.",
+                t.len(),
+                t.n_runs
+            )));
+        }
         if t.controllers.len() >= 2 {
+            self.headlines(&dir, t);
             self.verdict(&dir, t);
         }
         self.robustness(t);
@@ -265,6 +281,95 @@ impl Report {
             self.sobol(&dir, t);
         }
         self.means(&dir, t);
+    }
+
+    /// Per pair of designs: the headline table (each chosen statistic of each metric), one
+    /// sentence per metric, then the failures and infeasible runs.
+    fn headlines(&mut self, dir: &str, t: &RunTable) {
+        let chosen = self.choice.resolve(t).unwrap_or_default();
+        let failures = verdicts(t);
+        self.heading(2, "Headline");
+        self.text(format!(
+            "Per pair of designs and metric, over the paired scenarios (both runs ok): the mean paired difference with \
+             its 95 % CI (Student t) and the win rate (share of the pairs a is lower, ties half); the tail, p95(a) − \
+             p95(b) with a 95 % bootstrap CI ({} resamples of the pairs, seed {}); the worst case, max(a) − max(b). A \
+             design is better when the CI excludes 0 (for the max: when its max is lower). `detumble report \
+             --headline METRIC=STAT,…` chooses the statistics (default {}).",
+            super::headline::BOOTSTRAP_RESAMPLES,
+            super::headline::BOOTSTRAP_SEED,
+            super::headline::DEFAULT_STATISTICS
+        ));
+        for (a, b) in pairs(t.controllers.len()) {
+            let (na, nb) = (&t.controllers[a], &t.controllers[b]);
+            self.heading(3, format!("Headline: `{na}` (a) against `{nb}` (b)"));
+            let found: Vec<Headline> =
+                chosen.iter().map(|(m, st)| headline(t, a, b, *m, st)).filter(|h| h.n > 0).collect();
+            let metrics: Vec<&str> = found.iter().map(|h| t.metrics[h.metric].as_str()).collect();
+            let mut quantiles: Vec<u8> = chosen
+                .iter()
+                .flat_map(|(_, st)| {
+                    st.iter().filter_map(|s| if let Statistic::Quantile(q) = s { Some(*q) } else { None })
+                })
+                .collect();
+            quantiles.sort_unstable();
+            quantiles.dedup();
+            let mut table = Table {
+                header: [
+                    "metric",
+                    "column",
+                    "statistic",
+                    "better",
+                    "pairs",
+                    "a",
+                    "b",
+                    "a − b",
+                    "95 % CI",
+                    "a / b",
+                    "win rate of a",
+                ]
+                .map(String::from)
+                .to_vec(),
+                query: (!metrics.is_empty()).then(|| headline_query(dir, na, nb, &metrics, &quantiles)),
+                ..Default::default()
+            };
+            for h in &found {
+                let column = &t.metrics[h.metric];
+                for l in &h.lines {
+                    let better = match l.a_better() {
+                        Some(true) => na.clone(),
+                        Some(false) => nb.clone(),
+                        None => "no clear difference".into(),
+                    };
+                    table.rows.push(vec![
+                        metric_label(column),
+                        format!("`{column}`"),
+                        l.statistic.name(),
+                        better,
+                        h.n.to_string(),
+                        num(l.a),
+                        num(l.b),
+                        num(l.diff),
+                        if l.statistic == Statistic::Max { "–".into() } else { ci(l.ci95.0, l.ci95.1) },
+                        num(l.ratio()),
+                        if l.statistic == Statistic::Mean { percent(h.win_rate_a) } else { String::new() },
+                    ]);
+                }
+            }
+            if found.is_empty() {
+                self.text(format!(
+                    "No scenario yet where both `{na}` and `{nb}` ran ok with a value of a headline metric: nothing to compare."
+                ));
+            } else {
+                self.push(Block::Table(table));
+            }
+            for h in &found {
+                self.text(headline_sentence(t, na, nb, h));
+            }
+            let rate = failures
+                .iter()
+                .find(|x| x.a == a && x.b == b && x.design_point.is_none() && x.judged == Judged::FailureRate);
+            self.text(failure_sentence(t, a, b, rate));
+        }
     }
 
     fn verdict(&mut self, dir: &str, t: &RunTable) {
@@ -285,7 +390,7 @@ impl Report {
                 x.n.to_string(),
                 num(x.mean),
                 ci(x.ci95.0, x.ci95.1),
-                num(x.win_rate_a),
+                percent(x.win_rate_a),
                 num(x.median_ratio),
             ]
         };
@@ -321,7 +426,7 @@ impl Report {
                         Some(c) => format!("`{}` is better (mean a − b {} {})", t.controllers[c], num(x.mean), ci(x.ci95.0, x.ci95.1)),
                         None => format!("no clear difference (mean a − b {} {})", num(x.mean), ci(x.ci95.0, x.ci95.1)),
                     },
-                    if x.win_rate_a.is_nan() { "–".into() } else { format!("{:.1} %", 100.0 * x.win_rate_a) },
+                    percent(x.win_rate_a),
                     x.n,
                     won(a),
                     won(b),
@@ -857,16 +962,85 @@ impl Report {
                 }
                 let feasible = rows.iter().filter(|&&i| !t.infeasible[i]).count();
                 let failed = rows.iter().filter(|&&i| !t.ok[i] && !t.infeasible[i]).count();
-                row.push(if feasible == 0 {
-                    "–".into()
-                } else {
-                    format!("{:.2} %", 100.0 * failed as f64 / feasible as f64)
-                });
+                row.push(if feasible == 0 { "–".into() } else { percent(failed as f64 / feasible as f64) });
                 table.rows.push(row);
             }
         }
         self.push(Block::Table(table));
     }
+}
+
+/// `recovery time (s): `bs` is better on the mean by 1.2 s (…) and wins 83 % of the 320
+/// paired scenarios; in the tail (p95) …; in the worst case (max) ….`
+fn headline_sentence(t: &RunTable, na: &str, nb: &str, h: &Headline) -> String {
+    let unit = column_info(&t.metrics[h.metric]).map_or("", |i| i.unit);
+    let parts: Vec<String> = h
+        .lines
+        .iter()
+        .map(|l| {
+            // one SI prefix for the numbers of a statistic
+            let reference = [l.a, l.b, l.diff, l.ci95.0, l.ci95.1]
+                .into_iter()
+                .filter(|v| v.is_finite())
+                .fold(0.0, |m: f64, v| m.max(v.abs()));
+            let q = |v: f64| quantity_as(v, unit, reference);
+            let on = match l.statistic {
+                Statistic::Mean => "on the mean,".to_string(),
+                Statistic::Quantile(95) => "in the tail, p95,".to_string(),
+                Statistic::Quantile(p) => format!("at p{p},"),
+                Statistic::Max => "in the worst case, max,".to_string(),
+            };
+            let ci95 = match l.statistic {
+                Statistic::Max => format!("{} against {}", q(l.a), q(l.b)),
+                Statistic::Mean => format!("a − b 95 % CI [{}, {}]", q(l.ci95.0), q(l.ci95.1)),
+                Statistic::Quantile(_) => format!("a − b bootstrap 95 % CI [{}, {}]", q(l.ci95.0), q(l.ci95.1)),
+            };
+            let ratio = format!("a / b = {}", num(l.ratio()));
+            let what = match l.a_better() {
+                Some(true) => format!("`{na}` is better {on} lower by {} ({ci95}; {ratio})", q(-l.diff)),
+                Some(false) => format!("`{nb}` is better {on} lower by {} ({ci95}; {ratio})", q(l.diff)),
+                None => format!("no clear difference {on} a − b = {} ({ci95}; {ratio})", q(l.diff)),
+            };
+            if l.statistic == Statistic::Mean {
+                format!("{what}, and `{na}` wins {} of the {} paired scenarios", percent(h.win_rate_a), h.n)
+            } else {
+                what
+            }
+        })
+        .collect();
+    format!("{}: {}.", metric_label(&t.metrics[h.metric]), parts.join("; "))
+}
+
+/// `Failures: `a` 3 of 160 feasible runs (1.875 %), `b` 0 of 160 (0 %); paired a − b …;
+/// infeasible runs: …`.
+fn failure_sentence(t: &RunTable, a: usize, b: usize, rate: Option<&Verdict>) -> String {
+    let of = |c: usize| {
+        let rows: Vec<usize> = (0..t.len()).filter(|&i| t.controller[i] == c).collect();
+        let infeasible = rows.iter().filter(|&&i| t.infeasible[i]).count();
+        let failed = rows.iter().filter(|&&i| !t.ok[i] && !t.infeasible[i]).count();
+        let feasible = rows.len() - infeasible;
+        let share = if feasible == 0 { f64::NAN } else { failed as f64 / feasible as f64 };
+        (format!("`{}` {failed} of {feasible} feasible runs ({})", t.controllers[c], percent(share)), infeasible)
+    };
+    let ((fa, ia), (fb, ib)) = (of(a), of(b));
+    let paired = rate.filter(|v| v.n > 0).map_or(String::new(), |v| {
+        let verdict = match v.better() {
+            Some(c) => format!("`{}` fails less", t.controllers[c]),
+            None => "no clear difference".into(),
+        };
+        format!(
+            "; over the {} scenarios where both are feasible, a − b = {} (95 % CI [{}, {}]): {verdict}",
+            v.n,
+            percent(v.mean),
+            percent(v.ci95.0),
+            percent(v.ci95.1)
+        )
+    });
+    format!(
+        "Failures (runs of a feasible design not ok): {fa}, {fb}{paired}. Infeasible runs (the design cannot be built \
+         at the point): `{}` {ia}, `{}` {ib}.",
+        t.controllers[a], t.controllers[b]
+    )
 }
 
 /// The command that replays run `run_id` of the results folder `dir` (`detumble simulate`).

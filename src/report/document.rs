@@ -8,6 +8,8 @@ pub enum Block {
     Heading(u8, String),
     /// A paragraph of plain text.
     Text(String),
+    /// A paragraph set apart in bold (a partial folder's `220 of 320 runs`).
+    Banner(String),
     /// A table, with the DuckDB query that reproduces it.
     Table(Table),
     /// A figure (SVG).
@@ -55,7 +57,8 @@ const STYLE: &str = "body{font-family:sans-serif;max-width:1100px;margin:2em aut
 table{border-collapse:collapse;margin:0.5em 0;font-size:0.9em}th,td{border:1px solid #bbb;padding:0.2em 0.5em;\
 text-align:right}th{background:#eee}td:first-child,th:first-child{text-align:left}pre{background:#f6f6f6;\
 padding:0.6em;overflow-x:auto;font-size:0.85em}figure{margin:1em 0}figcaption{font-size:0.9em;color:#444}\
-svg{max-width:100%;height:auto}details{margin:0.3em 0}";
+svg{max-width:100%;height:auto}details{margin:0.3em 0}.banner{background:#fff3cd;border:1px solid #e0c060;\
+padding:0.5em 0.8em}";
 
 /// The HTML page.
 pub fn to_html(title: &str, blocks: &[Block]) -> String {
@@ -67,6 +70,9 @@ pub fn to_html(title: &str, blocks: &[Block]) -> String {
         match b {
             Block::Heading(level, text) => h.push_str(&format!("<h{level}>{}</h{level}>\n", inline_html(text))),
             Block::Text(text) => h.push_str(&format!("<p>{}</p>\n", inline_html(text))),
+            Block::Banner(text) => {
+                h.push_str(&format!("<p class=\"banner\"><strong>{}</strong></p>\n", inline_html(text)))
+            }
             Block::Table(t) => {
                 let mut table = String::from("<table>\n<tr>");
                 for c in &t.header {
@@ -122,6 +128,7 @@ pub fn to_markdown(blocks: &[Block]) -> String {
         match b {
             Block::Heading(level, text) => m.push_str(&format!("{} {text}\n\n", "#".repeat(usize::from(*level)))),
             Block::Text(text) => m.push_str(&format!("{text}\n\n")),
+            Block::Banner(text) => m.push_str(&format!("> **{text}**\n\n")),
             Block::Table(t) => {
                 let head: Vec<String> = t.header.iter().map(|c| cell_md(c)).collect();
                 m.push_str(&format!("| {} |\n|{}\n", head.join(" | "), "---|".repeat(t.header.len())));

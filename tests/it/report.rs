@@ -1,7 +1,9 @@
-//! `detumble report`: the verdict tables recomputed with DuckDB from the Parquet (python3
-//! `duckdb`), the pages of `default` and of a reduced `eps_pulse_sweep_2link` (2 replicates
-//! instead of 16, otherwise the shipped study) loaded in headless Chromium, and the folders
-//! it refuses. DuckDB and Chromium are required (`.ci/install`): a missing one fails.
+//! `detumble report`: the headline and verdict tables recomputed with DuckDB from the
+//! Parquet (python3 `duckdb`), the pages of `default` and of a reduced
+//! `eps_pulse_sweep_2link` (2 replicates instead of 16, otherwise the shipped study) loaded
+//! in headless Chromium, a partial folder reported under its banner, the folders it
+//! refuses, and no number a person reads with more than 5 significant digits. DuckDB and
+//! Chromium are required (`.ci/install`): a missing one fails.
 
 use crate::common::{detumble, root, tmp};
 
@@ -61,22 +63,45 @@ fn report(folders: &[&Path], out: &Path) -> Output {
     detumble(&a)
 }
 
-/// Reads `report.md`; for every table under a `### Verdict` heading runs the DuckDB query
-/// printed after it and checks each number of the table against the query's, to the
-/// printed precision, and the `better` column against the query's CI.
-const RECOMPUTE: &str = r#"
+/// The Python helpers of [`RECOMPUTE`] and [`HEADLINE`]: a number as `detumble::number`
+/// prints it (4 significant digits, thin-space thousands, `%`) checked against DuckDB's.
+const SAME: &str = r#"
 import re, sys, duckdb
 md = open(sys.argv[1]).read()
-def tol(s):
-    m = re.fullmatch(r"-?\d+\.(\d+)(?:e(-?\d+))?", s)
-    assert m, f"not a number: {s!r}"
-    return 0.5 * 10 ** -len(m.group(1)) * 10 ** int(m.group(2) or 0) * 1.0001 + 1e-12
+def parse(s):
+    assert re.fullmatch(r"-?[0-9][0-9\u202f]*(\.[0-9]+)?(e-?[0-9]+)?( %)?", s), f"not a number: {s!r}"
+    v = float(s.removesuffix(" %").replace("\u202f", ""))
+    return v / 100 if s.endswith(" %") else v
 def same(shown, value, what):
     if shown == "–":
         assert value is None, f"{what}: shown –, DuckDB {value}"
         return
-    assert value is not None and abs(float(shown) - value) <= tol(shown), f"{what}: shown {shown}, DuckDB {value}"
+    assert value is not None and abs(parse(shown) - value) <= 5.001e-4 * abs(value) + 1e-12, f"{what}: shown {shown}, DuckDB {value}"
+def run(query):
+    con = duckdb.connect()
+    stmts = [s for s in query.split(";\n") if s.strip()]
+    for s in stmts[:-1]:
+        con.execute(s)
+    res = con.execute(stmts[-1]).fetchall()
+    cols = [d[0] for d in con.description]
+    return [dict(zip(cols, r)) for r in res], cols
+def table(sec):
+    lines = sec.split("\n")
+    head = next(i for i, l in enumerate(lines) if l.startswith("| "))
+    header = [c.strip() for c in lines[head].strip("|").split(" | ")]
+    rows = []
+    for l in lines[head + 2:]:
+        if not l.startswith("| "):
+            break
+        rows.append(dict(zip(header, [c.strip() for c in l.strip()[2:-2].split(" | ")])))
+    return rows, sec.split("```sql\n", 1)[1].split("\n```", 1)[0]
 checked = 0
+"#;
+
+/// Reads `report.md`; for every table under a `### Verdict` heading runs the DuckDB query
+/// printed after it and checks each number of the table against the query's, to the
+/// printed precision, and the `better` column against the query's CI.
+const RECOMPUTE: &str = r#"
 for sec in md.split("\n### ")[1:]:
     title = sec.split("\n", 1)[0]
     if not title.startswith("Verdict"):
@@ -91,12 +116,8 @@ for sec in md.split("\n### ")[1:]:
         rows.append([c.strip() for c in l.strip()[2:-2].split(" | ")])
     query = sec.split("```sql\n", 1)[1].split("\n```", 1)[0]
     a, b = re.findall(r"`([^`]+)` \(([ab])\)", title)[0][0], re.findall(r"`([^`]+)` \(b\)", title)[0]
-    con = duckdb.connect()
-    stmts = [s for s in query.split(";\n") if s.strip()]
-    for s in stmts[:-1]:
-        con.execute(s)
-    res = con.execute(stmts[-1]).fetchall()
-    cols = [d[0] for d in con.description]
+    res, cols = run(query)
+    res = [[d[c] for c in cols] for d in res]
     per_point = "design_point" in cols
     got = {}
     for r in res:
@@ -122,10 +143,67 @@ for sec in md.split("\n### ")[1:]:
 print(checked)
 "#;
 
-fn recompute_verdicts(md: &Path) -> usize {
-    let o = Command::new("python3").arg("-c").arg(RECOMPUTE).arg(md).output().expect("python3 (with duckdb) runs");
+/// Reads `report.md`; for every table under a `### Headline` heading runs the DuckDB query
+/// printed after it and checks the point values of each row (a, b, a − b, a / b; the mean's
+/// CI and win rate) and its `better` column (the mean's and the max's from DuckDB, a
+/// quantile's from its bootstrap CI, which must hold the point value).
+const HEADLINE: &str = r#"
+for sec in md.split("\n### ")[1:]:
+    title = sec.split("\n", 1)[0]
+    if not title.startswith("Headline"):
+        continue
+    a, b = re.findall(r"`([^`]+)` \(a\)", title)[0], re.findall(r"`([^`]+)` \(b\)", title)[0]
+    rows, query = table(sec)
+    res, cols = run(query)
+    got = {d["metric"]: d for d in res}
+    for cell in rows:
+        d = got[cell["column"].strip("`")]
+        st = cell["statistic"]
+        what = f"{title} {cell['column']} {st}"
+        assert int(cell["pairs"]) == d["n"], what
+        if st == "mean":
+            va, vb, lo, hi = d["mean_a"], d["mean_b"], d["ci95_low"], d["ci95_high"]
+            same(cell["a − b"], d["mean_diff"], what + " a − b")
+            same(cell["win rate of a"], float(d["win_rate_a"]), what + " win rate")
+            ci = cell["95 % CI"].strip("[]").split(", ")
+            same(ci[0], lo, what + " ci low")
+            same(ci[1], hi, what + " ci high")
+        elif st == "max":
+            va, vb = d["max_a"], d["max_b"]
+            lo = hi = va - vb
+            assert cell["95 % CI"] == "–", what
+        else:
+            va, vb = d[st + "_a"], d[st + "_b"]
+            lo, hi = (parse(x) for x in cell["95 % CI"].strip("[]").split(", "))
+            assert lo <= parse(cell["a − b"]) <= hi, f"{what}: the bootstrap CI {lo, hi} holds the point value"
+        same(cell["a"], va, what + " a")
+        same(cell["b"], vb, what + " b")
+        same(cell["a − b"], va - vb, what + " a − b")
+        same(cell["a / b"], va / vb if vb != 0 else None, what + " a / b")
+        better = a if hi < 0 else b if lo > 0 else "no clear difference"
+        assert cell["better"] == better, f"{what}: better {cell['better']} vs {better}"
+        checked += 1
+print(checked)
+"#;
+
+fn recompute(script: &str, md: &Path) -> usize {
+    let o = Command::new("python3")
+        .arg("-c")
+        .arg(format!("{SAME}{script}"))
+        .arg(md)
+        .output()
+        .expect("python3 (with duckdb) runs");
     assert!(o.status.success(), "DuckDB recomputation failed:\n{}", stderr(&o));
     String::from_utf8_lossy(&o.stdout).trim().parse().unwrap()
+}
+
+fn recompute_verdicts(md: &Path) -> usize {
+    recompute(RECOMPUTE, md)
+}
+
+/// The headline's numbers, recomputed by DuckDB: the rows checked.
+fn recompute_headlines(md: &Path) -> usize {
+    recompute(HEADLINE, md)
 }
 
 #[test]
@@ -139,6 +217,151 @@ fn every_number_of_the_verdict_tables_is_recomputed_by_duckdb() {
         let n = recompute_verdicts(&out.join("report.md"));
         let points = if folder == &s.default { 20 } else { 300 };
         assert!(n >= judged + points, "{}: {n} rows, overall and per design point", folder.display());
+        // the headline: mean, p95 and max of every headline metric (failure rate aside)
+        assert_eq!(recompute_headlines(&out.join("report.md")), 3 * (judged - 1), "{}", folder.display());
+    }
+}
+
+/// The headline opens the study's section, before the verdict, with one sentence per
+/// metric and the failures; `--headline` chooses the statistics, and a bad one is refused
+/// naming the flag (exit 2, nothing written).
+#[test]
+fn the_report_opens_with_the_headline_and_headline_chooses_its_statistics() {
+    let s = studies();
+    let dir = tmp("report", "headline");
+    let out = dir.join("chosen");
+    let o = detumble(&[
+        "report",
+        s.mock_paired.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--headline",
+        "rms_error_rad=p50,p99,max",
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let (head, verdict) = (md.find("## Headline").unwrap(), md.find("## Verdict").unwrap());
+    assert!(head < verdict, "the headline first");
+    let section = &md[head..verdict];
+    assert!(section.contains("Failures (runs of a feasible design not ok): `stiff`"), "{section}");
+    assert!(section.contains("at p50") && section.contains("in the worst case, max,"), "{section}");
+    assert!(!section.contains("on the mean") && section.contains("| p99 |"), "{section}");
+    assert_eq!(recompute_headlines(&out.join("report.md")), 3);
+    for (bad, why) in [("rms_error_rad=median", "unknown statistic `median`"), ("no_such=mean", "no metric `no_such`")]
+    {
+        let out = dir.join("bad");
+        let o =
+            detumble(&["report", s.mock_paired.to_str().unwrap(), "--out", out.to_str().unwrap(), "--headline", bad]);
+        assert_eq!(code(&o), 2, "{}", stderr(&o));
+        assert!(stderr(&o).contains("--headline") && stderr(&o).contains(why), "{}", stderr(&o));
+        assert!(!out.exists());
+    }
+}
+
+/// A folder with a third of its runs is reported: a banner with the runs there, every
+/// statistic over them, exit 0. Shard 1/3 holds no pair (run_id = 2 · scenario_id +
+/// controller): the headline says so; a third of the chunks of a full run (a run killed
+/// twice) keeps its pairs: the headline and verdicts recomputed by DuckDB.
+#[test]
+fn a_partial_folder_is_reported_under_a_banner_over_the_runs_it_holds() {
+    let dir = tmp("report", "partial");
+    let study = root().join("tests/data/mock_paired.toml");
+    let shard = dir.join("shard");
+    run_study(&study, &shard, &["--shard", "1/3"]);
+    let out = dir.join("out-shard");
+    let o = report(&[&shard], &out);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(stderr(&o).contains("(1 partial)"), "{}", stderr(&o));
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("> **Partial results: 800 of 2400 runs."), "{md}");
+    assert!(md.contains("No scenario yet where both `stiff` and `weak` ran ok"), "{md}");
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("<p class=\"banner\"><strong>Partial results: 800 of 2400 runs."));
+    // a third of the chunks of a full run
+    let chunks = dir.join("chunks");
+    run_study(&study, &chunks, &["--threads", "1", "--chunk-rows", "200"]);
+    let shard_dir = chunks.join("runs/shard-0-of-1");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&shard_dir).unwrap().map(|e| e.unwrap().path()).collect();
+    files.sort();
+    assert_eq!(files.iter().filter(|f| f.extension().is_some_and(|e| e == "parquet")).count(), 12, "{files:?}");
+    for (i, f) in files.iter().filter(|f| f.extension().is_some_and(|e| e == "parquet")).enumerate() {
+        if i % 3 != 0 {
+            std::fs::remove_file(f).unwrap();
+        }
+    }
+    let out = dir.join("out-chunks");
+    let o = report(&[&chunks], &out);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("> **Partial results: 800 of 2400 runs."), "{md}");
+    assert!(recompute_verdicts(&out.join("report.md")) > 3);
+    assert_eq!(recompute_headlines(&out.join("report.md")), 3 * 2);
+}
+
+/// The numbers of `text` with more than 5 significant digits (a decimal point or an
+/// exponent: integers such as run ids and seeds are not measured values), outside the
+/// DuckDB queries (```sql blocks).
+fn long_numbers(text: &str) -> Vec<String> {
+    let prose: String = text
+        .split("```sql")
+        .enumerate()
+        .map(|(i, p)| if i == 0 { p } else { p.split_once("```").map_or("", |x| x.1) })
+        .collect();
+    prose
+        .split(|c: char| !(c.is_ascii_digit() || c == '.' || c == 'e' || c == '-'))
+        .map(|t| t.trim_start_matches(['-', 'e', '.']).trim_end_matches(['-', 'e', '.']))
+        .filter(|t| t.starts_with(|c: char| c.is_ascii_digit()))
+        .filter(|t| {
+            let mantissa = t.split('e').next().unwrap();
+            let float = mantissa.contains('.') || t.contains('e');
+            let digits: String = mantissa.chars().filter(char::is_ascii_digit).collect();
+            float && !mantissa.contains('-') && digits.trim_start_matches('0').len() > 5
+        })
+        .map(String::from)
+        .collect()
+}
+
+/// Every text a person reads goes through `detumble::number`: the report, `summary.md` and
+/// the final lines of `run`, `summarize`, `sensitivity` and `report` hold no number with more than 5
+/// significant digits (the check itself finds one).
+#[test]
+fn no_number_a_person_reads_has_more_than_five_significant_digits() {
+    assert_eq!(
+        long_numbers("J = 0.559903673817141, 1.4953089574821816e-2 and 3.3409/s"),
+        ["0.559903673817141", "1.4953089574821816e-2"]
+    );
+    assert!(
+        long_numbers("0.5599 [12\u{202f}350, 1.235e-5] run 123456789 v0.1.0 ```sql\n0.123456789\n``` 15 %").is_empty()
+    );
+    let s = studies();
+    let dir = tmp("report", "digits");
+    let mut texts: Vec<(String, String)> = Vec::new();
+    for folder in [&s.default, &s.mock_paired, &s.eps_pulse] {
+        let out = dir.join(folder.file_name().unwrap());
+        let o = report(&[folder], &out);
+        texts.push((format!("report of {}", folder.display()), stderr(&o)));
+        texts.push((format!("{}/report.md", out.display()), std::fs::read_to_string(out.join("report.md")).unwrap()));
+        let o = detumble(&["summarize", folder.to_str().unwrap(), "--out", out.join("summary").to_str().unwrap()]);
+        texts.push((format!("summarize {}", folder.display()), stderr(&o) + &String::from_utf8_lossy(&o.stdout)));
+        texts.push((
+            format!("{}/summary.md", out.display()),
+            std::fs::read_to_string(out.join("summary/summary.md")).unwrap(),
+        ));
+    }
+    let saltelli = dir.join("saltelli");
+    let o = detumble(&[
+        "run",
+        root().join("tests/data/mock_saltelli.toml").to_str().unwrap(),
+        "--out",
+        saltelli.to_str().unwrap(),
+    ]);
+    texts.push(("run of mock_saltelli".into(), stderr(&o)));
+    let o = detumble(&["sensitivity", saltelli.to_str().unwrap()]);
+    texts.push(("sensitivity of mock_saltelli".into(), stderr(&o) + &String::from_utf8_lossy(&o.stdout)));
+    for (what, text) in &texts {
+        assert!(text.len() > 20, "{what}: {text}");
+        let long = long_numbers(text);
+        assert!(long.is_empty(), "{what}: {long:?}");
     }
 }
 
@@ -225,7 +448,7 @@ fn two_folders_are_reported_together_with_a_table_across_them() {
 }
 
 #[test]
-fn an_incomplete_empty_or_foreign_folder_is_refused_and_nothing_is_written() {
+fn an_empty_or_foreign_folder_is_refused_and_nothing_is_written() {
     let dir = tmp("report", "refused");
     let half = dir.join("half");
     assert_eq!(run_study(&root().join("tests/data/mock_saltelli.toml"), &half, &["--shard", "0/2"]), 0);
@@ -235,9 +458,7 @@ fn an_incomplete_empty_or_foreign_folder_is_refused_and_nothing_is_written() {
     let foreign = dir.join("foreign");
     std::fs::create_dir_all(&foreign).unwrap();
     std::fs::write(foreign.join("notes.txt"), "not results").unwrap();
-    for (folder, why) in
-        [(&half, "incomplete: 160 of 320 runs"), (&empty, "holds no run"), (&foreign, "not a results folder")]
-    {
+    for (folder, why) in [(&empty, "holds no run"), (&foreign, "not a results folder")] {
         let out = dir.join("out");
         let o = report(&[folder], &out);
         assert_eq!(code(&o), 4, "{}", stderr(&o));
@@ -286,7 +507,7 @@ fn the_failure_map_and_the_worst_runs_print_the_command_that_replays_them() {
         let (metric, value) = (row[0].trim_matches('`'), &row[2]);
         let m = replay(row.last().unwrap(), &dir);
         assert_eq!((m["controller"].as_str(), m["status"].as_str()), (Some(row[1].as_str()), Some("ok")), "{row:?}");
-        assert_eq!(&detumble::study::summary::fmt(m[metric].as_f64().unwrap()), value, "{row:?}");
+        assert_eq!(&detumble::number::num(m[metric].as_f64().unwrap()), value, "{row:?}");
     }
     // every run diverges at once: the failure map replays the first run of each point
     let text = std::fs::read_to_string(&study).unwrap().replace("[scenario]\n", "[scenario]\nmax_error = 1e-3\n");
