@@ -423,6 +423,19 @@ fn the_reports_of_default_and_eps_pulse_sweep_open_in_headless_chromium() {
         assert!(html.contains(factor) && html.contains("plant ε"), "factors in words with units");
         assert!(!html.contains("ee_rms_error_m") && !html.contains("distribution of not recovered"), "2-link only");
         assert_page_ok(&out.join("report.html"), 20);
+        // kept as a test artefact: the page's top (the headline) as a person sees it
+        let shots = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("report-screenshots");
+        std::fs::create_dir_all(&shots).unwrap();
+        let png = shots.join(format!("{}.png", folder.file_name().unwrap().to_str().unwrap()));
+        let _ = std::fs::remove_file(&png);
+        let o = Command::new("chromium")
+            .args(["--headless", "--no-sandbox", "--disable-gpu", "--window-size=1200,1600"])
+            .arg(format!("--screenshot={}", png.display()))
+            .arg(format!("file://{}", out.join("report.html").display()))
+            .output()
+            .expect("chromium runs");
+        let size = std::fs::metadata(&png).map_or(0, |m| m.len());
+        assert!(size > 10_000, "{}: screenshot of {size} bytes\n{}", png.display(), stderr(&o));
     }
     // the probe can fail: a broken image is reported
     let broken = dir.join("broken.html");
