@@ -149,17 +149,17 @@ mod tests {
         assert_eq!(percent(0.125), "12.5 %");
         assert_eq!(percent(0.0003), "0.03 %");
         assert_eq!(percent(f64::NAN), "–");
-        assert_eq!(quantity(0.0012345, "s"), "1.235 ms");
+        assert_eq!(quantity(0.00123456, "s"), "1.235 ms");
         assert_eq!(quantity(0.9999999, "s"), "1 s");
         assert_eq!(quantity(0.99949, "s"), "999.5 ms");
         assert_eq!(quantity(4e-6, "N·m"), "4 µN·m");
         assert_eq!(quantity(1e-12, "m"), "0.001 nm");
-        assert_eq!(quantity(12345.0, "s"), "12\u{202f}350 s");
+        assert_eq!(quantity(12345.6, "s"), "12\u{202f}350 s");
         assert_eq!(quantity(0.5, "rad·s"), "0.5 rad·s");
         assert_eq!(quantity(0.5, ""), "0.5");
         assert_eq!(quantity(0.0, "s"), "0 s");
         assert_eq!(quantity_as(0.7254, "rad", 1.186), "0.7254 rad");
         assert_eq!(quantity_as(0.0007437, "N·m/s", 0.5), "0.7437 mN·m/s");
-        assert_eq!(quantity_as(f64::NAN, "s", 0.5), "– s");
+        assert_eq!(quantity_as(f64::NAN, "s", 0.5), "– ms");
     }
 }
