@@ -120,9 +120,10 @@ impl Outputs {
 /// nothing written, a file that cannot be read or written 1.
 pub fn run(args: &DynamicsArgs) -> Result<(), Failure> {
     let model = load_model(args)?;
-    let ee = model
-        .frame_id(&args.ee)
-        .ok_or_else(|| Failure::input(anyhow!("--ee: no frame named `{}` in the model", args.ee)))?;
+    let ee = model.frame_id(&args.ee).ok_or_else(|| {
+        let frames: Vec<&str> = model.frames().iter().map(|f| f.name.as_str()).collect();
+        Failure::input(anyhow!("--ee: no frame named `{}` in the model (its frames: {})", args.ee, frames.join(", ")))
+    })?;
     let bytes = std::fs::read(&args.input).with_context(|| format!("reading {}", args.input.display()));
     let doc: Value = serde_json::from_slice(&bytes.map_err(Failure::io)?)
         .with_context(|| format!("parsing {}", args.input.display()))

@@ -4,6 +4,7 @@
 //! message names the key; nothing is written); 3 a study finished with failed runs; 4 a
 //! results folder refused (another study's).
 
+pub mod completions;
 pub mod dynamics;
 pub mod paper;
 pub mod report;
@@ -64,6 +65,8 @@ enum Command {
     Submit(serve::SubmitArgs),
     /// List a `detumble serve`'s jobs, or show, wait for or cancel one.
     Jobs(serve::JobsArgs),
+    /// Print a shell's completion script (`source <(detumble completions bash)`).
+    Completions(completions::CompletionsArgs),
 }
 
 /// The exit code of a study command: its own code on success; on error, the message on
@@ -74,6 +77,24 @@ fn exit_code(r: Result<u8, StudyError>) -> ExitCode {
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+/// `--json` of the commands that end with a final line (`run`, `tune`, `worst-case`, `synth`).
+#[derive(clap::Args, Debug, Clone)]
+pub struct JsonArg {
+    /// Also print the final line's content as one JSON object on stdout (the line stays on stderr).
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl JsonArg {
+    /// Print the final line `line` on stderr and, with `--json`, `value()` as one line of JSON on stdout.
+    pub fn final_line(&self, line: &str, value: impl FnOnce() -> serde_json::Value) {
+        eprintln!("{line}");
+        if self.json {
+            println!("{}", value());
         }
     }
 }
@@ -124,5 +145,6 @@ pub fn run(cli: Cli) -> Result<ExitCode, Failure> {
         Command::Serve(a) => serve::run_serve(&a),
         Command::Submit(a) => serve::run_submit(&a),
         Command::Jobs(a) => serve::run_jobs(&a),
+        Command::Completions(a) => Ok(completions::run(&a)),
     }
 }

@@ -25,10 +25,15 @@ use crate::study::{EXIT_OK, EXIT_RUNS_FAILED, Executor, StudyError, load_study, 
 
 /// Arguments of `run`.
 #[derive(clap::Args, Debug, Clone)]
+#[command(
+    override_usage = "detumble run <STUDY> --out <OUT> [OPTIONS]\n       detumble run <STUDY> --dry-run [OPTIONS]"
+)]
 pub struct RunArgs {
-    /// Study: a TOML file, or the name of a shipped study (`detumble studies` lists them).
+    /// Study: a TOML file, `-` (standard input), or the name of a shipped study (`detumble
+    /// studies` lists them).
     pub study: PathBuf,
-    /// Results folder: created, or resumed when it already holds this study's results.
+    /// Results folder (required, except with --dry-run): created, or resumed when it already
+    /// holds this study's results.
     #[arg(long, required_unless_present = "dry_run")]
     pub out: Option<PathBuf>,
     /// Worker threads (default: number of CPUs; at most 4 × the number of CPUs, more is
@@ -53,6 +58,8 @@ pub struct RunArgs {
     /// come sooner (after 1, 2, 4, … s).
     #[arg(long, default_value_t = 10.0)]
     pub progress_secs: f64,
+    #[command(flatten)]
+    pub json: super::JsonArg,
 }
 
 /// Run the command with the executor chosen by `plant.kind` ([`crate::study::executor_for`]);
@@ -132,7 +139,8 @@ fn inner(args: &RunArgs, given: Option<&dyn Executor>) -> Result<u8, StudyError>
         r
     })?;
     let secs = r.elapsed.as_secs_f64();
-    eprintln!(
+    let infeasible = study.infeasible_runs(|id| shard.contains(id));
+    let line = format!(
         "{}: shard {}/{}: {} runs, {} already done, {} run in {:.2} s ({:.0} runs/s), {} not ok ({} infeasible){} → {}",
         study.section.name,
         shard.k,
@@ -143,10 +151,24 @@ fn inner(args: &RunArgs, given: Option<&dyn Executor>) -> Result<u8, StudyError>
         secs,
         r.executed as f64 / secs.max(1e-9),
         r.failed,
-        study.infeasible_runs(|id| shard.contains(id)),
+        infeasible,
         if r.set_aside > 0 { format!(", {} chunk(s) set aside", r.set_aside) } else { String::new() },
         out.display()
     );
+    args.json.final_line(&line, || {
+        serde_json::json!({
+            "study": study.section.name,
+            "shard": format!("{}/{}", shard.k, shard.n),
+            "runs_in_shard": r.runs_in_shard,
+            "already_done": r.already_done,
+            "executed": r.executed,
+            "elapsed_s": secs,
+            "not_ok": r.failed,
+            "infeasible": infeasible,
+            "chunks_set_aside": r.set_aside,
+            "out": out.to_string_lossy(),
+        })
+    });
     Ok(if r.failed > 0 { EXIT_RUNS_FAILED } else { EXIT_OK })
 }
 

@@ -79,7 +79,7 @@ pub struct ServerArgs {
 /// Arguments of `submit`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct SubmitArgs {
-    /// A study or tune file, or the name of a shipped one (`detumble studies`).
+    /// A study or tune file, `-` (standard input), or the name of a shipped one (`detumble studies`).
     pub study: PathBuf,
     #[command(flatten)]
     pub server: ServerArgs,
@@ -88,7 +88,8 @@ pub struct SubmitArgs {
 /// Arguments of `jobs`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct JobsArgs {
-    /// One job's id: its record and progress as JSON (default: a line per job).
+    /// One job's id (`1` is job `000001`): its record and progress as JSON (default: a line
+    /// per job).
     pub id: Option<String>,
     /// Cancel the job.
     #[arg(long, requires = "id")]
@@ -96,6 +97,9 @@ pub struct JobsArgs {
     /// Wait until the job has ended (exit 0 if done, 3 if failed or cancelled).
     #[arg(long, requires = "id")]
     pub wait: bool,
+    /// The list of jobs as JSON (the array `GET /api/jobs` gives) instead of lines.
+    #[arg(long)]
+    pub json: bool,
     #[command(flatten)]
     pub server: ServerArgs,
 }
@@ -192,13 +196,41 @@ impl Client {
                 r.call()
             }
         };
-        let mut response = response.with_context(|| format!("{method} {url}")).map_err(Failure::io)?;
+        let response = response.map_err(|e| unreached(e, &self.base)).with_context(|| format!("{method} {url}"));
+        let mut response = response.map_err(Failure::io)?;
         let status = response.status().as_u16();
         let text =
             response.body_mut().read_to_string().with_context(|| format!("{method} {url}")).map_err(Failure::io)?;
         let value = serde_json::from_str(&text).unwrap_or_else(|_| serde_json::json!({ "error": text }));
         Ok((status, value))
     }
+}
+
+/// A request's error, said plainly when nothing listens at `base` (the connection refused).
+fn unreached(e: ureq::Error, base: &str) -> anyhow::Error {
+    match e {
+        ureq::Error::Io(io) if io.kind() == std::io::ErrorKind::ConnectionRefused => anyhow::anyhow!(
+            "no server is running at {} (connection refused): start one with `detumble serve --root DIR`, or give \
+             its address with --server",
+            printable(base)
+        ),
+        ureq::Error::ConnectionFailed => anyhow::anyhow!("could not connect to a server at {}", printable(base)),
+        e => e.into(),
+    }
+}
+
+/// A job id as given (`1`, `0001`) as the server spells it (`000001`); anything else as it is.
+fn job_id(given: &str) -> String {
+    match given.parse::<u64>() {
+        Ok(seq) if given.bytes().all(|b| b.is_ascii_digit()) => crate::serve::queue::job_id(seq),
+        _ => given.to_string(),
+    }
+}
+
+/// Print a server's JSON pretty, escaping what JSON leaves raw (DEL and C1) as JSON would.
+fn print_json(v: &Value) {
+    let text = serde_json::to_string_pretty(v).expect("JSON");
+    println!("{}", text.lines().map(printable).collect::<Vec<_>>().join("\n"));
 }
 
 /// A refusal of the server as a failure: 400/401/404/409/413 are the user's to fix (exit 2).
@@ -243,10 +275,14 @@ fn progress_text(job: &Value) -> String {
 /// Run `jobs`.
 pub fn run_jobs(args: &JobsArgs) -> Result<ExitCode, Failure> {
     let client = Client::new(&args.server)?;
-    let Some(id) = &args.id else {
+    let Some(id) = args.id.as_deref().map(job_id) else {
         let (status, v) = client.call("GET", "/api/jobs", None)?;
         if status != 200 {
             return Err(refused(status, &v));
+        }
+        if args.json {
+            print_json(&v);
+            return Ok(ExitCode::SUCCESS);
         }
         println!("id\tkind\tstate\tname\tprogress");
         for j in v.as_array().into_iter().flatten() {
@@ -269,9 +305,7 @@ pub fn run_jobs(args: &JobsArgs) -> Result<ExitCode, Failure> {
         let state = v["state"].as_str().unwrap_or("");
         let ended = matches!(state, "done" | "failed" | "cancelled");
         if !args.wait || ended {
-            // JSON escapes C0 controls, not DEL and C1: escaped here as JSON would
-            let text = serde_json::to_string_pretty(&v).expect("JSON");
-            println!("{}", text.lines().map(printable).collect::<Vec<_>>().join("\n"));
+            print_json(&v);
             return Ok(match (args.wait, state) {
                 (true, "failed" | "cancelled") => ExitCode::from(EXIT_RUNS_FAILED),
                 _ => ExitCode::SUCCESS,

@@ -24,7 +24,7 @@ use crate::study::{RunStatus, StudyError, load_study_text};
 /// Arguments of `detumble simulate`.
 #[derive(Debug, clap::Args)]
 pub struct SimulateArgs {
-    /// Study: a TOML file, or the name of a shipped study (`detumble studies` lists them), or
+    /// Study: a TOML file, `-` (standard input), the name of a shipped study (`detumble studies` lists them), or
     /// a results folder (its `study.toml`); its base point is run (a `[study]` table is
     /// ignored), or with `--run-id` one run of its design.
     pub study: String,

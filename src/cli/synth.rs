@@ -30,6 +30,8 @@ pub struct SynthArgs {
     /// Output folder (created if missing): synth.json, gain.toml.
     #[arg(long)]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub json: super::JsonArg,
 }
 
 /// Run the command.
@@ -53,7 +55,11 @@ pub fn run(args: &SynthArgs) -> Result<ExitCode, Failure> {
         let toml = gain_toml(k, gamma, &args.synth);
         write_file(&args.out.join("gain.toml"), toml.as_bytes()).context("writing gain.toml").map_err(Failure::io)?;
     }
-    eprintln!("{}", summary_line(&syn, check.as_ref(), &args.out));
+    args.json.final_line(&summary_line(&syn, check.as_ref(), &args.out), || {
+        let mut value = report;
+        value["out"] = args.out.to_string_lossy().into();
+        value
+    });
     Ok(ExitCode::from(if ok { EXIT_OK } else { EXIT_RUNS_FAILED }))
 }
 

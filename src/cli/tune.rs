@@ -35,7 +35,7 @@ use crate::tune::search::{HistoryRow, TuneOutcome, best_feasible};
 /// Arguments of `tune`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct TuneArgs {
-    /// Tune file: a study file plus `[tune]`, or the name of a shipped one.
+    /// Tune file: a study file plus `[tune]`, `-` (standard input), or the name of a shipped one.
     pub tune: PathBuf,
     /// Output folder: created, or resumed when it holds this tune's history.
     #[arg(long)]
@@ -46,6 +46,8 @@ pub struct TuneArgs {
     /// Least seconds between progress lines when stderr is not a terminal (a log file).
     #[arg(long, default_value_t = 10.0)]
     pub progress_secs: f64,
+    #[command(flatten)]
+    pub json: super::JsonArg,
 }
 
 /// Run the command; errors are printed here and mapped to the exit codes above.
@@ -99,7 +101,8 @@ fn inner(args: &TuneArgs) -> Result<u8, TuneError> {
     bar.finish_and_clear();
     let report = report?;
     plot_convergence(&file, &report.outcome, &args.out)?;
-    eprintln!("{}", final_line(&file, &report, t0.elapsed(), args));
+    let elapsed = t0.elapsed();
+    args.json.final_line(&final_line(&file, &report, elapsed, args), || final_json(&file, &report, elapsed, args));
     Ok(if report.validation.is_some() { EXIT_OK } else { EXIT_RUNS_FAILED })
 }
 
@@ -214,6 +217,36 @@ fn final_line(file: &TuneFile, report: &TuneReport, elapsed: Duration, args: &Tu
         ),
         None => format!("{head}; no feasible candidate: nothing validated → {}", args.out.display()),
     }
+}
+
+/// The final line's content as JSON, named as in `tune.json`: the evaluations, the best's
+/// index and training J (null if none was feasible), the stop, a robust tune's rounds, and
+/// the validation (null if none).
+fn final_json(file: &TuneFile, report: &TuneReport, elapsed: Duration, args: &TuneArgs) -> serde_json::Value {
+    let o = &report.outcome;
+    let best = best_feasible(&o.history, &file.spec.objective).map(|i| &o.history[i]);
+    let validation = report.validation.as_ref().map(|v| {
+        serde_json::json!({
+            "start": v.start.value,
+            "best": v.best.value,
+            "start_minus_best": { "value": v.difference.value, "ci95": [v.difference.ci95.low, v.difference.ci95.high] },
+            "best_feasible": file.spec.objective.feasible(&v.best_check),
+        })
+    });
+    serde_json::json!({
+        "controller": file.controller_name(),
+        "evaluations": o.history.len(),
+        "budget": file.spec.search.budget,
+        "replayed": report.replayed,
+        "elapsed_s": elapsed.as_secs_f64(),
+        "stop": o.stop.to_string(),
+        "best_index": best.map(|r| r.index),
+        "best_j": best.map(|r| r.cost),
+        "robust": report.robust.as_ref().map(|r| serde_json::json!({ "rounds": r.rounds.len(), "stop": r.stop.to_string() })),
+        "revalidated": report.revalidated,
+        "validation": validation,
+        "out": args.out.to_string_lossy(),
+    })
 }
 
 /// `convergence.{png,svg}`: cost of each feasible evaluation and the best so far, against

@@ -1,7 +1,8 @@
 //! `detumble validate <study>`: check a study fully and print its expanded design
 //! table (TSV on stdout: run_id, scenario_id, design_point, replicate, controller,
-//! seed, [saltelli_matrix, saltelli_row,] one column per factor). Exit 0 if valid,
-//! 2 if not (the message names the key).
+//! seed, [saltelli_matrix, saltelli_row,] one column per factor); with `--json`, the
+//! summary line's content as one JSON object instead of the table. Exit 0 if valid, 2 if
+//! not (the message names the key).
 
 use std::io::{BufWriter, Write};
 use std::path::PathBuf;
@@ -14,7 +15,8 @@ use crate::study::{EXIT_OK, Executor, StudyError, load_study, load_study_with};
 /// Arguments of `validate`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct ValidateArgs {
-    /// Study: a TOML file, or the name of a shipped study (`detumble studies` lists them).
+    /// Study: a TOML file, `-` (standard input), or the name of a shipped study (`detumble
+    /// studies` lists them).
     pub study: PathBuf,
     /// Print only the first N runs of the table.
     #[arg(long)]
@@ -22,6 +24,10 @@ pub struct ValidateArgs {
     /// Print only the summary line (to stderr), not the table.
     #[arg(long)]
     pub quiet: bool,
+    /// Print the summary as one JSON object on stdout instead of the table (study, design
+    /// points, replicates, scenarios, controllers, runs, infeasible runs).
+    #[arg(long, conflicts_with = "quiet")]
+    pub json: bool,
 }
 
 /// Run the command with the executor chosen by `plant.kind`; errors are printed
@@ -47,7 +53,18 @@ pub fn run_with(args: &ValidateArgs, exec: Option<&dyn Executor>) -> anyhow::Res
             study.n_runs(),
             study.infeasible_runs(|_| true)
         );
-        if !args.quiet {
+        if args.json {
+            let value = serde_json::json!({
+                "study": study.section.name,
+                "design_points": study.design.n_points(),
+                "replicates": study.replicates,
+                "scenarios": study.n_scenarios(),
+                "controllers": study.controllers,
+                "runs": study.n_runs(),
+                "infeasible": study.infeasible_runs(|_| true),
+            });
+            println!("{value}");
+        } else if !args.quiet {
             print_design(&study, Shard::ALL, args.limit)?;
         }
         Ok(())

@@ -30,7 +30,7 @@ use crate::tune::worst_case::{Goal, WorstCase, WorstCaseReport, run_worst_case};
 /// Arguments of `worst-case`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct WorstCaseArgs {
-    /// Study file (or the name of a shipped study) whose scenario factors span the box.
+    /// Study file (`-`: standard input; or the name of a shipped study) whose scenario factors span the box.
     pub study: PathBuf,
     /// The controller whose worst case is searched.
     #[arg(long)]
@@ -57,6 +57,8 @@ pub struct WorstCaseArgs {
     /// Most seconds between progress lines (the first lines come sooner: after 1, 2, 4, … s).
     #[arg(long, default_value_t = 10.0)]
     pub progress_secs: f64,
+    #[command(flatten)]
+    pub json: super::JsonArg,
 }
 
 /// Run the command; errors are printed here and mapped to the exit codes above.
@@ -99,7 +101,9 @@ fn inner(args: &WorstCaseArgs) -> Result<u8, TuneError> {
         drop(stop);
         report
     })?;
-    eprintln!("{}", final_line(&problem, &report, t0.elapsed(), args));
+    let elapsed = t0.elapsed();
+    args.json
+        .final_line(&final_line(&problem, &report, elapsed, args), || final_json(&problem, &report, elapsed, args));
     Ok(EXIT_OK)
 }
 
@@ -121,6 +125,52 @@ fn row_text(problem: &WorstCase, r: &HistoryRow) -> String {
         }
     };
     format!("{what} at evaluation {}", r.index)
+}
+
+/// A history row as JSON: its evaluation, the goal's value (null if unscored), whether it
+/// breaks the controller and why.
+fn row_json(problem: &WorstCase, r: &HistoryRow) -> serde_json::Value {
+    serde_json::json!({
+        "evaluation": r.index,
+        "value": problem.value(&r.evaluation),
+        "breaks": problem.breaks(&r.evaluation),
+        "reason": r.evaluation.status.reason(),
+    })
+}
+
+/// The worst row of `rows` as JSON ([`row_json`]), null if none was scored.
+fn worst_json(problem: &WorstCase, rows: &[HistoryRow]) -> serde_json::Value {
+    problem.worst(rows).map_or(serde_json::Value::Null, |i| row_json(problem, &rows[i]))
+}
+
+/// The final line's content as JSON: the worst case and which found it, the search's and
+/// the Sobol sample's worst.
+fn final_json(
+    problem: &WorstCase,
+    report: &WorstCaseReport,
+    elapsed: Duration,
+    args: &WorstCaseArgs,
+) -> serde_json::Value {
+    let o = &report.outcome;
+    let worst = problem.overall_worst(report).map(|(by, r)| {
+        let mut v = row_json(problem, r);
+        v["found_by"] = by.as_str().into();
+        v
+    });
+    serde_json::json!({
+        "controller": problem.controller_name(),
+        "metric": problem.goal.metric(),
+        "worst": worst,
+        "search": {
+            "worst": worst_json(problem, &o.history),
+            "evaluations": o.history.len(),
+            "replayed": report.replayed,
+            "elapsed_s": elapsed.as_secs_f64(),
+            "stop": o.stop.to_string(),
+        },
+        "sobol": { "worst": worst_json(problem, &report.sobol) },
+        "out": args.out.to_string_lossy(),
+    })
 }
 
 fn final_line(problem: &WorstCase, report: &WorstCaseReport, elapsed: Duration, args: &WorstCaseArgs) -> String {

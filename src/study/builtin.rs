@@ -39,9 +39,14 @@ pub const BUILTIN_TUNES: &[(&str, &str)] = &[
 /// Largest study file: the shipped studies have a few KiB; a larger file is data, not a study.
 pub const MAX_STUDY_BYTES: u64 = 1 << 20;
 
-/// The text of a study or tune file: the file at `spec` (UTF-8, at most
-/// [`MAX_STUDY_BYTES`]), else the built-in study or tune file of that name.
+/// The text of a study or tune file: standard input if `spec` is `-`, else the file at
+/// `spec` (UTF-8, at most [`MAX_STUDY_BYTES`], either way), else the built-in study or tune
+/// file of that name. A relative `plant.urdf` is taken from the file's folder (standard
+/// input's: the current one).
 pub fn study_text(spec: &Path) -> Result<String, StudyError> {
+    if spec == Path::new(STDIN) {
+        return resolve_urdf_path(read_study(std::io::stdin().lock(), Path::new("<stdin>"))?, Path::new(""));
+    }
     if spec.exists() {
         return resolve_urdf_path(read_study_file(spec)?, spec.parent().unwrap_or(Path::new("")));
     }
@@ -76,10 +81,17 @@ fn resolve_urdf_path(text: String, dir: &Path) -> Result<String, StudyError> {
     toml::to_string(&doc).map_err(|e| StudyError::Toml(e.to_string()))
 }
 
-/// Read a study file, refusing one above [`MAX_STUDY_BYTES`] before reading it whole and
-/// one that is not UTF-8 text.
+/// The study path that means standard input.
+pub const STDIN: &str = "-";
+
+/// Read a study file.
 fn read_study_file(path: &Path) -> Result<String, StudyError> {
-    let file = std::fs::File::open(path).map_err(|e| StudyError::io(path, e))?;
+    read_study(std::fs::File::open(path).map_err(|e| StudyError::io(path, e))?, path)
+}
+
+/// Read a study from `file` (named `path` in messages), refusing one above
+/// [`MAX_STUDY_BYTES`] before reading it whole and one that is not UTF-8 text.
+fn read_study(file: impl Read, path: &Path) -> Result<String, StudyError> {
     let mut bytes = Vec::new();
     file.take(MAX_STUDY_BYTES + 1).read_to_end(&mut bytes).map_err(|e| StudyError::io(path, e))?;
     if bytes.len() as u64 > MAX_STUDY_BYTES {

@@ -166,6 +166,7 @@ pub fn load_study(path: &std::path::Path) -> Result<(spec::Study, Box<dyn Execut
 /// [`load_study`] from the text of a study file.
 pub fn load_study_text(text: &str) -> Result<(spec::Study, Box<dyn Executor>), StudyError> {
     let doc: toml::Table = toml::from_str(text).map_err(|e| spec::toml_error(text, &e))?;
+    spec::refuse_other_files(&doc)?;
     let exec = executor_for(&doc).map_err(StudyError::Config)?;
     let study = spec::Study::load(text, exec.as_ref())?;
     Ok((study, exec))

@@ -451,14 +451,27 @@ pub const FIXED_COLUMNS: [&str; 12] = [
     "wall_time_s",
 ];
 
+/// The files of other commands a study command may be given by mistake: their table, and
+/// the command that runs them.
+const OTHER_FILES: &[(&str, &str, &str)] = &[("tune", "a tune file", "tune"), ("synth", "a synth file", "synth")];
+
+/// Refuse a document with the table of another command's file ([`OTHER_FILES`]), naming
+/// the command that runs it.
+pub fn refuse_other_files(doc: &toml::Table) -> Result<(), StudyError> {
+    match OTHER_FILES.iter().find(|(table, _, _)| doc.contains_key(*table)) {
+        Some((table, what, command)) => {
+            Err(cfg(*table, format!("this is {what} (it has a [{table}] table): run it with `detumble {command}`")))
+        }
+        None => Ok(()),
+    }
+}
+
 impl Study {
     /// Parse and fully validate a study file's text; `executor_for` picks the
     /// executor from the run document (see [`super::executor_for`]).
     pub fn load(text: &str, exec: &dyn Executor) -> Result<Study, StudyError> {
         let mut doc: toml::Table = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
-        if doc.contains_key("tune") {
-            return Err(cfg("tune", "this is a tune file (it has a [tune] table): run it with `detumble tune`"));
-        }
+        refuse_other_files(&doc)?;
         let shape: FileShape = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
         let hash = fnv1a_hex(serde_json::to_string(&doc).expect("toml is JSON-serialisable").as_bytes());
         doc.remove("study");

@@ -171,7 +171,8 @@ fn studies_lists_every_shipped_study_from_its_file() {
     assert!(!out.contains("mock"), "test studies are not shipped: {out}");
     for cmd in ["run", "validate", "simulate"] {
         let help = String::from_utf8(detumble(&[cmd, "--help"]).stdout).unwrap();
-        assert!(help.contains("a TOML file, or the name of a shipped study"), "{cmd} --help: {help}");
+        let said = ["a TOML file, `-` (standard input)", "the name of a shipped study"];
+        assert!(said.iter().all(|s| help.contains(s)), "{cmd} --help: {help}");
     }
 }
 

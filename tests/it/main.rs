@@ -3,6 +3,7 @@
 //! is one concern; `tests/no_alloc.rs` stays its own binary (its counting allocator must
 //! not see other tests).
 
+mod cli;
 mod common;
 mod docs_reference;
 mod docs_results;

@@ -17,7 +17,7 @@ use crate::common::{bin, detumble, tmp};
 
 /// A mock study of `samples` random design points × 2 controllers; `dt_s` sets each run's
 /// cost (2 s of simulated time).
-fn mock_study(name: &str, samples: u32, dt_s: f64) -> String {
+pub(crate) fn mock_study(name: &str, samples: u32, dt_s: f64) -> String {
     format!(
         r#"[study]
 name = "{name}"
@@ -61,10 +61,10 @@ band_rad = 0.05
 }
 
 /// A running `detumble serve`, killed (SIGKILL) when dropped.
-struct Serve {
+pub(crate) struct Serve {
     child: Child,
     /// `http://127.0.0.1:<port>`.
-    url: String,
+    pub(crate) url: String,
     /// The lines of its log before it said where it listens.
     before: Vec<String>,
     /// The lines after.
@@ -73,7 +73,7 @@ struct Serve {
 
 impl Serve {
     /// Start a server on `bind` (port 0: any) with `extra` options; wait for its address.
-    fn start(root: &Path, bind: &str, extra: &[&str]) -> Serve {
+    pub(crate) fn start(root: &Path, bind: &str, extra: &[&str]) -> Serve {
         Serve::start_under("", root, bind, extra)
     }
 
@@ -121,7 +121,7 @@ impl Serve {
         panic!("no line with {needle:?} in the log within {secs} s")
     }
 
-    fn kill(mut self) {
+    pub(crate) fn kill(mut self) {
         self.child.kill().unwrap(); // SIGKILL
         self.child.wait().unwrap();
     }
