@@ -28,6 +28,7 @@ use super::scenario::{PaperScenario, Scenario};
 use crate::sim::trace::Trace;
 
 mod path3d;
+pub mod print;
 
 /// Why figures could not be written.
 #[derive(Debug, thiserror::Error)]
@@ -292,11 +293,11 @@ fn tick_label(x: f64, dec: usize) -> String {
     format!("{:.*}", dec, x)
 }
 
-/// The finite y range of a panel, padded by 6 %, and a power-of-ten scale for tiny or
-/// huge values (labels then read "… (×10⁻⁵ unit)").
-fn y_range(panel: &Panel) -> (f64, f64, i32) {
+/// The finite y range of some panels' series, padded by 6 %, and a power-of-ten scale for
+/// tiny or huge values (labels then read "… (×10⁻⁵ unit)").
+fn y_range<'a>(series: impl Iterator<Item = &'a Series>) -> (f64, f64, i32) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for s in &panel.series {
+    for s in series {
         for &v in &s.y {
             if v.is_finite() {
                 lo = lo.min(v);
@@ -374,7 +375,8 @@ fn draw<DB: DrawingBackend>(
     let mut plots = Vec::with_capacity(n);
     for (p, (panel, area)) in fig.panels.iter().zip(areas).enumerate() {
         let (plot_area, legend_area) = area.split_horizontally(WIDTH - LEGEND_WIDTH);
-        let (lo, hi, exp) = y_range(panel);
+        // the panels of one quantity share their range and power of ten
+        let (lo, hi, exp) = y_range(fig.panels.iter().filter(|q| q.y_label == panel.y_label).flat_map(|q| &q.series));
         let scale = 10f64.powi(-exp);
         let ydec = tick_decimals(hi - lo);
         let y_fmt = move |y: &f64| tick_label(*y, ydec);
@@ -845,7 +847,7 @@ pub fn write_figures(runs: &[(&str, &Trace)], scenario: &Scenario, dir: &Path) -
         let title = "End-effector path in space: plan and actual";
         let (png, svg) = (dir.join(format!("{stem}.png")), dir.join(format!("{stem}.svg")));
         let size = (WIDTH, 800);
-        path3d::draw(BitMapBackend::new(&png, size).into_drawing_area(), true, runs, title, &scenario.caption)
+        print::write_png(&png, size, |area| path3d::draw(area, true, runs, title, &scenario.caption))
             .map_err(|reason| FigureError::Draw { path: png.clone(), reason })?;
         path3d::draw(SVGBackend::new(&svg, size).into_drawing_area(), false, runs, title, &scenario.caption)
             .map_err(|reason| FigureError::Draw { path: svg.clone(), reason })?;
@@ -857,7 +859,7 @@ pub fn write_figures(runs: &[(&str, &Trace)], scenario: &Scenario, dir: &Path) -
         let stem = file_stem(&fig.stem, paper);
         let size = (WIDTH, fig.height());
         let png = dir.join(format!("{stem}.png"));
-        draw(BitMapBackend::new(&png, size).into_drawing_area(), true, t, &pulses, &fig, &scenario.caption)
+        print::write_png(&png, size, |area| draw(area, true, t, &pulses, &fig, &scenario.caption))
             .map_err(|reason| FigureError::Draw { path: png.clone(), reason })?;
         let svg = dir.join(format!("{stem}.svg"));
         draw(SVGBackend::new(&svg, size).into_drawing_area(), false, t, &pulses, &fig, &scenario.caption)
@@ -1174,6 +1176,65 @@ mod tests {
                 &outside[..outside.len().min(5)]
             );
         }
+    }
+
+    /// The texts left of each panel's plotting area (its y tick labels and axis label, with
+    /// the power of ten) in the SVG of `fig`: the same for every panel of one quantity.
+    #[test]
+    fn panels_of_one_quantity_share_their_axis_range_and_multiplier() {
+        ensure_fonts().unwrap();
+        let mut shared = 0;
+        for study in ["paper_2link_s1", "paper_2link_s2", "paper_space_robot_hinf"] {
+            let text = crate::study::builtin::study_text(Path::new(study)).unwrap();
+            let cfg = crate::sim::config::RunConfig::from_toml_str(&text).unwrap();
+            let controller = cfg.controllers.keys().next().unwrap();
+            let trace = crate::sim::run::run(&cfg, controller, 0, true).unwrap().trace.unwrap();
+            let t = trace.column("t_s").unwrap();
+            for fig in figures(&trace) {
+                let mut svg = String::new();
+                let size = (WIDTH, fig.height());
+                let plots =
+                    draw(SVGBackend::with_string(&mut svg, size).into_drawing_area(), false, t, &[], &fig, "").unwrap();
+                let texts = svg_texts(&svg);
+                let left: Vec<Vec<&str>> = plots
+                    .iter()
+                    .map(|(xs, ys)| {
+                        let mut here: Vec<&str> = texts
+                            .iter()
+                            .filter(|(x, y, _)| *x < xs.start && (ys.start - 12..ys.end + 12).contains(y))
+                            .map(|(_, _, s)| *s)
+                            .collect();
+                        here.sort();
+                        here
+                    })
+                    .collect();
+                for (i, p) in fig.panels.iter().enumerate() {
+                    for (j, q) in fig.panels.iter().enumerate().skip(i + 1) {
+                        if p.y_label == q.y_label {
+                            assert!(left[i].len() > 2, "{}: {:?}", fig.stem, left[i]);
+                            assert_eq!(left[i], left[j], "{}: panels {i} and {j} of {}", fig.stem, p.y_label);
+                            shared += 1;
+                        }
+                    }
+                }
+            }
+        }
+        assert!(shared >= 6, "{shared} pairs of panels of one quantity");
+    }
+
+    /// The `<text x y>content</text>` elements of an SVG.
+    fn svg_texts(svg: &str) -> Vec<(i32, i32, &str)> {
+        svg.split("<text")
+            .skip(1)
+            .map(|t| {
+                let attr = |name: &str| -> i32 {
+                    let at = t.find(&format!(" {name}=\"")).unwrap() + name.len() + 3;
+                    t[at..at + t[at..].find('"').unwrap()].parse::<f64>().unwrap() as i32
+                };
+                let body = &t[t.find('>').unwrap() + 1..t.find("</text>").unwrap()];
+                (attr("x"), attr("y"), body)
+            })
+            .collect()
     }
 
     /// Two controllers: a joint's panel holds one line per controller, labelled by it, the

@@ -65,7 +65,7 @@ pub fn plot_lines(dir: &Path, stem: &str, title: &str, x: &str, y: &str, series:
     let png = dir.join(format!("{stem}.png"));
     let svg = dir.join(format!("{stem}.svg"));
     let err = |p: &Path, m: String| StudyError::Parquet { path: p.to_path_buf(), msg: format!("plot: {m}") };
-    draw(BitMapBackend::new(&png, SIZE).into_drawing_area(), title, x, y, series).map_err(|m| err(&png, m))?;
+    super::figures::print::write_png(&png, SIZE, |area| draw(area, title, x, y, series)).map_err(|m| err(&png, m))?;
     draw(SVGBackend::new(&svg, SIZE).into_drawing_area(), title, x, y, series).map_err(|m| err(&svg, m))?;
     Ok(())
 }

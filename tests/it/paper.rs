@@ -1,6 +1,7 @@
 //! `detumble paper`: every simulation figure of the paper (Figs 3–9, 11–18) from the
 //! built-in studies in one command, each figure a valid PNG and SVG, the index and the
-//! comparison page with its claims table, every verdict computed from its row's criteria.
+//! comparison page with its claims table, every verdict computed from its row's criteria;
+//! each PNG fit to print (twice its SVG's pixels, 300 dpi in its pHYs chunk).
 //! The whole command takes about 6 s on 2 cores.
 
 use crate::common::{detumble, root, tmp};
@@ -48,8 +49,10 @@ const EXPECTED: &[(&str, &[&str])] = &[
     ),
 ];
 
-/// A PNG whose chunks all carry a valid CRC, IHDR first (1100 px wide), image data, IEND last.
-fn assert_png(path: &Path) {
+/// A PNG whose chunks all carry a valid CRC, IHDR first, image data, IEND last; fit to
+/// print: twice the pixels of its SVG (`svg_size`) each way, and 300 dpi (11811 pixels per
+/// metre) in its pHYs chunk.
+fn assert_png(path: &Path, svg_size: (u32, u32)) {
     let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "{}: no PNG signature", path.display());
     let (mut at, mut kinds, mut data) = (8, Vec::new(), 0);
@@ -59,8 +62,12 @@ fn assert_png(path: &Path) {
         let crc = u32::from_be_bytes(bytes[at + 8 + len..at + 12 + len].try_into().unwrap());
         assert_eq!(crc32fast::hash(body), crc, "{}: bad CRC in a {:?} chunk", path.display(), &body[..4]);
         let kind = String::from_utf8_lossy(&body[..4]).into_owned();
+        let be = |k: usize| u32::from_be_bytes(body[k..k + 4].try_into().unwrap());
         if kind == "IHDR" {
-            assert_eq!(u32::from_be_bytes(body[4..8].try_into().unwrap()), 1100, "{}: width", path.display());
+            assert_eq!((be(4), be(8)), (2 * svg_size.0, 2 * svg_size.1), "{}: size", path.display());
+        }
+        if kind == "pHYs" {
+            assert_eq!((be(4), be(8), body[12]), (11811, 11811, 1), "{}: pHYs", path.display());
         }
         if kind == "IDAT" {
             data += len;
@@ -70,8 +77,20 @@ fn assert_png(path: &Path) {
     }
     assert_eq!(at, bytes.len(), "{}: trailing bytes", path.display());
     assert_eq!(kinds.first().map(String::as_str), Some("IHDR"), "{}", path.display());
+    assert!(kinds.iter().any(|k| k == "pHYs"), "{}: no pHYs chunk", path.display());
     assert_eq!(kinds.last().map(String::as_str), Some("IEND"), "{}", path.display());
     assert!(data > 10_000, "{}: only {data} bytes of image data", path.display());
+}
+
+/// The `width` and `height` of an SVG's root element, px.
+fn svg_size(path: &Path) -> (u32, u32) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let head = &text[text.find("<svg").unwrap()..];
+    let attr = |name: &str| -> u32 {
+        let at = head.find(&format!(" {name}=\"")).unwrap() + name.len() + 3;
+        head[at..at + head[at..].find('"').unwrap()].parse().unwrap()
+    };
+    (attr("width"), attr("height"))
 }
 
 /// Every SVG parses as XML (Python's parser) and draws lines.
@@ -97,8 +116,9 @@ fn paper_regenerates_every_figure_and_the_comparison() {
     let mut svgs = Vec::new();
     for (study, stems) in EXPECTED {
         for stem in *stems {
-            assert_png(&out.join(study).join(format!("{stem}.png")));
-            svgs.push(out.join(study).join(format!("{stem}.svg")).to_string_lossy().into_owned());
+            let svg = out.join(study).join(format!("{stem}.svg"));
+            assert_png(&out.join(study).join(format!("{stem}.png")), svg_size(&svg));
+            svgs.push(svg.to_string_lossy().into_owned());
             assert!(index.contains(&format!("`{stem}`")), "figures.md does not list {stem}");
         }
     }
