@@ -294,8 +294,8 @@ fn tick_label(x: f64, dec: usize) -> String {
 }
 
 /// The finite y range of some panels' series, padded by 6 %, and a power-of-ten scale for
-/// tiny or huge values (labels then read "… (×10⁻⁵ unit)").
-fn y_range<'a>(series: impl Iterator<Item = &'a Series>) -> (f64, f64, i32) {
+/// tiny or huge values (labels then read "… (×10⁻⁵ unit)"), or the power `exp` given.
+fn y_range<'a>(series: impl Iterator<Item = &'a Series>, exp: Option<i32>) -> (f64, f64, i32) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for s in series {
         for &v in &s.y {
@@ -309,7 +309,7 @@ fn y_range<'a>(series: impl Iterator<Item = &'a Series>) -> (f64, f64, i32) {
         return (-1.0, 1.0, 0);
     }
     let amax = lo.abs().max(hi.abs());
-    let exp = if amax > 0.0 && !(1e-2..1e4).contains(&amax) { amax.log10().floor() as i32 } else { 0 };
+    let exp = exp.unwrap_or(if amax > 0.0 && !(1e-2..1e4).contains(&amax) { amax.log10().floor() as i32 } else { 0 });
     let scale = 10f64.powi(-exp);
     let (mut lo, mut hi) = (lo * scale, hi * scale);
     if hi - lo < 1e-12 * (1.0 + amax * scale) {
@@ -375,8 +375,11 @@ fn draw<DB: DrawingBackend>(
     let mut plots = Vec::with_capacity(n);
     for (p, (panel, area)) in fig.panels.iter().zip(areas).enumerate() {
         let (plot_area, legend_area) = area.split_horizontally(WIDTH - LEGEND_WIDTH);
-        // the panels of one quantity share their range and power of ten
-        let (lo, hi, exp) = y_range(fig.panels.iter().filter(|q| q.y_label == panel.y_label).flat_map(|q| &q.series));
+        // the panels of one quantity (y label) share their range, those of one unit their power of ten
+        let unit = |q: &Panel| q.y_label.rfind('(').map(|i| q.y_label[i..].to_string());
+        let (_, _, exp) = y_range(fig.panels.iter().filter(|q| unit(q) == unit(panel)).flat_map(|q| &q.series), None);
+        let quantity = fig.panels.iter().filter(|q| q.y_label == panel.y_label).flat_map(|q| &q.series);
+        let (lo, hi, exp) = y_range(quantity, Some(exp));
         let scale = 10f64.powi(-exp);
         let ydec = tick_decimals(hi - lo);
         let y_fmt = move |y: &f64| tick_label(*y, ydec);
@@ -1179,7 +1182,8 @@ mod tests {
     }
 
     /// The texts left of each panel's plotting area (its y tick labels and axis label, with
-    /// the power of ten) in the SVG of `fig`: the same for every panel of one quantity.
+    /// the power of ten) in the SVG of `fig`: the same for every panel of one quantity; the
+    /// same unit and power of ten for every panel of one unit.
     #[test]
     fn panels_of_one_quantity_share_their_axis_range_and_multiplier() {
         ensure_fonts().unwrap();
@@ -1208,8 +1212,23 @@ mod tests {
                         here
                     })
                     .collect();
+                // the axis label's unit, with its power of ten: `(×10⁻³ m)`
+                let unit = |texts: &[&str]| {
+                    texts.iter().find(|s| s.contains('(')).map(|s| s[s.rfind('(').unwrap()..].to_string())
+                };
                 for (i, p) in fig.panels.iter().enumerate() {
                     for (j, q) in fig.panels.iter().enumerate().skip(i + 1) {
+                        if p.y_label[p.y_label.rfind('(').unwrap()..] == q.y_label[q.y_label.rfind('(').unwrap()..] {
+                            assert_eq!(
+                                unit(&left[i]),
+                                unit(&left[j]),
+                                "{}: panels {i} and {j}: {:?} {:?}",
+                                fig.stem,
+                                left[i],
+                                left[j]
+                            );
+                            assert!(unit(&left[i]).is_some(), "{}: {:?}", fig.stem, left[i]);
+                        }
                         if p.y_label == q.y_label {
                             assert!(left[i].len() > 2, "{}: {:?}", fig.stem, left[i]);
                             assert_eq!(left[i], left[j], "{}: panels {i} and {j} of {}", fig.stem, p.y_label);
