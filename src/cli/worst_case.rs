@@ -22,11 +22,11 @@ use indicatif::{ProgressBar, ProgressDrawTarget};
 
 use super::run::print_progress_lines;
 use crate::number::{num, quantity};
+use crate::study::StudyError;
 use crate::study::builtin::study_text;
 use crate::study::{EXIT_OK, load_study_text};
 use crate::tune::TuneError;
 use crate::tune::search::HistoryRow;
-use crate::study::StudyError;
 use crate::tune::worst_case::{Goal, WorstCase, WorstCaseReport, run_worst_case};
 
 /// Arguments of `worst-case`.

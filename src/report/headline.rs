@@ -185,18 +185,7 @@ fn sorted(v: impl Iterator<Item = f64>) -> Vec<f64> {
 pub fn headline(t: &RunTable, a: usize, b: usize, m: usize, chosen: &[Statistic]) -> Headline {
     let p = pairs(t, a, b, m);
     let (va, vb) = (sorted(p.iter().map(|x| x.0)), sorted(p.iter().map(|x| x.1)));
-    let wins: f64 = p
-        .iter()
-        .map(|(x, y)| {
-            if x < y {
-                1.0
-            } else if x == y {
-                0.5
-            } else {
-                0.0
-            }
-        })
-        .sum();
+    let wins = super::verdict::wins(&p);
     let lines = chosen
         .iter()
         .map(|&statistic| match statistic {

@@ -76,10 +76,9 @@ pub fn headline_metrics(t: &RunTable) -> Vec<usize> {
         .collect()
 }
 
-fn judge(a: usize, b: usize, design_point: Option<u64>, judged: Judged, pairs: &[(f64, f64)]) -> Verdict {
-    let d: Vec<f64> = pairs.iter().map(|(x, y)| x - y).collect();
-    let s = stats(&d);
-    let wins: f64 = pairs
+/// The pairs (a, b) in which a is lower, ties counting half (the win count of a).
+pub fn wins(pairs: &[(f64, f64)]) -> f64 {
+    pairs
         .iter()
         .map(|(x, y)| {
             if x < y {
@@ -90,7 +89,13 @@ fn judge(a: usize, b: usize, design_point: Option<u64>, judged: Judged, pairs: &
                 0.0
             }
         })
-        .sum();
+        .sum()
+}
+
+fn judge(a: usize, b: usize, design_point: Option<u64>, judged: Judged, pairs: &[(f64, f64)]) -> Verdict {
+    let d: Vec<f64> = pairs.iter().map(|(x, y)| x - y).collect();
+    let s = stats(&d);
+    let wins = wins(pairs);
     let mut ratios: Vec<f64> = match judged {
         Judged::Metric(_) => pairs.iter().filter(|p| p.1 != 0.0).map(|(x, y)| x / y).collect(),
         Judged::FailureRate => Vec::new(),
