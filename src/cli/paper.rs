@@ -119,7 +119,7 @@ fn metric(out: &RunOutput, name: &str) -> f64 {
 }
 
 /// The trace's time column and the columns whose name passes `pick`.
-fn columns<'a>(out: &'a RunOutput, pick: impl Fn(&str) -> bool) -> Option<(&'a [f64], Vec<&'a [f64]>)> {
+fn columns(out: &RunOutput, pick: impl Fn(&str) -> bool) -> Option<(&[f64], Vec<&[f64]>)> {
     let trace = out.trace.as_ref()?;
     let t = trace.column("t_s")?;
     Some((t, trace.names().iter().filter(|n| pick(n)).filter_map(|n| trace.column(n)).collect()))

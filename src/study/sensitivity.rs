@@ -383,13 +383,16 @@ fn warnings<T>(rows: &[T], get: impl Fn(&T) -> &[String]) -> ArrayRef {
     Arc::new(StringArray::from_iter(rows.iter().map(|x| Some(get(x).join("; ")).filter(|w| !w.is_empty()))))
 }
 
+/// A factor column: its name and the factor index of a row (`None`: not a factor's row).
+type FactorColumn<'a, T> = (&'a str, &'a dyn Fn(&T) -> Option<usize>);
+
 /// The key columns (controller, grid_point, …, metric, n) and their fields, `factor_cols`
 /// naming the factor columns.
 fn key_columns<T>(
     t: &RunTable,
     rows: &[T],
     key: impl Fn(&T) -> (usize, u64, usize, u64),
-    factor_cols: &[(&str, &dyn Fn(&T) -> Option<usize>)],
+    factor_cols: &[FactorColumn<'_, T>],
 ) -> (Vec<Field>, Vec<ArrayRef>) {
     let mut fields =
         vec![Field::new("controller", DataType::Utf8, false), Field::new("grid_point", DataType::UInt64, false)];

@@ -51,9 +51,9 @@ impl UserController for Pd {
     fn command(&mut self, model: &mut dyn NominalModel, input: &ControlInput, _x: &[f64], tau: &mut [f64]) {
         model.config_error(input.q, input.q_d, &mut self.e);
         model.inverse_dynamics(input.q, input.v, input.a_d, &mut self.feed_forward);
-        for i in 0..tau.len() {
+        for (i, t) in tau.iter_mut().enumerate() {
             let e_dot = input.v[i] - input.v_d[i];
-            tau[i] = self.feed_forward[i] - self.kp * self.e[i] - self.kd * e_dot;
+            *t = self.feed_forward[i] - self.kp * self.e[i] - self.kd * e_dot;
         }
     }
 }
